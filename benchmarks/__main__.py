@@ -113,6 +113,11 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(_row("4 virco generate, end to end", f"{lat.generate:.2f} s",
                           f"python {lat.python:.2f} s", f"{lat.generate / lat.python:.0f}x",
                           "<= 1.5 s") + f"  [import casadi {lat.casadi_import:.2f} s]")
+        cert = tool_latency.measure_certificate(rounds=3 if args.quick else 7)
+        record["certificate"] = dataclasses.asdict(cert)
+        lines.append(_row("4 certificate inside generate (CPU)", f"{cert.certify * 1e3:.0f} ms",
+                          f"eigvals {cert.eigvals * 1e3:.0f} ms", f"{cert.ratio:.2f}x", "")
+                     + f"  [{cert.cases} closed loops]")
     if not args.skip_suite:
         suite = tool_latency.measure_suite()
         record["suite"] = dataclasses.asdict(suite)

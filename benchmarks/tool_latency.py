@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import statistics
 import subprocess
@@ -16,7 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["LatencyFigures", "SuiteFigures", "measure_generate", "measure_suite"]
+__all__ = ["CertificateFigures", "LatencyFigures", "SuiteFigures", "measure_certificate",
+           "measure_generate", "measure_suite"]
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -77,3 +79,51 @@ def measure_suite(durations: int = 10) -> SuiteFigures:
     summary = next((line.strip("= ") for line in reversed(proc.stdout.splitlines())
                     if re.search(r"\d+ (passed|failed)", line)), "no summary")
     return SuiteFigures(seconds=seconds, summary=summary, slowest=slowest)
+
+
+@dataclasses.dataclass
+class CertificateFigures:
+    """CPU time of one robust-stability certificate and of its eigenvalue work alone [s]."""
+
+    certify: float
+    eigvals: float
+    cases: int
+
+    @property
+    def ratio(self) -> float:
+        return self.certify / self.eigvals
+
+
+def measure_certificate(rounds: int = 7) -> CertificateFigures:
+    """``certify`` (run inside every ``virco generate``) against ``numpy.linalg.eigvals`` on the
+    same stack of closed-loop matrices, timed interleaved; the best of the rounds (CPU time).
+
+    The baseline is the irreducible part: the certificate's overhead is building the loops and
+    reducing the radii.
+    """
+    import numpy as np
+
+    from virco.design.certificate import certify
+    from virco.design.device import default_device_path, load_device
+    from virco.design.loop import closed_loop
+    from virco.design.synthesis import make_design
+
+    design = make_design(load_device(default_device_path()))
+    dev = design.device
+    cert = certify(design)
+    K = np.asarray(cert.K_Oo)
+    loop = closed_loop(design, K[None, :, None], cert.factors[:, None, None, :],
+                       cert.latencies[None, None, :], dev.latency_max)
+    F = loop.F.reshape((-1,) + loop.F.shape[-2:])
+
+    def cpu(f, *args) -> float:
+        t = time.process_time()
+        f(*args)
+        return time.process_time() - t
+
+    best = {"certify": math.inf, "eigvals": math.inf}
+    for _ in range(rounds):
+        best["certify"] = min(best["certify"], cpu(certify, design))
+        best["eigvals"] = min(best["eigvals"], cpu(np.linalg.eigvals, F))
+    return CertificateFigures(certify=best["certify"], eigvals=best["eigvals"],
+                              cases=int(cert.rho.size))

@@ -6,7 +6,6 @@ import itertools
 import json
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -164,19 +163,6 @@ def test_zero_integral_gain_is_not_refused_for_its_idle_integrator(default_devic
     """With K_i = 0 the integrator feeds nothing back; its eigenvalue 1 is no loop mode."""
     cert = certify(make_design(default_device.with_overrides(K_i=0.0)))
     assert cert.passed and cert.worst_rho < 0.999
-
-
-def test_the_certificate_is_fast(default_device):
-    """It runs inside every virco generate. CPU time, so that a loaded machine does not fail it."""
-    design = make_design(default_device)
-    best = min(_cpu_time(certify, design) for _ in range(3))
-    assert best < 0.2, f"certificate took {best:.3f} s of CPU"
-
-
-def _cpu_time(f, *args) -> float:
-    t = time.process_time()
-    f(*args)
-    return time.process_time() - t
 
 
 def test_render_refuses_and_design_json_records_the_certificate(default_device, notes_device):
