@@ -1,4 +1,4 @@
-"""Run the four performance figures of issue 6 and print them as one table.
+"""Run the performance figures and print them as one table.
 
     python -m benchmarks [--quick] [--skip-suite] [--skip-target] [--json FILE]
 

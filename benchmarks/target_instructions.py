@@ -66,7 +66,7 @@ def variants(work: Path, device) -> dict[str, tuple[Path, tuple[Path, ...] | Non
         folder = work / name.replace(" ", "_").replace(",", "")
         generate(device, folder, config)
         out[name] = (folder, None)
-    try:  # the yardstick of issue 6 (harness/hand.py writes its constants from design.json)
+    try:  # the yardstick of the benchmarks (harness/hand.py writes its constants from design.json)
         from virco.harness.hand import hand_folder
     except ImportError:
         hand_folder = None

@@ -14,7 +14,7 @@ spectral radius ``rho`` of all these loops satisfies ``rho <= exp(-Ts/tau_max)``
 closed-loop mode must decay with a time constant of at most ``tau_max``, not merely be stable.
 
 Checking corners is a necessary condition on the box, not a proof over its interior; the
-stiffness axis, along which the loop changes most (design notes, item 5), is gridded densely.
+stiffness axis, along which the loop changes most (docs/design.md, "The integral gain"), is gridded densely.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ Two figures, both for a relative tolerance ``tol`` (default 1 %):
 * :func:`convergence_time`: the *measured* settling time of ``I_hat`` in the discrete observer
   alone, fed the exact samples of the equivalent model (6) after a unit step of the virtual
   input (no coil current). It includes what the poles do not show: the modes' residues (the
-  paper's gains leave two pole pairs, design notes trap 1) and the discretisation.
+  paper's gains leave two pole pairs, docs/design.md "Observer gains") and the discretisation.
 """
 
 from __future__ import annotations

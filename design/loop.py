@@ -26,7 +26,7 @@ alone.
 
 Everything is returned on a *scaled* state (positions in µm, velocities in µm per 1/w0, the
 observer as in :mod:`virco.design.synthesis`): in SI units the matrices span ~14 decades
-(design notes, trap 6), which costs the Lyapunov solver and the eigenvalue routine accuracy.
+(docs/design.md, "Scaling"), which costs the Lyapunov solver and the eigenvalue routine accuracy.
 Inputs and outputs stay in SI units.
 """
 

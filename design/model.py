@@ -120,7 +120,7 @@ def geleso_gains(sym: dict[str, ca.SX], gains: str) -> ca.SX:
     gains : {'paper', 'exact'}
         ``'paper'``: ``L = [4w0, 6w0^2, 4w0^3, w0^4]``, the paper's formula, which is what runs
         on the instrument. Because ``A_e`` carries ``-K_v_c/m`` and ``-K_m_c/m`` these gains do
-        *not* place the poles at ``-w0`` (design notes, trap 1).
+        *not* place the poles at ``-w0`` (docs/design.md, "Observer gains").
         ``'exact'``: all four poles of ``A_e - L C_e`` at ``-w0``, by Ackermann's formula
         ``L = p(A_e) O^-1 e_4`` with ``p(s) = (s + w0)^4`` and ``O`` the observability matrix.
     """
@@ -159,7 +159,7 @@ def force_estimate(sym: dict[str, ca.SX], z: ca.SX) -> ca.SX:
 
     Eq. (3) minus eq. (6) gives ``F_Oo = K_e I + (K_v - K_v_c) x' + (K_m - K_m_c)(x - x_u)``;
     the estimate replaces ``I, x', x - x_u`` by ``I_hat, z2, z1``. On an elastic oocyte this is
-    ``-K_Oo d``: negative while the indenter pushes in. (The issue text writes the opposite sign,
+    ``-K_Oo d``: negative while the indenter pushes in. (Some texts write the opposite sign,
     which is the force the indenter applies to the oocyte, ``-F_Oo``.)
     """
     return (sym["K_e"] * virtual_input(sym, z) + (sym["K_v"] - sym["K_v_c"]) * z[1]

@@ -9,8 +9,8 @@ Lyapunov equation
 
 and an output ``y = H s`` has RMS ``sqrt(H P H^T)``, proportional to ``sigma``. The figures are
 given per µm RMS of camera noise: multiply by the camera's noise (a tenth of a pixel, 0.05 µm, for
-the paper's tracker). At w0 = 140 rad/s, K_i = 1e5 A/(m*s) the design notes (item 7) find about
-12 mA RMS of coil current for 0.05 µm.
+the paper's tracker). At w0 = 140 rad/s, K_i = 1e5 A/(m*s) that is about 12 mA RMS of coil
+current for 0.05 µm (docs/design.md, "Noise").
 
 The current noise is mostly the observer's: w0 sets how strongly a reading moves ``I_hat``,
 which the law feeds straight to the coil. w0 trades this against the convergence speed of the

@@ -2,7 +2,7 @@
 
 The firmware stores a *scaled* observer state ``zs = S^-1 z`` with
 ``S = x_scale * diag(1, w0, w0^2, w0^3)`` and ``x_scale = 1 µm``. In SI units the discrete
-observer matrix has a condition number near 1.5e11 (design notes, trap 6); scaled by the powers
+observer matrix has a condition number near 1.5e11 (docs/design.md, "Scaling"); scaled by the powers
 of ``w0`` every entry of ``S^-1 A_obs S`` is of order ``w0``, which keeps the matrix exponential
 to a few squarings and single precision well conditioned. The scaling is internal: every interface
 of the firmware and of this module's results is SI. The integrator state is likewise held as

@@ -20,7 +20,7 @@ __all__ = ["BuildError", "build_shared", "Firmware", "HOST_FLAGS", "WARNING_FLAG
 
 _HARNESS_C = Path(__file__).with_name("c") / "virco_harness.c"
 
-#: The build the issue promises works: ``cc -std=c99 -O2 -shared -fPIC DIR/*.c -lm``.
+#: The build docs/firmware.md promises works: ``cc -std=c99 -O2 -shared -fPIC DIR/*.c -lm``.
 HOST_FLAGS = ("-std=c99", "-O2", "-shared", "-fPIC")
 #: Warnings the generated code must be clean under, as errors.
 WARNING_FLAGS = ("-Wall", "-Wextra", "-Werror", "-pedantic")

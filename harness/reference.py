@@ -24,8 +24,8 @@ sample::
     (when fault: z, q and the last valid reference are frozen)
     status  = 1*sat_k + 2*(not meas_ok) + 4*(not ref_ok) + 8*fault
 
-The measurement of sample k therefore reaches the current only at sample k+1 (design-notes
-trap 3): the current is computed from the prediction, then the prediction is corrected.
+The measurement of sample k therefore reaches the current only at sample k+1 (docs/firmware.md,
+"Timing"): the current is computed from the prediction, then the prediction is corrected.
 
 Init(x_meas): ``z = [x_meas - x_u, 0, 0, 0]``, ``q = 0``, last reference ``x_meas``, status 0,
 so that at rest with ``x_ref = x_meas`` the first current is exactly 0 (bumpless start). A
@@ -141,7 +141,7 @@ def discretise(A: np.ndarray, B: np.ndarray, Ts: float,
 
     Notes
     -----
-    In SI units the GeLESO spans ~1 to w0^4 ~ 4e8 (design-notes trap 6). scipy's expm does not
+    In SI units the GeLESO spans ~1 to w0^4 ~ 4e8 (docs/design.md, "Scaling"). scipy's expm does not
     balance, so the state is first rescaled by a power-of-two diagonal similarity
     (LAPACK gebal via :func:`scipy.linalg.matrix_balance`) and each input column normalised;
     all three methods are invariant under that similarity, and the power-of-two scaling is exact.
@@ -388,7 +388,7 @@ class ReferenceController:
 
         F_hat = K_e*I_hat + (K_v - K_v_c)*v_hat + (K_m - K_m_c)*(x_hat - x_u), obtained by
         subtracting eq. (6) from eq. (3). Indenting an elastic oocyte it tends to -K_Oo*d
-        (negative: the oocyte pushes the indenter back). Issue 2 writes the opposite sign, the
+        (negative: the oocyte pushes the indenter back). Some texts write the opposite sign, the
         force applied on the oocyte; this reference follows eq. (3).
         """
         d = self.design

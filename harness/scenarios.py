@@ -137,7 +137,7 @@ def load_unload(controller, device, K_Oo: float = 0.02, camera: Camera | None = 
     return ScenarioResult("load-unload", trace, figures)
 
 
-# -- the paper's experiments (issue 3) ------------------------------------------------------------
+# -- the paper's experiments (Section III) ---------------------------------------------------------
 
 # numpy >= 2 renamed trapz; the project supports numpy 1.26.
 _trapezoid = getattr(np, "trapezoid", None) or np.trapz

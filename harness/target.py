@@ -1,6 +1,6 @@
 """Cross build of a generated firmware folder for the Cortex-M4F and its flash/RAM/stack report.
 
-The controller is compiled exactly as the factory builds it (:data:`TARGET_FLAGS`: the issue's
+The controller is compiled exactly as the factory builds it (:data:`TARGET_FLAGS`: the README's
 ``-mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -O2``, C99, warnings as errors) and
 linked alone with ``--gc-sections``, rooted at the ``virco_*`` ABI, so the image holds exactly what
 a firmware that calls the controller gets: its code, its constants and any run-time library helper
@@ -43,9 +43,9 @@ TARGET_FLAGS = CPU_FLAGS + ("-O2", "-std=c99", "-ffp-contract=off", "-ffunction-
                             "-fdata-sections")
 #: A float build must not promote to double anywhere (software double on this FPU).
 FLOAT_WARNINGS = ("-Wdouble-promotion", "-Wfloat-conversion")
-#: Issue 4's budget [bytes]: controller code + constants, state, stack of one step.
+#: The Cortex-M4F budget [bytes] (README, "On the microcontroller"): controller code + constants, state, stack of one step.
 BUDGET = {"flash": 2048, "state": 64, "step_stack": 100}
-#: The exported functions of the firmware ABI (issue 2): the roots of the size image.
+#: The exported functions of the firmware ABI (docs/firmware.md): the roots of the size image.
 ABI = ("virco_size", "virco_init", "virco_step", "virco_virtual_input",
        "virco_position_estimate", "virco_force_estimate", "virco_status")
 #: Default cross compiler (override with the environment variable ``CROSS_CC``).

@@ -26,14 +26,14 @@ def default_device():
     return load_device(default_device_path())
 
 
-#: The reference design of the design notes (item 5, 7) and of issue 5: the default device at
+#: The reference design of docs/design.md's K_i table and noise figure: the default device at
 #: K_i = 1e5 A/(m*s). (The default device's own K_i is 7e4; see docs/design.md.)
-NOTES_K_I = 1.0e5
+K_I_1E5 = 1.0e5
 
 
 @pytest.fixture(scope="session")
-def notes_device(default_device):
-    return default_device.with_overrides(K_i=NOTES_K_I)
+def device_ki_1e5(default_device):
+    return default_device.with_overrides(K_i=K_I_1E5)
 
 
 def in_ci() -> bool:

@@ -223,7 +223,7 @@ def test_regenerating_in_the_folder_gives_the_same_firmware(cli_build, tmp_path,
 
 
 def test_refused_design_fails_and_writes_nothing(tmp_path, default_device, capsys):
-    """K_i = 3e5 is unstable at stiff oocytes (issue 5): the certificate refuses it."""
+    """K_i = 3e5 is unstable at stiff oocytes (docs/design.md): the certificate refuses it."""
     path = tmp_path / "SN_bad.toml"
     path.write_text(default_device.with_overrides(K_i=3e5).to_toml())
     out = tmp_path / "out" / "SN_bad"

@@ -21,7 +21,7 @@ from virco.harness.oocyte import ElasticOocyte
 from virco.harness.plant import Indenter
 from virco.harness.reference import ReferenceController, reference_design
 
-K_GRID = np.linspace(0.0, 0.05, 201)  # the design notes' range, the default grid
+K_GRID = np.linspace(0.0, 0.05, 201)  # the certified range, the default grid
 
 
 def nominal_max(device, latency: int) -> float:
@@ -29,15 +29,15 @@ def nominal_max(device, latency: int) -> float:
     return float(spectral_radius(make_design(device), K_GRID, None, latency, 1).max())
 
 
-# -- the reference points (design notes item 5, issue 5) -----------------------------------------
+# -- the reference points (docs/design.md, "The integral gain") --------------------------------------
 
-def test_default_design_passes_with_the_issue_worst_radius(default_device, notes_device):
+def test_default_design_passes_with_the_issue_worst_radius(default_device, device_ki_1e5):
     default = certify(make_design(default_device))
-    cert = certify(make_design(notes_device))
-    # The default K_i = 7e4 is certified with more margin than the issue's K_i = 1e5.
+    cert = certify(make_design(device_ki_1e5))
+    # The default K_i = 7e4 is certified with more margin than K_i = 1e5.
     assert default.passed and default.worst_rho < cert.worst_rho
     assert cert.passed
-    # Issue 5: "worst rho ≈ 0.99829" with the default ±10 % box and latency 0-1.
+    # docs/design.md: worst rho 0.99829 at K_i = 1e5 with the default ±10 % box and latency 0-1.
     assert cert.worst_rho == pytest.approx(0.99829, abs=5e-6)
     w = cert.worst_case()
     assert w["K_Oo"] == 0.05 and w["latency"] == 1, w  # the stiffest oocyte, delayed camera
@@ -45,11 +45,11 @@ def test_default_design_passes_with_the_issue_worst_radius(default_device, notes
 
 
 @pytest.mark.parametrize("K_i,expected,tol", [
-    (1e5, 0.9980, 5e-5),     # the notes give 4 digits: +-half a unit of the last one
+    (1e5, 0.9980, 5e-5),     # 4 digits: +-half a unit of the last one
     (2e5, 0.99997, 5e-6),
     (3e5, 1.0011, 5e-5),
 ])
-def test_nominal_radius_over_the_stiffness_range_matches_the_design_notes(default_device, K_i,
+def test_nominal_radius_over_the_stiffness_range_matches_the_design_figures(default_device, K_i,
                                                                           expected, tol):
     dev = default_device.with_overrides(K_i=K_i)
     rho0 = nominal_max(dev, 0)
@@ -117,7 +117,7 @@ def test_loop_reproduces_the_reference_controller_on_the_simulated_indenter(defa
     the linear loop, so every sample's full state must map to the next by F (the timing of the
     firmware, the exact ZOH and the camera latency all enter this).
     """
-    dev = default_device.with_overrides(x_u=2e-5)  # x_u != 0 (trap 2) must not matter
+    dev = default_device.with_overrides(x_u=2e-5)  # x_u != 0 must not matter (docs/design.md)
     K_Oo = 0.02
     loop = closed_loop(make_design(dev), K_Oo, None, latency, 1)
     F, G = loop.to_si(loop.F), loop.G_ref * loop.scale
@@ -147,14 +147,14 @@ def test_loop_reproduces_the_reference_controller_on_the_simulated_indenter(defa
 
 # -- settings, refusal and design.json ---------------------------------------------------------
 
-def test_certificate_settings_come_from_the_device_file(default_device, notes_device):
+def test_certificate_settings_come_from_the_device_file(default_device, device_ki_1e5):
     dev = default_device.with_overrides(uncertainty=0.0, latency_max=0, n_K_Oo=11,
                                         K_Oo_min=0.006, K_Oo_max=0.02)
     cert = certify(make_design(dev))
     assert cert.rho.shape == (1, 11, 1) and cert.K_Oo[0] == 0.006 and cert.K_Oo[-1] == 0.02
     assert corners(0.1).shape == (17, 4) and corners(0.0).shape == (1, 4)
     # A slow settling requirement lets w0 = 100 through (its slowest mode takes 1.65 s).
-    slow = notes_device.with_overrides(w0=100.0)
+    slow = device_ki_1e5.with_overrides(w0=100.0)
     assert not certify(make_design(slow)).passed
     assert certify(make_design(slow.with_overrides(tau_max=2.0))).passed
 
@@ -165,11 +165,11 @@ def test_zero_integral_gain_is_not_refused_for_its_idle_integrator(default_devic
     assert cert.passed and cert.worst_rho < 0.999
 
 
-def test_render_refuses_and_design_json_records_the_certificate(default_device, notes_device):
+def test_render_refuses_and_design_json_records_the_certificate(default_device, device_ki_1e5):
     with pytest.raises(CertificateError) as err:
         gen.render(default_device.with_overrides(K_i=3e5))
     assert isinstance(err.value, ValueError)
-    doc = gen.render(notes_device).design_json
+    doc = gen.render(device_ki_1e5).design_json
     c = doc["certificate"]
     assert c["passed"] is True and c["bound"] == pytest.approx(0.9990005, abs=1e-7)
     assert c["worst_case"]["spectral_radius"] == pytest.approx(0.99829, abs=5e-6)

@@ -14,7 +14,7 @@ from virco.harness.reference import ReferenceController
 from virco.harness.scenarios import LOST_DISTANCE, load_unload
 
 STIFFNESSES = (0.006, 0.02, 0.05)  # N/m: the paper's range of oocyte stiffness
-RMS_BOUND = 0.5e-6  # m, issue 2
+RMS_BOUND = 0.5e-6  # m, the tracking requirement
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
@@ -78,12 +78,12 @@ def test_force_estimate_tracks_the_true_force(make_firmware):
     assert np.max(np.abs(tr["force_estimate"][free])) < 0.02 * np.max(np.abs(tr["force_true"]))
 
 
-def test_current_noise_matches_the_design_notes(make_firmware):
-    """Design notes item 7: 0.05 µm RMS of position noise gives about 12 mA RMS of current at
+def test_current_noise_is_about_12_mA(make_firmware):
+    """docs/design.md, "Noise": 0.05 µm RMS of position noise gives about 12 mA RMS of current at
     w0 = 140, K_i = 1e5; the observer dominates it, and at the default K_i = 7e4 it is the same
     to 1 %. The run has 5700 correlated samples; the observer's correlation time is
     ~15 samples, so ~380 independent ones: the RMS estimate is good to ~4 % (1/sqrt(2*380)),
-    and +-10 % covers the notes' rounding ("about 12") as well."""
+    and +-10 % covers the rounding ("about 12") as well."""
     device, fw = make_firmware()
     r = load_unload(fw, device, 0.02, camera=Camera(seed=5, noise_rms=0.05e-6))
     assert r.figures["current_noise"] == pytest.approx(12e-3, rel=0.10)

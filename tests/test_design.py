@@ -16,9 +16,9 @@ def close_to(poles, expected, tol):
     return np.allclose(got, want, rtol=0, atol=tol)
 
 
-# The paper prints poles to 3 significant digits; the design notes recomputed them to 3 decimals.
-# Tolerances: half a unit of the last printed digit of the notes (5e-4), and of the paper's.
-def test_plant_poles_match_the_paper_and_the_notes(default_device):
+# The paper prints poles to 3 significant digits; docs/design.md gives them to 3 decimals.
+# Tolerances: half a unit of the last printed digit there (5e-4), and of the paper's.
+def test_plant_poles_match_the_paper_and_the_recomputed_figures(default_device):
     d = make_design(default_device)
     assert close_to(d.plant_poles, [-16.546, 7.396], 5e-4)
     assert close_to(d.plant_poles, [-16.5, 7.3], 0.1)  # the paper truncates 7.396 to 7.3
@@ -37,7 +37,7 @@ def test_paper_gains_do_not_place_the_poles_at_minus_w0(default_device):
     d = make_design(default_device)
     w0 = 140.0
     np.testing.assert_allclose(d.L, [4 * w0, 6 * w0**2, 4 * w0**3, w0**4], rtol=1e-15)
-    # Design notes, trap 1, to their 4 significant digits.
+    # docs/design.md, "Observer gains", to 4 significant digits.
     assert close_to(d.observer_poles, [-231.1 + 129.8j, -231.1 - 129.8j,
                                        -62.6 + 39.3j, -62.6 - 39.3j], 0.06)
     mod = np.sort(np.abs(d.observer_poles_d))
@@ -90,7 +90,7 @@ def test_other_methods_match_scipy_and_report_their_poles(default_device, method
 
 def test_scaling_conditions_the_observer(default_device):
     d = make_design(default_device)
-    assert np.linalg.cond(d.Ad) > 1e11  # design notes, trap 6: near 1.5e11 in SI units
+    assert np.linalg.cond(d.Ad) > 1e11  # docs/design.md, "Scaling": near 1.5e11 in SI units
     assert np.linalg.cond(d.Ad_s) < 10
     S = d.S
     np.testing.assert_allclose(d.Ad_s, d.Ad * S[None, :] / S[:, None], rtol=1e-12, atol=1e-15)

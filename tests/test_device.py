@@ -14,7 +14,7 @@ TABLE_I = {"m": 8.0e-6, "K_v": 7.32e-5, "K_m": -9.79e-4, "K_e": 3.73e-7, "K_m_c"
 
 
 def minimal() -> dict:
-    """Exactly the required keys, as the issue lists them."""
+    """Exactly the required keys: the identified plant, the target model, w0, K_i, i_max, Ts."""
     return {
         "plant": {"m": 8.0e-6, "K_v": 7.32e-5, "K_m": -9.79e-4, "K_e": 3.73e-7, "x_u": 0.0},
         "target": {"K_m_c": 5.0e-3, "K_v_c": 2.2e-4},
@@ -35,7 +35,7 @@ def test_minimal_file_is_complete_and_defaults_fill_in():
     assert d.gains == "paper" and d.method == "zoh"
     required = {f.name for f in SCHEMA if f.required}
     given = {f"{s}.{k}" for s, keys in minimal().items() for k in keys}
-    assert required == given, "the required keys are exactly the issue's list"
+    assert required == given, "the required keys are exactly the identified and tuned ones"
 
 
 @pytest.mark.parametrize("field", [f for f in SCHEMA if f.required], ids=lambda f: f.name)

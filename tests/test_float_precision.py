@@ -1,26 +1,26 @@
 """Single precision: the float firmware against the float64 reference, and why the bound holds.
 
-The bound (issue 4), for the float firmware closing the loop on the simulated indenter, against
+The bound (README, "On the microcontroller"), for the float firmware closing the loop on the simulated indenter, against
 the reference closing the loop on its own copy of the plant with an identically seeded camera:
 
 * coil current within ``CURRENT_BOUND = 1e-3 * i_max`` (2 mA),
 * position estimate within ``POSITION_BOUND = 0.01 µm``.
 
 Why these numbers: they are what the instrument cannot resolve anyway. The camera's 0.05 µm RMS
-tracking noise already moves the coil current by about 12 mA RMS (design notes, item 7), so 2 mA
+tracking noise already moves the coil current by about 12 mA RMS (docs/design.md, "Noise"), so 2 mA
 is a sixth of the current noise, and 0.01 µm is a fifth of the position noise.
 
-Why float meets them, a priori: with the state scaled to µm (design notes, item 6) every quantity
+Why float meets them, a priori: with the state scaled to µm (docs/design.md, "Scaling") every quantity
 the step rounds is of the size of the current or of the position, so one step's rounding is a
 perturbation of about ``eps_f * |i|`` (``eps_f = 2**-24``) on the current and ``eps_f * |x|`` on the
 position. In a stable loop whose slowest mode has modulus ``rho`` a persistent perturbation
 accumulates at most by ``1 / (1 - rho)``; ``rho`` is computed here from the closed-loop matrix
-(0.9980 over K_Oo in [0, 0.05] N/m, design notes item 5). That predicts ~2e-5 A and ~4e-10 m, two
+(0.9980 over K_Oo in [0, 0.05] N/m, docs/design.md, "The integral gain"). That predicts ~2e-5 A and ~4e-10 m, two
 decades below the bound; the tests check that the measured error is near that prediction (so the
 scaling works as intended) and below the bound.
 
 Open loop (replaying recorded measurements) the comparison is different: with no plant the
-controller has eigenvalues at 1 (design notes, item 4), and rounding drifts along that mode, where
+controller has eigenvalues at 1 (docs/design.md, "The rejection integrates"), and rounding drifts along that mode, where
 the virtual-input estimate and the current move together. The replay test shows the drift is that
 mode and nothing else.
 """
@@ -39,7 +39,7 @@ from virco.harness.scenarios import LOST_DISTANCE, load_unload
 
 #: Unit roundoff of binary32.
 EPS_F = 2.0 ** -24
-#: Issue 2's tracking requirement, which must hold in float too [m].
+#: The tracking requirement (RMS <= 0.5 µm, docs/experiments.md), which must hold in float too [m].
 RMS_BOUND = 0.5e-6
 #: The float bound, as a fraction of i_max, and absolute for the position estimate [m].
 CURRENT_BOUND_FRACTION = 1e-3
@@ -82,9 +82,9 @@ def closed_loop_rho(device, stiffnesses=np.linspace(0.0, 0.05, 26)) -> float:
     return worst
 
 
-def test_closed_loop_rho_is_the_design_notes_figure(notes_device):
-    # Design notes item 5 quotes 0.9980 (four decimals) for K_i = 1e5 over [0, 0.05] N/m.
-    assert closed_loop_rho(notes_device) == pytest.approx(0.9980, abs=5e-5)
+def test_closed_loop_rho_is_0_9980_at_K_i_1e5(device_ki_1e5):
+    # docs/design.md quotes 0.9980 (four decimals) for K_i = 1e5 over [0, 0.05] N/m.
+    assert closed_loop_rho(device_ki_1e5) == pytest.approx(0.9980, abs=5e-5)
 
 
 def _cameras():
@@ -116,7 +116,7 @@ def closed_loop_runs(make_firmware):
 
 
 def test_float_tracks_in_closed_loop(closed_loop_runs):
-    """Issue 2's tracking (RMS <= 0.5 µm, never lost) holds for the float firmware, with noise
+    """The tracking requirement (RMS <= 0.5 µm, never lost) holds for the float firmware, with noise
     and latency too, and nothing is rejected or saturated on the way."""
     for key, (device, got, _) in closed_loop_runs.items():
         f = got.figures
@@ -164,14 +164,14 @@ def test_double_firmware_error_is_rounding_free_by_comparison(closed_loop_runs, 
     got = load_unload(fw, device, 0.02, camera=cam())
     _, got_f, want = closed_loop_runs[("default", 0.02, "noise+latency")]
     di = np.max(np.abs(got.trace["i"] - want.trace["i"]))
-    # Issue 2's tolerance for the double C: relative 1e-9.
+    # The tolerance of the double C: relative 1e-9.
     assert di <= 1e-9 * np.max(np.abs(want.trace["i"]))
     assert np.max(np.abs(got_f.trace["i"] - want.trace["i"])) > 100 * di
 
 
 def test_replay_drift_is_the_marginal_mode(closed_loop_runs, make_firmware):
     """Replaying recorded measurements open loop, float and double drift apart along the
-    controller's eigenvalue at 1 (design notes, item 4): the current and the virtual-input
+    controller's eigenvalue at 1 (docs/design.md, "The rejection integrates"): the current and the virtual-input
     estimate move together (i + I_hat stays close), the position estimate does not move."""
     device, fw = make_firmware(real="float")
     _, got, _ = closed_loop_runs[("default", 0.02, "ideal")]

@@ -1,7 +1,7 @@
 """Property-based tests: virco_step with arbitrary doubles always commands a finite current within
 +-i_max, and reports only documented status bits.
 
-The oracle is the ABI contract itself (issue 4), not another implementation: whatever the
+The oracle is the ABI contract itself (docs/firmware.md), not another implementation: whatever the
 readings and references (NaN, infinities, denormals, values far outside any float), the coil
 driver must receive a finite current no larger than i_max. Both generated builds are driven;
 for the float build ctypes rounds each double to float on the way in, as a caller's cast would

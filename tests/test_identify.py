@@ -8,7 +8,7 @@ integrates eq. (3) in closed form per sample, the fit evaluates its own exact so
 
 Tolerances:
 
-* m-relative ``K_v, K_m, K_e`` within 3 % (the issue's requirement). The fits' own 95 %
+* m-relative ``K_v, K_m, K_e`` within 3 % (the identification's requirement). The fits' own 95 %
   intervals are about ±1.2 % for K_v (±0.7 % K_m, ±0.5 % K_e) on these records, so 3 % is about
   5 standard errors of the least precise; the worst of 200 simulated records was 2.0 % (K_v).
 * ``x_u`` within 1 µm (2 pixels): a relative error means nothing for a position whose origin is

@@ -1,4 +1,4 @@
-"""Noise figures: the design notes' 12 mA, and the Lyapunov solution against Monte Carlo."""
+"""Noise figures: about 12 mA of current noise (docs/design.md), and the Lyapunov solution against Monte Carlo."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ def design(default_device):
 
 
 @pytest.mark.parametrize("K_Oo", [0.0, 0.02, 0.05])
-def test_design_notes_current_noise(design, K_Oo):
+def test_current_noise_is_about_12_mA(design, K_Oo):
     """Item 7: 0.05 µm RMS of position noise gives about 12 mA RMS at w0 = 140, K_i = 1e5."""
     n = noise_figures(design, K_Oo)
     assert n.stable and n.current * CAMERA_NOISE / 1e-6 == pytest.approx(12e-3, rel=0.05)
@@ -52,7 +52,7 @@ def test_lyapunov_matches_a_monte_carlo_run_of_the_linear_loop(design, K_Oo, lat
 
 
 def test_noise_grows_with_w0_and_is_in_design_json(default_device):
-    """w0 trades convergence speed for noise (design notes item 7)."""
+    """w0 trades convergence speed for noise (docs/design.md, "Noise")."""
     low = noise_figures(make_design(default_device.with_overrides(w0=120.0)), 0.0)
     high = noise_figures(make_design(default_device.with_overrides(w0=200.0)), 0.0)
     assert low.current < high.current

@@ -1,4 +1,4 @@
-"""The PID baseline of Section III against VIRCO, with numbers (issue 3).
+"""The PID baseline of Section III against VIRCO, with numbers.
 
 Both controllers are generated through the same codegen path and C ABI and run in the same
 harness. The PID is designed for K_Oo = 0.02 N/m by exact discrete pole placement
@@ -26,7 +26,7 @@ from virco.design.pid import pid_design
 from virco.harness.camera import Camera
 from virco.harness.scenarios import (free_response, load_unload_test, minimum_contact_depth)
 
-RMS_BOUND = 0.5e-6  # m: the issue's bound for VIRCO over the whole range, with one tuning
+RMS_BOUND = 0.5e-6  # m: the tracking bound for VIRCO over the whole range, with one tuning
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +125,7 @@ def test_pid_is_stable_only_where_it_was_tuned(controllers):
 
     Independent of the design code (scipy ZOH + the PID's gains), and equal to the design's own
     analysis to 1e-9. Unstable (> 1) on the free indenter and on soft oocytes up to 0.003
-    N/m; stable over the issue's [0.006, 0.05]."""
+    N/m; stable over the paper's [0.006, 0.05]."""
     device, _, _ = controllers
     pid = pid_design(device)
     rho = {K: float(np.max(np.abs(_closed_loop_poles(device, pid, K))))
@@ -140,7 +140,7 @@ def test_one_tuning_vs_one_stiffness(controllers):
     """The paper's load-unload test (Fig. 5, from out of contact), 0.05 µm camera noise.
 
     Measured (seed 0): VIRCO 0.068 / 0.074 / 0.088 µm RMS at 0.006 / 0.02 / 0.05 N/m; the PID
-    0.39 / 0.45 / 0.75 µm. Bounds: VIRCO within the issue's 0.5 µm everywhere; the PID beyond
+    0.39 / 0.45 / 0.75 µm. Bounds: VIRCO within 0.5 µm everywhere; the PID beyond
     it at 0.05 N/m and at least 4x VIRCO's error everywhere (both measured ratios are > 5)."""
     device, virco, pid = controllers
     for K in (0.006, 0.02, 0.05):

@@ -32,7 +32,7 @@ def dev():
 def test_free_poles(dev):
     p = Indenter(dev)
     poles = np.sort(np.linalg.eigvals(p.free.A).real)
-    # Design-notes values to 3 decimals: half a unit of the last digit. (Paper: -16.5, 7.3.)
+    # Recomputed values to 3 decimals (docs/design.md): half a unit of the last digit. (Paper: -16.5, 7.3.)
     np.testing.assert_allclose(poles, [-16.546, 7.396], atol=5e-4)
     np.testing.assert_allclose(np.sort(p.free.poles.real), poles, rtol=1e-12)
 
@@ -67,7 +67,7 @@ def test_contact_region_poles(dev, K_Oo, w):
     p = Indenter(dev, ElasticOocyte(K_Oo))
     lam = np.linalg.eigvals(p.contact.A)
     lam = lam[np.argsort(lam.imag)]
-    # Design notes, 3 decimals (paper -4.57 +- 24.6i and +- 78.1i).
+    # Recomputed, 3 decimals (paper -4.57 +- 24.6i and +- 78.1i).
     np.testing.assert_allclose(lam.real, [-4.575, -4.575], atol=5e-4)
     np.testing.assert_allclose(lam.imag, [-w, w], atol=5e-4)
 
@@ -326,7 +326,7 @@ def test_coil_driver():
 
 @pytest.mark.parametrize("K_Oo", [0.006, 0.02, 0.05])
 def test_closed_loop_load_unload(dev, K_Oo):
-    """Issue 2 acceptance: RMS tracking <= 0.5 um, never lost, starting out of contact."""
+    """Acceptance: RMS tracking <= 0.5 um, never lost, starting out of contact."""
     x_c = dev.x_u
     t, x_ref = load_unload_reference(x_c, dev.Ts)
     plant = Indenter(dev, ElasticOocyte(K_Oo, x_c), x0=x_ref[0])
@@ -343,7 +343,7 @@ def test_closed_loop_load_unload(dev, K_Oo):
 
 
 def test_closed_loop_noise_gives_design_note_current_noise(dev):
-    """Trap 7: 0.05 um RMS camera noise -> ~12 mA RMS coil current at w0 = 140, K_i = 1e5."""
+    """docs/design.md, "Noise": 0.05 um RMS camera noise -> ~12 mA RMS coil current at w0 = 140, K_i = 1e5."""
     dev = dev.with_overrides(K_i=1e5)
     plant = Indenter(dev, ElasticOocyte(0.02, 0.0), x0=3e-6)
     out = run_closed_loop(ReferenceController(dev), plant, np.full(8000, 3e-6),
@@ -356,7 +356,7 @@ def test_closed_loop_noise_gives_design_note_current_noise(dev):
 
 def test_closed_loop_survives_withdrawal(dev):
     """Oocyte withdrawn (contact lost) and brought back: the indenter is never lost.
-    (The final-error bound was set at the design notes' K_i = 1e5.)"""
+    (The final-error bound was set at K_i = 1e5.)"""
     dev = dev.with_overrides(K_i=1e5)
     for K in (0.006, 0.05):
         plant = Indenter(dev, ElasticOocyte(K, 0.0), x0=5e-6)
@@ -403,11 +403,11 @@ def _probed_closed_loop_matrix(d, K_Oo):
     return np.column_stack(cols)
 
 
-def test_probed_closed_loop_spectrum_matches_design_notes(dev):
-    """Trap 5, from the implementations: max |eig| over K_Oo in [0, 0.05] (attained at 0.05)
+def test_probed_closed_loop_spectrum_matches_the_certificate_figures(dev):
+    """docs/design.md, "The integral gain", from the implementations: max |eig| over K_Oo in [0, 0.05] (attained at 0.05)
     is 0.9980 for K_i = 1e5, 0.99997 for 2e5, 1.0011 for 3e5. Checked with x_u != 0 too."""
     for K_i, expected, tol in ((1e5, 0.9980, 5e-5), (2e5, 0.99997, 5e-6), (3e5, 1.0011, 5e-5)):
-        # tol: half a unit in the last digit the notes quote.
+        # tol: half a unit in the last digit docs/design.md quotes.
         for x_u in (0.0, 2e-4):
             d = dev.with_overrides(K_i=K_i, x_u=x_u)
             rho = {K: np.abs(np.linalg.eigvals(_probed_closed_loop_matrix(d, K))).max()

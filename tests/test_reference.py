@@ -1,6 +1,6 @@
 """The independent Python reference of the firmware (virco.harness.reference).
 
-Every number is checked against something computed another way: the paper / design-notes
+Every number is checked against something computed another way: the paper / docs/design.md
 figures, closed-form pole maps, a fine Runge-Kutta integration, or hand-written control-law
 arithmetic.
 """
@@ -38,7 +38,7 @@ def test_paper_gain_poles(dev):
     np.testing.assert_allclose(r.L, [560.0, 117600.0, 1.0976e7, 3.8416e8], rtol=1e-15)
     expected = np.array([-231.1 + 129.8j, -231.1 - 129.8j, -62.6 + 39.3j, -62.6 - 39.3j])
     got = _match(expected, r.poles_c)
-    # Design notes quote one decimal: agreement to within half a unit of the last digit.
+    # docs/design.md quotes one decimal: agreement to within half a unit of the last digit.
     assert np.all(np.abs(got.real - expected.real) <= 0.05)
     assert np.all(np.abs(got.imag - expected.imag) <= 0.05)
     # Discrete moduli quoted to three decimals at Ts = 1 ms.
@@ -72,7 +72,7 @@ def test_discrete_poles_map_continuous(dev, gains):
 
 def test_exact_gains_place_four_poles_at_minus_w0(dev):
     r = reference_design(dev.with_overrides(gains="exact"))
-    # Design-notes values are printed to 4-5 significant figures: rel 1e-4 covers the rounding.
+    # docs/design.md values are printed to 4-5 significant figures: rel 1e-4 covers the rounding.
     np.testing.assert_allclose(r.L, [532.5, 1.0233e5, 1.0643e7, 3.8416e8], rtol=1e-4)
     w0 = r.w0
     for s in (0.0, 10.0, -50.0, 1000.0, 3.0 + 7.0j):
@@ -135,7 +135,7 @@ def test_init_state(dev):
 
 
 def test_step_uses_state_before_measurement(dev):
-    """Trap 3: i_k depends on z_k, not on x_meas_k; x_meas_k shows up in i_{k+1}."""
+    """Update order (docs/firmware.md): i_k depends on z_k, not on x_meas_k; x_meas_k shows up in i_{k+1}."""
     a, b = ReferenceController(dev), ReferenceController(dev)
     a.init(0.0)
     b.init(0.0)
@@ -170,7 +170,7 @@ def test_control_law_by_hand(dev):
 
 
 def test_anti_windup_conditional_integration(dev):
-    dev = dev.with_overrides(K_i=1e5)  # the K_i*q figures below are at the notes' K_i
+    dev = dev.with_overrides(K_i=1e5)  # the K_i*q figures below are at K_i = 1e5
     c = ReferenceController(dev)
     Ts, i_max = dev.Ts, dev.i_max
     # Saturated high, error positive (e*u > 0): q frozen exactly, current at the limit.
@@ -214,13 +214,13 @@ def test_run_matches_step_by_step(dev):
         assert out["position_estimate"][k] == b.position_estimate()
         assert out["force_estimate"][k] == b.force_estimate()
         assert out["status"][k] == b.status()
-    # Open loop the measurements ignore the current, so saturation recurs later too (trap 4);
+    # Open loop the measurements ignore the current, so saturation recurs later too (the rejection integrates);
     # only the forced window is certain.
     assert out["status"][100:110].all()
 
 
 def test_x_u_shift_invariance(dev):
-    """Trap 2: shifting x_u, x_meas and x_ref together leaves the current unchanged."""
+    """x_u in the output injection: shifting x_u, x_meas and x_ref together leaves the current unchanged."""
     rng = np.random.default_rng(7)
     n = 2000
     xm = 2e-6 * rng.standard_normal(n)
@@ -233,7 +233,7 @@ def test_x_u_shift_invariance(dev):
     oa = a.run(xm, xr)
     ob = b.run(xm + shift, xr + shift)
     # Adding then subtracting 3.5e-4 m rounds positions by ~eps*3.5e-4 ~ 8e-20 m against signals
-    # of ~1e-6 m (1e-13 relative); the integrator modes (trap 4) keep that far below 1e-9.
+    # of ~1e-6 m (1e-13 relative); the integrator modes (docs/design.md) keep that far below 1e-9.
     scale = np.abs(oa["i"]).max()
     assert np.abs(oa["i"] - ob["i"]).max() <= 1e-9 * scale
     np.testing.assert_allclose(ob["position_estimate"] - shift, oa["position_estimate"],

@@ -1,4 +1,4 @@
-"""The paper's experiments as scenarios, from the command line and from Python (issue 3).
+"""The paper's experiments as scenarios, from the command line and from Python.
 
 Each scenario runs as a user runs it (``python -m virco simulate --scenario ...``, a subprocess)
 and from :data:`virco.harness.scenarios.SCENARIOS`, with numbers checked against something
@@ -18,7 +18,7 @@ import pytest
 from virco.harness.camera import Camera
 from virco.harness.scenarios import SCENARIOS, load_unload, load_unload_test
 
-RMS_BOUND = 0.5e-6  # m: the issue's tracking bound for VIRCO
+RMS_BOUND = 0.5e-6  # m: the tracking bound for VIRCO
 
 
 def simulate(*args):

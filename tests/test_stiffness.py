@@ -1,4 +1,4 @@
-"""Force estimate and stiffness extraction (harness/stiffness.py, issue 3).
+"""Force estimate and stiffness extraction (harness/stiffness.py).
 
 Everything is checked against the simulated plant's truth (its force, its stiffness, its
 contact point) or against synthetic data whose parameters are known.
@@ -62,7 +62,7 @@ def _run(make_firmware, model, K_Oo, camera, ramp_time=1.0, controller="virco"):
 def test_stiffness_from_simulated_test_within_5_percent(make_firmware, model, truth):
     """VIRCO's load-unload with 0.05 µm camera noise; the loading branch (readings against the
     aligned force estimate) fitted with the model's law and the contact point found from the
-    data. Recovers the plant's K_Oo (elastic) or k_H (Hertz) within the issue's 5 %
+    data. Recovers the plant's K_Oo (elastic) or k_H (Hertz) within 5 %
     (measured: 0.05 % and 0.2 %), with a stated uncertainty below 2 %, and the surface
     within 0.1 µm (a fifth of a pixel)."""
     device, tr = _run(make_firmware, model, 0.02, Camera(noise_rms=NOISE, seed=3))

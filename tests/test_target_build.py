@@ -54,7 +54,7 @@ def test_state_size_on_target_equals_host_and_budget(reports):
     r = reports["float"]
     host = Firmware(FOLDERS["float"]).size()
     assert r["ram"]["state_bytes"] == host
-    assert r["ram"]["static_bytes"] == 0, "no mutable globals (issue 2)"
+    assert r["ram"]["static_bytes"] == 0, "no mutable globals (docs/firmware.md)"
     assert r["ram"]["state_bytes"] < BUDGET["state"] and r["within_budget"]["state"]
 
 

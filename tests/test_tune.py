@@ -23,8 +23,8 @@ def test_parse_values():
             parse_values(bad, "--w0")
 
 
-def test_sweep_figures_are_the_design_modules(notes_device):
-    default_device = notes_device  # K_i = 1e5: w0 = 100 is refused there
+def test_sweep_figures_are_the_design_modules(device_ki_1e5):
+    default_device = device_ki_1e5  # K_i = 1e5: w0 = 100 is refused there
     rows = sweep(default_device, [100.0, 140.0], tracking=False)
     slow, ok = rows
     assert slow.refused and not ok.refused          # w0 = 100 settles too slowly (1.65 s)
@@ -33,7 +33,7 @@ def test_sweep_figures_are_the_design_modules(notes_device):
     np.testing.assert_array_equal(ok.observer_poles, d.observer_poles)
     assert ok.current_noise == max(noise_figures(d, k).current for k in (0.0, 0.05))
     assert ok.tracking_rms is None and ok.K_i == 1e5
-    # Design notes trap 1: the paper's gains leave the slowest pair at -62.6 ± 39.3i.
+    # docs/design.md, "Observer gains": the paper's gains leave the slowest pair at -62.6 ± 39.3i.
     assert min(abs(p.real) for p in ok.observer_poles) == pytest.approx(62.6, abs=0.1)
     rows = sweep(default_device, [140.0], K_is=[1e5, 3e5], tracking=False)
     assert [r.refused for r in rows] == [False, True]

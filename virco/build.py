@@ -58,7 +58,7 @@ STIFFNESSES = (0.006, 0.02, 0.05)
 #: output. Why 1e-9: tests/test_firmware_vs_reference.py (rounding alone accumulates to ~1e-13
 #: over a test; a semantic difference shows at 1e-3 or more).
 REL_TOL = 1e-9
-#: Tracking requirement of issue 2: RMS of x - x_ref over the load-unload test [m].
+#: Tracking requirement (docs/experiments.md): RMS of x - x_ref over the load-unload test [m].
 RMS_BOUND = 0.5e-6
 #: Float build vs the double reference closing the same loop: coil current within this fraction
 #: of i_max, position estimate within :data:`FLOAT_POSITION_BOUND` [m]. Why: a sixth and a fifth

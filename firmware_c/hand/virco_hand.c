@@ -1,7 +1,7 @@
 /*
  * virco_hand.c: the VIRCO controller written by hand, as short as the semantics allow.
  *
- * The yardstick of benchmarks/ (issue 6): what the generated firmware is measured against. It
+ * The yardstick of benchmarks/: what the generated firmware is measured against. It
  * implements exactly the semantics of design/control_law.py (validation, fault latch, clamp,
  * conditional integration, integrator bound, coasting observer) behind the same ABI and the same
  * struct virco (the generated virco.h is included; harness/hand.py assembles a buildable folder
