@@ -4,9 +4,11 @@
 ``ValueError``, so the command line prints one line and exits 2 before writing anything) and
 otherwise returns the evidence that goes into ``design.json``.
 
-Operating points reported (nominal parameters are the device's):
+"Nominal" means one thing throughout: the device's own plant parameters ``m, K_v, K_m, K_e``
+(the centre of the certificate's box). The stiffness and the latency of an operating point are
+always named beside it. Operating points reported:
 
-* ``nominal``: the nominal plant at ``K_Oo_min`` (by default no oocyte, the free unstable
+* ``K_Oo_min``: the nominal plant at ``K_Oo_min`` (by default no oocyte, the free unstable
   indenter the controller holds between measurements), no camera latency;
 * ``worst``: the certificate's worst case (stiffness, latency and plant corner).
 
@@ -86,7 +88,7 @@ def assess(design: Design) -> Assurance:
     return Assurance(
         certificate=cert,
         margins={
-            "nominal": margins(design, dev.K_Oo_min),
+            "K_Oo_min": margins(design, dev.K_Oo_min),
             "worst": margins(design, w["K_Oo"], worst_factors, w["latency"]),
         },
         noise={

@@ -177,6 +177,7 @@ class Certificate:
             "worst_case": self.worst_case(),
             "worst_spectral_radius_by_latency": {str(int(j)): float(r)
                                                  for j, r in zip(self.latencies, by_latency)},
+            # The nominal plant (the device's parameters), its worst stiffness, latency 0.
             "nominal_plant_spectral_radius": self.nominal_rho(0),
             "grid": {
                 "K_Oo_min": float(self.K_Oo[0]),

@@ -78,8 +78,8 @@ class Margins:
         Coil gains at which the loop loses stability (``> 1`` and ``< 1``); ``None``: none.
     phase_margin : float or None
         [deg].
-    phase_crossover : float or None
-        Gain-crossover frequency of the phase margin [rad/s].
+    gain_crossover : float or None
+        The gain crossover (``|L| = 1``) at which the phase margin is measured [rad/s].
     delay_margin : float or None
         [s].
     delay_crossover : float or None
@@ -95,7 +95,7 @@ class Margins:
     gain_margin_high: float | None
     gain_margin_low: float | None
     phase_margin: float | None
-    phase_crossover: float | None
+    gain_crossover: float | None
     delay_margin: float | None
     delay_crossover: float | None
     Ts: float
@@ -119,7 +119,7 @@ class Margins:
             "gain_margin_low": self.gain_margin_low,
             "gain_margin_low_dB": self._db(self.gain_margin_low),
             "phase_margin_deg": self.phase_margin,
-            "phase_crossover_rad_s": self.phase_crossover,
+            "gain_crossover_rad_s": self.gain_crossover,
             "delay_margin_s": self.delay_margin,
             "delay_margin_samples": self.delay_margin_samples,
             "delay_crossover_rad_s": self.delay_crossover,
@@ -134,7 +134,7 @@ class Margins:
             return "none" if g is None else f"{self._db(g):+.1f} dB (x{g:.3g})"
 
         pm = "none" if self.phase_margin is None else (
-            f"{self.phase_margin:.1f} deg at {self.phase_crossover:.1f} rad/s")
+            f"{self.phase_margin:.1f} deg at {self.gain_crossover:.1f} rad/s")
         dm = "none" if self.delay_margin is None else (
             f"{self.delay_margin * 1e3:.2f} ms = {self.delay_margin_samples:.2f} samples")
         return (f"gain margin {gm(self.gain_margin_high)} / {gm(self.gain_margin_low)}, "
@@ -200,7 +200,7 @@ def margins(design: Design, K_Oo: float = 0.0, factors=None, latency: int = 0) -
     stable = bool(np.abs(np.linalg.eigvals(loop.F)).max() < 1.0)
     if not stable:
         return Margins(stable=False, gain_margin_high=None, gain_margin_low=None,
-                       phase_margin=None, phase_crossover=None, delay_margin=None,
+                       phase_margin=None, gain_crossover=None, delay_margin=None,
                        delay_crossover=None, **case)
 
     def L(w):
@@ -233,5 +233,5 @@ def margins(design: Design, K_Oo: float = 0.0, factors=None, latency: int = 0) -
         if dm is None or delay < dm:
             dm, dm_w = delay, wc
     return Margins(stable=True, gain_margin_high=high, gain_margin_low=low,
-                   phase_margin=pm, phase_crossover=pm_w, delay_margin=dm,
+                   phase_margin=pm, gain_crossover=pm_w, delay_margin=dm,
                    delay_crossover=dm_w, **case)

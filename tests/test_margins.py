@@ -74,8 +74,8 @@ def test_delay_margin_in_samples_is_where_a_transport_delay_destabilises(design,
     assert d > 1.0 and not float(d).is_integer()
     assert radius_with_delay(loop, math.floor(d)) < 1.0 < radius_with_delay(loop, math.ceil(d))
     # Here one crossover sets both: the delay margin is the phase margin over its frequency.
-    assert m.delay_crossover == m.phase_crossover and m.phase_margin > 0
-    assert m.delay_margin == pytest.approx(math.radians(m.phase_margin) / m.phase_crossover,
+    assert m.delay_crossover == m.gain_crossover and m.phase_margin > 0
+    assert m.delay_margin == pytest.approx(math.radians(m.phase_margin) / m.gain_crossover,
                                            rel=1e-12)
 
 
@@ -102,8 +102,8 @@ def test_default_design_margins_are_comfortable_and_in_design_json(default_devic
     assert free.phase_margin == pytest.approx(29.9, abs=0.2)
     assert free.delay_margin_samples == pytest.approx(6.41, abs=0.02)
     doc = gen.render(default_device).design_json["margins"]
-    assert set(doc) == {"nominal", "worst"}
-    assert doc["nominal"]["K_Oo"] == 0.0 and doc["worst"]["latency"] == 1
+    assert set(doc) == {"K_Oo_min", "worst"}
+    assert doc["K_Oo_min"]["K_Oo"] == 0.0 and doc["worst"]["latency"] == 1
     assert doc["worst"]["delay_margin_samples"] == pytest.approx(
         margins(design, 0.05, (0.9, 1.1, 0.9, 0.9), 1).delay_margin_samples, rel=1e-6)
     assert doc["worst"]["gain_margin_high_dB"] > 6.0 and doc["worst"]["phase_margin_deg"] > 20

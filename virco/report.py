@@ -226,7 +226,7 @@ def _margin_rows(margins: dict) -> list:
                      ", ".join(f"{k} x{v:g}" for k, v in m["factors"].items()),
                      db(m["gain_margin_high_dB"]), db(m["gain_margin_low_dB"]),
                      "none" if m["phase_margin_deg"] is None else
-                     f"{m['phase_margin_deg']:.1f}° at {m['phase_crossover_rad_s']:.1f} rad/s",
+                     f"{m['phase_margin_deg']:.1f}° at {m['gain_crossover_rad_s']:.1f} rad/s",
                      "none" if m["delay_margin_s"] is None else
                      f"{m['delay_margin_s'] * 1e3:.2f} ms ({m['delay_margin_samples']:.2f} "
                      f"samples)"])
@@ -288,7 +288,7 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
              f"(worst at K_Oo = {w['K_Oo']:.4g} N/m, latency {w['latency']}). Figure "
              f"`certificate.png`.")
     mw = doc["margins"]["worst"]
-    mn = doc["margins"]["nominal"]
+    mn = doc["margins"]["K_Oo_min"]
     L.append(f"2. **It has room to spare.** Loop broken at the coil current: phase margin "
              f"{_g(mn['phase_margin_deg'], 3)}° and delay margin "
              f"{_g(mn['delay_margin_samples'], 3)} samples for the nominal free indenter, "

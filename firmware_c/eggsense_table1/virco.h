@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 0db21d211f2c9e8c1dd44dc5782d40fbe859135e82b21e118522251c12c49408
+ * design.json SHA-256: 936836bd8a1e3b09218f3d3f5fedf0ccd54345288fdff0eff7ae762bc1664fdf
  * Real type: double
  *
  * Parameters (SI units):

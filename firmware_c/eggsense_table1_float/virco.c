@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 50146a16a128d35f2f2a473769f58a3c6fe25f34d1d61c9515759451bd329cdc
+ * design.json SHA-256: 21a904dbfbbb77402b1ab6ff28b533508ce481e16ad437adb7b198013afcf869
  * Real type: float
  *
  * Parameters (SI units):
