@@ -185,6 +185,26 @@ SCHEMA: tuple[Field, ...] = (
     _num("pid", "p_4", "rad/s",
          "fourth closed-loop pole, at -p_4 (the derivative filter's; its time constant "
          "follows from the placement)", POSITIVE, _positive, 90.0),
+    # Force measurement: the ES-LKF of design/eslkf.py (docs/design.md, "The ES-LKF").
+    _num("force", "sigma_camera", "m",
+         "RMS of the camera's position noise the ES-LKF assumes (white; include the "
+         "quantisation, step^2/12; virco identify reports it from the free response)",
+         POSITIVE, _positive, 0.05e-6),
+    _num("force", "q_force_rate", "N^2/s^3",
+         "intensity of the white noise driving the rate of F_Oo (integrated random walk): "
+         "larger follows force changes faster, with more noise",
+         POSITIVE, _positive, 2.0e-14),
+    _count("force", "latency",
+           "camera latency the ES-LKF models: the reading of frame k shows the position at "
+           "frame k - latency", "a whole number in [0, 10]", lambda v: 0 <= v <= 10, 1),
+    # Force-limited indentation (design/force_limit.py).
+    _num("safety", "F_max", "N",
+         "largest force the indenter may apply to the oocyte (-F_Oo, by the ES-LKF): the "
+         "reference is capped so that it is not exceeded", POSITIVE, _positive, 1.0e-6),
+    _num("safety", "K_limit", "N/m",
+         "stiffness the force limiter assumes: the reference may run at most "
+         "(F_max - force)/K_limit ahead of the indenter, which keeps any oocyte up to this "
+         "stiffness below F_max", POSITIVE, _positive, 0.05),
 )
 
 #: Rules between keys: (keys involved, check on the values dict, rule as shown to the user).

@@ -87,7 +87,8 @@ def run_closed_loop(controller, plant, x_ref, camera: Camera | None = None,
         ``x_meas`` the reading used at sample k; ``x_ref``; ``i`` the controller output;
         ``i_coil`` the mean coil current over the sample; ``force_estimate``,
         ``position_estimate``, ``virtual_input``, ``status`` as the accessors return them right
-        after step k, i.e. the observer's prediction for t_{k+1}.
+        after step k, i.e. the observer's prediction for t_{k+1}; ``force_eslkf`` likewise
+        when the controller has the ES-LKF (a ``force_eslkf()`` accessor).
     """
     x_ref = np.asarray(x_ref, dtype=float).ravel()
     if camera is None:
@@ -97,6 +98,9 @@ def run_closed_loop(controller, plant, x_ref, camera: Camera | None = None,
     n = x_ref.size
     keys = ("t", "x_true", "x_meas", "x_ref", "i", "i_coil", "force_true", "force_estimate",
             "position_estimate", "virtual_input")
+    eslkf = getattr(controller, "force_eslkf", None)
+    if eslkf is not None:
+        keys += ("force_eslkf",)
     out = {k: np.empty(n) for k in keys}
     out["status"] = np.empty(n, dtype=np.uint32)
     out["in_contact"] = np.empty(n, dtype=bool)
@@ -119,6 +123,8 @@ def run_closed_loop(controller, plant, x_ref, camera: Camera | None = None,
         out["force_estimate"][k] = controller.force_estimate()
         out["position_estimate"][k] = controller.position_estimate()
         out["virtual_input"][k] = controller.virtual_input()
+        if eslkf is not None:
+            out["force_eslkf"][k] = eslkf()
         out["status"][k] = controller.status()
         if driver is None:
             plant.step(i, Ts)

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 936836bd8a1e3b09218f3d3f5fedf0ccd54345288fdff0eff7ae762bc1664fdf
+ * design.json SHA-256: c698e77ae11e6ef93e61104b95e0755cb5cadbe564cdbc17d748423f68ee5509
  * Real type: double
  *
  * Parameters (SI units):
@@ -40,6 +40,13 @@
  *     uncertainty = 0.1
  *     latency_max = 1
  *     tau_max  = 1.0
+ *   [force]
+ *     sigma_camera = 5e-08
+ *     q_force_rate = 2e-14
+ *     latency  = 1
+ *   [safety]
+ *     F_max    = 1e-06
+ *     K_limit  = 0.05
  */
 #ifndef VIRCO_H
 #define VIRCO_H

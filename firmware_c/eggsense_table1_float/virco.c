@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 21a904dbfbbb77402b1ab6ff28b533508ce481e16ad437adb7b198013afcf869
+ * design.json SHA-256: fcd9c2b6be72ea22cb1ac0ebd2840859350afd027afd2f52e7c14d7c19d9cd07
  * Real type: float
  *
  * Parameters (SI units):
@@ -40,6 +40,13 @@
  *     uncertainty = 0.1
  *     latency_max = 1
  *     tau_max  = 1.0
+ *   [force]
+ *     sigma_camera = 5e-08
+ *     q_force_rate = 2e-14
+ *     latency  = 1
+ *   [safety]
+ *     F_max    = 1e-06
+ *     K_limit  = 0.05
  */
 #include "virco.h"
 

@@ -1,0 +1,190 @@
+"""The ES-LKF: an extended-state linear Kalman filter of the oocyte's force, symbolic in CasADi.
+
+The paper measures ``F_Oo`` with an ES-LKF (its ref. [9]) that it does not detail; this is the
+one virco designs (docs/design.md, "The ES-LKF"). Its model is the indenter (3) driven by the
+coil current, with the force an *extended state* whose rate is an integrated random walk::
+
+    x' = v,   m v' = K_e i + F - K_v v - K_m (x - x_u),   F' = dF,   dF' = w
+
+``w`` white with intensity ``q_force_rate`` [N²/s³]. The camera reads the position with a
+latency of ``latency`` frames and white noise of RMS ``sigma_camera``, so the filter carries
+the last ``latency`` positions as delay states. The state is, in SI units,
+
+    s = [x - x_u, v, F, dF, x_{k-1} - x_u, ..., x_{k-latency} - x_u]
+
+and the filter runs in predictor form, like the GeLESO (docs/firmware.md, "Timing")::
+
+    s_{k+1} = A (s_k + K (y_k - x_u - C s_k)) + B i_k  =  Ad s_k + Bd [i_k, y_k - x_u]
+
+``A, B`` the exact zero-order hold of the continuous model, ``Q`` its sampled process noise
+(Van Loan), ``K`` the steady-state Kalman gain from the discrete algebraic Riccati equation
+(:func:`scipy.linalg.solve_discrete_are`). A rejected reading is replaced by the prediction
+``x_u + C s_k``: the filter coasts on ``A s_k + B i_k``.
+
+Scaling (docs/design.md, "Scaling"): the firmware holds ``ss = S^-1 s`` with
+``S = x_scale diag(1, w_f, m w_f^2, m w_f^3, 1, ...)`` and ``w_f = (q / (m^2 sigma^2 Ts))^(1/8)``,
+the filter's natural bandwidth (a chain of four integrators driven by ``w/m`` and observed
+through noise of density ``sigma^2 Ts``). Every entry of the scaled continuous matrix is then
+of order ``w_f`` or ``K_m/(m w_f)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from . import model
+from .device import Device
+from .discretize import discretize, expm
+from .synthesis import X_SCALE
+
+__all__ = ["ESLKF", "continuous_model", "make_eslkf"]
+
+
+def continuous_model(sym: dict[str, ca.SX]) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """``(A_c, B_c, G_c)`` of the extended model, state ``[x - x_u, v, F_Oo, dF_Oo/dt]``.
+
+    Obtained by differentiating eq. (3) (:func:`virco.design.model.plant_rhs`): ``B_c`` is the
+    coil current's column, ``G_c`` the one of the white noise driving ``dF_Oo/dt``.
+    """
+    f = model.plant_rhs(sym)
+    x, v, F, dF, i = (ca.SX.sym(n) for n in ("x", "v", "F_Oo", "dF_Oo", "i"))
+    xi = ca.vertcat(x, v, F, dF)
+    p = ca.vertcat(*sym.values())
+    xv_dot = f(ca.vertcat(x + sym["x_u"], v), i, F, p)  # x is measured from x_u
+    rhs = ca.vertcat(xv_dot, dF, 0)
+    return ca.jacobian(rhs, xi), ca.jacobian(rhs, i), ca.vertcat(0, 0, 0, 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class ESLKF:
+    """A steady-state ES-LKF of a device (SI units unless a name says ``_s``, scaled).
+
+    Attributes
+    ----------
+    latency : int
+        Delay states (camera latency in frames).
+    sigma, q : float
+        Camera noise RMS [m] and force-rate intensity [N²/s³].
+    A, B, Q, C : ndarray
+        Discrete model: ``s_{k+1} = A s_k + B i_k + w_k``, ``E[w w'] = Q``, ``y_k - x_u = C s_k + n_k``.
+    P : ndarray
+        A-priori steady-state covariance (Riccati solution) [SI].
+    K : ndarray
+        Measurement-update gain ``P C' / (C P C' + sigma^2)``.
+    Ad, Bd : ndarray
+        Predictor form ``s_{k+1} = Ad s_k + Bd [i_k, y_k - x_u]``.
+    S : ndarray
+        Diagonal of the state scaling ``s = diag(S) ss``; ``w_f`` the bandwidth it uses [rad/s].
+    Ad_s, Bd_s : ndarray
+        Predictor form on the scaled state, input ``[i_k, (y_k - x_u)/x_scale]``.
+    A_s, B_s : ndarray
+        The model ``A, B`` on the scaled state (the coasting step ``ss A_s + B_s i``).
+    poles : ndarray
+        Eigenvalues of ``Ad`` (the filter's error dynamics ``A (I - K C)``).
+    force_std : float
+        Stationary standard deviation of the force error of the prediction [N], ``sqrt(P[2,2])``
+        (for the model's own noise; the closed-loop figures are in docs/design.md).
+    """
+
+    latency: int
+    sigma: float
+    q: float
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    C: np.ndarray
+    P: np.ndarray
+    K: np.ndarray
+    Ad: np.ndarray
+    Bd: np.ndarray
+    S: np.ndarray
+    w_f: float
+    Ad_s: np.ndarray
+    Bd_s: np.ndarray
+    A_s: np.ndarray
+    B_s: np.ndarray
+    poles: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def force_std(self) -> float:
+        return float(np.sqrt(self.P[2, 2]))
+
+    def to_json(self) -> dict:
+        """For ``design.json``."""
+        return {
+            "state": ["x - x_u", "v", "F_Oo", "dF_Oo/dt"]
+                     + [f"x(t_k-{j}) - x_u" for j in range(1, self.latency + 1)],
+            "sigma_camera": self.sigma, "q_force_rate": self.q, "latency": self.latency,
+            "A": self.A.tolist(), "B": self.B.tolist(), "Q": self.Q.tolist(),
+            "C": self.C.tolist(), "P": self.P.tolist(), "K": self.K.tolist(),
+            "Ad": self.Ad.tolist(), "Bd": self.Bd.tolist(),
+            "scaling": {"x_scale": X_SCALE, "w_f": self.w_f, "S": self.S.tolist(),
+                        "Ad_s": self.Ad_s.tolist(), "Bd_s": self.Bd_s.tolist()},
+            "poles": [[float(p.real), float(p.imag)] for p in self.poles],
+            "poles_modulus": np.abs(self.poles).tolist(),
+            "force_std": self.force_std,
+        }
+
+
+def make_eslkf(device: Device) -> ESLKF:
+    """Design the steady-state ES-LKF of a validated device (its ``[force]`` section)."""
+    sym = model.symbols()
+    A_c, B_c, G_c = continuous_model(sym)
+    A_c = model.numeric(A_c, sym, device)
+    B_c = model.numeric(B_c, sym, device).ravel()
+    G_c = model.numeric(G_c, sym, device).ravel()
+    m, Ts = device.m, device.Ts
+    sigma, q, L = float(device.sigma_camera), float(device.q_force_rate), int(device.latency)
+
+    w_f = (q / (m * m * sigma * sigma * Ts)) ** 0.125
+    S4 = X_SCALE * np.array([1.0, w_f, m * w_f**2, m * w_f**3])
+    As = A_c * S4[None, :] / S4[:, None]
+    Bs = B_c / S4
+    Gs = G_c / S4
+    Ad4, Bd4 = discretize(As, Bs[:, None], Ts, "zoh")
+    # Van Loan: exp([[-A, G q G'], [0, A']] Ts) = [[., F12], [0, F22]], Q = F22' F12.
+    V = np.zeros((8, 8))
+    V[:4, :4] = -As * Ts
+    V[:4, 4:] = np.outer(Gs, Gs) * q * Ts
+    V[4:, 4:] = As.T * Ts
+    E = expm(V)
+    Qd4 = E[4:, 4:].T @ E[:4, 4:]
+
+    n = 4 + L
+    S = np.concatenate([S4, np.full(L, X_SCALE)])
+    A_s = np.zeros((n, n))
+    A_s[:4, :4] = Ad4
+    for j in range(L):
+        A_s[4 + j, 0 if j == 0 else 3 + j] = 1.0   # the delay line of positions
+    B_s = np.zeros(n)
+    B_s[:4] = Bd4[:, 0]
+    Q_s = np.zeros((n, n))
+    Q_s[:4, :4] = 0.5 * (Qd4 + Qd4.T)
+    C = np.zeros(n)
+    C[0 if L == 0 else 3 + L] = 1.0
+    C_s = C * S / X_SCALE                           # reads (y - x_u)/x_scale
+    R_s = (sigma / X_SCALE) ** 2
+    P_s = scipy.linalg.solve_discrete_are(A_s.T, C_s[:, None], Q_s, np.array([[R_s]]))
+    K_s = P_s @ C_s / (C_s @ P_s @ C_s + R_s)
+    Ad_s = A_s - np.outer(A_s @ K_s, C_s)
+    Bd_s = np.column_stack([B_s, A_s @ K_s])
+
+    def si(M):
+        return M * S[:, None] / S[None, :]
+    in_scale = np.array([1.0, X_SCALE])
+    return ESLKF(
+        latency=L, sigma=sigma, q=q,
+        A=si(A_s), B=B_s * S, Q=Q_s * S[:, None] * S[None, :], C=C,
+        P=P_s * S[:, None] * S[None, :], K=K_s * S / X_SCALE,
+        Ad=si(Ad_s), Bd=Bd_s * S[:, None] / in_scale[None, :],
+        S=S, w_f=float(w_f), Ad_s=Ad_s, Bd_s=Bd_s, A_s=A_s, B_s=B_s,
+        poles=np.array(sorted(np.linalg.eigvals(Ad_s), key=lambda c: (abs(c), c.imag))),
+    )

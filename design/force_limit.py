@@ -1,0 +1,163 @@
+"""The force limiter and the stability of the loop it closes.
+
+Force-limited indentation (docs/design.md, "Force-limited indentation"): before the control law
+of sample k the firmware caps the reference::
+
+    x_cap_k = x_hat_k + (F_max - P_hat_k) / K_limit,     x_eff_k = min(x_ref_k, x_cap_k)
+
+with ``x_hat_k`` the GeLESO's position estimate, ``P_hat_k = -F_hat_k`` the ES-LKF's force on
+the oocyte (both held before the sample) and ``K_limit`` the stiffest oocyte the limit must
+hold for. On an elastic oocyte of stiffness ``K <= K_limit`` a reference at the cap asks for
+``P_hat + (K/K_limit)(F_max - P_hat) <= F_max``; while capped the integrator integrates
+``x_eff - x_hat = (F_max - P_hat)/K_limit`` and settles the force at ``F_max`` exactly, whatever
+``K``. Unlimited (``x_ref <= x_cap``) the law is exactly the unlimited one.
+
+While capped the loop is linear again, but a different one: the reference now feeds back the
+observer's position and the ES-LKF's force. :func:`check_limited_loop` proves it stable on the
+certificate's grid (:mod:`virco.design.certificate`): every stiffness at which the force can
+reach ``F_max`` inside the field of view, every camera latency and every corner of the plant's
+uncertainty box. A soft oocyte makes the capped loop slow (its stiffness is ``K_m_c K/K_limit``
+in the target model's terms), so the check asks for asymptotic stability (``rho < 1``) and
+reports the slowest time constant rather than holding it to ``tau_max``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .certificate import corners
+from .eslkf import ESLKF
+from .loop import PLANT_PARAMETERS, closed_loop
+from .synthesis import X_SCALE, Design
+
+__all__ = ["LimitCheck", "limited_loop", "check_limited_loop", "LimitError"]
+
+
+class LimitError(ValueError):
+    """The force-limited loop is not stable somewhere on the grid."""
+
+
+def limited_loop(design: Design, eslkf: ESLKF, K_Oo, factors=None, latency=0,
+                 latency_max: int | None = None) -> np.ndarray:
+    """Closed-loop matrices of the firmware while the force limit holds the reference.
+
+    State (scaled): the loop of :func:`virco.design.loop.closed_loop` (plant, GeLESO,
+    integrator, exposure register) followed by the ES-LKF's scaled state. The reference is
+    ``r_k = z1_k + F_hat_k / K_limit`` (its constant part ``F_max/K_limit`` moves the
+    equilibrium, not the modes). Arguments broadcast as for ``closed_loop``.
+    """
+    dev = design.device
+    latency = np.asarray(latency, dtype=int)
+    if latency_max is None:
+        latency_max = int(latency.max(initial=0))
+    loop = closed_loop(design, K_Oo, factors, latency, latency_max)
+    F = loop.F
+    shape = F.shape[:-2]
+    n, ne = loop.n, eslkf.n
+    sc = loop.scale
+    # r = z1 + F_hat/K_limit on the scaled states (SI reference per unit of each state).
+    H_r = np.zeros(n + ne)
+    H_r[2] = sc[2]
+    H_r[n + 2] = eslkf.S[2] / dev.K_limit
+    # i_k = H_current s + Kff r_k; the reading y_k of the camera with this loop's latency.
+    H_i = np.concatenate([loop.H_current, np.zeros(ne)]) + loop.Kff * H_r
+    lat = np.broadcast_to(latency, shape)
+    read = np.where(lat == 0, 0, n - latency_max + lat - 1)
+    M = np.zeros(shape + (n + ne, n + ne))
+    M[..., :n, :n] = F
+    M[..., :n, :] += loop.G_ref[..., :, None] * H_r
+    M[..., n:, n:] += eslkf.Ad_s
+    M[..., n:, :] += eslkf.Bd_s[:, 0][:, None] * H_i
+    idx = np.indices(shape)
+    # The reading in units of x_scale: the plant position and the register are held in x_scale.
+    y_per_unit = sc[0] / X_SCALE
+    M[(*idx, slice(n, n + ne), read)] += eslkf.Bd_s[:, 1] * y_per_unit
+    return M
+
+
+@dataclasses.dataclass(frozen=True)
+class LimitCheck:
+    """Outcome of :func:`check_limited_loop`.
+
+    Attributes
+    ----------
+    passed : bool
+        Every radius finite and < 1.
+    rho : (n_corners, n_K, n_latency) ndarray
+    K_Oo : (n_K,) ndarray
+        The stiffnesses checked: the certificate's grid from ``K_reach`` on [N/m].
+    K_reach : float
+        ``F_max / (x_max - x_u)``: below it the force cannot reach ``F_max`` in the field of view.
+    Ts : float
+    """
+
+    passed: bool
+    rho: np.ndarray
+    K_Oo: np.ndarray
+    K_reach: float
+    factors: np.ndarray
+    latencies: np.ndarray
+    Ts: float
+
+    def _tau(self, r: float) -> float:
+        return -self.Ts / math.log(r) if 0.0 < r < 1.0 else math.inf
+
+    def worst_case(self) -> dict:
+        r = np.where(np.isfinite(self.rho), self.rho, np.inf)
+        c, k, j = np.unravel_index(np.argmax(r), r.shape)
+        rho = float(self.rho[c, k, j])
+        return {"K_Oo": float(self.K_Oo[k]), "latency": int(self.latencies[j]),
+                "factors": {p: float(v) for p, v in zip(PLANT_PARAMETERS, self.factors[c])},
+                "spectral_radius": rho, "time_constant": self._tau(rho)}
+
+    def at_stiffest(self) -> dict:
+        """Worst radius and time constant at the stiffest oocyte of the grid."""
+        rho = float(self.rho[:, -1, :].max())
+        return {"K_Oo": float(self.K_Oo[-1]), "spectral_radius": rho,
+                "time_constant": self._tau(rho)}
+
+    def message(self) -> str:
+        w = self.worst_case()
+        verdict = "stable" if self.passed else "NOT stable"
+        return (f"force-limited loop {verdict}: worst spectral radius "
+                f"{w['spectral_radius']:.6f} (slowest mode {w['time_constant']:.3g} s) at "
+                f"K_Oo = {w['K_Oo']:.4g} N/m, latency {w['latency']}, over K_Oo in "
+                f"[{self.K_Oo[0]:.4g}, {self.K_Oo[-1]:.4g}] N/m")
+
+    def to_json(self) -> dict:
+        return {"passed": bool(self.passed), "worst_case": self.worst_case(),
+                "at_stiffest": self.at_stiffest(), "K_reach": self.K_reach,
+                "grid": {"K_Oo_min": float(self.K_Oo[0]), "K_Oo_max": float(self.K_Oo[-1]),
+                         "n_K_Oo": int(self.K_Oo.size),
+                         "latencies": [int(j) for j in self.latencies],
+                         "cases": int(self.rho.size)},
+                "model": "capped reference x_hat + (F_max - P_hat)/K_limit, the unsaturated "
+                         "firmware law with the ES-LKF, plant (4) on an elastic oocyte"}
+
+
+def check_limited_loop(design: Design, eslkf: ESLKF) -> LimitCheck:
+    """Spectral radius of the force-limited loop on the certificate's grid.
+
+    The stiffness grid is the certificate's (``[certificate]``), restricted to the stiffnesses
+    at which the limit can be reached at all, ``K >= F_max/(x_max - x_u)``: a softer oocyte
+    cannot push back ``F_max`` before the indenter leaves the field of view, and at ``K = 0``
+    the capped reference follows the indenter (a marginal mode, ``rho = 1``, with nothing to
+    limit).
+    """
+    dev = design.device
+    K_reach = dev.F_max / (dev.x_max - dev.x_u)
+    K = np.linspace(dev.K_Oo_min, dev.K_Oo_max, dev.n_K_Oo)
+    K = K[K >= K_reach]
+    if K.size == 0:
+        K = np.array([max(dev.K_Oo_max, K_reach)])
+    f = corners(dev.uncertainty)
+    lat = np.arange(dev.latency_max + 1)
+    M = limited_loop(design, eslkf, K[None, :, None], f[:, None, None, :], lat[None, None, :],
+                     dev.latency_max)
+    rho = np.abs(np.linalg.eigvals(M)).max(axis=-1)
+    passed = bool(np.all(np.isfinite(rho)) and rho.max() < 1.0)
+    return LimitCheck(passed=passed, rho=rho, K_Oo=K, K_reach=float(K_reach), factors=f,
+                      latencies=lat, Ts=float(dev.Ts))
