@@ -1,0 +1,155 @@
+"""Force-limited indentation: the limiter in the reference and the stability of its loop.
+
+The outcome is checked on the project's plant (the true force), the stability check of
+design/force_limit.py against the reference itself: the limited loop's one-step map is
+identified from the reference controller, ES-LKF, camera and plant, and its eigenvalues
+compared with the check's.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from virco.design.eslkf import make_eslkf
+from virco.design.force_limit import check_limited_loop, limited_loop
+from virco.design.synthesis import make_design
+from virco.harness.camera import Camera
+from virco.harness.closed_loop import load_unload_reference, run_closed_loop
+from virco.harness.force_reference import LIMITED, ForceLimitedReference
+from virco.harness.oocyte import ElasticOocyte
+from virco.harness.plant import Indenter
+from virco.harness.reference import ReferenceController
+from virco.harness.scenarios import make_oocyte
+
+F_MAX = 3e-7
+
+
+def _limited_run(device, model="elastic", K_Oo=0.05, seed=0):
+    dev = device.with_overrides(F_max=F_MAX)
+    ctrl = ForceLimitedReference(dev)
+    _, x_ref = load_unload_reference(dev.x_u, dev.Ts, depth=15e-6, ramp_time=3.0, hold=1.0)
+    plant = Indenter(dev, make_oocyte(model, K_Oo, dev.x_u, 15e-6), x0=x_ref[0])
+    cam = Camera(noise_rms=0.05e-6, quantum=0.05e-6, latency=1, seed=seed)
+    return run_closed_loop(ctrl, plant, x_ref, camera=cam, Ts=dev.Ts)
+
+
+def _ripple(tr, settle=0.2):
+    """RMS of the true force on the oocyte about F_max while limited, from `settle` s after
+    the limit first held to the last limited sample."""
+    lim = (tr["status"] & LIMITED) != 0
+    idx = np.flatnonzero(lim)
+    k0, k1 = idx[0] + int(round(settle / 1e-3)), idx[-1]
+    P = -tr["force_true"][k0:k1 + 1]
+    return float(np.sqrt(np.mean((P - F_MAX) ** 2))), k1 - k0
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_15_um_into_a_stiff_oocyte_stops_at_F_max(default_device, seed):
+    """15 µm asked of a 0.05 N/m oocyte (750 nN) with F_max = 300 nN and the instrument's
+    camera: the true force peaks within 1.1 F_max (measured 316 nN), the ripple while
+    limited is within 2 nN RMS (measured 1.2 nN), and the limit holds for the ~4.6 s that
+    the reference asks for more than 6 µm."""
+    tr = _limited_run(default_device, seed=seed)
+    assert -tr["force_true"].min() <= 1.1 * F_MAX
+    ripple, n = _ripple(tr)
+    assert ripple <= 2e-9 and n > 4000, (ripple, n)
+    # The limit lets go: out of contact at the end, back on the reference.
+    assert tr["force_true"][-1] == 0.0 and not tr["status"][-1] & LIMITED
+    assert abs(tr["x_true"][-1] - tr["x_ref"][-1]) < 0.3e-6
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", ["hertz", "viscoelastic"])
+def test_limit_holds_on_the_other_oocyte_models(default_device, model):
+    """The same reference into the Hertz and viscoelastic oocytes of secant or instantaneous
+    stiffness 0.05 N/m at 15 µm: the peak stays within 1.1 F_max."""
+    tr = _limited_run(default_device, model)
+    assert -tr["force_true"].min() <= 1.1 * F_MAX
+    assert np.count_nonzero(tr["status"] & LIMITED) > 1000
+
+
+def test_tracking_unchanged_when_not_limited(default_device):
+    """The paper's load/unload at 0.05 N/m (500 nN < F_max = 1 µN) with the instrument's
+    camera: the current of every sample is bit-identical to the controller's alone and the
+    LIMITED bit never set."""
+    _, x_ref = load_unload_reference(default_device.x_u, default_device.Ts)
+    runs = []
+    for ctrl in (ForceLimitedReference(default_device), ReferenceController(default_device)):
+        plant = Indenter(default_device, ElasticOocyte(0.05, default_device.x_u), x0=x_ref[0])
+        cam = Camera(noise_rms=0.05e-6, quantum=0.05e-6, latency=1, seed=0)
+        runs.append(run_closed_loop(ctrl, plant, x_ref, camera=cam, Ts=default_device.Ts))
+    assert -runs[0]["force_true"].min() > 450e-9
+    assert np.array_equal(runs[0]["i"], runs[1]["i"])
+    assert not np.any(runs[0]["status"] & LIMITED)
+
+
+def test_limited_loop_check_passes_for_the_default_and_refuses_a_weak_limit(default_device):
+    """Default device: stable over the certificate's grid from the stiffness that can reach
+    F_max in the field of view (1e-3 N/m) up to 0.05 N/m, every latency and plant corner.
+    A K_limit five times softer than the stiffest oocyte over-drives the capped loop: the
+    check says so, at the stiff end."""
+    dev = default_device
+    check = check_limited_loop(make_design(dev), make_eslkf(dev))
+    assert check.passed, check.message()
+    assert check.K_Oo[0] == pytest.approx(1e-3) and check.K_Oo[-1] == 0.05
+    assert 0.99 < check.at_stiffest()["spectral_radius"] < 0.9975
+    weak = dev.with_overrides(K_limit=0.01)
+    bad = check_limited_loop(make_design(weak), make_eslkf(weak))
+    assert not bad.passed and bad.worst_case()["K_Oo"] == 0.05
+
+
+def _state(ctrl, plant, cam):
+    return np.concatenate([[plant.x - plant.x_u, plant.v], ctrl.controller.z,
+                           [ctrl.controller.q, cam._frames[-1] - plant.x_u], ctrl.eslkf.s])
+
+
+def _set_state(ctrl, plant, cam, s):
+    plant.x, plant.v = s[0] + plant.x_u, s[1]
+    ctrl.controller.z = s[2:6]
+    ctrl.controller.q = s[6]
+    cam._frames.clear()
+    cam._frames.append(s[7] + plant.x_u)
+    ctrl.eslkf.s = s[8:].copy()
+
+
+@pytest.mark.parametrize("K_Oo", [0.006, 0.05])
+def test_limited_loop_eigenvalues_match_the_reference(default_device, K_Oo):
+    """The reference controller, its ES-LKF and limiter, an ideal camera of one frame's
+    latency and the exact plant, held at the limit in an elastic oocyte: one step from 40
+    perturbed states gives the loop's affine one-step map by least squares. Its spectral
+    radius equals that of design/force_limit.py's model to 1e-10 (measured 1e-12 and 3e-12;
+    the models share no code)."""
+    dev = default_device.with_overrides(F_max=F_MAX)
+    ctrl = ForceLimitedReference(dev)
+    cam = Camera(noise_rms=0.0, latency=1)
+    depth = F_MAX / K_Oo
+    plant = Indenter(dev, ElasticOocyte(K_Oo, dev.x_u), x0=dev.x_u + depth)
+    x_ref = dev.x_u + depth + 5e-6
+    ctrl.init(cam.measure(plant.x))
+    for _ in range(20000 if K_Oo < 0.01 else 4000):  # settle at the limit
+        i = ctrl.step(cam.measure(plant.x), x_ref)
+        plant.step(i)
+    assert ctrl.status() & LIMITED
+    base = _state(ctrl, plant, cam)
+    # Perturbation sizes per state: 10 nm, 10 nm/ms, and the observers' own scales.
+    scale = np.abs(base) * 1e-3 + np.concatenate(
+        [[1e-8, 1e-5], [1e-8, 1e-5, 1e-3, 1e-1], [1e-11, 1e-8], [1e-8, 1e-5, 1e-11, 1e-9, 1e-8]])
+    rng = np.random.default_rng(0)
+    X0, X1 = [], []
+    for _ in range(40):
+        c, p, m = copy.deepcopy(ctrl), copy.deepcopy(plant), copy.deepcopy(cam)
+        s0 = base + scale * rng.standard_normal(base.size)
+        _set_state(c, p, m, s0)
+        i = c.step(m.measure(p.x), x_ref)
+        p.step(i)
+        assert c.status() & LIMITED and p.in_contact
+        X0.append(np.append(s0 / scale, 1.0))
+        X1.append(_state(c, p, m) / scale)
+    M, *_ = np.linalg.lstsq(np.array(X0), np.array(X1), rcond=None)
+    rho_ref = np.abs(np.linalg.eigvals(M.T[:, :-1])).max()
+    rho = np.abs(np.linalg.eigvals(limited_loop(make_design(dev), make_eslkf(dev), K_Oo,
+                                                latency=1))).max()
+    assert rho_ref == pytest.approx(rho, abs=1e-10)
