@@ -64,6 +64,7 @@ from .device import Device
 from .records import Record, RecordError
 
 __all__ = ["Estimate", "FreeFit", "StepsFit", "Identification", "CONFIDENCE", "MIN_FREE_SAMPLES",
+           "camera_noise",
            "MIN_DIVERGENCE", "MIN_SEGMENT", "PRECISION_WARNING", "fit_free", "fit_steps",
            "segments", "identify", "identify_files", "device_file_text"]
 
@@ -492,6 +493,20 @@ def fit_steps(record: Record, m: float, free: FreeFit, x_u: float | None = None)
         residual_rms=_UM * math.sqrt(float(r @ r) / r.size), source=name)
 
 
+def camera_noise(free: FreeFit) -> Estimate:
+    """The camera noise the free response shows: ``sigma = sqrt(RSS/dof)`` of its fit [m].
+
+    The fit's residual is the reading error: the tracker's sub-pixel noise and the pixel
+    quantisation together (``sqrt(noise² + pixel²/12)`` when the indenter crosses pixels fast,
+    as it does running away). This is the ``[force] sigma_camera`` the ES-LKF assumes
+    (docs/design.md, "The ES-LKF"). Its standard error is ``sigma/sqrt(2 dof)`` (chi-square,
+    white residuals).
+    """
+    sigma = free.residual_rms * math.sqrt(free.n / max(free.dof, 1))
+    return _estimate("sigma_camera", sigma, sigma / math.sqrt(2.0 * max(free.dof, 1)), free.dof,
+                     "m", f"residual of {free.source}; the ES-LKF's [force] sigma_camera")
+
+
 # -- the whole identification ----------------------------------------------------------------
 
 
@@ -511,6 +526,12 @@ class Identification:
     @property
     def estimates(self) -> tuple[Estimate, ...]:
         return (self.m, self.K_v, self.K_m, self.K_e, self.x_u)
+
+    @property
+    def sigma_camera(self) -> Estimate:
+        """The camera noise seen in the free response (:func:`camera_noise`); reported, not
+        written into the device: the ``[force]`` section stays the base device's."""
+        return camera_noise(self.free)
 
     def overrides(self) -> dict:
         """The device keys this identification sets."""
@@ -534,6 +555,7 @@ class Identification:
                          f"{s.n} frames, residual RMS {s.residual_rms * 1e6:.3f} µm; x_u implied "
                          f"{s.x_u.value * 1e6:.4g} µm")
         lines += [e.format() for e in self.estimates]
+        lines.append(self.sigma_camera.format())
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
@@ -556,6 +578,7 @@ class Identification:
                             "currents_A": self.steps.currents,
                             "residual_rms_m": self.steps.residual_rms,
                             "x_u_implied": self.steps.x_u.to_json()}
+        out["sigma_camera"] = self.sigma_camera.to_json()
         out["warnings"] = list(self.warnings)
         return out
 
@@ -630,6 +653,8 @@ def device_file_text(ident: Identification, base: Device, records: dict) -> str:
     head += [f"# Sections other than the plant's from: {_basename(base.source)}.",
              "# 95 % confidence intervals (linearised least squares):"]
     head += [f"#   {e.format()}" for e in ident.estimates]
+    head += ["# Camera noise seen in the free response (set [force] sigma_camera to use it):",
+             f"#   {ident.sigma_camera.format()}"]
     head += [f"# warning: {w}" for w in ident.warnings]
     return "\n".join(head) + "\n\n" + dev.to_toml()
 

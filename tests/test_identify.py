@@ -295,6 +295,7 @@ def test_identify_command_writes_a_device_that_loads_back(tmp_path, record_files
     assert r.returncode == 0, r.stderr
     for k in ("K_v", "K_m", "K_e", "x_u"):
         assert f"{k} " in r.stdout and "95 % CI" in r.stdout
+    assert "sigma_camera = " in r.stdout  # the camera noise, for the [force] section
     dev = load_device(out)
     assert dev.name == "SN42"
     ident, want, text, _ = identify_files(record_files / "free.csv", truth.m,
@@ -321,3 +322,22 @@ def test_identify_command_writes_nothing_on_error(tmp_path, record_files, truth)
               "--out", out)
     assert r.returncode == 2 and "--mass -1.0: must be a finite mass > 0 [kg]" in r.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("noise,quantum,want", [(0.05e-6, "pixel", np.hypot(0.05, 0.5 / np.sqrt(12))),
+                                                (0.05e-6, 0.05e-6, np.hypot(0.05, 0.05 / np.sqrt(12))),
+                                                (0.2e-6, None, 0.2)])
+def test_camera_noise_is_reported_from_the_free_response(truth, noise, quantum, want):
+    """The camera noise sigma of the free response's residual, with its interval, against the
+    camera's own: its sub-pixel noise and its rounding, sqrt(noise² + step²/12) [µm]; within
+    10 % (the rounding error is not exactly uniform where the indenter creeps). The report
+    names the [force] key it is for; the device keeps the base's [force] section."""
+    cam = Camera(noise_rms=noise, quantum=quantum, seed=5)
+    t, x, _ = free_response_record(truth, cam)
+    ident = identify(record_from_arrays(t, x, None, source="free.csv"), truth.m)
+    s = ident.sigma_camera
+    assert s.value == pytest.approx(want * 1e-6, rel=0.1)
+    assert 0 < s.relative < 0.1 and s.unit == "m"
+    assert "sigma_camera" in ident.format() and "[force] sigma_camera" in s.source
+    assert ident.to_json()["sigma_camera"]["value"] == s.value
+    assert ident.device(truth).sigma_camera == truth.sigma_camera
