@@ -130,11 +130,21 @@ def _moving_average(y: np.ndarray, n: int) -> np.ndarray:
 SMOOTHING = 0.05
 
 
+def _plot_eslkf(ax, tr: dict, d: np.ndarray) -> None:
+    """The ES-LKF's force on a force-indentation panel: raw, no average, aligned like the
+    GeLESO estimate (the prediction after step k-1 drawn at sample k)."""
+    if "force_eslkf" not in tr:
+        return
+    P = -np.concatenate([[tr["force_eslkf"][0]], tr["force_eslkf"][:-1]]) * 1e9
+    ax.plot(d, P, color="tab:orange", lw=0.9, label="ES-LKF, raw (no averaging)")
+
+
 def plot_force_indentation(results: dict, device, path) -> None:
     """Fig. 6: force applied to the oocyte against indentation depth, loading and unloading.
 
-    One panel per controller: the raw estimate (light), its 50 ms moving average on the loading
-    (solid) and unloading (dashed) branches, and the plant's true force (black) on top.
+    One panel per controller: the raw GeLESO estimate (light), its 50 ms moving average on the
+    loading (solid) and unloading (dashed) branches, the ES-LKF's raw estimate (orange, not
+    averaged) and the plant's true force (black) on top.
     """
     plt = _pyplot()
     n = len(results)
@@ -147,16 +157,20 @@ def plot_force_indentation(results: dict, device, path) -> None:
         P_avg = _moving_average(P_raw, n_avg)
         dr = np.diff(tr["x_ref"], prepend=tr["x_ref"][0])
         color = _color(label)
-        ax.plot(d, P_raw, color=color, lw=0.4, alpha=0.25, label="estimate, raw")
+        ax.plot(d, P_raw, color=color, lw=0.4, alpha=0.25, label="GeLESO estimate, raw")
         for mask, style, branch in ((dr > 0, "-", "loading"), (dr < 0, "--", "unloading")):
             ax.plot(np.where(mask, d, np.nan), np.where(mask, P_avg, np.nan), style,
-                    color=color, lw=1.8, label=f"estimate, {branch} (50 ms average)")
+                    color=color, lw=1.8, label=f"GeLESO estimate, {branch} (50 ms average)")
+        _plot_eslkf(ax, tr, d)
         ax.plot(d, -tr["force_true"] * 1e9, "k-", lw=0.9, label="true force (plant)")
         ax.axvline(0.0, color="0.5", lw=0.8)
         extra = ""
         if "stiffness_linear" in f:
             extra = (f"\nloading fits: linear {f['stiffness_linear']:.4g} N/m, "
                      f"Hertz {f['stiffness_hertz']:.3g} N/m$^{{1.5}}$")
+        if "eslkf_error_rms" in f:
+            extra += (f"\nforce error RMS: GeLESO {f['force_error_rms'] * 1e9:.2f} nN, "
+                      f"ES-LKF {f['eslkf_error_rms'] * 1e9:.2f} nN")
         if f.get("preload", 0.0) > 0.0:
             extra += f"\npreload {f['preload'] * 1e9:.2f} nN"
         ax.set_title(f"{_controller(label)}: {f.get('model', '')} oocyte, "
@@ -197,10 +211,31 @@ def plot_contact_loss(results: dict, device, path) -> None:
     _save(fig, path)
 
 
+def _plot_force_errors(ax, results: dict) -> None:
+    """RMS error of both force estimates against stiffness (the sweep's right panel)."""
+    for label, res in results.items():
+        for model in dict.fromkeys(r["model"] for r in res.rows):
+            rows = [r for r in res.rows if r["model"] == model and "eslkf_error_rms" in r]
+            K = [r["K_Oo"] for r in rows]
+            for key, marker, name in (("force_error_rms", "o", "GeLESO"),
+                                      ("eslkf_error_rms", "s", "ES-LKF")):
+                ax.plot(K, [r[key] * 1e9 for r in rows], _STYLES.get(model, "-"),
+                        marker=marker, color=_color(label) if name == "GeLESO" else "tab:orange",
+                        label=f"{_controller(label)}, {model}: {name}")
+    ax.set_xlabel("oocyte stiffness $K_{Oo}$ [N/m]")
+    ax.set_ylabel("RMS force error [nN]")
+    ax.set_title("force estimates against the plant's force (ES-LKF raw)", fontsize=10)
+    ax.set_ylim(bottom=0.0)
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
+
+
 def plot_stiffness_sweep(results: dict, device, path) -> None:
-    """RMS tracking error against stiffness, per controller and oocyte model."""
+    """RMS tracking error against stiffness, per controller and oocyte model; beside it the
+    RMS error of both force estimates."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, (ax, ax_f) = plt.subplots(1, 2, figsize=(13, 4.5))
+    _plot_force_errors(ax_f, results)
     for label, res in results.items():
         for model in dict.fromkeys(r["model"] for r in res.rows):
             rows = [r for r in res.rows if r["model"] == model]

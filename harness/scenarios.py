@@ -21,7 +21,7 @@ from .stiffness import branches, fit_contact, force_estimate_error
 __all__ = ["ScenarioResult", "tracking_figures", "load_unload", "LOST_DISTANCE",
            "SCENARIOS", "OOCYTE_MODELS", "make_oocyte", "indentation_figures", "load_unload_test",
            "free_response", "force_indentation", "contact_loss", "stiffness_sweep",
-           "minimum_contact_depth"]
+           "minimum_contact_depth", "eslkf_force", "force_figures"]
 
 #: A tracking error beyond this means the indenter was lost: on the unstable magnetic spring it
 #: then runs away to the dish edge (Fig. 2), which the controller cannot recover from.
@@ -73,6 +73,11 @@ _UNITS = {
     "away_rms_error": ("µm", 1e6), "away_max_error": ("µm", 1e6),
     "regain_max_error": ("µm", 1e6), "samples_out_of_contact": ("", 1.0),
     "start_depth": ("µm", 1e6),
+    "eslkf_error_rms": ("nN", 1e9), "eslkf_error_max": ("nN", 1e9),
+    "eslkf_error_relative": ("%", 100.0),
+    "stiffness_linear_eslkf": ("N/m", 1.0), "stiffness_linear_eslkf_std": ("N/m", 1.0),
+    "stiffness_hertz_eslkf": ("N/m^1.5", 1.0), "stiffness_hertz_eslkf_std": ("N/m^1.5", 1.0),
+    "contact_linear_eslkf": ("µm", 1e6), "contact_hertz_eslkf": ("µm", 1e6),
 }
 
 
@@ -433,6 +438,55 @@ def free_response(controller, device, camera: Camera | None = None, offset: floa
     return ScenarioResult("free-response", trace, figures)
 
 
+def eslkf_force(trace: dict, device) -> np.ndarray:
+    """The ES-LKF's force estimate along a run [N], as the accessor returns it after step k.
+
+    The controller's own (``trace["force_eslkf"]``) when it has an ES-LKF; otherwise the
+    reference ES-LKF (:class:`~virco.harness.force_reference.ReferenceESLKF`) replayed over the
+    run's readings and currents, as the firmware runs it: a rejected reading (status bit
+    MEAS_REJECTED) coasts, a fault freezes. The filter only observes, so the replay is the
+    estimate the firmware's ES-LKF makes on the same run.
+    """
+    if "force_eslkf" in trace:
+        return np.asarray(trace["force_eslkf"], float)
+    from .force_reference import ReferenceESLKF
+    from .reference import FAULT, MEAS_REJECTED
+
+    kf = ReferenceESLKF(device)
+    x, i, status = trace["x_meas"], trace["i"], trace["status"]
+    out = np.empty(x.size)
+    if x.size:
+        kf.init(x[0] if device.x_min <= x[0] <= device.x_max else device.x_u)
+    for k in range(x.size):
+        if not status[k] & FAULT:
+            kf.update(None if status[k] & MEAS_REJECTED else float(x[k]), float(i[k]))
+        out[k] = kf.force()
+    return out
+
+
+def force_figures(trace: dict, device) -> dict:
+    """The errors of both force estimates against the plant's true force over a run: the
+    GeLESO's (``force_error_*``, eq. (3) minus eq. (6)) and the ES-LKF's (``eslkf_error_*``)."""
+    trace.setdefault("force_eslkf", eslkf_force(trace, device))
+    gel = force_estimate_error(trace)
+    es = force_estimate_error({**trace, "force_estimate": trace["force_eslkf"]})
+    return {"force_error_rms": gel["rms"], "force_error_max": gel["max"],
+            "eslkf_error_rms": es["rms"], "eslkf_error_max": es["max"],
+            "eslkf_error_relative": es["rms_relative"]}
+
+
+def _eslkf_fits(trace: dict, loading: np.ndarray) -> dict:
+    """Linear and Hertz fits of the loading branch from the raw ES-LKF force (no average)."""
+    P = np.concatenate([[np.nan], -trace["force_eslkf"][:-1]])
+    out = {}
+    for law in ("linear", "hertz"):
+        fit = fit_contact(trace["x_meas"][loading], P[loading], law)
+        out.update({f"stiffness_{law}_eslkf": fit.stiffness,
+                    f"stiffness_{law}_eslkf_std": fit.stiffness_std,
+                    f"contact_{law}_eslkf": fit.contact})
+    return out
+
+
 def force_indentation(controller, device, model: str = "viscoelastic", K_Oo: float = 0.02,
                       camera: Camera | None = None, **options) -> ScenarioResult:
     """Fig. 6: force against indentation, loading and unloading, from the force estimate.
@@ -445,7 +499,8 @@ def force_indentation(controller, device, model: str = "viscoelastic", K_Oo: flo
     ``hysteresis_true`` (from the true force), and linear and Hertz fits of the loading branch
     (camera readings against the estimated force, contact point fitted), with the true values
     where the model has them (``true_linear`` for elastic, ``true_hertz`` for Hertz, and
-    ``true_contact``).
+    ``true_contact``). The same from the ES-LKF (:func:`eslkf_force`), raw: ``eslkf_error_*``
+    and ``stiffness_*_eslkf``; the trace gains ``force_eslkf``.
     """
     res = load_unload_test(controller, device, model, K_Oo, camera, **options)
     tr = res.trace
@@ -453,6 +508,7 @@ def force_indentation(controller, device, model: str = "viscoelastic", K_Oo: flo
     err = force_estimate_error(tr)
     f.update({"force_error_rms": err["rms"], "force_error_max": err["max"],
               "force_error_relative": err["rms_relative"]})
+    f.update({k: v for k, v in force_figures(tr, device).items() if k.startswith("eslkf")})
     loading, unloading = branches(tr)
     # Estimate after step k-1 is the one for t_k: align it with the reading of sample k.
     P_hat = np.concatenate([[np.nan], -tr["force_estimate"][:-1]])
@@ -469,6 +525,7 @@ def force_indentation(controller, device, model: str = "viscoelastic", K_Oo: flo
             f[f"stiffness_{law}"] = fit.stiffness
             f[f"stiffness_{law}_std"] = fit.stiffness_std
             f[f"contact_{law}"] = fit.contact
+        f.update(_eslkf_fits(tr, loading))
     depth = options.get("depth", 10e-6)
     if model == "elastic":
         f["true_linear"] = K_Oo
@@ -539,17 +596,24 @@ def stiffness_sweep(controller, device, stiffnesses=(0.006, 0.01, 0.02, 0.035, 0
                     ) -> ScenarioResult:
     """The load-unload test over a grid of stiffnesses and oocyte models, as a table.
 
-    ``rows`` holds the figures of each run (with ``model`` and ``K_Oo``); ``figures`` the worst
-    case over the grid. ``options`` go to :func:`load_unload_test`.
+    ``rows`` holds the figures of each run (with ``model`` and ``K_Oo``, and both force
+    estimates' errors, :func:`force_figures`); ``figures`` the worst case over the grid.
+    ``options`` go to :func:`load_unload_test`.
     """
-    rows = [load_unload_test(controller, device, model, float(k), camera, **options).figures
-            for model in models for k in stiffnesses]
+    rows = []
+    for model in models:
+        for k in stiffnesses:
+            res = load_unload_test(controller, device, model, float(k), camera, **options)
+            rows.append({**res.figures, **force_figures(res.trace, device)})
     worst = {"rms_error": max(r["rms_error"] for r in rows),
              "max_error": max(r["max_error"] for r in rows),
              "preload": max(r["preload"] for r in rows),
              "residual_indentation": max(r["residual_indentation"] for r in rows),
              "peak_current": max(r["peak_current"] for r in rows),
              "current_noise": max(r["current_noise"] for r in rows),
+             "force_error_rms": max(r["force_error_rms"] for r in rows),
+             "eslkf_error_rms": max(r["eslkf_error_rms"] for r in rows),
+             "eslkf_error_max": max(r["eslkf_error_max"] for r in rows),
              "lost": any(r["lost"] for r in rows)}
     return ScenarioResult("stiffness-sweep", {}, worst, rows)
 

@@ -161,3 +161,44 @@ def test_stiffness_sweep_cli_and_python(firmware):
         (m, k) for m in ("elastic", "hertz", "viscoelastic") for k in (0.006, 0.05)}
     assert res.figures["rms_error"] <= RMS_BOUND and not res.figures["lost"]
     assert res.figures["preload"] == 0.0 and res.figures["residual_indentation"] == 0.0
+
+
+def test_force_indentation_reports_both_force_estimates(firmware, tmp_path):
+    """force-indentation (elastic, 0.02 N/m, the instrument's 0.05 µm camera noise) reports the
+    ES-LKF beside the GeLESO estimate: within 1 nN RMS and half the GeLESO's error (measured
+    0.6 against 3.6 nN), and its raw force fits the plant's stiffness within 1 %. The ES-LKF a
+    scenario replays over the firmware's run is the one run beside the reference controller on
+    the same plant and camera, to 1e-18 N (the controllers agree to rounding)."""
+    from virco.harness.force_reference import ForceLimitedReference
+
+    device, virco, _ = firmware
+    plot = tmp_path / "fig6.png"
+    r = simulate("--firmware", virco.folder, "--scenario", "force-indentation",
+                 "--model", "elastic", "--stiffness", "0.02", "--plot", plot)
+    assert r.returncode == 0, r.stderr
+    assert plot.stat().st_size > 10_000
+    es, gel = _figure(r.stdout, "eslkf_error_rms"), _figure(r.stdout, "force_error_rms")
+    assert es < 1.0 and es < 0.5 * gel, (es, gel)
+    assert _figure(r.stdout, "stiffness_linear_eslkf") == pytest.approx(0.02, rel=0.01)
+    runs = [SCENARIOS["force-indentation"](c, device, model="elastic", camera=Camera(seed=2))
+            for c in (virco, ForceLimitedReference(device, limit=False))]
+    diff = np.max(np.abs(runs[0].trace["force_eslkf"] - runs[1].trace["force_eslkf"]))
+    assert diff < 1e-18  # measured 4e-21 N
+    assert runs[0].figures["eslkf_error_rms"] < 0.5 * runs[0].figures["force_error_rms"]
+
+
+def test_stiffness_sweep_reports_both_force_estimates(firmware, tmp_path):
+    """The sweep's table has a column per force estimate; with camera noise the ES-LKF's RMS
+    error is below half the GeLESO's on every row; the figure draws both."""
+    device, virco, _ = firmware
+    plot = tmp_path / "sweep.png"
+    r = simulate("--firmware", virco.folder, "--scenario", "stiffness-sweep", "--model",
+                 "elastic", "--stiffness", "0.006", "--stiffness", "0.05", "--hold", "0.1",
+                 "--plot", plot)
+    assert r.returncode == 0, r.stderr
+    assert plot.stat().st_size > 10_000
+    head, *rows = r.stdout.splitlines()[1:]
+    assert "F RMS [nN]" in head and "ES-LKF [nN]" in head
+    for row in rows:
+        gel, es = (float(v) for v in row.split()[-3:-1])
+        assert 0 < es < 0.5 * gel, row

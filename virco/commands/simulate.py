@@ -13,6 +13,9 @@ C compiler and loaded with ctypes, and run against the simulated indenter. Scena
   contact-loss       the oocyte is withdrawn mid-test and brought back
   stiffness-sweep    load-unload over a grid of stiffnesses and the three oocyte models
 
+force-indentation and stiffness-sweep report both force estimates against the plant's true
+force: the GeLESO's (F RMS) and the ES-LKF's (design/eslkf.py), the latter raw, unaveraged.
+
 --controller pid runs the Section III PID baseline (a simulation-only, uncertified law);
 --controller both runs VIRCO and the PID and plots them together. Exits 1 if the indenter is
 lost in any run.
@@ -144,12 +147,13 @@ def _sweep_table(args, device, fw, label: str) -> tuple[dict, bool]:
           f"noise {args.noise * 1e6:g} µm RMS, latency {args.latency} frame(s)")
     print(f"{'model':>12} {'K_Oo [N/m]':>11} {'RMS err [µm]':>13} {'max err [µm]':>13} "
           f"{'preload [nN]':>13} {'resid [µm]':>11} {'peak i [A]':>11} {'i noise [mA]':>13} "
-          f"{'max |F| [nN]':>13}  lost")
+          f"{'max |F| [nN]':>13} {'F RMS [nN]':>11} {'ES-LKF [nN]':>12}  lost")
     for f in res.rows:
         print(f"{f['model']:>12} {f['K_Oo']:>11.4g} {f['rms_error'] * 1e6:>13.4f} "
               f"{f['max_error'] * 1e6:>13.4f} {f['preload'] * 1e9:>13.2f} "
               f"{f['residual_indentation'] * 1e6:>11.3f} {f['peak_current']:>11.4f} "
-              f"{f['current_noise'] * 1e3:>13.3f} {f['max_force'] * 1e9:>13.1f}  "
+              f"{f['current_noise'] * 1e3:>13.3f} {f['max_force'] * 1e9:>13.1f} "
+              f"{f['force_error_rms'] * 1e9:>11.2f} {f['eslkf_error_rms'] * 1e9:>12.2f}  "
               f"{'LOST' if f['lost'] else 'no'}")
     return {label: res}, res.figures["lost"]
 
