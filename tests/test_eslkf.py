@@ -68,8 +68,9 @@ def _trial(device, model, K_Oo, seed=0, camera=None, limit=False):
 #: Measured on the paper's load/unload (5 µm/s, 2 µm approach, 10 µm depth), 0.05 µm camera
 #: noise, 0.05 µm quantisation, one frame of latency, seed 0, default [force]: ES-LKF RMS /
 #: max [nN] and the GeLESO's RMS in the same run.
-#: elastic 0.49/2.2, 0.64/3.1, 1.23/6.8 (GeLESO 3.7, 3.7, 4.0);
-#: Hertz 0.49/2.2, 0.66/3.1, 1.22/5.6; viscoelastic 0.48/2.2, 0.61/2.7, 1.12/4.5.
+#: elastic 0.50/2.3, 0.65/3.1, 1.22/6.8 (GeLESO 3.66, 3.73, 4.02);
+#: Hertz 0.50/2.3, 0.67/2.9, 1.20/5.4; viscoelastic 0.50/2.3, 0.62/2.7, 1.11/4.4 at 0.006,
+#: 0.02, 0.05 N/m. The bounds are the instrument's requirement.
 ACCURACY = {0.006: 1.0e-9, 0.02: 1.0e-9, 0.05: 2.0e-9}
 
 
@@ -102,7 +103,9 @@ def test_eslkf_accuracy_another_seed(default_device):
 def test_stiffness_from_the_eslkf_without_averaging(default_device, model, truth, tol):
     """Loading branch, camera readings against the raw ES-LKF force aligned to them (no moving
     average), the contact point fitted: within 1 % (elastic) and 2 % (Hertz) of the plant's
-    (measured: +0.05 % and -0.3 %)."""
+    (measured +0.13 to +0.20 % and +0.11 to +0.15 % over three seeds: the filter's lag), with
+    a stated uncertainty six times below the GeLESO estimate's (0.07 % and 0.13 %, against
+    0.4 % and 0.7 %), and the contact point within 0.05 µm (measured 0.01 µm)."""
     tr = _trial(default_device, model, 0.02, seed=3)
     loading, _ = branches(tr)
     loading[0] = False
@@ -110,7 +113,8 @@ def test_stiffness_from_the_eslkf_without_averaging(default_device, model, truth
     fit = fit_contact(tr["x_meas"][loading], P[loading],
                       "linear" if model == "elastic" else "hertz")
     assert fit.stiffness == pytest.approx(truth, rel=tol)
-    assert abs(fit.contact - default_device.x_u) < 0.2e-6
+    assert fit.relative_std < 0.2e-2
+    assert abs(fit.contact - default_device.x_u) < 0.05e-6
 
 
 def test_coasts_on_rejected_readings_and_tracks_after(default_device):

@@ -49,9 +49,10 @@ def _ripple(tr, settle=0.2):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_15_um_into_a_stiff_oocyte_stops_at_F_max(default_device, seed):
     """15 µm asked of a 0.05 N/m oocyte (750 nN) with F_max = 300 nN and the instrument's
-    camera: the true force peaks within 1.1 F_max (measured 316 nN), the ripple while
-    limited is within 2 nN RMS (measured 1.2 nN), and the limit holds for the ~4.6 s that
-    the reference asks for more than 6 µm."""
+    camera: the true force peaks within 1.1 F_max (measured 316 nN for both seeds), the
+    ripple while limited is within 2 nN RMS (measured 1.4 nN: the loop's own position noise,
+    0.03 µm, times the stiffness), and the limit holds for the ~4.6 s that the reference asks
+    for more than 6 µm."""
     tr = _limited_run(default_device, seed=seed)
     assert -tr["force_true"].min() <= 1.1 * F_MAX
     ripple, n = _ripple(tr)
@@ -65,10 +66,12 @@ def test_15_um_into_a_stiff_oocyte_stops_at_F_max(default_device, seed):
 @pytest.mark.parametrize("model", ["hertz", "viscoelastic"])
 def test_limit_holds_on_the_other_oocyte_models(default_device, model):
     """The same reference into the Hertz and viscoelastic oocytes of secant or instantaneous
-    stiffness 0.05 N/m at 15 µm: the peak stays within 1.1 F_max."""
+    stiffness 0.05 N/m at 15 µm: the peak stays within 1.1 F_max (measured 317 and 309 nN)
+    and the ripple within 2 nN (1.5 and 1.1 nN)."""
     tr = _limited_run(default_device, model)
     assert -tr["force_true"].min() <= 1.1 * F_MAX
-    assert np.count_nonzero(tr["status"] & LIMITED) > 1000
+    assert np.count_nonzero(tr["status"] & LIMITED) > 2000
+    assert _ripple(tr)[0] <= 2e-9
 
 
 def test_tracking_unchanged_when_not_limited(default_device):
