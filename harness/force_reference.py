@@ -37,8 +37,10 @@ step, the reference is capped::
     x_cap_k = x_hat_k + (F_max - P_hat_k) / K_limit
     x_eff_k = min(x_ref_k, x_cap_k)        (LIMITED when x_cap_k < x_ref_k)
 
-``x_hat_k`` is the GeLESO's position estimate, ``P_hat_k`` the ES-LKF's prediction, both held
-before the sample, ``K_limit`` the stiffest oocyte certified. On an elastic oocyte no stiffer
+``x_ref_k`` is the reference after validation (a rejected one is replaced by the last valid
+one, which the cap never changes), ``x_hat_k`` the GeLESO's position estimate, ``P_hat_k`` the
+ES-LKF's prediction, both held before the sample, ``K_limit`` the stiffest oocyte the limit is
+for; the capped reference is kept inside the field of view, ``x_eff_k >= x_min``. On an elastic oocyte no stiffer
 than ``K_limit`` a reference at the cap asks for at most ``F_max``; while limited the
 integrator integrates ``(F_max - P_hat)/K_limit``, so the force settles at ``F_max`` exactly.
 """
@@ -50,7 +52,7 @@ import math
 import numpy as np
 import scipy.linalg
 
-from .reference import FAULT, MEAS_REJECTED, ReferenceController
+from .reference import FAULT, MEAS_REJECTED, REF_REJECTED, ReferenceController
 
 __all__ = ["LIMITED", "eslkf_model", "riccati_doubling", "ReferenceESLKF",
            "ForceLimitedReference"]
@@ -221,31 +223,45 @@ class ForceLimitedReference:
         self._limited = False
         self.x_ref_effective = math.nan
 
+    def _in_view(self, x: float) -> bool:
+        return math.isfinite(x) and self.x_min <= x <= self.x_max
+
     def init(self, x_meas: float) -> None:
         self.controller.init(x_meas)
         x = float(x_meas)
-        self.eslkf.init(x if math.isfinite(x) and self.x_min <= x <= self.x_max
-                        else self.controller.design.x_u)
+        ok = self._in_view(x)
+        self.eslkf.init(x if ok else self.controller.design.x_u)
+        self._x_ref_last = x if ok else self.controller.design.x_u
         self._limited = False
+        self._ref_rejected = False
 
     def step(self, x_meas: float, x_ref: float) -> float:
+        """One sample: validate the reference (the last valid one replaces a rejected one),
+        cap it, run the controller on the capped reference, then the ES-LKF on the reading
+        (coasting when the controller rejected it) and the current applied."""
         x_ref = float(x_ref)
+        ref_ok = self._in_view(x_ref)
+        x_r = x_ref if ref_ok else self._x_ref_last
         limited = False
-        if self.limit and not self.controller.status() & FAULT:
+        if self.limit:
             cap = (self.controller.position_estimate()
                    + (self.F_max + self.eslkf.force()) / self.K_limit)
-            if x_ref > cap:  # false for NaN: an invalid reference goes to the controller as is
-                x_ref, limited = cap, True
-        self.x_ref_effective = x_ref
-        i = self.controller.step(x_meas, x_ref)
+            if x_r > cap:
+                x_r, limited = max(cap, self.x_min), True
+        self.x_ref_effective = x_r
+        i = self.controller.step(x_meas, x_r)
         status = self.controller.status()
         if not status & FAULT:
             self.eslkf.update(None if status & MEAS_REJECTED else float(x_meas), i)
+            if ref_ok:
+                self._x_ref_last = x_ref
         self._limited = limited and not status & FAULT
+        self._ref_rejected = not ref_ok
         return i
 
     def status(self) -> int:
-        return self.controller.status() | (LIMITED if self._limited else 0)
+        return (self.controller.status() | (LIMITED if self._limited else 0)
+                | (REF_REJECTED if self._ref_rejected else 0))
 
     def force_eslkf(self) -> float:
         """The ES-LKF's F_hat_Oo [N], eq. (3)'s sign."""

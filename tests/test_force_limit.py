@@ -156,3 +156,29 @@ def test_limited_loop_eigenvalues_match_the_reference(default_device, K_Oo):
     rho = np.abs(np.linalg.eigvals(limited_loop(make_design(dev), make_eslkf(dev), K_Oo,
                                                 latency=1))).max()
     assert rho_ref == pytest.approx(rho, abs=1e-10)
+
+
+def test_invalid_inputs_are_handled_as_by_the_controller_alone(default_device):
+    """Readings and references with NaN, infinities and values outside the field of view,
+    far from the force limit: the limited reference gives the controller's currents and status
+    words exactly, through a latched fault and a new init (the limiter validates the reference
+    as the controller does, and caps the last valid one)."""
+    rng = np.random.default_rng(1)
+    n = 3000
+    x_meas = 0.2e-6 * rng.standard_normal(n)
+    x_ref = 2e-6 * rng.standard_normal(n)
+    for arr in (x_meas, x_ref):
+        bad = rng.random(n) < 0.05
+        arr[bad] = rng.choice([np.nan, np.inf, -np.inf, 2e-3, -2e-3], bad.sum())
+    x_meas[1500:1512] = np.nan  # ten in a row latch the fault
+    a, b = ForceLimitedReference(default_device), ReferenceController(default_device)
+    for c in (a, b):
+        c.init(0.0)
+    seen = 0
+    for k in range(n):
+        if k == 2000:
+            a.init(0.0), b.init(0.0)
+        ia, ib = a.step(x_meas[k], x_ref[k]), b.step(x_meas[k], x_ref[k])
+        assert ia == ib and a.status() == b.status(), k
+        seen |= a.status()
+    assert seen & (2 | 4 | 8) == 2 | 4 | 8, seen  # both rejections and the fault occurred
