@@ -267,6 +267,23 @@ class ForceLimitedReference:
         """The ES-LKF's F_hat_Oo [N], eq. (3)'s sign."""
         return self.eslkf.force()
 
+    def run(self, x_meas, x_ref) -> dict[str, np.ndarray]:
+        """An open-loop trajectory from the current state (call :meth:`init` first), as
+        :meth:`ReferenceController.run`, with ``force_eslkf`` as well."""
+        x_meas, x_ref = np.broadcast_arrays(np.asarray(x_meas, float), np.asarray(x_ref, float))
+        n = x_meas.size
+        keys = ("i", "virtual_input", "position_estimate", "force_estimate", "force_eslkf")
+        out = {k: np.empty(n) for k in keys}
+        out["status"] = np.empty(n, dtype=np.uint32)
+        for k, (xm, xr) in enumerate(zip(x_meas.ravel(), x_ref.ravel())):
+            out["i"][k] = self.step(float(xm), float(xr))
+            out["virtual_input"][k] = self.virtual_input()
+            out["position_estimate"][k] = self.position_estimate()
+            out["force_estimate"][k] = self.force_estimate()
+            out["force_eslkf"][k] = self.force_eslkf()
+            out["status"][k] = self.status()
+        return out
+
     def force_estimate(self) -> float:
         return self.controller.force_estimate()
 

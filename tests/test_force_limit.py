@@ -182,3 +182,16 @@ def test_invalid_inputs_are_handled_as_by_the_controller_alone(default_device):
         assert ia == ib and a.status() == b.status(), k
         seen |= a.status()
     assert seen & (2 | 4 | 8) == 2 | 4 | 8, seen  # both rejections and the fault occurred
+
+
+def test_run_is_step_by_step(default_device):
+    """ForceLimitedReference.run gives what step and the accessors give, sample by sample."""
+    rng = np.random.default_rng(2)
+    xm, xr = 0.3e-6 * rng.standard_normal(200), np.linspace(0.0, 3e-6, 200)
+    a, b = ForceLimitedReference(default_device), ForceLimitedReference(default_device)
+    a.init(0.0), b.init(0.0)
+    out = a.run(xm, xr)
+    for k in range(200):
+        assert out["i"][k] == b.step(xm[k], xr[k]) and out["status"][k] == b.status()
+        assert out["force_eslkf"][k] == b.force_eslkf()
+        assert out["force_estimate"][k] == b.force_estimate()
