@@ -4,7 +4,8 @@ The folder holds ``virco.h``, ``virco.c`` and ``design.json`` and builds with
 ``cc -std=c99 -O2 -shared -fPIC DIR/*.c -lm`` and nothing else. Output is deterministic: the same
 device and options give byte-identical files; headers carry the parameters and the SHA-256 of
 ``design.json``, never a timestamp. Nothing is written unless every stage succeeds: the files are
-rendered in memory, written to a temporary sibling folder and moved into place.
+rendered in memory, written to a temporary sibling folder and exchanged with the old one in one
+step, and an existing folder is replaced only if virco wrote it (:mod:`virco.outputs`).
 """
 
 from __future__ import annotations
@@ -12,15 +13,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import casadi as ca
 import jinja2
 
 from .. import __version__
+from ..outputs import replace_folder
 from ..design.control_law import ControlLaw, make_control_law
 from ..design.device import Device
 from ..design.pid import make_pid_law
@@ -30,8 +29,7 @@ from .casadi_core import generate_core
 from .config import CoreConfig, FirmwareConfig
 from .numbers import c_literal, round_to
 
-__all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "move_into_place", "generate",
-           "MARKER"]
+__all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "generate"]
 
 #: Control laws that can be generated: name -> (title for the file banners, law builder,
 #: certified). Every law has the same C ABI, so the harness runs any of them. Only a certified
@@ -43,9 +41,6 @@ LAWS = {
     "virco": ("VIRCO position controller", make_control_law, True),
     "pid": ("PID baseline position controller (simulation only)", make_pid_law, False),
 }
-
-#: File whose presence marks a folder as virco output (and so safe to replace).
-MARKER = "design.json"
 
 _TEMPLATES = Path(__file__).with_name("templates")
 
@@ -169,49 +164,19 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
                            assurance=assurance)
 
 
-def write_folder(folder: GeneratedFolder, out: str | Path) -> Path:
+def write_folder(folder: GeneratedFolder, out: str | Path, option: str = "--out") -> Path:
     """Write the files to ``out``, replacing an earlier virco output there, atomically.
+
+    The folder gets virco's record of what it wrote (:data:`virco.outputs.RECORD`); an existing
+    ``out`` is replaced only if it holds exactly such files (:func:`virco.outputs.replace_folder`).
 
     Raises
     ------
-    FileExistsError
-        If ``out`` exists and is not an earlier virco output folder (no ``design.json``), so a
-        mistyped path cannot wipe unrelated files.
+    OutputError
+        If ``out`` is not provably an earlier virco output, or cannot be written; naming the
+        first file that is not virco's, so a mistyped path cannot wipe unrelated files.
     """
-    out = Path(out)
-    if out.exists():
-        if not out.is_dir():
-            raise FileExistsError(f"--out {out}: exists and is not a folder")
-        if any(out.iterdir()) and not (out / MARKER).is_file():
-            raise FileExistsError(f"--out {out}: folder exists, is not empty and holds no "
-                                  f"{MARKER}; refusing to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        for name, text in folder.files.items():
-            (tmp / name).write_text(text, encoding="utf-8")
-        move_into_place(tmp, out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
-    return out
-
-
-def move_into_place(tmp: Path, out: Path) -> None:
-    """Replace ``out`` with the finished folder ``tmp`` (a sibling of it).
-
-    The old folder is moved aside before the new one takes its name and deleted only after, so
-    ``out`` holds either the old complete output or the new one, never a mix.
-    """
-    os.chmod(tmp, 0o755)
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-        old.rmdir()
-        out.rename(old)
-        tmp.rename(out)
-        shutil.rmtree(old)
-    else:
-        tmp.rename(out)
+    return replace_folder(out, folder.files, option)
 
 
 def generate(device: Device, out: str | Path, config: FirmwareConfig = FirmwareConfig(),

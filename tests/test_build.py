@@ -27,6 +27,7 @@ from virco import cli
 from virco.design.device import load_device
 from virco.design.identification import identify_files
 from virco.design.records import write_record
+from virco.outputs import OutputError
 from virco.harness.simulated_records import free_response_record, pixel_camera, steps_record
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -273,7 +274,7 @@ def test_an_existing_folder_that_is_no_build_is_not_replaced(tmp_path, default_d
     out = tmp_path / "precious"
     out.mkdir()
     (out / "notes.txt").write_text("keep me")
-    with pytest.raises(FileExistsError, match="holds no manifest.json"):
+    with pytest.raises(OutputError, match="notes.txt was not written by virco"):
         vbuild.build(default_device, default_device.to_toml(), "SN.toml", out)
     assert files_of(out) == {"notes.txt": b"keep me"}
 

@@ -156,16 +156,22 @@ def test_generate_writes_nothing_when_it_fails(default_device, tmp_path, monkeyp
 
 
 def test_write_folder_replaces_only_virco_output(default_device, tmp_path):
+    from virco.outputs import RECORD, OutputError
+
     folder = gen.render(default_device)
     out = tmp_path / "fw"
     gen.write_folder(folder, out)
-    (out / "stale.c").write_text("int stale;\n")
-    gen.write_folder(folder, out)
-    assert sorted(p.name for p in out.iterdir()) == ["design.json", "virco.c", "virco.h"]
+    assert sorted(p.name for p in out.iterdir()) == [RECORD, "design.json", "virco.c", "virco.h"]
+    gen.write_folder(gen.render(default_device.with_overrides(w0=100.0)), out)  # virco's: replaced
+    assert json.loads((out / "design.json").read_text())["device"]["observer"]["w0"] == 100.0
+    (out / "stale.c").write_text("int stale;\n")  # the user's file in virco's folder: kept
+    with pytest.raises(OutputError, match="stale.c was not written by virco"):
+        gen.write_folder(folder, out)
+    assert (out / "stale.c").read_text() == "int stale;\n"
     other = tmp_path / "other"
     other.mkdir()
     (other / "notes.txt").write_text("keep me")
-    with pytest.raises(FileExistsError, match="refusing to replace"):
+    with pytest.raises(OutputError, match="refusing to replace it: notes.txt"):
         gen.write_folder(folder, other)
     assert (other / "notes.txt").read_text() == "keep me"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fw", "other"]

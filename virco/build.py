@@ -12,8 +12,9 @@ Stages, each of which must pass before the next runs:
    a failure);
 4. the design report (:mod:`virco.report`) and the manifest (:func:`manifest`).
 
-Everything is made in a temporary sibling of the output folder and moved into place only when
-every check passed, so a refused design or a failed check leaves nothing behind. The output is
+Everything is made in a temporary sibling of the output folder and exchanged with the old one
+in one step only when every check passed, so a refused design or a failed check leaves nothing
+behind; an existing folder is replaced only if virco wrote it (:mod:`virco.outputs`). The output is
 deterministic: the same inputs give the same bytes, manifest included (sorted keys, numbers
 rounded to :data:`DIGITS` significant digits, no time stamps, no absolute paths).
 
@@ -45,8 +46,9 @@ import numpy as np
 
 from . import __version__
 from .codegen.config import CoreConfig, FirmwareConfig
-from .codegen.generate import GeneratedFolder, move_into_place, render, write_folder
+from .codegen.generate import GeneratedFolder, render
 from .design.device import Device
+from .outputs import FolderClaim, claim_folder, write_tree
 
 __all__ = ["Check", "BuildFailed", "BuildResult", "build", "manifest", "toolchain_info",
            "STIFFNESSES", "REL_TOL", "RMS_BOUND", "FLOAT_CURRENT_FRACTION", "FLOAT_POSITION_BOUND",
@@ -71,7 +73,7 @@ CAMERA_SEED = 3
 CAMERA_LATENCY = 1
 #: Significant digits of the numbers in the manifest.
 DIGITS = 7
-#: Name of the manifest; its presence marks a folder as a virco build (safe to replace).
+#: Name of the manifest (the folder's ownership record is :data:`virco.outputs.RECORD`).
 MANIFEST = "manifest.json"
 #: The checks, in the order they run.
 CHECKS = ("certificate", "identification_within_box", "host_build", "double_vs_reference",
@@ -418,15 +420,6 @@ def manifest(folder: Path, device: dict, inputs: dict, folders: dict[str, Genera
 # -- the build -------------------------------------------------------------------------------
 
 
-def _prepare_out(out: Path) -> None:
-    if out.exists():
-        if not out.is_dir():
-            raise FileExistsError(f"--out {out}: exists and is not a folder")
-        if any(out.iterdir()) and not (out / MANIFEST).is_file():
-            raise FileExistsError(f"--out {out}: folder exists, is not empty and holds no "
-                                  f"{MANIFEST}; refusing to replace it")
-
-
 def build(device: Device, device_text: str, device_file: str, out: str | Path,
           require_all: bool = False, identification=None, records: dict | None = None,
           log=None) -> BuildResult:
@@ -441,7 +434,8 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
     device_file : str
         The name the manifest gives the device file (no folder).
     out : path
-        Output folder; replaced only if it holds an earlier build (a manifest).
+        Output folder; replaced only if it holds exactly an earlier virco output (its record,
+        :mod:`virco.outputs`), atomically.
     require_all : bool
         A skipped check (a tool missing) fails the build.
     identification : Identification, optional
@@ -457,14 +451,20 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
         The certificate refuses the design (nothing written).
     BuildFailed
         A check failed (nothing written).
-    FileExistsError
-        ``out`` is something other than an earlier build.
+    OutputError
+        ``out`` is something other than an earlier virco output, or cannot be written; or
+        another run is writing it.
     """
+    log = log or (lambda line: None)
+    with claim_folder(out, "--out") as claim:
+        return _build(claim, device, device_text, device_file, require_all, identification,
+                      records, log)
+
+
+def _build(claim: FolderClaim, device: Device, device_text: str, device_file: str,
+           require_all: bool, identification, records, log) -> BuildResult:
     from .report import write_report
 
-    log = log or (lambda line: None)
-    out = Path(out)
-    _prepare_out(out)
     copy = f"{device.name}.toml"  # the device's name is its file's stem: keep it
     command = f"virco generate --device {copy}{{real}} --out DIR"
     folders = {real: render(device, FirmwareConfig(CoreConfig(real)),
@@ -486,13 +486,12 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
     if identification is not None:
         checks.append(_box_check(identification, device))
         log(checks[-1].line())
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.build.", dir=out.parent))
+    tmp = claim.temporary()
     work = Path(tempfile.mkdtemp(prefix="virco-build-work-"))
     try:
         (tmp / copy).write_text(device_text, encoding="utf-8")
         for real, folder in folders.items():
-            write_folder(folder, tmp / real)
+            write_tree(tmp / real, folder.files)
         host, fws = _host_check(tmp / "double", tmp / "float")
         checks.append(host)
         log(host.line())
@@ -529,9 +528,7 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
         doc = manifest(tmp, dev_entry, inputs, folders, checks, target, toolchain_info())
         (tmp / MANIFEST).write_text(json.dumps(doc, indent=2, sort_keys=True, allow_nan=False)
                                     + "\n", encoding="utf-8")
-        move_into_place(tmp, out)
+        out = claim.commit(tmp)
         return BuildResult(out=out, manifest=doc, checks=checks)
     finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
         shutil.rmtree(work, ignore_errors=True)

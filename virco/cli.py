@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from . import __version__
@@ -29,10 +30,47 @@ class UsageError(Exception):
     """An error in what the user asked for: printed without a traceback, exit status 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (``virco CMD: error: ...``), exit status 2."""
+
+    def error(self, message: str):
+        _print_error(f"{self.prog}: error: {message} (see {self.prog} --help)")
+        sys.exit(2)
+
+
+def _one_line(text: str) -> str:
+    return " | ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
+def _print_error(line: str) -> None:
+    # The user's paths may hold bytes no encoding of the terminal can show: escape them.
+    text = _one_line(line) + "\n"
+    stream = sys.stderr
+    encoding = getattr(stream, "encoding", None) or "utf-8"
+    try:
+        stream.write(text.encode(encoding, "backslashreplace").decode(encoding, "replace"))
+        stream.flush()
+    except (OSError, ValueError):
+        pass
+
+
+def _check_finite(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """No float option may be NaN or infinite (``float()`` accepts 'nan', 'inf', '1e400')."""
+    import math
+
+    for action in parser._actions:
+        value = getattr(args, action.dest, None)
+        values = value if isinstance(value, list) else [value]
+        for v in values:
+            if isinstance(v, float) and not math.isfinite(v):
+                name = "/".join(action.option_strings) or action.dest
+                parser.error(f"argument {name}: {v!r} is not a finite number")
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The parser of every subcommand; with ``only``, the other subcommands' modules are not
     imported (each pulls in its own dependencies: scipy.stats alone costs ~0.6 s of start-up)."""
-    parser = argparse.ArgumentParser(prog="virco", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="virco", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"virco {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module_name in COMMANDS.items():
@@ -45,21 +83,38 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
                            description=module.__doc__,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         module.add_arguments(p)
-        p.set_defaults(_run=module.run)
+        p.set_defaults(_run=module.run, _parser=p)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; a user's error is one line on stderr and exit status 2, never a
+    traceback."""
     from .design.device import DeviceError
+    from .outputs import OutputError
 
     words = sys.argv[1:] if argv is None else argv
     parser = build_parser(words[0] if words and words[0] in COMMANDS else None)
     args = parser.parse_args(argv)
+    _check_finite(args._parser, args)
+    prefix = f"virco {args.command}: error:"
     try:
         return int(args._run(args) or 0)
-    except (UsageError, DeviceError, FileExistsError, ValueError) as exc:
-        print(f"virco {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except (UsageError, DeviceError, OutputError, ValueError) as exc:
+        _print_error(f"{prefix} {exc}")
+    except BrokenPipeError:
+        # The reader of stdout went away (e.g. `| head`): stop quietly.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    except OSError as exc:  # a file the user named cannot be read or written
+        where = f"{exc.filename}: " if exc.filename else ""
+        _print_error(f"{prefix} {where}{exc.strerror or exc}")
+    except RecursionError:
+        _print_error(f"{prefix} an input is nested too deeply to read")
+    except KeyboardInterrupt:
+        _print_error(f"virco {args.command}: interrupted; nothing written")
+        return 130
+    return 2
 
 
 if __name__ == "__main__":
