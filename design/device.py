@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import reprlib
+import stat
 import tomllib
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -259,15 +262,44 @@ def _field_by_key(key: str) -> Field:
     raise DeviceError(f"unknown parameter {key!r}; known: {', '.join(f.key for f in SCHEMA)}")
 
 
+#: Largest device file read [bytes]: a device file is a page of TOML; this keeps a wrong path
+#: (a log, an image, /dev/zero) from being read whole.
+MAX_FILE_BYTES = 1 << 20
+#: Largest whole number a key takes: beyond it a float cannot count exactly.
+MAX_INTEGER = 2**53
+
+_SHOW = reprlib.Repr()
+_SHOW.maxstring = _SHOW.maxother = 60
+_SHOW.maxlevel = 2
+_SHOW.maxlist = _SHOW.maxdict = 4
+
+
+def _show(value: Any) -> str:
+    """``repr`` of a value from a user's file, kept to one short line (long strings, deep
+    nesting, 400-digit numbers)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 10**30:
+        digits = len(str(abs(value)))
+        return f"{str(value)[:12]}...({digits} digits)"
+    return _SHOW.repr(value)
+
+
 def _coerce(field: Field, value: Any, where: str) -> Any:
     if field.choices:
         if not isinstance(value, str):
-            raise DeviceError(f"{where}: {field.name} = {value!r} must be a string, "
+            raise DeviceError(f"{where}: {field.name} = {_show(value)} must be a string, "
                               f"{field.rule}")
+        if value not in field.choices:
+            raise DeviceError(f"{where}: {field.name} = {_show(value)} [{field.unit}] breaks "
+                              f"the rule: must be {field.rule}")
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise DeviceError(f"{where}: {field.name} = {value!r} must be a number [{field.unit}] "
-                          f"({field.rule})")
+        raise DeviceError(f"{where}: {field.name} = {_show(value)} must be a number "
+                          f"[{field.unit}] ({field.rule})")
+    if isinstance(value, int) and abs(value) > 10**308 or field.integer and (
+            math.isfinite(value) and abs(value) > MAX_INTEGER):
+        raise DeviceError(f"{where}: {field.name} = {_show(value)} [{field.unit}] is too large "
+                          f"to be {'counted exactly' if field.integer else 'a float'} "
+                          f"(must be {field.rule})")
     if field.integer:
         if not (math.isfinite(value) and float(value).is_integer()):
             raise DeviceError(f"{where}: {field.name} = {value!r} must be a whole number "
@@ -288,15 +320,17 @@ def device_from_mapping(data: Mapping[str, Any], name: str = "device",
     values: dict[str, Any] = {}
     for section, keys in data.items():
         if section not in _BY_SECTION:
-            raise DeviceError(f"{source}: unknown section [{section}]; known sections: "
+            raise DeviceError(f"{source}: unknown section [{_SHOW.repr(section)[1:-1]}]; known "
+                              f"sections: "
                               f"{', '.join('[' + s + ']' for s in _BY_SECTION)}")
         if not isinstance(keys, Mapping):
             raise DeviceError(f"{source}: [{section}] must be a table of keys")
         for key, value in keys.items():
             field = _BY_SECTION[section].get(key)
             if field is None:
-                raise DeviceError(f"{source}: unknown key {section}.{key} = {value!r}; keys of "
-                                  f"[{section}]: {', '.join(_BY_SECTION[section])}")
+                raise DeviceError(f"{source}: unknown key {section}.{_SHOW.repr(key)[1:-1]} = "
+                                  f"{_show(value)}; keys of [{section}]: "
+                                  f"{', '.join(_BY_SECTION[section])}")
             value = _coerce(field, value, source)
             if not field.check(value):
                 raise DeviceError(f"{source}: {field.name} = {value!r} [{field.unit}] breaks "
@@ -321,17 +355,32 @@ def load_device(path: str | Path) -> Device:
     Raises
     ------
     DeviceError
-        When the file cannot be read, is not TOML, or breaks a rule.
+        When the file cannot be read, is not a regular file of at most :data:`MAX_FILE_BYTES`,
+        is not UTF-8 TOML (or nests too deeply to parse), or breaks a rule.
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                raise DeviceError(f"{path}: not a device file (not a regular file)")
+            data_bytes = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise DeviceError(f"{path}: cannot read device file: {exc.strerror}") from None
+    if len(data_bytes) > MAX_FILE_BYTES:
+        raise DeviceError(f"{path}: larger than {MAX_FILE_BYTES >> 20} MiB: not a device file")
+    try:
+        text = data_bytes.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data_bytes[:exc.start].count(b"\n") + 1
+        raise DeviceError(f"{path}: line {line}: byte 0x{data_bytes[exc.start]:02x} is not "
+                          f"UTF-8: a device file is UTF-8 text") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise DeviceError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise DeviceError(f"{path}: not a device file: values nested too deeply to "
+                          f"parse") from None
     return device_from_mapping(data, name=path.stem, source=str(path))
 
 

@@ -22,6 +22,8 @@ import csv
 import dataclasses
 import hashlib
 import math
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +38,10 @@ COLUMNS = {"t": "s", "x": "m", "i": "A"}
 #: written with 6+ significant digits round by far less; a dropped or doubled frame (an interval
 #: of 2 or 0.5 periods) breaks it by orders of magnitude.
 UNIFORM_TOLERANCE = 1e-3
+
+#: Largest record read [bytes]: a minute of 1 kHz frames is ~3 MiB; this keeps a wrong path (a
+#: video, /dev/zero) from being read whole.
+MAX_RECORD_BYTES = 64 << 20
 
 
 class RecordError(ValueError):
@@ -102,15 +108,29 @@ def read_record(path: str | Path, required: tuple[str, ...] = ("t", "x"),
     """
     path = Path(path)
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                raise RecordError(f"{path}: not a record (not a regular file)")
+            data = f.read(MAX_RECORD_BYTES + 1)
     except OSError as exc:
         raise RecordError(f"{path}: cannot read record: {exc.strerror}") from None
+    if len(data) > MAX_RECORD_BYTES:
+        raise RecordError(f"{path}: larger than {MAX_RECORD_BYTES >> 20} MiB: not a record")
     try:
         text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise RecordError(f"{path}: not a text (UTF-8) CSV file") from None
-    rows = [(n, row) for n, row in enumerate(csv.reader(text.splitlines()), start=1)
-            if row and not row[0].lstrip().startswith("#") and any(c.strip() for c in row)]
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        raise RecordError(f"{path}: line {line}: byte 0x{data[exc.start]:02x} is not UTF-8: a "
+                          f"record is a text (UTF-8) CSV file") from None
+    if "\0" in text:
+        line = text[:text.index("\0")].count("\n") + 1
+        raise RecordError(f"{path}: line {line}: a NUL character: a record is a text CSV file")
+    reader = csv.reader(text.splitlines())
+    try:
+        rows = [(n, row) for n, row in enumerate(reader, start=1)
+                if row and not row[0].lstrip().startswith("#") and any(c.strip() for c in row)]
+    except csv.Error as exc:
+        raise RecordError(f"{path}: line {reader.line_num}: not CSV: {exc}") from None
     if not rows:
         raise RecordError(f"{path}: empty record: expected a header line naming the columns "
                           f"({', '.join(required)}) and one line per camera frame")
@@ -118,7 +138,8 @@ def read_record(path: str | Path, required: tuple[str, ...] = ("t", "x"),
     names = [c.strip() for c in header]
     for name in names:
         if name not in COLUMNS:
-            raise RecordError(f"{path}: line {header_line}: unknown column {name!r}; a record "
+            raise RecordError(f"{path}: line {header_line}: unknown column {_cell(name)!r}; a "
+                              f"record "
                               f"holds only {', '.join(f'{c} [{u}]' for c, u in COLUMNS.items())}")
     if len(set(names)) != len(names):
         raise RecordError(f"{path}: line {header_line}: a column is named twice: {names}")
@@ -137,16 +158,22 @@ def read_record(path: str | Path, required: tuple[str, ...] = ("t", "x"),
             try:
                 v = float(cell)
             except ValueError:
-                raise RecordError(f"{path}: line {n}, column {name}: {cell.strip()!r} is not a "
+                raise RecordError(f"{path}: line {n}, column {name}: {_cell(cell)!r} is not a "
                                   f"number [{COLUMNS[name]}]") from None
             if not math.isfinite(v):
-                raise RecordError(f"{path}: line {n}, column {name}: {cell.strip()} breaks the "
+                raise RecordError(f"{path}: line {n}, column {name}: {_cell(cell)} breaks the "
                                   f"rule: every value must be a finite number [{COLUMNS[name]}]")
             values[name].append(v)
         lines.append(n)
     arrays = {k: np.array(v, dtype=float) for k, v in values.items()}
     return _validated(str(path), arrays["t"], arrays["x"], arrays.get("i"),
                       np.array(lines, dtype=int), hashlib.sha256(data).hexdigest(), min_samples)
+
+
+def _cell(text: str) -> str:
+    """A cell of a user's file, cut to a short line for a message."""
+    text = text.strip()
+    return text if len(text) <= 40 else f"{text[:30]}...({len(text)} characters)"
 
 
 def record_from_arrays(t, x, i=None, source: str = "<memory>", min_samples: int = 2) -> Record:

@@ -15,12 +15,14 @@ The same inputs give the same bytes, manifest included.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
 from pathlib import Path
 
 from ..build import BuildFailed, build
 from ..design.device import load_device
+from ..outputs import check_folder
 from .identify import check_options
 
 
@@ -42,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --free-response: name of the identified device "
                              "(default: identified)")
     parser.add_argument("--out", required=True, metavar="DIR",
-                        help="output folder; replaced only if it holds an earlier build")
+                        help="output folder; replaced only if it holds exactly the files an "
+                             "earlier virco run wrote there (docs/outputs.md)")
     parser.add_argument("--require-all", action="store_true",
                         help="a check skipped for a missing tool fails the build")
 
@@ -51,6 +54,12 @@ def run(args: argparse.Namespace) -> int:
     from ..cli import UsageError
 
     start = time.perf_counter()
+    # The output folder and the options first: never a refusal after the work.
+    check_folder(args.out, "--out")
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}", args.name):
+        raise UsageError(f"--name {args.name!r}: a device name is 1-100 letters, digits, '_', "
+                         f"'.' or '-', starting with a letter or digit (it names the device "
+                         f"file of the build)")
     identify_only = ("--mass", args.mass), ("--steps", args.steps), ("--x_u", args.x_u), \
         ("--base", args.base)
     if (args.device is None) == (args.free_response is None):

@@ -11,6 +11,7 @@ compiler rejects the code, 2 when the cross compiler is missing.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import shutil
 import sys
@@ -18,6 +19,7 @@ from pathlib import Path
 
 from ..harness.firmware import BuildError
 from ..harness.target import cross_build, cross_compiler, format_report
+from .output_options import add_force_argument, claim_outputs, write_claimed
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,9 +29,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write the build report (JSON) to this file")
     parser.add_argument("--strict", action="store_true",
                         help="exit with status 1 when any budget is exceeded")
+    add_force_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    with contextlib.ExitStack() as stack:
+        return _run(args, stack)
+
+
+def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     from ..cli import UsageError
 
     folder = Path(args.folder)
@@ -39,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
     if shutil.which(cross_compiler()) is None:
         raise UsageError(f"{cross_compiler()} not found on PATH (apt-get install "
                          f"gcc-arm-none-eabi libnewlib-arm-none-eabi)")
+    outputs = claim_outputs(stack, args, {"--report": "report"})
     try:
         report = cross_build(folder)
     except BuildError as exc:
@@ -46,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
         return 1
     print(format_report(report))
     if args.report:
-        Path(args.report).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+        write_claimed(outputs["--report"], lambda path: Path(path).write_text(
+            json.dumps(report, indent=2) + "\n", encoding="utf-8"))
         print(f"wrote {args.report}")
     if args.strict and not all(report["within_budget"].values()):
         return 1

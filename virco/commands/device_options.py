@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from ..design.device import SCHEMA, Device, DeviceError, default_device_path, load_device
 
@@ -32,9 +33,14 @@ def _parse_override(text: str) -> tuple[str, object]:
     if field.choices:
         return key, value.strip()
     try:
-        return key, float(value)
+        number = float(value)
     except ValueError:
-        raise DeviceError(f"--set {key}={value!r}: must be a number [{field.unit}]") from None
+        raise DeviceError(f"--set {key}={value[:40]!r}: must be a number [{field.unit}]") from None
+    if not math.isfinite(number):
+        shown = value if len(value) <= 40 else f"{value[:20]}...({len(value)} characters)"
+        raise DeviceError(f"--set {key}={shown}: must be a finite number [{field.unit}] "
+                          f"({field.rule})")
+    return key, number
 
 
 def device_from_args(args: argparse.Namespace) -> Device:

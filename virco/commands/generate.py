@@ -9,9 +9,10 @@ from __future__ import annotations
 import argparse
 
 from ..codegen.config import CoreConfig, FirmwareConfig
-from ..codegen.generate import LAWS, generate
+from ..codegen.generate import LAWS, render
 from ..design.pid import pid_design
 from ..codegen.numbers import REAL_TYPES
+from ..outputs import claim_folder
 from .device_options import add_device_arguments, device_from_args, override_words
 
 
@@ -20,21 +21,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--real", choices=REAL_TYPES, default="double",
                         help="C type of the controller's arithmetic (default: double)")
     parser.add_argument("--out", required=True, metavar="DIR",
-                        help="output folder; replaced if it holds an earlier virco output")
+                        help="output folder; replaced only if it holds exactly the files an "
+                             "earlier virco run wrote there (docs/outputs.md)")
     parser.add_argument("--controller", choices=tuple(LAWS), default="virco",
                         help="control law (default: virco, the product; pid is the paper's "
                              "Section III baseline, for simulation only, not certified)")
 
 
 def run(args: argparse.Namespace) -> int:
-    device = device_from_args(args)
-    config = FirmwareConfig(core=CoreConfig(real=args.real), controller=args.controller)
-    words = ["virco", "generate", *override_words(args)]
-    if args.real != "double":
-        words += ["--real", args.real]
-    if args.controller != "virco":
-        words += ["--controller", args.controller]
-    folder = generate(device, args.out, config, command=" ".join(words + ["--out", "DIR"]))
+    with claim_folder(args.out, "--out") as claim:  # checked and locked before the work
+        device = device_from_args(args)
+        config = FirmwareConfig(core=CoreConfig(real=args.real), controller=args.controller)
+        words = ["virco", "generate", *override_words(args)]
+        if args.real != "double":
+            words += ["--real", args.real]
+        if args.controller != "virco":
+            words += ["--controller", args.controller]
+        folder = render(device, config, command=" ".join(words + ["--out", "DIR"]))
+        claim.write(folder.files)
     if folder.assurance is None:  # an uncertified baseline
         pid = pid_design(device)
         print(f"wrote {args.out}: {', '.join(sorted(folder.files))} (device {device.name}, "

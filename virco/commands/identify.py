@@ -11,12 +11,12 @@ paper's Table I). Writes nothing on error. See design/identification.py for the 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
-import os
-import tempfile
 from pathlib import Path
 
 from ..design.identification import identify_files
+from .output_options import add_force_argument, claim_outputs
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,7 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="device file for the target, observer, controller, ... sections "
                              "(default: the paper's Table I)")
     parser.add_argument("--out", required=True, metavar="DEVICE.toml",
-                        help="device file to write (replaced if it exists)")
+                        help="device file to write (an existing one only if virco wrote it, "
+                             "or with --force)")
+    add_force_argument(parser)
 
 
 def check_options(args: argparse.Namespace) -> None:
@@ -46,26 +48,19 @@ def check_options(args: argparse.Namespace) -> None:
         raise UsageError(f"--x_u {args.x_u!r}: must be a finite position [m]")
 
 
-def write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (a temporary sibling, then a rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def run(args: argparse.Namespace) -> int:
+    from ..cli import UsageError
+
     check_options(args)
     out = Path(args.out)
-    ident, device, text, _ = identify_files(args.free_response, args.mass, args.steps, args.x_u,
-                                            args.base, name=out.stem)
-    print(ident.format())
-    write_text(out, text)
+    if out.suffix != ".toml":
+        raise UsageError(f"--out {args.out}: a device file's name ends in .toml")
+    with contextlib.ExitStack() as stack:
+        claim = claim_outputs(stack, args, {"--out": "out"})["--out"]
+        ident, device, text, _ = identify_files(args.free_response, args.mass, args.steps,
+                                                args.x_u, args.base, name=out.stem)
+        print(ident.format())
+        claim.write(text)
     print(f"wrote {out}: device {device.name} (plant identified; other sections from "
           f"{Path(args.base).name if args.base else 'the default device'})")
     return 0

@@ -21,8 +21,10 @@ lost in any run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import tempfile
+from pathlib import Path
 
 from ..codegen.config import CoreConfig, FirmwareConfig
 from ..codegen.generate import generate
@@ -31,6 +33,7 @@ from ..harness.camera import Camera
 from ..harness.firmware import Firmware
 from ..harness.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
 from .device_options import add_device_arguments, device_from_args
+from .output_options import add_force_argument, claim_outputs, write_claimed
 
 #: Stiffnesses of the load-unload table when --stiffness is not given [N/m].
 DEFAULT_STIFFNESSES = (0.006, 0.02, 0.05)
@@ -76,6 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write the scenario's figure (needs matplotlib)")
     parser.add_argument("--csv", metavar="FILE",
                         help="write the trajectories (or, for stiffness-sweep, the table) as CSV")
+    add_force_argument(parser)
 
 
 def _firmware(args, device, workdir: str, controller: str) -> Firmware:
@@ -90,19 +94,42 @@ def _camera(args, device) -> Camera:
     return Camera(Ts=device.Ts, noise_rms=args.noise, latency=args.latency, seed=args.seed)
 
 
+#: Limits of the options: beyond them a run means nothing physical, or does not fit in memory.
+MAX_NOISE = 100e-6       # camera noise RMS [m]: a tenth of the field of view
+MAX_LATENCY = 100        # camera latency [frames]
+MAX_STIFFNESS = 1.0      # oocyte stiffness [N/m]: 20x the stiffest oocyte the paper measures
+MAX_HOLD = 60.0          # each hold [s]: a minute of 1 kHz frames per hold
+MAX_SEED = 2**63 - 1
+
+
 def _check(args) -> None:
-    if args.noise < 0 or args.latency < 0:
-        raise ValueError(f"--noise {args.noise!r} and --latency {args.latency!r} must be >= 0")
+    if not 0 <= args.noise <= MAX_NOISE:
+        raise ValueError(f"--noise {args.noise!r}: camera noise RMS must be in "
+                         f"[0, {MAX_NOISE:g}] m (5e-08 is the paper's tracker)")
+    if not 0 <= args.latency <= MAX_LATENCY:
+        raise ValueError(f"--latency {args.latency!r}: must be a whole number of frames in "
+                         f"[0, {MAX_LATENCY}]")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise ValueError(f"--seed {args.seed!r}: must be a whole number in [0, 2**63 - 1]")
     for k in args.stiffness or ():
-        if not k >= 0:
-            raise ValueError(f"--stiffness {k!r}: K_Oo must be finite and >= 0 [N/m]")
+        if not 0 <= k <= MAX_STIFFNESS:
+            raise ValueError(f"--stiffness {k!r}: K_Oo must be in [0, {MAX_STIFFNESS:g}] N/m "
+                             f"(the paper's oocytes: 0.006-0.05 N/m)")
+    if args.firmware:
+        folder = Path(args.firmware)
+        if not folder.is_dir():
+            raise ValueError(f"--firmware {folder}: no such folder")
+        for name in ("design.json", "virco.c", "virco.h"):
+            if not (folder / name).is_file():
+                raise ValueError(f"--firmware {folder}: not a folder written by virco generate "
+                                 f"(no {name})")
     if args.firmware and args.controller == "both":
         raise ValueError("--firmware runs one controller: it cannot be combined with "
                          "--controller both")
     if args.start_depth is not None and not 0 <= args.start_depth < 10e-6:
         raise ValueError(f"--start-depth {args.start_depth!r}: must be in [0, 1e-05) m")
-    if args.hold is not None and not args.hold > 0:
-        raise ValueError(f"--hold {args.hold!r}: must be > 0 [s]")
+    if args.hold is not None and not 0 < args.hold <= MAX_HOLD:
+        raise ValueError(f"--hold {args.hold!r}: must be in (0, {MAX_HOLD:g}] s")
     if args.start_depth is not None and args.scenario in ("free-response", "contact-loss"):
         raise ValueError(f"--start-depth does not apply to --scenario {args.scenario}")
 
@@ -197,8 +224,15 @@ def _write_csv(path: str, results: dict, sweep: bool) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    _check(args)  # options and output paths first: never a refusal after the simulation
+    with contextlib.ExitStack() as stack:
+        outputs = claim_outputs(stack, args, {"--csv": "csv", "--plot": "plot"},
+                                plots=("--plot",))
+        return _run(args, outputs)
+
+
+def _run(args: argparse.Namespace, outputs: dict) -> int:
     device = device_from_args(args)
-    _check(args)
     controllers = ["virco", "pid"] if args.controller == "both" else [args.controller]
     results, lost = {}, False
     with tempfile.TemporaryDirectory(prefix="virco-simulate-") as workdir:
@@ -220,8 +254,9 @@ def run(args: argparse.Namespace) -> int:
             results.update(res)
             lost |= l
     if args.csv:
-        _write_csv(args.csv, results, args.scenario == "stiffness-sweep")
+        write_claimed(outputs["--csv"], lambda path: _write_csv(
+            path, results, args.scenario == "stiffness-sweep"))
     if args.plot:
         from ..harness.plots import PLOTS
-        PLOTS[args.scenario](results, device, args.plot)
+        write_claimed(outputs["--plot"], lambda path: PLOTS[args.scenario](results, device, path))
     return 1 if lost else 0

@@ -100,12 +100,22 @@ def _table(results: np.ndarray, models: np.ndarray) -> list[str]:
     return lines
 
 
+#: Limits of the options (beyond them a sweep does not fit in memory or a seed in numpy).
+MAX_RUNS = 1_000_000
+MAX_JOBS = 1024
+MAX_SEED = 2**63 - 1
+
+
 def run(args: argparse.Namespace) -> int:
+    if not 1 <= args.runs <= MAX_RUNS:
+        raise ValueError(f"--runs {args.runs!r}: must be a whole number in [1, {MAX_RUNS}]")
+    if args.jobs is not None and not 1 <= args.jobs <= MAX_JOBS:
+        raise ValueError(f"--jobs {args.jobs!r}: must be a whole number in [1, {MAX_JOBS}]")
+    if args.trial is not None and not 0 <= args.trial <= MAX_SEED:
+        raise ValueError(f"--trial {args.trial!r}: must be a whole number in [0, 2**63 - 1]")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise ValueError(f"--seed {args.seed!r}: must be a whole number in [0, 2**63 - 1]")
     device = device_from_args(args)
-    if args.runs < 1 or (args.jobs is not None and args.jobs < 1):
-        raise ValueError(f"--runs {args.runs!r} and --jobs {args.jobs!r} must be >= 1")
-    if args.trial is not None and args.trial < 0:
-        raise ValueError(f"--trial {args.trial!r} must be >= 0")
     x_ref = batch.reference(device)
     with tempfile.TemporaryDirectory(prefix="virco-sweep-") as work:
         folder = f"{work}/firmware"

@@ -12,6 +12,7 @@ Designs the certificate refuses are marked REFUSED: `virco generate` would not b
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import math
 
@@ -23,6 +24,7 @@ from ..design.device import SCHEMA, Device
 from ..design.noise import noise_figures
 from ..design.synthesis import make_design
 from .device_options import device_from_args
+from .output_options import add_force_argument, claim_outputs, write_claimed
 
 __all__ = ["TuneRow", "parse_values", "sweep", "tracking_rms", "format_table", "plot"]
 
@@ -49,6 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip the load-unload simulations (the other columns are fast)")
     parser.add_argument("--plot", metavar="FILE.png",
                         help="also draw the trade-off curves into this PNG (needs matplotlib)")
+    add_force_argument(parser)
+
+
+#: Most values one option of the sweep may give (each costs a certificate, ~0.1 s).
+MAX_VALUES = 1000
 
 
 def parse_values(text: str, name: str) -> list[float]:
@@ -70,10 +77,15 @@ def parse_values(text: str, name: str) -> list[float]:
         start, stop, step = parts
         if not (step > 0 and stop >= start):
             raise ValueError(f"{name} {text!r}: need START <= STOP and STEP > 0")
+        count = (stop - start) / step + 1
+        if not count <= MAX_VALUES:
+            raise ValueError(f"{name} {text!r}: {count:.3g} values; at most {MAX_VALUES}")
         # The 1e-9 keeps STOP in the sweep despite rounding in (stop - start) / step.
         parts = [start + k * step for k in range(int(math.floor((stop - start) / step + 1e-9)) + 1)]
     if not parts or not all(math.isfinite(v) and v >= 0 for v in parts):
         raise ValueError(f"{name} {text!r}: values must be finite and >= 0")
+    if len(parts) > MAX_VALUES:
+        raise ValueError(f"{name} {text!r}: {len(parts)} values; at most {MAX_VALUES}")
     return parts
 
 
@@ -217,18 +229,31 @@ def plot(rows: list[TuneRow], path: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    device = device_from_args(argparse.Namespace(device=args.device, set=args.set, w0=None))
+    with contextlib.ExitStack() as stack:
+        return _run(args, stack)
+
+
+def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     w0s = parse_values(args.w0, "--w0")
     K_is = parse_values(args.K_i, "--K_i") if args.K_i else None
     stiff = (parse_values(args.stiffness, "--stiffness") if args.stiffness
              else TRACKING_STIFFNESSES)
     if any(w <= 0 for w in w0s):
         raise ValueError(f"--w0 {args.w0!r}: w0 must be > 0")
+    if len(w0s) * len(K_is or [None]) > MAX_VALUES:
+        raise ValueError(f"--w0 {args.w0!r} with --K_i {args.K_i!r}: "
+                         f"{len(w0s) * len(K_is or [None])} designs; at most {MAX_VALUES}")
+    if any(k > 1.0 for k in stiff):
+        raise ValueError(f"--stiffness {args.stiffness!r}: K_Oo must be <= 1 N/m (the paper's "
+                         f"oocytes: 0.006-0.05 N/m)")
+    # Options and the output path first: never a refusal after the sweep.
+    outputs = claim_outputs(stack, args, {"--plot": "plot"}, plots=("--plot",))
+    device = device_from_args(argparse.Namespace(device=args.device, set=args.set, w0=None))
     rows = sweep(device, w0s, K_is, tracking=not args.no_tracking, stiffnesses=stiff)
     print(f"virco tune: device {device.name}, {device.gains} gains, {device.method}, "
           f"Ts = {device.Ts:g} s")
     print(format_table(rows, device))
     if args.plot:
-        plot(rows, args.plot)
+        write_claimed(outputs["--plot"], lambda path: plot(rows, path))
         print(f"wrote {args.plot}")
     return 0
