@@ -580,7 +580,8 @@ class FolderClaim(_Claim):
         _fsync_tree(tmp)
         out = self.path
         if os.path.lexists(out):
-            _checkpoint("exchange")
+            if _renameat2 is not None:
+                _checkpoint("exchange")
             if _rename2(tmp, out, _RENAME_EXCHANGE):
                 _checkpoint("exchanged")
                 # tmp now holds the old folder; removing it is cleaning up (see _exit).
