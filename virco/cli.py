@@ -95,7 +95,9 @@ def main(argv: list[str] | None = None) -> int:
 
     words = sys.argv[1:] if argv is None else argv
     parser = build_parser(words[0] if words and words[0] in COMMANDS else None)
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # named by the subcommand's parser, as its other errors are
+        getattr(args, "_parser", parser).error(f"unrecognized arguments: {' '.join(extra)}")
     _check_finite(args._parser, args)
     prefix = f"virco {args.command}: error:"
     try:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import json
 import tempfile
 from pathlib import Path
 
@@ -123,6 +124,13 @@ def _check(args) -> None:
             if not (folder / name).is_file():
                 raise ValueError(f"--firmware {folder}: not a folder written by virco generate "
                                  f"(no {name})")
+        try:
+            design = json.loads((folder / "design.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError, RecursionError):
+            design = None
+        if not isinstance(design, dict) or design.get("real") not in REAL_TYPES:
+            raise ValueError(f"--firmware {folder}: {folder / 'design.json'} is not a design "
+                             f"record virco wrote")
     if args.firmware and args.controller == "both":
         raise ValueError("--firmware runs one controller: it cannot be combined with "
                          "--controller both")

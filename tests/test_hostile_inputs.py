@@ -1,0 +1,273 @@
+"""The ``virco`` command against a hostile user: every subcommand, bad paths, bad numbers, bad
+files. Each must exit 2 with one line on stderr naming the file, option or key and the rule,
+before any work, writing nothing: no traceback.
+
+Most cases run :func:`virco.cli.main` in this process (the same code path as the installed
+command, and fast); a few run the command as a subprocess for what only a real process shows
+(argv bytes that are not UTF-8, the top-level error handler).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import require_tool
+from virco import cli, outputs
+from virco.design.device import default_device_path
+
+ROOT = Path(__file__).resolve().parent.parent
+FLOAT_FOLDER = ROOT / "firmware_c" / "eggsense_table1_float"
+BIG = "1" + "0" * 400
+
+
+def snapshot(folder: Path) -> dict:
+    out = {}
+    for p in sorted(folder.rglob("*")):
+        rel = p.relative_to(folder).as_posix()
+        out[rel] = ("link" if p.is_symlink() else "dir" if p.is_dir()
+                    else p.read_bytes() if p.is_file() else "special")
+    return out
+
+
+@pytest.fixture
+def hostile(tmp_path, monkeypatch):
+    """A working folder a careless or hostile user has filled."""
+    monkeypatch.chdir(tmp_path)
+    device = default_device_path().read_text()
+    (tmp_path / "dev.toml").write_text(device)
+    (tmp_path / "big.toml").write_text(device.replace("m = 8.0e-6", f"m = {BIG}"))
+    (tmp_path / "bigcount.toml").write_text(device + f"\n[faults]\nmax_rejected = {BIG}\n")
+    (tmp_path / "deep.toml").write_text(device + "\n[plant2]\na = " + "[" * 5000 + "]" * 5000
+                                        + "\n")
+    (tmp_path / "latin1.toml").write_bytes(device.replace("# ", "# é ", 1).encode("latin-1"))
+    (tmp_path / "utf16.toml").write_bytes(device.encode("utf-16"))
+    (tmp_path / "longkey.toml").write_text(device.replace("[plant]", "[plant]\n" + "k" * 4096
+                                                          + " = 1"))
+    (tmp_path / "longstr.toml").write_text(device.replace("Ts = 1.0e-3", 'Ts = 1.0e-3\nmethod = "'
+                                                          + "z" * 4096 + '"'))
+    (tmp_path / "notes.txt").write_text("the user's notes")
+    (tmp_path / "README.md").write_text("the user's readme")
+    (tmp_path / "README.toml").write_text("# the user's device file\n")
+    (tmp_path / "userdir").mkdir()
+    (tmp_path / "userdir" / "mine.txt").write_text("the user's")
+    (tmp_path / "link").symlink_to("userdir")
+    (tmp_path / "free_latin1.csv").write_bytes(b"t,x\n0.0,1e-4\n0.001,1.0e-4 \xe9\n")
+    (tmp_path / "free_nul.csv").write_bytes(b"t,x\n0.0,1e-4\n0.001,\x001e-4\n")
+    (tmp_path / "free_big.csv").write_text(f"t,x\n0.0,{BIG}\n0.001,1e-4\n")
+    (tmp_path / "free_nan.csv").write_text("t,x\n0.0,nan\n0.001,1e-4\n")
+    (tmp_path / "free_field.csv").write_text('t,x\n0.0,"' + "1" * 200_000 + '"\n')
+    (tmp_path / "free_col.csv").write_text("t," + "x" * 4096 + "\n0.0,1e-4\n")
+    (tmp_path / "bad_design").mkdir()
+    for name in ("virco.c", "virco.h"):
+        (tmp_path / "bad_design" / name).write_text("/* */\n")
+    (tmp_path / "bad_design" / "design.json").write_text("{not json")
+    return tmp_path
+
+
+FREE = ["--free-response", "free_latin1.csv", "--mass", "8e-6"]
+
+#: (id, argv, what the one line must contain). Paths are relative to the hostile folder.
+CASES = [
+    # -- generate: paths
+    ("out under a file", ["generate", "--out", "notes.txt/fw"],
+     "--out notes.txt/fw: ", "notes.txt is not a folder (a file is in the way)"),
+    ("out in /proc", ["generate", "--out", "/proc/virco-fw"],
+     "--out /proc/virco-fw: cannot write in /proc"),
+    ("out dot", ["generate", "--out", "."], "--out .: names a folder by '.'"),
+    ("out dotdot", ["generate", "--out", ".."], "--out ..: names a folder by '.'"),
+    ("out symlink", ["generate", "--out", "link"], "--out link: is a symbolic link"),
+    ("out foreign folder", ["generate", "--out", "userdir"],
+     "--out userdir: refusing to replace it: mine.txt was not written by virco"),
+    ("out a file", ["generate", "--out", "notes.txt"],
+     "--out notes.txt: exists and is not a folder"),
+    ("out name too long", ["generate", "--out", "f" * 300], "is 300 bytes"),
+    ("out path too long", ["generate", "--out", "d/" * 2100], "path of 4200 bytes"),
+    ("out empty", ["generate", "--out", ""], "--out '': empty path"),
+    # -- generate: device files and numbers
+    ("400-digit number", ["generate", "--device", "big.toml", "--out", "fw"],
+     "big.toml: plant.m = 100000000000...(401 digits) [kg] is too large"),
+    ("400-digit count", ["generate", "--device", "bigcount.toml", "--out", "fw"],
+     "bigcount.toml: faults.max_rejected = 100000000000...(401 digits)"),
+    ("deep nesting", ["generate", "--device", "deep.toml", "--out", "fw"],
+     "deep.toml: not a device file: values nested too deeply"),
+    ("latin-1 device", ["generate", "--device", "latin1.toml", "--out", "fw"],
+     "latin1.toml: line 1: byte 0xe9 is not UTF-8"),
+    ("utf-16 device", ["generate", "--device", "utf16.toml", "--out", "fw"],
+     "utf16.toml: line 1: byte 0xff is not UTF-8"),
+    ("device /dev/zero", ["generate", "--device", "/dev/zero", "--out", "fw"],
+     "/dev/zero: not a device file (not a regular file)"),
+    ("device a folder", ["generate", "--device", "userdir", "--out", "fw"],
+     "userdir: cannot read device file: Is a directory"),
+    ("device missing", ["generate", "--device", "nothere.toml", "--out", "fw"],
+     "nothere.toml: cannot read device file: No such file or directory"),
+    ("4 KB key", ["generate", "--device", "longkey.toml", "--out", "fw"],
+     "longkey.toml: unknown key plant.kkkk"),
+    ("4 KB choice", ["generate", "--device", "longstr.toml", "--out", "fw"],
+     "longstr.toml: sampling.method = 'zzzz"),
+    ("--set 400 digits", ["generate", "--set", f"m={BIG}", "--out", "fw"],
+     "--set m=10000000000000000000...(401 characters): must be a finite number [kg]"),
+    ("--set inf", ["generate", "--set", "K_i=inf", "--out", "fw"],
+     "--set K_i=inf: must be a finite number"),
+    ("--set huge count", ["generate", "--set", "max_rejected=1e300", "--out", "fw"],
+     "faults.max_rejected = 1e+300 [-] is too large to be counted exactly"),
+    ("--w0 nan", ["generate", "--w0", "nan", "--out", "fw"],
+     "argument --w0: nan is not a finite number"),
+    ("--w0 1e400", ["generate", "--w0", "1e400", "--out", "fw"],
+     "argument --w0: inf is not a finite number"),
+    ("unknown option", ["generate", "--out", "fw", "--bogus"],
+     "unrecognized arguments: --bogus"),
+    # -- simulate
+    ("--noise nan", ["simulate", "--noise", "nan"], "argument --noise: nan is not a finite"),
+    ("--noise 1 m", ["simulate", "--noise", "1"], "--noise 1.0: camera noise RMS must be in"),
+    ("--plot missing folder", ["simulate", "--plot", "nothere/fig.png"],
+     "--plot nothere/fig.png: the folder", "nothere does not exist"),
+    ("--plot not a figure", ["simulate", "--plot", "fig.txt"],
+     "--plot fig.txt: the name must end in .png, .pdf, .svg"),
+    ("--csv onto README", ["simulate", "--csv", "README.md"],
+     "--csv README.md: exists and virco did not write it", "--force"),
+    ("--csv a folder", ["simulate", "--csv", "userdir"], "--csv userdir: is a folder"),
+    ("--csv symlink", ["simulate", "--csv", "link"], "--csv link: is a symbolic link"),
+    ("--csv and --plot the same", ["simulate", "--csv", "a.png", "--plot", "a.png"],
+     "--plot a.png: the same file as --csv"),
+    ("--latency huge", ["simulate", "--latency", "9" * 30], "--latency 999"),
+    ("--seed negative", ["simulate", "--seed", "-1"], "--seed -1: must be a whole number"),
+    ("--hold a year", ["simulate", "--hold", "3e7"], "--hold 30000000.0: must be in (0, 60] s"),
+    ("--stiffness huge", ["simulate", "--stiffness", "1e300"],
+     "--stiffness 1e+300: K_Oo must be in [0, 1] N/m"),
+    ("--firmware a file", ["simulate", "--firmware", "notes.txt"],
+     "--firmware notes.txt: no such folder"),
+    ("--firmware foreign", ["simulate", "--firmware", "userdir"],
+     "--firmware userdir: not a folder written by virco generate (no design.json)"),
+    ("--firmware bad json", ["simulate", "--firmware", "bad_design"],
+     "--firmware bad_design: bad_design/design.json is not a design record virco wrote"),
+    # -- sweep
+    ("--runs 0", ["sweep", "--runs", "0"], "--runs 0: must be a whole number in [1,"),
+    ("--runs huge", ["sweep", "--runs", "9" * 30], "--runs 999"),
+    ("--jobs 0", ["sweep", "--jobs", "0"], "--jobs 0: must be a whole number"),
+    ("--seed huge", ["sweep", "--seed", "9" * 30], "--seed 999"),
+    ("sweep --w0 nan", ["sweep", "--w0", "nan"], "argument --w0: nan is not a finite"),
+    # -- tune
+    ("tune 1e12 designs", ["tune", "--w0", "0:1e9:1e-3"], "--w0 '0:1e9:1e-3': 1e+12 values"),
+    ("tune --K_i nan", ["tune", "--K_i", "nan"], "--K_i 'nan': values must be finite"),
+    ("tune --plot missing", ["tune", "--plot", "nothere/t.png"], "--plot nothere/t.png: the"),
+    ("tune --plot onto README", ["tune", "--plot", "README.md"],
+     "--plot README.md: the name must end in"),
+    ("tune --plot user's png", ["tune", "--plot", "user.png"],
+     "--plot user.png: exists and virco did not write it"),
+    # -- identify
+    ("record latin-1", ["identify", *FREE, "--out", "d.toml"],
+     "free_latin1.csv: line 3: byte 0xe9 is not UTF-8"),
+    ("record NUL", ["identify", "--free-response", "free_nul.csv", "--mass", "8e-6", "--out",
+                    "d.toml"], "free_nul.csv: line 3: a NUL character"),
+    ("record 400 digits", ["identify", "--free-response", "free_big.csv", "--mass", "8e-6",
+                           "--out", "d.toml"],
+     "free_big.csv: line 2, column x: 100000000000000000000000000000...(401 characters) "
+     "breaks the rule: every value must be a finite number"),
+    ("record nan", ["identify", "--free-response", "free_nan.csv", "--mass", "8e-6", "--out",
+                    "d.toml"], "free_nan.csv: line 2, column x: nan breaks the rule"),
+    ("record 200 KB field", ["identify", "--free-response", "free_field.csv", "--mass", "8e-6",
+                             "--out", "d.toml"], "free_field.csv: line 2: not CSV"),
+    ("record 4 KB column", ["identify", "--free-response", "free_col.csv", "--mass", "8e-6",
+                            "--out", "d.toml"], "free_col.csv: line 1: unknown column 'xxxx"),
+    ("record /dev/zero", ["identify", "--free-response", "/dev/zero", "--mass", "8e-6",
+                          "--out", "d.toml"], "/dev/zero: not a record (not a regular file)"),
+    ("identify --out existing", ["identify", *FREE, "--out", "README.toml"],
+     "--out README.toml: exists and virco did not write it", "--force"),
+    ("identify --out not toml", ["identify", *FREE, "--out", "notes.txt"],
+     "--out notes.txt: a device file's name ends in .toml"),
+    ("identify --out missing folder", ["identify", *FREE, "--out", "nothere/d.toml"],
+     "--out nothere/d.toml: the folder"),
+    ("identify --mass nan", ["identify", "--free-response", "free_nan.csv", "--mass", "nan",
+                             "--out", "d.toml"], "argument --mass: nan is not a finite"),
+    ("identify --mass 0", ["identify", *FREE[:3], "0", "--out", "d.toml"],
+     "--mass 0.0: must be a finite mass > 0 [kg]"),
+    # -- build
+    ("build onto a user folder", ["build", "--device", "dev.toml", "--out", "userdir"],
+     "--out userdir: refusing to replace it: mine.txt was not written by virco"),
+    ("build onto a file", ["build", "--device", "dev.toml", "--out", "notes.txt"],
+     "--out notes.txt: exists and is not a folder"),
+    ("build --out under a file", ["build", "--device", "dev.toml", "--out", "notes.txt/b"],
+     "notes.txt is not a folder"),
+    ("build --name traversal", ["build", *FREE, "--name", "../../etc/x", "--out", "b"],
+     "--name '../../etc/x': a device name is"),
+    ("build deep device", ["build", "--device", "deep.toml", "--out", "b"],
+     "deep.toml: not a device file: values nested too deeply"),
+    ("build both inputs", ["build", "--device", "dev.toml", *FREE, "--out", "b"],
+     "give either --device FILE or --free-response"),
+    # -- cross
+    ("cross foreign folder", ["cross", "--folder", "userdir"],
+     "--folder userdir: not a folder written by virco generate"),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_hostile_input_is_one_line_exit_2_and_writes_nothing(hostile, capsys, case):
+    _, argv, *needles = case
+    if argv[0] == "tune" and "user.png" in argv:
+        (hostile / "user.png").write_bytes(b"\x89PNG the user's figure")
+    before = snapshot(hostile)
+    try:
+        status = cli.main(argv)
+    except SystemExit as exc:  # argparse's errors
+        status = exc.code
+    out, err = capsys.readouterr()
+    assert status == 2, (status, err)
+    assert err.endswith("\n") and err.count("\n") == 1, err
+    assert err.startswith(f"virco {argv[0]}: error: "), err
+    for needle in needles:
+        assert needle in err, err
+    assert len(err) < 400, f"{len(err)} characters: {err[:400]}"
+    assert snapshot(hostile) == before
+
+
+def test_cross_report_onto_a_users_file_is_refused_before_building(hostile, capsys):
+    require_tool("arm-none-eabi-gcc")
+    before = snapshot(hostile)
+    assert cli.main(["cross", "--folder", str(FLOAT_FOLDER), "--report", "README.md"]) == 2
+    _, err = capsys.readouterr()
+    assert err.count("\n") == 1 and "--report README.md: exists and virco did not" in err, err
+    assert snapshot(hostile) == before
+
+
+def test_an_earlier_virco_file_is_replaced_and_force_replaces_the_users(hostile, capsys):
+    """The other side of the refusals: what virco wrote, and --force, go through."""
+    outputs.write_file(hostile / "fig.png", b"old figure", "--plot")
+    before = snapshot(hostile)
+    try:
+        cli.main(["tune", "--w0", "140", "--no-tracking", "--plot", "fig.png"])
+    except ModuleNotFoundError:
+        pytest.skip("matplotlib is not installed")
+    assert (hostile / "fig.png").read_bytes().startswith(b"\x89PNG")
+    assert sorted(set(snapshot(hostile)) - set(before)) == []
+    assert cli.main(["tune", "--w0", "140", "--no-tracking", "--plot", "user.png"]) == 0
+    (hostile / "theirs.png").write_bytes(b"the user's")
+    assert cli.main(["tune", "--w0", "140", "--no-tracking", "--plot", "theirs.png"]) == 2
+    assert cli.main(["tune", "--w0", "140", "--no-tracking", "--plot", "theirs.png",
+                     "--force"]) == 0
+    assert (hostile / "theirs.png").read_bytes().startswith(b"\x89PNG")
+    capsys.readouterr()
+
+
+def run(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "virco", *args], capture_output=True, cwd=cwd)
+
+
+def test_a_path_that_is_not_utf8_is_shown_escaped(hostile):
+    r = run("generate", "--out", os.fsdecode(b"notes.txt/caf\xe9"), cwd=hostile)
+    err = r.stderr.decode("utf-8")
+    assert r.returncode == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert "notes.txt is not a folder" in err and "\\udce9" in err
+
+
+def test_the_command_prints_one_line_for_argparse_and_for_virco(hostile):
+    for args, needle in ((["simulate", "--noise", "nan"], "argument --noise: nan"),
+                         (["generate", "--out", "userdir"], "mine.txt was not written"),
+                         (["nosuchcommand"], "invalid choice: 'nosuchcommand'")):
+        r = run(*args, cwd=hostile)
+        err = r.stderr.decode()
+        assert r.returncode == 2 and err.count("\n") == 1 and needle in err, err
