@@ -27,7 +27,7 @@ from virco import cli
 from virco.design.device import load_device
 from virco.design.identification import identify_files
 from virco.design.records import write_record
-from virco.outputs import OutputError
+from virco.outputs import RECORD, OutputError
 from virco.harness.simulated_records import free_response_record, pixel_camera, steps_record
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -80,8 +80,9 @@ def manifest(cli_build):
 def test_build_passes_and_writes_everything(cli_build, manifest):
     r, out = cli_build
     assert set(files_of(out)) == {
-        "SN0001.toml", "manifest.json", *(f"{real}/{f}" for real in ("double", "float")
-                                          for f in ("virco.h", "virco.c", "design.json")),
+        "SN0001.toml", "manifest.json", RECORD,
+        *(f"{real}/{f}" for real in ("double", "float")
+          for f in ("virco.h", "virco.c", "design.json", RECORD)),
         "report/report.md", "report/poles.png", "report/certificate.png",
         "report/load_unload.png"}
     assert manifest["result"] == "passed" and manifest["flash"] == "float"
@@ -106,9 +107,13 @@ def test_two_builds_are_byte_identical(cli_build, second_build):
 def test_manifest_hashes_match_the_files(cli_build, manifest, device_file):
     _, out = cli_build
     files = files_of(out)
-    assert set(manifest["files"]) == set(files) - {"manifest.json"}
+    assert set(manifest["files"]) == set(files) - {"manifest.json", RECORD}
     for name, digest in manifest["files"].items():
         assert digest == sha(files[name]), name
+    # virco's record of the folder (what a rebuild may replace) covers the manifest too.
+    owned = json.loads(files[RECORD])["files"]
+    assert set(owned) == set(files) - {RECORD}
+    assert all(owned[name]["sha256"] == sha(files[name]) for name in owned)
     # The device: a verbatim copy of the file given, hashed as given.
     dev = manifest["device"]
     assert dev == {"file": "SN0001.toml", "copy": "SN0001.toml", "name": "SN0001",

@@ -90,6 +90,18 @@ def test_bad_options_fail_cleanly(tmp_path, args, needle):
     assert not out.exists()
 
 
+def test_generate_keeps_a_file_the_user_put_into_its_folder(tmp_path):
+    out = tmp_path / "o"
+    assert virco("generate", "--out", out).returncode == 0
+    assert virco("generate", "--w0", "100", "--out", out).returncode == 0  # virco's: replaced
+    (out / "notes.txt").write_text("the user's")
+    r = virco("generate", "--out", out)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+    assert f"--out {out}: refusing to replace it: notes.txt was not written by virco" in r.stderr
+    assert (out / "notes.txt").read_text() == "the user's"
+    assert json.loads((out / "design.json").read_text())["device"]["observer"]["w0"] == 100.0
+
+
 def test_generate_refuses_to_replace_a_foreign_folder(tmp_path):
     (tmp_path / "keep.txt").write_text("precious")
     r = virco("generate", "--out", tmp_path)
