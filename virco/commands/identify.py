@@ -55,6 +55,11 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix != ".toml":
         raise UsageError(f"--out {args.out}: a device file's name ends in .toml")
+    try:
+        out.stem.encode("utf-8")
+    except UnicodeEncodeError:
+        raise UsageError(f"--out {args.out}: the name is not UTF-8 text, and it names the "
+                         f"device in its firmware") from None
     with contextlib.ExitStack() as stack:
         claim = claim_outputs(stack, args, {"--out": "out"})["--out"]
         ident, device, text, _ = identify_files(args.free_response, args.mass, args.steps,
