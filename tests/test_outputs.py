@@ -244,10 +244,22 @@ def run_killed(kind, path, n, payload, fallback=False):
                            "1" if fallback else "0", payload], capture_output=True, text=True)
 
 
+def exchange_works(folder: Path) -> bool:
+    a, b = folder / "probe_a", folder / "probe_b"
+    a.mkdir()
+    b.mkdir()
+    try:
+        return outputs._rename2(a, b, outputs._RENAME_EXCHANGE)
+    finally:
+        a.rmdir()
+        b.rmdir()
+
+
 @pytest.mark.parametrize("fallback", [False, True], ids=["renameat2", "fallback"])
 def test_folder_replacement_killed_at_every_step(tmp_path, fallback):
-    if not fallback and not outputs.atomic_exchange_available():
-        pytest.skip("this C library has no renameat2")  # pragma: no cover (Linux has it)
+    if not fallback and not exchange_works(tmp_path):
+        # Not Linux, or a file system without RENAME_EXCHANGE: virco uses the fallback there.
+        pytest.skip("renameat2(RENAME_EXCHANGE) is not available here")
     n, steps_seen = 1, None
     while True:
         work = tmp_path / f"kill{n}"
@@ -277,6 +289,47 @@ def test_folder_replacement_killed_at_every_step(tmp_path, fallback):
     else:
         assert steps_seen == ["exchange", "exchanged", "cleaned"]
     assert n == len(steps_seen) + 1
+
+
+KILL_CLI = textwrap.dedent("""
+    import os, sys
+    from virco import cli, outputs
+    n = int(sys.argv[1])
+    steps = []
+    def checkpoint(step):
+        steps.append(step)
+        if len(steps) == n:
+            os._exit(77)
+    outputs._checkpoint = checkpoint
+    sys.exit(cli.main(sys.argv[2:]))
+""")
+
+
+@pytest.mark.slow
+def test_virco_generate_killed_at_every_step(tmp_path):
+    """The command itself, killed at each step of replacing an earlier output of its own."""
+    import shutil
+
+    first = tmp_path / "first"
+    assert subprocess.run([sys.executable, "-m", "virco", "generate", "--w0", "100", "--out",
+                           first], capture_output=True).returncode == 0
+    old = contents(first)
+    n = 1
+    while True:
+        out = tmp_path / f"kill{n}" / "fw"
+        shutil.copytree(first, out)
+        r = subprocess.run([sys.executable, "-c", KILL_CLI, str(n), "generate", "--out", out],
+                           capture_output=True, text=True)
+        if r.returncode == 0:
+            break
+        assert r.returncode == 77, r.stderr
+        now = contents(out)  # the complete old output or the complete new one
+        assert set(now) == set(old)
+        assert now == old or json.loads(now["design.json"])["device"]["observer"]["w0"] == 140.0
+        outputs.check_folder(out)  # complete, virco's, and replaceable by the next run
+        n += 1
+    # exchange, exchanged, cleaned; or the fallback's aside, moved aside, renamed, cleaned
+    assert n == (4 if exchange_works(tmp_path) else 5)
 
 
 def test_a_killed_fallback_between_its_renames_is_restored(tmp_path):
