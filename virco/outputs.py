@@ -701,6 +701,9 @@ def write_tree(folder: str | Path, files: Mapping[str, str | bytes]) -> Path:
     folder = Path(folder)
     folder.mkdir(mode=0o755, exist_ok=True)
     for name, data in files.items():
+        parts = Path(name).parts
+        if not parts or Path(name).is_absolute() or ".." in parts or name == RECORD:
+            raise ValueError(f"{name!r}: not a file name inside the folder")
         p = folder / name
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_bytes(data.encode("utf-8") if isinstance(data, str) else data)
