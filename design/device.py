@@ -24,6 +24,10 @@ __all__ = [
     "load_device",
     "device_from_mapping",
     "default_device_path",
+    "CAMERA_PIXEL",
+    "plausibility",
+    "check_value",
+    "field",
 ]
 
 
@@ -56,6 +60,11 @@ class Field:
         For string keys, the accepted values.
     integer : bool
         The value is a whole number (a count); stored as ``int``.
+    lo, hi : float, optional
+        The physically plausible range ``[lo, hi]`` (in ``unit``) of a number. A value that
+        satisfies ``rule`` but lies outside it is refused as implausible, with a hint when it
+        looks like a unit slip (mA typed for A, ms for s, mg for kg, µm for m, ...); see
+        :func:`plausibility`.
     """
 
     section: str
@@ -67,6 +76,8 @@ class Field:
     default: Any = _REQUIRED
     choices: tuple[str, ...] = ()
     integer: bool = False
+    lo: float | None = None
+    hi: float | None = None
 
     @property
     def required(self) -> bool:
@@ -93,12 +104,13 @@ def _positive_int(v: int) -> bool:
     return v >= 1
 
 
-def _num(section, key, unit, meaning, rule, check, default=_REQUIRED):
-    return Field(section, key, unit, meaning, rule, check, default)
+def _num(section, key, unit, meaning, rule, check, default=_REQUIRED, span=(None, None)):
+    return Field(section, key, unit, meaning, rule, check, default, lo=span[0], hi=span[1])
 
 
-def _count(section, key, meaning, rule, check, default=_REQUIRED):
-    return Field(section, key, "-", meaning, rule, check, default, integer=True)
+def _count(section, key, meaning, rule, check, default=_REQUIRED, span=(None, None)):
+    return Field(section, key, "-", meaning, rule, check, default, integer=True, lo=span[0],
+                 hi=span[1])
 
 
 def _choice(section, key, meaning, choices, default):
@@ -106,85 +118,107 @@ def _choice(section, key, meaning, choices, default):
                  lambda v, c=choices: v in c, default, tuple(choices))
 
 
+#: The EggSense camera's pixel pitch in the object plane [m]: the resolution of a reading, below
+#: which no plausibility threshold on readings can be meaningful.
+CAMERA_PIXEL = 0.5e-6
+#: Largest count a single-precision float holds exactly (2^24): the firmware counts rejected
+#: readings in its real type.
+MAX_COUNT = 2 ** 24
+#: Largest stiffness grid of the certificate: at 10000 points (17 plant corners, 2 latencies)
+#: it takes about 5 s on one core.
+MAX_K_OO_POINTS = 10_000
+
 FINITE = "finite"
 POSITIVE = "finite and > 0"
 NONNEGATIVE = "finite and >= 0"
 
 #: Every key a device file may hold, in file order.
 SCHEMA: tuple[Field, ...] = (
-    _num("plant", "m", "kg", "indenter mass, weighed on a precision balance", POSITIVE, _positive),
+    _num("plant", "m", "kg", "indenter mass, weighed on a precision balance", POSITIVE, _positive,
+         span=(1e-7, 1e-3)),
     _num("plant", "K_v", "N*s/m", "viscous friction of the indenter in the culture medium",
-         FINITE, _finite),
+         NONNEGATIVE, _nonnegative, span=(0.0, 1e-2)),
     _num("plant", "K_m", "N/m", "magnetic spring stiffness, negative for the unstable spring",
-         FINITE, _finite),
+         FINITE, _finite, span=(-0.1, 0.1)),
     _num("plant", "K_e", "N/A", "coil electric stiffness: force per ampere of coil current",
-         POSITIVE, _positive),
-    _num("plant", "x_u", "m", "unstable equilibrium position in the camera frame", FINITE, _finite),
-    _num("target", "K_m_c", "N/m", "target model stiffness K_m^c of eq. (5)", POSITIVE, _positive),
-    _num("target", "K_v_c", "N*s/m", "target model friction K_v^c of eq. (5)", POSITIVE, _positive),
-    _num("observer", "w0", "rad/s", "GeLESO setting parameter w_0", POSITIVE, _positive),
+         POSITIVE, _positive, span=(1e-9, 1e-4)),
+    _num("plant", "x_u", "m", "unstable equilibrium position in the camera frame", FINITE, _finite,
+         span=(-1e-2, 1e-2)),
+    _num("target", "K_m_c", "N/m", "target model stiffness K_m^c of eq. (5)", POSITIVE, _positive,
+         span=(1e-5, 1.0)),
+    _num("target", "K_v_c", "N*s/m", "target model friction K_v^c of eq. (5)", POSITIVE, _positive,
+         span=(1e-7, 0.1)),
+    _num("observer", "w0", "rad/s", "GeLESO setting parameter w_0", POSITIVE, _positive,
+         span=(1.0, 1e4)),
     _choice("observer", "gains",
             "GeLESO gains: 'paper' is L = [4w0, 6w0^2, 4w0^3, w0^4] as in the paper (what runs on "
             "the instrument); 'exact' places all four observer poles at -w0",
             ("paper", "exact"), "paper"),
     _num("controller", "K_i", "A/(m*s)", "integral gain on the tracking error x_ref - x_hat",
-         NONNEGATIVE, _nonnegative),
-    _num("controller", "i_max", "A", "coil current limit, symmetric", POSITIVE, _positive),
-    _num("sampling", "Ts", "s", "camera and control period", POSITIVE, _positive),
+         NONNEGATIVE, _nonnegative, span=(0.0, 1e7)),
+    _num("controller", "i_max", "A", "coil current limit, symmetric", POSITIVE, _positive,
+         span=(0.01, 20.0)),
+    _num("sampling", "Ts", "s", "camera and control period", POSITIVE, _positive,
+         span=(1e-5, 1e-2)),
     _choice("sampling", "method",
             "discretisation of the continuous GeLESO (10): exact zero-order hold, Tustin "
             "(bilinear) or forward Euler",
             ("zoh", "tustin", "euler"), "zoh"),
     _num("faults", "x_min", "m",
          "lower edge of the camera's field of view: a reading or reference below it is "
-         "physically impossible and rejected", FINITE, _finite, -1.0e-3),
+         "physically impossible and rejected", FINITE, _finite, -1.0e-3, span=(-1e-2, 1e-2)),
     _num("faults", "x_max", "m",
          "upper edge of the camera's field of view: a reading or reference above it is "
-         "rejected", FINITE, _finite, 1.0e-3),
+         "rejected", FINITE, _finite, 1.0e-3, span=(-1e-2, 1e-2)),
     _num("faults", "max_jump", "m",
          "largest plausible distance between a reading and the observer's prediction for it; "
-         "a reading further away is rejected and the observer coasts on its prediction",
-         POSITIVE, _positive, 5.0e-6),
+         "a reading further away is rejected and the observer coasts on its prediction (no "
+         "finer than two camera pixels)", POSITIVE, _positive, 5.0e-6,
+         span=(2 * CAMERA_PIXEL, 1e-3)),
     _count("faults", "max_rejected",
            "consecutive rejected readings after which the controller latches a fault and "
-           "commands zero current until virco_init", "a whole number >= 1", _positive_int, 10),
+           "commands zero current until virco_init",
+           f"a whole number in [1, {MAX_COUNT}] (a float counts exactly up to 2^24)",
+           lambda v: 1 <= v <= MAX_COUNT, 10, span=(1, MAX_COUNT)),
     # Robust-stability certificate (design/certificate.py): the range it must hold over.
     _num("certificate", "K_Oo_min", "N/m",
          "softest elastic oocyte of the certified stiffness range (0: no oocyte, the free "
-         "unstable indenter)", NONNEGATIVE, _nonnegative, 0.0),
+         "unstable indenter)", NONNEGATIVE, _nonnegative, 0.0, span=(0.0, 1.0)),
     _num("certificate", "K_Oo_max", "N/m",
          "stiffest elastic oocyte of the certified stiffness range (the paper measures up to "
-         "0.05 N/m)", NONNEGATIVE, _nonnegative, 0.05),
+         "0.05 N/m)", NONNEGATIVE, _nonnegative, 0.05, span=(0.0, 1.0)),
     _count("certificate", "n_K_Oo",
            "number of stiffnesses of the certificate's grid, evenly spaced over "
-           "[K_Oo_min, K_Oo_max]", "a whole number in [2, 100000]",
-           lambda v: 2 <= v <= 100_000, 201),
+           "[K_Oo_min, K_Oo_max]", f"a whole number in [2, {MAX_K_OO_POINTS}] (the certificate "
+           "then takes seconds)", lambda v: 2 <= v <= MAX_K_OO_POINTS, 201,
+           span=(2, MAX_K_OO_POINTS)),
     _num("certificate", "uncertainty", "-",
          "relative deviation of the true m, K_v, K_m, K_e from the device values; the "
          "certificate checks every corner of the box (and its centre)",
-         "finite, >= 0 and < 1", lambda v: math.isfinite(v) and 0.0 <= v < 1.0, 0.10),
+         "finite, >= 0 and < 1", lambda v: math.isfinite(v) and 0.0 <= v < 1.0, 0.10,
+         span=(0.0, 0.5)),
     Field("certificate", "latency_max", "samples",
           "largest camera latency certified: the observer reads x(t_k - j Ts), j = 0..latency_max",
-          "a whole number in [0, 10]", lambda v: 0 <= v <= 10, 1, integer=True),
+          "a whole number in [0, 10]", lambda v: 0 <= v <= 10, 1, integer=True, lo=0, hi=10),
     _num("certificate", "tau_max", "s",
          "slowest closed-loop time constant allowed: the spectral radius must not exceed "
-         "exp(-Ts/tau_max)", POSITIVE, _positive, 1.0),
+         "exp(-Ts/tau_max)", POSITIVE, _positive, 1.0, span=(1e-3, 1e3)),
     # PID baseline of Section III (design/pid.py), for simulation only: exact discrete pole
     # placement on model (4) at one nominal stiffness. Read by no other law.
     _num("pid", "K_Oo_nominal", "N/m",
          "the one oocyte stiffness the PID baseline is designed for, in model (4)",
-         NONNEGATIVE, _nonnegative, 0.02),
+         NONNEGATIVE, _nonnegative, 0.02, span=(0.0, 1.0)),
     _num("pid", "omega_n", "rad/s",
          "natural frequency of the PID loop's dominant closed-loop pole pair at K_Oo_nominal",
-         POSITIVE, _positive, 45.0),
+         POSITIVE, _positive, 45.0, span=(0.1, 1e4)),
     _num("pid", "zeta", "-", "damping ratio of that pair", "finite, > 0 and < 1",
-         lambda v: math.isfinite(v) and 0.0 < v < 1.0, 0.7),
+         lambda v: math.isfinite(v) and 0.0 < v < 1.0, 0.7, span=(0.05, 0.99)),
     _num("pid", "p_3", "rad/s",
          "third closed-loop pole of the PID loop, at -p_3 (the integral action's)",
-         POSITIVE, _positive, 45.0),
+         POSITIVE, _positive, 45.0, span=(0.1, 1e4)),
     _num("pid", "p_4", "rad/s",
          "fourth closed-loop pole, at -p_4 (the derivative filter's; its time constant "
-         "follows from the placement)", POSITIVE, _positive, 90.0),
+         "follows from the placement)", POSITIVE, _positive, 90.0, span=(0.1, 1e4)),
 )
 
 #: Rules between keys: (keys involved, check on the values dict, rule as shown to the user).
@@ -252,6 +286,75 @@ class Device:
         return "\n".join(lines) + "\n"
 
 
+#: Unit slips: for a unit, the units a person may have typed instead and how many of them make
+#: one of it. A value outside a key's range that lands inside it when divided by the factor
+#: gets the hint "did you type mA?".
+_SLIPS = {
+    "kg": (("g", 1e3), ("mg", 1e6), ("µg", 1e9)),
+    "m": (("mm", 1e3), ("µm", 1e6), ("nm", 1e9)),
+    "s": (("ms", 1e3), ("µs", 1e6)),
+    "A": (("mA", 1e3), ("µA", 1e6)),
+}
+
+
+def _slips(unit: str) -> tuple[tuple[str, float], ...]:
+    if unit in _SLIPS:
+        return _SLIPS[unit]
+    if unit[:1].isupper():  # N/m, N*s/m, N/A: the prefix goes on the force
+        return ((f"m{unit}", 1e3), (f"µ{unit}", 1e6), (f"n{unit}", 1e9))
+    return ()
+
+
+def _hint(field: Field, value: float) -> str:
+    """``"; did you type mA (2000 mA = 2 A)?"`` when a slip explains the value, else ``""``."""
+    if field.lo is None or not math.isfinite(value):
+        return ""
+
+    def inside(v):
+        return field.lo <= v <= field.hi and field.check(v)
+
+    for name, factor in _slips(field.unit):
+        if inside(value / factor):
+            return (f"; did you type {name} ({value:g} {name} = {value / factor:g} "
+                    f"{field.unit})?")
+    if value < 0 and inside(-value):
+        return f"; the sign looks wrong ({-value:g} {field.unit} would be plausible)"
+    return ""
+
+
+def _span(field: Field) -> str:
+    return f"[{field.lo:g}, {field.hi:g}] {field.unit}"
+
+
+def plausibility(field: Field, value: Any) -> str | None:
+    """Why a value that keeps ``field.rule`` is still physically implausible, or None.
+
+    >>> plausibility(_field_by_key("i_max"), 2000.0)
+    'is outside the plausible range [0.01, 20] A; did you type mA (2000 mA = 2 A)?'
+    """
+    if field.lo is None or field.choices or field.lo <= value <= field.hi:
+        return None
+    return f"is outside the plausible range {_span(field)}{_hint(field, value)}"
+
+
+def check_value(field: Field, value: Any, where: str) -> None:
+    """Raise :class:`DeviceError` when ``value`` breaks ``field``'s rule or range.
+
+    ``where`` names the source: the file, or the option (``--mass``).
+    """
+    if not field.check(value):
+        raise DeviceError(f"{where}: {field.name} = {value!r} [{field.unit}] breaks the rule: "
+                          f"must be {field.rule}{_hint(field, value)}")
+    problem = plausibility(field, value)
+    if problem:
+        raise DeviceError(f"{where}: {field.name} = {value!r} {field.unit} {problem}")
+
+
+def field(key: str) -> Field:
+    """The :class:`Field` of a bare key (``"i_max"``); :class:`DeviceError` for an unknown one."""
+    return _field_by_key(key)
+
+
 def _field_by_key(key: str) -> Field:
     for f in SCHEMA:
         if f.key == key:
@@ -298,9 +401,7 @@ def device_from_mapping(data: Mapping[str, Any], name: str = "device",
                 raise DeviceError(f"{source}: unknown key {section}.{key} = {value!r}; keys of "
                                   f"[{section}]: {', '.join(_BY_SECTION[section])}")
             value = _coerce(field, value, source)
-            if not field.check(value):
-                raise DeviceError(f"{source}: {field.name} = {value!r} [{field.unit}] breaks "
-                                  f"the rule: must be {field.rule}")
+            check_value(field, value, source)
             values[field.name] = value
     for field in SCHEMA:
         if field.name not in values:

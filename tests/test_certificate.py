@@ -226,7 +226,7 @@ def test_certificate_keys_have_the_issue_defaults():
                                            "= 0.02 breaks the rule: certificate.K_Oo_min <= "
                                            "certificate.K_Oo_max"),
     ({"n_K_Oo": 1}, "certificate.n_K_Oo = 1 [-] breaks the rule: must be a whole number in "
-                    "[2, 100000]"),
+                    "[2, 10000]"),
     ({"n_K_Oo": 20.5}, "certificate.n_K_Oo = 20.5 must be a whole number"),
     ({"uncertainty": 1.0}, "certificate.uncertainty = 1.0 [-] breaks the rule: must be finite, "
                            ">= 0 and < 1"),

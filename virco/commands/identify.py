@@ -40,8 +40,12 @@ def check_options(args: argparse.Namespace) -> None:
     """Mass and x_u as numbers the identification can use (shared with ``virco build``)."""
     from ..cli import UsageError
 
-    if not (math.isfinite(args.mass) and args.mass > 0.0):
-        raise UsageError(f"--mass {args.mass!r}: must be a finite mass > 0 [kg]")
+    from ..design.device import DeviceError, check_value, field
+
+    try:  # the device file's rule and plausible range for m, with its unit-slip hint
+        check_value(field("m"), args.mass, f"--mass {args.mass!r}")
+    except DeviceError as exc:
+        raise UsageError(str(exc)) from None
     if args.x_u is not None and not math.isfinite(args.x_u):
         raise UsageError(f"--x_u {args.x_u!r}: must be a finite position [m]")
 
