@@ -130,9 +130,9 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         raise ValueError(f"controller {config.controller!r}: must be one of {', '.join(LAWS)}")
     title, make_law, certified = LAWS[config.controller]
     design = make_design(device)
-    # Refuses (CertificateError, a ValueError) before anything is rendered or written.
-    assurance = assess(design) if certified else None
     law = make_law(design)
+    # Refuses (CertificateError or HoldError, ValueErrors) before anything is rendered or written.
+    assurance = assess(design, law) if certified else None
     core = generate_core(law, config.core)
     design_json = _design_json(design, law, config, assurance)
     sha = hashlib.sha256(design_json.encode()).hexdigest()

@@ -1,8 +1,10 @@
-"""Design assurance run by ``virco generate``: certificate, stability margins, noise figures.
+"""Design assurance run by ``virco generate``: certificate, hold check, margins, noise figures.
 
 :func:`assess` refuses a design the certificate does not pass (:class:`CertificateError`, a
-``ValueError``, so the command line prints one line and exits 2 before writing anything) and
-otherwise returns the evidence that goes into ``design.json``.
+``ValueError``, so the command line prints one line and exits 2 before writing anything), or one
+that passes it but cannot hold the indenter in the nonlinear closed loop with the saturated
+current and the pixel camera (:class:`~virco.design.hold.HoldError`, also a ``ValueError``;
+:mod:`virco.design.hold`), and otherwise returns the evidence that goes into ``design.json``.
 
 Operating points reported (nominal parameters are the device's):
 
@@ -20,6 +22,8 @@ import dataclasses
 import math
 
 from .certificate import Certificate, CertificateError, certify
+from .control_law import ControlLaw, make_control_law
+from .hold import HoldError, HoldResult, hold_check
 from .loop import PLANT_PARAMETERS
 from .margins import Margins, margins
 from .noise import NoiseFigures, noise_figures
@@ -35,19 +39,22 @@ SIGNIFICANT_DIGITS = 7
 
 @dataclasses.dataclass(frozen=True)
 class Assurance:
-    """The certificate and, for a certified design, its margins and noise figures."""
+    """The certificate and, for a certified design, its margins, noise figures and hold check."""
 
     certificate: Certificate
     margins: dict[str, Margins]
     noise: dict[str, NoiseFigures]
+    hold: HoldResult | None = None
 
     def to_json(self) -> dict:
-        """``{"certificate": ..., "margins": ..., "noise": ...}`` for ``design.json``."""
+        """``{"certificate": ..., "margins": ..., "noise": ..., "hold": ...}`` for
+        ``design.json``."""
         return _rounded({
             "certificate": self.certificate.to_json(),
             "margins": {k: m.to_json() for k, m in self.margins.items()},
             "noise": {"unit": "RMS per 1 um RMS of white camera noise",
                       **{k: n.to_json() for k, n in self.noise.items()}},
+            **({} if self.hold is None else {"hold": self.hold.to_json()}),
         })
 
     def summary(self) -> list[str]:
@@ -66,20 +73,33 @@ class Assurance:
                          f"{n.current * 1e3:.1f} mA RMS coil current, {n.position:.3f} um RMS "
                          f"position (at 0.05 um: {n.current * 0.05e3:.1f} mA, "
                          f"{n.position * 0.05:.4f} um)")
+        if self.hold is not None:
+            lines.append(self.hold.summary())
         return lines
 
 
-def assess(design: Design) -> Assurance:
-    """Certify a design and compute its margins and noise figures.
+def assess(design: Design, law: ControlLaw | None = None) -> Assurance:
+    """Certify a design, run the hold check and compute its margins and noise figures.
+
+    Parameters
+    ----------
+    design : Design
+    law : ControlLaw, optional
+        The firmware functions of ``design`` (default: made here), run by the hold check.
 
     Raises
     ------
     CertificateError
         When the certificate refuses the design; the message names the worst case.
+    HoldError
+        When the design cannot hold the indenter (:mod:`virco.design.hold`).
     """
     cert = certify(design)
     if not cert.passed:
         raise CertificateError(cert)
+    hold = hold_check(design, law if law is not None else make_control_law(design))
+    if not hold.passed:
+        raise HoldError(hold)
     dev = design.device
     w = cert.worst_case()
     worst_factors = [w["factors"][p] for p in PLANT_PARAMETERS]
@@ -93,6 +113,7 @@ def assess(design: Design) -> Assurance:
             "K_Oo_min": noise_figures(design, dev.K_Oo_min),
             "K_Oo_max": noise_figures(design, dev.K_Oo_max),
         },
+        hold=hold,
     )
 
 

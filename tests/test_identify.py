@@ -319,5 +319,11 @@ def test_identify_command_writes_nothing_on_error(tmp_path, record_files, truth)
     assert not out.exists() and list(tmp_path.iterdir()) == [bad]
     r = virco("identify", "--free-response", record_files / "free.csv", "--mass", "-1",
               "--out", out)
-    assert r.returncode == 2 and "--mass -1.0: must be a finite mass > 0 [kg]" in r.stderr
+    assert r.returncode == 2 and "--mass -1.0: plant.m = -1.0 [kg] breaks the rule: must be " \
+        "finite and > 0" in r.stderr
+    assert not out.exists()
+    r = virco("identify", "--free-response", record_files / "free.csv", "--mass", "8",
+              "--out", out)  # 8 mg typed as kg
+    assert r.returncode == 2 and "plant.m = 8.0 kg is outside the plausible range [1e-07, " \
+        "0.001] kg; did you type mg (8 mg = 8e-06 kg)?" in r.stderr, r.stderr
     assert not out.exists()

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 0db21d211f2c9e8c1dd44dc5782d40fbe859135e82b21e118522251c12c49408
+ * design.json SHA-256: 927c621726500ea880d3481d0947f410ebf9a4c90d5fe52d21204d6dc113f2fa
  * Real type: double
  *
  * Parameters (SI units):

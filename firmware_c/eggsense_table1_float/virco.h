@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 50146a16a128d35f2f2a473769f58a3c6fe25f34d1d61c9515759451bd329cdc
+ * design.json SHA-256: cfbd896c960c26f032748199d5790389db2cfa19cd69ea74379ee5a65a7fafbb
  * Real type: float
  *
  * Parameters (SI units):

@@ -1,0 +1,163 @@
+"""Plausible ranges of the device keys, unit-slip hints, and the nonlinear hold check."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from virco.design.device import (SCHEMA, CAMERA_PIXEL, DeviceError, Device, default_device_path,
+                                 field, load_device)
+
+
+def virco(*args):
+    return subprocess.run([sys.executable, "-m", "virco", *map(str, args)], capture_output=True,
+                          text=True)
+
+
+def test_every_number_has_a_range_with_its_unit_and_the_default_device_is_inside():
+    dev = load_device(default_device_path())
+    for f in SCHEMA:
+        if f.choices:
+            continue
+        assert f.lo is not None and f.hi is not None and f.lo < f.hi, f.name
+        assert f.unit, f.name
+        assert f.lo <= dev.values[f.name] <= f.hi, f.name
+        assert f.check(f.lo) and f.check(f.hi) or f.lo == 0.0, f.name
+
+
+@pytest.mark.parametrize("setting,needle", [
+    ("i_max=2000", "controller.i_max = 2000.0 A is outside the plausible range [0.01, 20] A; "
+                   "did you type mA (2000 mA = 2 A)?"),
+    ("Ts=1.0", "sampling.Ts = 1.0 s is outside the plausible range [1e-05, 0.01] s; did you "
+               "type ms (1 ms = 0.001 s)?"),
+    ("m=8", "plant.m = 8.0 kg is outside the plausible range [1e-07, 0.001] kg; did you type mg "
+            "(8 mg = 8e-06 kg)?"),
+    ("m=0.008", "did you type g (0.008 g = 8e-06 kg)?"),
+    ("x_u=120", "plant.x_u = 120.0 m is outside the plausible range [-0.01, 0.01] m; did you "
+                "type µm (120 µm = 0.00012 m)?"),
+    ("K_m=-0.979", "did you type mN/m (-0.979 mN/m = -0.000979 N/m)?"),
+    ("K_v=-7.32e-5", "plant.K_v = -7.32e-05 [N*s/m] breaks the rule: must be finite and >= 0; "
+                     "the sign looks wrong"),
+    ("max_jump=1e-7", "faults.max_jump = 1e-07 m is outside the plausible range [1e-06, 0.001] m"),
+    ("max_rejected=16777217", "faults.max_rejected = 16777217 [-] breaks the rule: must be a "
+                              "whole number in [1, 16777216]"),
+    ("n_K_Oo=10001", "certificate.n_K_Oo = 10001 [-] breaks the rule: must be a whole number in "
+                     "[2, 10000]"),
+    ("w0=1e5", "observer.w0 = 100000.0 rad/s is outside the plausible range [1, 10000] rad/s"),
+])
+def test_implausible_values_are_refused_in_one_line_with_a_hint(tmp_path, setting, needle):
+    out = tmp_path / "out"
+    r = virco("generate", "--set", setting, "--out", out)
+    assert r.returncode == 2 and needle in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    assert "spectral radius" not in r.stderr  # refused by the range, before the certificate
+    assert not out.exists()
+
+
+def test_a_value_without_an_explaining_slip_gets_no_hint():
+    with pytest.raises(DeviceError) as err:
+        load_device(default_device_path()).with_overrides(i_max=3e7)
+    assert str(err.value).endswith("is outside the plausible range [0.01, 20] A")
+
+
+def test_hints_come_from_the_range():
+    i_max = field("i_max")
+    assert "mA" in str(pytest.raises(DeviceError, load_device(default_device_path())
+                                     .with_overrides, i_max=1500.0).value)
+    assert i_max.lo <= 1500.0 / 1e3 <= i_max.hi
+
+
+def test_identify_mass_has_the_same_range(tmp_path):
+    r = virco("identify", "--free-response", tmp_path / "none.csv", "--mass", "8e-3",
+              "--out", tmp_path / "SN.toml")
+    assert r.returncode == 2
+    assert "--mass 0.008: plant.m = 0.008 kg is outside the plausible range" in r.stderr
+    assert "did you type g" in r.stderr
+
+
+# -- the hold check ----------------------------------------------------------------------------
+
+def _hold(device):
+    from virco.design.control_law import make_control_law
+    from virco.design.hold import hold_check
+    from virco.design.synthesis import make_design
+
+    design = make_design(device)
+    return hold_check(design, make_control_law(design))
+
+
+def test_hold_check_agrees_with_the_independent_reference(default_device):
+    """The same protocol run by the numpy reference controller on the exact piecewise plant,
+    through the pixel camera: the maximum tracking error agrees within a tenth of a pixel."""
+    from virco.design import hold
+    from virco.harness.camera import Camera
+    from virco.harness.closed_loop import run_closed_loop
+    from virco.harness.oocyte import ElasticOocyte
+    from virco.harness.plant import Indenter
+    from virco.harness.reference import ReferenceController
+
+    res = _hold(default_device)
+    x_ref = hold.reference(default_device.x_u, default_device.Ts)
+    plant = Indenter(default_device, ElasticOocyte(default_device.K_Oo_max, default_device.x_u),
+                     x0=x_ref[0])
+    cam = Camera(Ts=default_device.Ts, noise_rms=0.0, quantum="pixel", seed=0)
+    out = run_closed_loop(ReferenceController(default_device), plant, x_ref, camera=cam)
+    ref_error = float(np.max(np.abs(out["x_true"] - out["x_ref"])))
+    assert res.passed and res.samples == x_ref.size
+    assert res.max_error == pytest.approx(ref_error, abs=0.1 * CAMERA_PIXEL)
+    assert 0.3e-6 < res.max_error < 0.5e-6  # measured 0.40 µm
+    assert res.peak_current == pytest.approx(np.max(np.abs(out["i"])), rel=0.02)
+    # Static force balance at the deepest point: (K_m + K_Oo_max) * 10 µm = K_e * i.
+    d = default_device
+    assert res.i_needed == pytest.approx((d.K_m + d.K_Oo_max) * 10e-6 / d.K_e, rel=1e-12)
+    assert res.i_needed == pytest.approx(1.3142, abs=1e-4)
+
+
+@pytest.mark.parametrize("overrides,needle", [
+    ({"i_max": 1.0}, "the coils must give 1.31 A, more than i_max = 1 A"),
+    ({"i_max": 1.3}, "the coils must give 1.31 A, more than i_max = 1.3 A"),
+    ({"K_Oo_max": 0.1}, "(K_Oo_max = 0.1 N/m) the coils must give 2.65 A"),
+])
+def test_generate_refuses_a_certified_design_that_cannot_hold(tmp_path, default_device,
+                                                              overrides, needle):
+    from virco.design.certificate import certify
+    from virco.design.synthesis import make_design
+
+    device = default_device.with_overrides(**overrides)
+    assert certify(make_design(device)).passed  # the linear certificate alone would let it pass
+    assert not _hold(device).passed
+    out = tmp_path / "out"
+    words = [w for k, v in overrides.items() for w in ("--set", f"{k}={v}")]
+    r = virco("generate", *words, "--out", out)
+    assert r.returncode == 2 and "cannot hold the indenter" in r.stderr and needle in r.stderr, \
+        r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_hold_check_passes_just_above_the_static_need(default_device):
+    res = _hold(default_device.with_overrides(i_max=1.4))
+    assert res.passed and res.saturated > 0  # saturates on the way in, still holds
+
+
+def test_a_max_jump_finer_than_the_pixels_rejects_readings(default_device):
+    """Below the schema's range (which refuses it first): the closed loop finds it too."""
+    values = dict(default_device.values)
+    values["faults.max_jump"] = 0.1 * CAMERA_PIXEL
+    res = _hold(Device(name="fine", values=values))
+    assert not res.passed and res.rejected > 0
+    assert "ordinary readings rejected" in res.refusal()
+
+
+def test_design_json_records_the_hold_check(tmp_path):
+    import json
+
+    out = tmp_path / "out"
+    assert virco("generate", "--out", out).returncode == 0
+    h = json.loads((out / "design.json").read_text())["hold"]
+    assert h["passed"] and h["rejected_samples"] == 0 and h["depth"] == 10e-6
+    assert h["i_max"] == 2.0 and math.isclose(h["i_needed"], 1.3142, abs_tol=1e-4)
