@@ -110,6 +110,23 @@ class Firmware:
         # struct virco { virco_real_t xs[n]; uint32_t status; } (plus padding for double).
         self._n_xs = len(self.design["state"])
 
+    def __repr__(self) -> str:
+        dev = self.design.get("device", {})
+        w0 = dev.get("observer", {}).get("w0")
+        return (f"Firmware({str(self.folder)!r}: {self.design.get('controller', 'virco')}, "
+                f"{self.real}, device {dev.get('name')!r}, w0 = {w0!r} rad/s)")
+
+    @property
+    def device(self):
+        """The :class:`~virco.design.device.Device` this firmware was generated for, from its
+        ``design.json`` (plant, tuning, faults, certificate: every key)."""
+        from ..design.device import device_from_mapping
+
+        sections = dict(self.design["device"])
+        name = sections.pop("name")
+        return device_from_mapping(sections, name=name,
+                                   source=str(self.folder / "design.json"))
+
     def state(self) -> np.ndarray:
         """The internal (scaled) state vector ``xs``: for white-box tests only."""
         raw = np.frombuffer(self._state, dtype=self._np_real, count=self._n_xs)

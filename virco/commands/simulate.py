@@ -1,8 +1,10 @@
 """Run the paper's experiments on the generated firmware and print their figures.
 
 The firmware is generated for the device (or taken from --firmware DIR), built with the system
-C compiler and loaded with ctypes, and run against the simulated indenter. Scenarios
-(harness/scenarios.py):
+C compiler and loaded with ctypes, and run against the simulated indenter. --firmware DIR
+simulates that firmware's own device (plant and tuning, from DIR/design.json); --device FILE or
+--set on a plant key (m, K_v, K_m, K_e, x_u) beside it makes a plant-mismatch study: the firmware
+as generated, on the plant of FILE, and the output says so. Scenarios (harness/scenarios.py):
 
   load-unload        Fig. 5 (default): 2 µm before an oocyte, loaded 10 µm over 2 s, unloaded
                      back out of contact; one row per stiffness
@@ -14,15 +16,17 @@ C compiler and loaded with ctypes, and run against the simulated indenter. Scena
   stiffness-sweep    load-unload over a grid of stiffnesses and the three oocyte models
 
 --controller pid runs the Section III PID baseline (a simulation-only, uncertified law);
---controller both runs VIRCO and the PID and plots them together. Exits 1 if the indenter is
-lost in any run.
+--controller both runs VIRCO and the PID and plots them together. --json FILE writes the
+figures (SI units; keys in docs/results.md). Exits 1 if the indenter is lost in any run.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import tempfile
+from pathlib import Path
 
 from ..codegen.config import CoreConfig, FirmwareConfig
 from ..codegen.generate import generate
@@ -30,7 +34,7 @@ from ..codegen.numbers import REAL_TYPES
 from ..harness.camera import Camera
 from ..harness.firmware import Firmware
 from ..harness.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
-from .device_options import add_device_arguments, device_from_args
+from .device_options import _parse_override, add_device_arguments, device_from_args
 
 #: Stiffnesses of the load-unload table when --stiffness is not given [N/m].
 DEFAULT_STIFFNESSES = (0.006, 0.02, 0.05)
@@ -76,11 +80,99 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write the scenario's figure (needs matplotlib)")
     parser.add_argument("--csv", metavar="FILE",
                         help="write the trajectories (or, for stiffness-sweep, the table) as CSV")
+    parser.add_argument("--json", metavar="FILE",
+                        help="write the figures of every run as JSON (SI units; keys in "
+                             "docs/results.md)")
 
 
-def _firmware(args, device, workdir: str, controller: str) -> Firmware:
+#: The keys of the simulated plant: the truth the firmware meets. A firmware's other keys (its
+#: tuning, thresholds, certificate) are fixed when it is generated.
+PLANT_KEYS = ("m", "K_v", "K_m", "K_e", "x_u")
+_OWN = "the firmware's own device"
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """What is simulated: the plant's device and, with --firmware, the firmware's own."""
+
+    device: "object"               # the device of the simulated plant (the firmware's tuning)
+    firmware_device: "object"      # the firmware's own device (None: generated here)
+    differences: dict              # "section.key" -> (firmware's, plant's), plant keys only
+    plant_source: str
+
+    @property
+    def mismatch(self) -> bool:
+        return bool(self.differences)
+
+    def banner(self, folder: str) -> str:
+        fw = self.firmware_device
+        own = (f"firmware {folder}: designed for device {fw.name} (w0 = {fw.w0!r} rad/s, "
+               f"from {Path(folder) / 'design.json'})")
+        if not self.mismatch:
+            if self.plant_source != _OWN:
+                return (own + f"; simulated on the plant of {self.plant_source}, identical to "
+                        f"the firmware's own (no mismatch)")
+            return own + "; simulated on its own plant"
+        diffs = ", ".join(f"{k} = {b!r} (firmware: {a!r})"
+                          for k, (a, b) in self.differences.items())
+        return (f"PLANT-MISMATCH STUDY: {own}; simulated on the plant of {self.plant_source}: "
+                f"{diffs}")
+
+    def to_json(self, folder: str | None) -> dict:
+        return {"firmware_folder": folder,
+                "firmware_device": None if self.firmware_device is None
+                else self.firmware_device.name,
+                "plant_device": self.device.name, "plant_source": self.plant_source,
+                "mismatch": self.mismatch,
+                "differences": {k: {"firmware": a, "plant": b}
+                                for k, (a, b) in self.differences.items()}}
+
+
+def setup(args: argparse.Namespace, firmware_device=None) -> Setup:
+    """The simulated device: the options' (a firmware is generated for it), or with --firmware
+    the firmware's own, its plant replaced by --device's and --set's (a plant-mismatch study).
+
+    Raises
+    ------
+    UsageError
+        --w0 or --set of a key other than the plant's that differs from the firmware's: a
+        generated firmware's tuning cannot change at simulation time.
+    """
+    from ..cli import UsageError
+    from ..design.device import field, load_device
+
+    if firmware_device is None:
+        return Setup(device_from_args(args), None, {}, "the options")
+    fw = firmware_device
+    overrides = dict(_parse_override(t) for t in args.set)
+    if args.w0 is not None:
+        overrides["w0"] = args.w0
+    for key, value in overrides.items():
+        f = field(key)
+        if key not in PLANT_KEYS and value != fw.values[f.name]:
+            option = "--w0" if key == "w0" else f"--set {key}"
+            raise UsageError(
+                f"{option} {value!r}: the firmware in {args.firmware} was generated with "
+                f"{f.name} = {fw.values[f.name]!r}; a generated firmware's {f.section} cannot "
+                f"change at simulation time (regenerate it with virco generate, or give only "
+                f"plant keys, {', '.join(PLANT_KEYS)}, for a plant-mismatch study)")
+    base = load_device(args.device) if args.device else fw
+    plant = {k: overrides.get(k, base.values[field(k).name]) for k in PLANT_KEYS}
+    device = fw.with_overrides(**plant)
+    sources = ([f"--device {args.device}"] if args.device else []) + \
+        [f"--set {k}" for k in overrides if k in PLANT_KEYS]
+    name = base.name if args.device else fw.name
+    device = dataclasses.replace(device, name=name)
+    diffs = {field(k).name: (fw.values[field(k).name], device.values[field(k).name])
+             for k in PLANT_KEYS if device.values[field(k).name] != fw.values[field(k).name]}
+    if diffs:
+        device = dataclasses.replace(device, name=f"{name} (mismatched plant)")
+    return Setup(device, fw, diffs, " and ".join(sources) or _OWN)
+
+
+def _firmware(args, device, workdir: str, controller: str, loaded=None) -> Firmware:
     if args.firmware:
-        return Firmware(args.firmware)
+        return loaded
     config = FirmwareConfig(core=CoreConfig(real=args.real), controller=controller)
     generate(device, f"{workdir}/{controller}", config)
     return Firmware(f"{workdir}/{controller}")
@@ -196,14 +288,45 @@ def _write_csv(path: str, results: dict, sweep: bool) -> None:
                                        for v in row)])
 
 
+def _figures_json(results: dict) -> list:
+    runs = []
+    for label, res in results.items():
+        runs.append({"label": label, "scenario": res.name, "figures": res.figures,
+                     **({"rows": res.rows} if res.rows else {})})
+    return runs
+
+
+def _write_json(path, doc: dict) -> None:
+    """The one place where simulate writes its --json file."""
+    from ..results import write_json
+    write_json(path, doc)
+
+
 def run(args: argparse.Namespace) -> int:
-    device = device_from_args(args)
-    _check(args)
+    from ..cli import UsageError
+
+    if args.json:
+        from ..results import check_json_path
+        check_json_path(args.json)
+    loaded = None
+    if args.firmware:
+        if not (Path(args.firmware) / "design.json").is_file():
+            raise UsageError(f"--firmware {args.firmware}: not a folder written by virco "
+                             f"generate (no design.json)")
+        _check(args)
+        loaded = Firmware(args.firmware)
+        what = setup(args, loaded.device)
+        if what.plant_source != _OWN:  # the own device is named in every table's header
+            print(what.banner(args.firmware))
+    else:
+        what = setup(args)
+        _check(args)
+    device = what.device
     controllers = ["virco", "pid"] if args.controller == "both" else [args.controller]
     results, lost = {}, False
     with tempfile.TemporaryDirectory(prefix="virco-simulate-") as workdir:
         for n, controller in enumerate(controllers):
-            fw = _firmware(args, device, workdir, controller)
+            fw = _firmware(args, device, workdir, controller, loaded)
             law = fw.design.get("controller", "virco")
             label = _NAMES.get(law, law)
             if n:
@@ -224,4 +347,13 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from ..harness.plots import PLOTS
         PLOTS[args.scenario](results, device, args.plot)
+    if args.json:
+        from ..results import document
+        _write_json(args.json, document(
+            "simulate", scenario=args.scenario,
+            controllers=[_NAMES.get(c, c) for c in controllers],
+            device={"name": device.name, **device.sections()},
+            setup=what.to_json(args.firmware),
+            camera={"noise_rms": args.noise, "latency": args.latency, "seed": args.seed},
+            runs=_figures_json(results), lost=lost))
     return 1 if lost else 0
