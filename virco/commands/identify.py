@@ -5,7 +5,8 @@ the mass from the balance, fits K_v and K_m (and x_u unless given) by nonlinear 
 the exact solution of eq. (3); from a record of constant-current steps (CSV `t,x,i`), K_e by the
 force balance under the held currents. Prints each value with its 95 % confidence interval and
 writes a device file: the identified plant, every other section from --base (default: the
-paper's Table I). Writes nothing on error. See design/identification.py for the method.
+paper's Table I). --json FILE writes the values, their intervals and the fits' figures (SI units;
+keys in docs/results.md). Writes nothing on error. See design/identification.py for the method.
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: the paper's Table I)")
     parser.add_argument("--out", required=True, metavar="DEVICE.toml",
                         help="device file to write (replaced if it exists)")
+    parser.add_argument("--json", metavar="FILE",
+                        help="also write the identification as JSON (SI units; keys in "
+                             "docs/results.md)")
 
 
 def check_options(args: argparse.Namespace) -> None:
@@ -63,13 +67,29 @@ def write_text(path: Path, text: str) -> None:
             os.unlink(tmp)
 
 
+def _write_json(path, doc: dict) -> None:
+    """The one place where identify writes its --json file."""
+    from ..results import write_json
+    write_json(path, doc)
+
+
 def run(args: argparse.Namespace) -> int:
     check_options(args)
+    if args.json:
+        from ..results import check_json_path
+        check_json_path(args.json)
     out = Path(args.out)
-    ident, device, text, _ = identify_files(args.free_response, args.mass, args.steps, args.x_u,
-                                            args.base, name=out.stem)
+    ident, device, text, records = identify_files(args.free_response, args.mass, args.steps,
+                                                  args.x_u, args.base, name=out.stem)
     print(ident.format())
     write_text(out, text)
+    if args.json:
+        from ..results import document
+        _write_json(args.json, document(
+            "identify", device_file=str(out), device={"name": device.name, **device.sections()},
+            records={role: {"file": r.source, "sha256": r.sha256, "frames": r.n, "Ts": r.Ts}
+                     for role, r in records.items()},
+            identification=ident.to_json()))
     print(f"wrote {out}: device {device.name} (plant identified; other sections from "
           f"{Path(args.base).name if args.base else 'the default device'})")
     return 0

@@ -15,7 +15,8 @@ all uniform. The firmware is generated for the nominal device. Trial k of seed S
 (S, k) alone, so the results are the same whatever --jobs is, and `--trial k` replays one trial.
 Prints the distribution of RMS and maximum tracking error, the worst trial with the command that
 replays it, and steps per second; a progress bar goes to stderr. Exits 1 if any trial lost the
-indenter (a tracking error beyond 20 µm).
+indenter (a tracking error beyond 20 µm). --json FILE writes the distribution, the worst trial
+and every trial's draws and figures as columns (SI units; keys in docs/results.md).
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="replay trial K of the seed alone and print it")
     parser.add_argument("--real", choices=REAL_TYPES, default="double",
                         help="real type of the generated firmware (default double)")
+    parser.add_argument("--json", metavar="FILE",
+                        help="write the results as JSON (SI units; keys in docs/results.md)")
 
 
 def _progress(done: int, total: int, start: float) -> None:
@@ -106,6 +109,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--runs {args.runs!r} and --jobs {args.jobs!r} must be >= 1")
     if args.trial is not None and args.trial < 0:
         raise ValueError(f"--trial {args.trial!r} must be >= 0")
+    if args.json:
+        from ..results import check_json_path
+        check_json_path(args.json)
     x_ref = batch.reference(device)
     with tempfile.TemporaryDirectory(prefix="virco-sweep-") as work:
         folder = f"{work}/firmware"
@@ -118,6 +124,9 @@ def run(args: argparse.Namespace) -> int:
                   f"{f['max_error'] * 1e6:.4f} µm, peak current {f['peak_current']:.4f} A, "
                   f"saturated {f['saturated']}, rejected {f['rejected']} samples"
                   f"{', LOST' if lost(np.array([f]))[0] else ''}")
+            if args.json:
+                _write_json(args.json, _document(args, device, row, np.array([f]),
+                                                 first=args.trial))
             return 1 if lost(np.array([f]))[0] else 0
         trials = batch.draw_trials(device, args.runs, args.seed)
         jobs = args.jobs or os.cpu_count() or 1
@@ -146,4 +155,44 @@ def run(args: argparse.Namespace) -> int:
     print(f"  replay it: {replay}")
     print(f"  {steps / 1e6:.2f} M closed-loop steps in {seconds:.2f} s: "
           f"{steps / seconds / 1e6:.2f} M steps/s ({jobs} jobs)")
+    if args.json:
+        _write_json(args.json, _document(args, device, trials, results, worst=worst,
+                                         replay=replay))
     return 1 if bad.any() else 0
+
+
+def _columns(table: np.ndarray) -> dict:
+    return {name: table[name].tolist() for name in table.dtype.names}
+
+
+def _document(args, device, trials, results, first: int = 0, worst=None, replay=None) -> dict:
+    """The --json document: the setting, the distribution by model, lost trials, the worst
+    trial, and every trial's draws (``trials``) and figures (``results``) as columns."""
+    from ..results import document
+
+    models = trials["model"]
+    groups = [("all", np.ones(models.size, bool))] + [(name, models == k)
+                                                      for k, name in enumerate(batch.MODELS)]
+    dist = {name: {key: dict(zip((f"p{p}" for p in PERCENTILES),
+                                 np.percentile(results[key][sel], PERCENTILES).tolist()))
+                   for key in ("rms_error", "max_error")} | {"trials": int(sel.sum())}
+            for name, sel in groups if sel.any()}
+    bad = lost(results)
+    out = {"device": {"name": device.name, **device.sections()}, "real": args.real,
+           "seed": args.seed, "runs": int(trials.size), "first_trial": first,
+           "models": list(batch.MODELS), "lost_distance": LOST_DISTANCE,
+           "distribution": dist, "lost": int(bad.sum()),
+           "lost_trials": (np.flatnonzero(bad) + first).tolist(),
+           "saturated_trials": int(np.count_nonzero(results["saturated"])),
+           "trials": _columns(trials), "results": _columns(results)}
+    if worst is not None:
+        out["worst"] = {"trial": worst + first, "max_error": results["max_error"][worst],
+                        "rms_error": results["rms_error"][worst], "replay": replay,
+                        "draws": describe(trials[worst], device)}
+    return document("sweep", **out)
+
+
+def _write_json(path, doc: dict) -> None:
+    """The one place where sweep writes its --json file."""
+    from ..results import write_json
+    write_json(path, doc)

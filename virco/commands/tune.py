@@ -7,6 +7,7 @@ of camera noise (discrete Lyapunov equation, worst of K_Oo_min and K_Oo_max); th
 certificate's worst spectral radius; and the RMS tracking error of the paper's load-unload test
 (reference controller on the simulated indenter, ideal camera, worst over the stiffnesses).
 Designs the certificate refuses are marked REFUSED: `virco generate` would not build them.
+--json FILE writes every row (SI units; keys in docs/results.md).
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip the load-unload simulations (the other columns are fast)")
     parser.add_argument("--plot", metavar="FILE.png",
                         help="also draw the trade-off curves into this PNG (needs matplotlib)")
+    parser.add_argument("--json", metavar="FILE",
+                        help="write every row as JSON (SI units; keys in docs/results.md)")
 
 
 def parse_values(text: str, name: str) -> list[float]:
@@ -93,6 +96,18 @@ class TuneRow:
     refused: bool
     tracking_rms: float | None
     worst_case: dict
+
+    def to_json(self) -> dict:
+        """The row in SI units: noise gains per metre of camera noise (A/m, m/m)."""
+        return {"w0": self.w0, "K_i": self.K_i,
+                "observer_poles": [[p.real, p.imag] for p in self.observer_poles],
+                "convergence_time": self.convergence_time,
+                "slowest_mode_time": self.slowest_mode_time,
+                "current_noise_A_per_m": self.current_noise * 1e6,
+                "position_noise_m_per_m": self.position_noise,
+                "worst_spectral_radius": self.worst_rho, "bound": self.bound,
+                "refused": self.refused, "tracking_rms": self.tracking_rms,
+                "worst_case": self.worst_case}
 
 
 def tracking_rms(device: Device, stiffnesses=TRACKING_STIFFNESSES) -> float:
@@ -224,6 +239,9 @@ def run(args: argparse.Namespace) -> int:
              else TRACKING_STIFFNESSES)
     if any(w <= 0 for w in w0s):
         raise ValueError(f"--w0 {args.w0!r}: w0 must be > 0")
+    if args.json:
+        from ..results import check_json_path
+        check_json_path(args.json)
     rows = sweep(device, w0s, K_is, tracking=not args.no_tracking, stiffnesses=stiff)
     print(f"virco tune: device {device.name}, {device.gains} gains, {device.method}, "
           f"Ts = {device.Ts:g} s")
@@ -231,4 +249,15 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         plot(rows, args.plot)
         print(f"wrote {args.plot}")
+    if args.json:
+        from ..results import document
+        _write_json(args.json, document(
+            "tune", device={"name": device.name, **device.sections()},
+            tracking_stiffnesses=list(stiff), rows=[r.to_json() for r in rows]))
     return 0
+
+
+def _write_json(path, doc: dict) -> None:
+    """The one place where tune writes its --json file."""
+    from ..results import write_json
+    write_json(path, doc)
