@@ -76,6 +76,13 @@ class GeneratedFolder:
     def design_json(self) -> dict:
         return json.loads(self.files["design.json"])
 
+    def __repr__(self) -> str:
+        proof = ("certified, holds" if self.assurance is not None
+                 else "baseline, not certified")
+        return (f"GeneratedFolder({', '.join(sorted(self.files))}: {self.config.controller}, "
+                f"{self.config.real}, device {self.design.device.name!r}, "
+                f"w0 = {self.design.device.w0:g} rad/s, {proof})")
+
 
 def _design_json(design: Design, law: ControlLaw, config: FirmwareConfig,
                  assurance: Assurance | None = None) -> str:

@@ -251,6 +251,12 @@ class Device:
     values: Mapping[str, Any]
     source: str = "<memory>"
 
+    def __repr__(self) -> str:
+        shown = ("m", "K_m", "K_e", "w0", "K_i", "i_max")
+        parts = ", ".join(f"{k} = {self.values[_field_by_key(k).name]:g} "
+                          f"{_field_by_key(k).unit}" for k in shown)
+        return f"Device({self.name!r}: {parts})"
+
     def __getattr__(self, key: str) -> Any:
         for f in SCHEMA:
             if f.key == key:

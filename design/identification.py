@@ -512,6 +512,12 @@ class Identification:
     def estimates(self) -> tuple[Estimate, ...]:
         return (self.m, self.K_v, self.K_m, self.K_e, self.x_u)
 
+    def __repr__(self) -> str:
+        parts = ", ".join(f"{e.name} = {e.value:.4g} {e.unit}"
+                          + (f" ± {e.relative * 100:.2g} %" if e.half_width and e.unit != "m"
+                             else "") for e in self.estimates)
+        return f"Identification({parts}; {len(self.warnings)} warnings)"
+
     def overrides(self) -> dict:
         """The device keys this identification sets."""
         return {e.name: e.value for e in self.estimates}
