@@ -23,12 +23,13 @@ TRUTH = {"m": 8.1e-6, "K_v": 7.6e-5, "K_m": -1.02e-3, "K_e": 3.61e-7, "x_u": 12.
 HERE = Path(__file__).resolve().parent
 
 
-def main() -> None:
+def main(folder: Path = HERE) -> None:
+    """Write ``SN0042_free.csv`` and ``SN0042_steps.csv`` into ``folder``."""
     device = load_device(default_device_path()).with_overrides(**TRUTH)
     t, x, _ = free_response_record(device, pixel_camera(seed=42))
-    write_record(HERE / "SN0042_free.csv", t, x)
-    write_record(HERE / "SN0042_steps.csv", *steps_record(device, pixel_camera(seed=1042),
-                                                          currents=(0.1, -0.1)))
+    write_record(folder / "SN0042_free.csv", t, x)
+    write_record(folder / "SN0042_steps.csv", *steps_record(device, pixel_camera(seed=1042),
+                                                            currents=(0.1, -0.1)))
 
 
 if __name__ == "__main__":
