@@ -127,6 +127,8 @@ MAX_COUNT = 2 ** 24
 #: Largest stiffness grid of the certificate: at 10000 points (17 plant corners, 2 latencies)
 #: it takes about 5 s on one core.
 MAX_K_OO_POINTS = 10_000
+#: Largest n_K_Oo * (latency_max + 1)^2: the certificate's work, about 5 s on one core.
+CERTIFICATE_WORK = 40_000
 
 FINITE = "finite"
 POSITIVE = "finite and > 0"
@@ -231,6 +233,13 @@ CROSS_RULES: list[tuple[tuple[str, ...], Callable[[Mapping[str, Any]], bool], st
     (("certificate.K_Oo_min", "certificate.K_Oo_max"),
      lambda v: v["certificate.K_Oo_min"] <= v["certificate.K_Oo_max"],
      "certificate.K_Oo_min <= certificate.K_Oo_max"),
+    # The certificate's cost grows with the grid and, roughly squared, with the latencies (each
+    # adds a state and a case): at this limit it takes about 5 s on one core.
+    (("certificate.n_K_Oo", "certificate.latency_max"),
+     lambda v: v["certificate.n_K_Oo"] * (v["certificate.latency_max"] + 1) ** 2
+     <= CERTIFICATE_WORK,
+     f"certificate.n_K_Oo * (certificate.latency_max + 1)^2 <= {CERTIFICATE_WORK} (the "
+     f"certificate then finishes in seconds)"),
 ]
 
 _BY_SECTION: dict[str, dict[str, Field]] = {}

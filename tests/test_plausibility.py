@@ -50,6 +50,7 @@ def test_every_number_has_a_range_with_its_unit_and_the_default_device_is_inside
                      "[2, 10000]"),
     ("w0=1e5", "observer.w0 = 100000.0 rad/s is outside the plausible range [1, 10000] rad/s"),
 ])
+
 def test_implausible_values_are_refused_in_one_line_with_a_hint(tmp_path, setting, needle):
     out = tmp_path / "out"
     r = virco("generate", "--set", setting, "--out", out)
@@ -57,6 +58,14 @@ def test_implausible_values_are_refused_in_one_line_with_a_hint(tmp_path, settin
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     assert "spectral radius" not in r.stderr  # refused by the range, before the certificate
     assert not out.exists()
+
+
+def test_certificate_work_is_bounded_across_keys(tmp_path):
+    r = virco("generate", "--set", "n_K_Oo=1000", "--set", "latency_max=9", "--out",
+              tmp_path / "out")
+    assert r.returncode == 2 and "certificate.n_K_Oo = 1000, certificate.latency_max = 9 breaks " \
+        "the rule: certificate.n_K_Oo * (certificate.latency_max + 1)^2 <= 40000" in r.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_value_without_an_explaining_slip_gets_no_hint():
