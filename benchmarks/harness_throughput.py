@@ -1,11 +1,11 @@
 """Figure 3: closed-loop steps per second of the harness, three ways, against the hand-written step.
 
-* naive: one ctypes call to ``virco_step`` per sample, the plant (harness/plant.py, elastic
+* naive: one ctypes call to ``virco_step`` per sample, the plant (harness/world/plant.py, elastic
   oocyte, exact integrator) in Python;
 * one call per trajectory: the open-loop trajectory API (``Firmware.run``: C loop over a
   recorded input, four accessors per step), and a closed-loop trial in C on the realistic plant
   (``virco_batch_trace``), both in this process;
-* batched Monte Carlo: ``virco sweep``'s path (:func:`virco.harness.batch.run_parallel`), the
+* batched Monte Carlo: ``virco sweep``'s path (:func:`virco.harness.runners.batch.run_parallel`), the
   realistic plant (elastic, Hertz, viscoelastic drawn per trial), every core.
 
 The baseline is the hand-written controller's closed-loop C step on a linear plant
@@ -25,10 +25,10 @@ import numpy as np
 
 from virco.codegen.golden import FIRMWARE_DIR
 from virco.design.device import default_device_path, load_device
-from virco.harness import batch
-from virco.harness.firmware import Firmware
-from virco.harness.oocyte import ElasticOocyte
-from virco.harness.plant import Indenter
+from virco.harness.runners import batch
+from virco.harness.runners.firmware import Firmware
+from virco.harness.world.oocyte import ElasticOocyte
+from virco.harness.world.plant import Indenter
 
 from . import host_step
 

@@ -6,7 +6,7 @@ turn, round after round, on a closed loop with a linear plant:
 
 * ``gen``: the shipped generated firmware (``firmware_c/eggsense_table1[_float]/virco.c``);
 * ``hand``: ``firmware_c/hand/virco_hand.c`` with the same device's constants inline
-  (:mod:`virco.harness.hand`), the baseline;
+  (:mod:`virco.harness.runners.hand`), the baseline;
 * ``casadi``: the same law generated with CasADi's own printer (``printer='casadi'``), the
   "before" of the typed printer.
 
@@ -32,7 +32,7 @@ from virco.codegen.config import CoreConfig, FirmwareConfig
 from virco.codegen.generate import render, write_folder
 from virco.codegen.golden import FIRMWARE_DIR
 from virco.design.device import default_device_path, load_device
-from virco.harness.hand import hand_folder
+from virco.harness.runners.hand import hand_folder
 
 __all__ = ["FLAGS", "SIDES", "StepFigures", "build", "linear_plant", "measure"]
 

@@ -7,11 +7,11 @@ the same bare-metal image (``firmware_c/pil/``) built with the factory flags:
 * generated float, the default typed core printer (what ships);
 * generated float with CasADi's own printer (``CoreConfig(printer='casadi')``), the "before";
 * the hand-written controller ``firmware_c/hand/virco_hand.c`` in float (with the constants
-  :mod:`virco.harness.hand` writes for it), the baseline: the shortest code the semantics allow;
+  :mod:`virco.harness.runners.hand` writes for it), the baseline: the shortest code the semantics allow;
 * generated double, to show what software double costs on this FPU.
 
 Counts are guest instructions from the entry of ``virco_step`` to its return, including any
-libgcc helper it calls (``harness/pil.py``), and the static shortest/longest path of the function
+libgcc helper it calls (``harness/runners/pil.py``), and the static shortest/longest path of the function
 where it calls nothing. Instructions are not cycles: on a Cortex-M4F most FPU and integer
 instructions take one cycle, loads two, and a taken branch two to four.
 
@@ -34,11 +34,11 @@ import numpy as np
 from virco.codegen.config import CoreConfig, FirmwareConfig
 from virco.codegen.generate import generate
 from virco.design.device import default_device_path, load_device
-from virco.harness import pil
-from virco.harness.camera import Camera
-from virco.harness.firmware import BuildError, Firmware
-from virco.harness.scenarios import load_unload
-from virco.harness.target import cross_build
+from virco.harness.runners import pil
+from virco.harness.world.camera import Camera
+from virco.harness.runners.firmware import BuildError, Firmware
+from virco.harness.experiments.scenarios import load_unload
+from virco.harness.runners.target import cross_build
 
 ROOT = Path(__file__).resolve().parent.parent
 HAND = ROOT / "firmware_c" / "hand" / "virco_hand.c"
@@ -46,7 +46,7 @@ BASELINE = "hand-written float"
 
 
 def _controller_bytes(folder: Path, sources: tuple[Path, ...] | None, work: Path) -> int:
-    """Flash of the controller alone, as ``virco cross`` measures it (harness/target.py): for
+    """Flash of the controller alone, as ``virco cross`` measures it (harness/runners/target.py): for
     the hand-written one, its source stands in for virco.c next to the same virco.h."""
     if sources:
         alt = work / "hand_folder"
@@ -66,8 +66,8 @@ def variants(work: Path, device) -> dict[str, tuple[Path, tuple[Path, ...] | Non
         folder = work / name.replace(" ", "_").replace(",", "")
         generate(device, folder, config)
         out[name] = (folder, None)
-    try:  # the yardstick of the benchmarks (harness/hand.py writes its constants from design.json)
-        from virco.harness.hand import hand_folder
+    try:  # the yardstick of the benchmarks (harness/runners/hand.py writes its constants from design.json)
+        from virco.harness.runners.hand import hand_folder
     except ImportError:
         hand_folder = None
     if hand_folder is not None and HAND.is_file():

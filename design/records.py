@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["RecordError", "Record", "COLUMNS", "UNIFORM_TOLERANCE", "read_record",
-           "record_from_arrays", "write_record"]
+           "record_from_arrays", "write_record", "basename"]
 
 #: The columns a record may hold, with their units.
 COLUMNS = {"t": "s", "x": "m", "i": "A"}
@@ -196,3 +196,8 @@ def write_record(path: str | Path, t, x, i=None) -> Path:
     lines += [",".join(repr(float(a[k])) for a in arrays) for k in range(arrays[0].size)]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+def basename(path: str) -> str:
+    """The file name of a record's source, without its folders (for deterministic provenance)."""
+    return path.replace("\\", "/").rsplit("/", 1)[-1]

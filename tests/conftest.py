@@ -56,7 +56,7 @@ def make_firmware(tmp_path_factory, default_device):
     """``make_firmware(real='double', **overrides)`` -> a loaded :class:`Firmware`, cached."""
     from virco.codegen.config import CoreConfig, FirmwareConfig
     from virco.codegen.generate import generate
-    from virco.harness.firmware import Firmware
+    from virco.harness.runners.firmware import Firmware
 
     cache = {}
 

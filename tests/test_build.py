@@ -27,7 +27,7 @@ from virco import cli
 from virco.design.device import load_device
 from virco.design.identification import identify_files
 from virco.design.records import write_record
-from virco.harness.simulated_records import free_response_record, pixel_camera, steps_record
+from virco.harness.experiments.simulated_records import free_response_record, pixel_camera, steps_record
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -180,9 +180,9 @@ def test_the_numbers_are_those_of_the_firmware_in_the_folder(cli_build, manifest
     """Replay one check on the built double folder, independently of the build: the paper's
     load-unload at 0.02 N/m with the same camera gives the RMS error the manifest records (to its
     7 significant digits: the simulation is deterministic)."""
-    from virco.harness.camera import Camera
-    from virco.harness.firmware import Firmware
-    from virco.harness.scenarios import load_unload
+    from virco.harness.world.camera import Camera
+    from virco.harness.runners.firmware import Firmware
+    from virco.harness.experiments.scenarios import load_unload
 
     _, out = cli_build
     r = load_unload(Firmware(out / "double"), default_device, 0.02,

@@ -16,9 +16,9 @@ from virco.design.certificate import CertificateError, certify, corners, spectra
 from virco.design.device import DeviceError, device_from_mapping
 from virco.design.loop import closed_loop
 from virco.design.synthesis import make_design
-from virco.harness.camera import Camera
-from virco.harness.oocyte import ElasticOocyte
-from virco.harness.plant import Indenter
+from virco.harness.world.camera import Camera
+from virco.harness.world.oocyte import ElasticOocyte
+from virco.harness.world.plant import Indenter
 from virco.harness.reference import ReferenceController, reference_design
 
 K_GRID = np.linspace(0.0, 0.05, 201)  # the certified range, the default grid

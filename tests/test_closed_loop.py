@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from virco.harness.camera import Camera
+from virco.harness.world.camera import Camera
 from virco.harness.reference import ReferenceController
-from virco.harness.scenarios import LOST_DISTANCE, load_unload
+from virco.harness.experiments.scenarios import LOST_DISTANCE, load_unload
 
 STIFFNESSES = (0.006, 0.02, 0.05)  # N/m: the paper's range of oocyte stiffness
 RMS_BOUND = 0.5e-6  # m, the tracking requirement

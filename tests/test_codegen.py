@@ -14,7 +14,7 @@ import pytest
 from virco.codegen import generate as gen
 from virco.codegen.config import CoreConfig, FirmwareConfig
 from virco.codegen.numbers import c_literal
-from virco.harness.firmware import HOST_FLAGS, WARNING_FLAGS, build_shared
+from virco.harness.runners.firmware import HOST_FLAGS, WARNING_FLAGS, build_shared
 
 FLOAT = FirmwareConfig(CoreConfig("float"))
 

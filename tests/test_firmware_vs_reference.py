@@ -101,7 +101,7 @@ def test_step_by_step_equals_whole_trajectory(make_firmware):
 
 def test_two_controllers_do_not_share_state(make_firmware):
     """Reentrancy: two instances of the same library keep separate states."""
-    from virco.harness.firmware import Firmware
+    from virco.harness.runners.firmware import Firmware
     device, a = make_firmware()
     b = Firmware(a.folder, a.library)
     a.init(0.0)

@@ -33,9 +33,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from virco.harness.camera import Camera
+from virco.harness.world.camera import Camera
 from virco.harness.reference import ReferenceController, reference_design
-from virco.harness.scenarios import LOST_DISTANCE, load_unload
+from virco.harness.experiments.scenarios import LOST_DISTANCE, load_unload
 
 #: Unit roundoff of binary32.
 EPS_F = 2.0 ** -24

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from virco.codegen.golden import GOLDEN
-from virco.harness.firmware import Firmware
+from virco.harness.runners.firmware import Firmware
 
 FOLDERS = {g.config.real: g.path for g in GOLDEN if g.config.controller == "virco"}
 SETTINGS = settings(max_examples=120, deadline=None,

@@ -20,8 +20,8 @@ import pytest
 from virco.codegen.golden import GOLDEN
 from virco.design.control_law import (STATUS_FAULT, STATUS_MEAS_REJECTED, STATUS_REF_REJECTED,
                                       STATUS_SATURATED)
-from virco.harness.firmware import HOST_FLAGS, WARNING_FLAGS, Firmware, build_shared
-from virco.harness.hand import HandMismatch, constants_header, hand_folder
+from virco.harness.runners.firmware import HOST_FLAGS, WARNING_FLAGS, Firmware, build_shared
+from virco.harness.runners.hand import HandMismatch, constants_header, hand_folder
 
 FLOAT_FLAGS = ("-Wdouble-promotion", "-Wfloat-conversion")
 SHIPPED = {g.config.real: g.path for g in GOLDEN if g.config.controller == "virco"}
@@ -103,8 +103,8 @@ def test_hand_code_equals_the_generated_code_on_every_path(pair):
 
 def test_hand_code_equals_the_generated_code_in_closed_loop(pair):
     from virco.design.device import default_device_path, load_device
-    from virco.harness.camera import Camera
-    from virco.harness.scenarios import load_unload
+    from virco.harness.world.camera import Camera
+    from virco.harness.experiments.scenarios import load_unload
 
     gen, hand = pair
     device = load_device(default_device_path())

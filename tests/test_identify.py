@@ -1,6 +1,6 @@
 """Identification (``virco identify``): the plant recovered from simulated records.
 
-Records are simulated by the harness (:mod:`virco.harness.simulated_records`): the harness plant
+Records are simulated by the harness (:mod:`virco.harness.experiments.simulated_records`): the harness plant
 with the device's values as the truth, seen by the paper's camera (0.05 µm RMS sub-pixel noise,
 readings rounded to 0.5 µm pixels), the reference controller holding the indenter where the
 procedure holds it. The truth is therefore known exactly, and independent of the fit: the plant
@@ -28,11 +28,12 @@ import numpy as np
 import pytest
 
 from virco.design.device import load_device
-from virco.design.identification import (MIN_DIVERGENCE, MIN_FREE_SAMPLES, MIN_SEGMENT,
-                                         _free_response, fit_free, identify, identify_files)
+from virco.design.current_steps import MIN_SEGMENT
+from virco.design.free_response import MIN_DIVERGENCE, MIN_FREE_SAMPLES, _free_response, fit_free
+from virco.design.identification import identify, identify_files
 from virco.design.records import RecordError, read_record, record_from_arrays, write_record
-from virco.harness.camera import Camera
-from virco.harness.simulated_records import (free_response_record, pixel_camera,
+from virco.harness.world.camera import Camera
+from virco.harness.experiments.simulated_records import (free_response_record, pixel_camera,
                                              steps_record)
 
 REL_TOL = 0.03

@@ -16,12 +16,12 @@ from conftest import require_tool
 from test_float_precision import POSITION_BOUND, RMS_BOUND, current_bound
 from test_sanitizers import fuzz_inputs
 from virco.codegen.golden import GOLDEN
-from virco.harness import pil
-from virco.harness.camera import Camera
-from virco.harness.firmware import Firmware
+from virco.harness.runners import pil
+from virco.harness.world.camera import Camera
+from virco.harness.runners.firmware import Firmware
 from virco.harness.reference import ReferenceController
-from virco.harness.scenarios import load_unload
-from virco.harness.target import BUDGET, cross_build
+from virco.harness.experiments.scenarios import load_unload
+from virco.harness.runners.target import BUDGET, cross_build
 
 FLOAT = next(g.path for g in GOLDEN if g.config.real == "float" and g.config.controller == "virco")
 

@@ -15,10 +15,10 @@ import scipy.linalg
 import scipy.optimize
 
 from virco.design.device import default_device_path, load_device
-from virco.harness.camera import Camera, CoilDriver
-from virco.harness.closed_loop import load_unload_reference, run_closed_loop
-from virco.harness.oocyte import ElasticOocyte, HertzOocyte, ViscoelasticOocyte
-from virco.harness.plant import Indenter, LinearRegion
+from virco.harness.world.camera import Camera, CoilDriver
+from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop
+from virco.harness.world.oocyte import ElasticOocyte, HertzOocyte, ViscoelasticOocyte
+from virco.harness.world.plant import Indenter, LinearRegion
 from virco.harness.reference import ReferenceController
 
 

@@ -14,15 +14,18 @@ with latency 1.
 
 from __future__ import annotations
 
+import control  # a test dependency (the "test" extra)
 import numpy as np
 import pytest
 
-control = pytest.importorskip("control")
+# python-control converts the loop to polynomial coefficients for its margins; across the loop's
+# 14 decades scipy rightly calls them badly conditioned (the test bounds account for it).
+pytestmark = pytest.mark.filterwarnings("ignore::scipy.signal.BadCoefficients")
 
-from virco.design.certificate import certify  # noqa: E402
-from virco.design.margins import margins  # noqa: E402
-from virco.design.noise import noise_figures  # noqa: E402
-from virco.design.synthesis import make_design  # noqa: E402
+from virco.design.certificate import certify
+from virco.design.margins import margins
+from virco.design.noise import noise_figures
+from virco.design.synthesis import make_design
 
 
 def _plant(dev, K_Oo, factors=(1.0, 1.0, 1.0, 1.0)):

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from virco.design.device import default_device_path, load_device
-from virco.harness.closed_loop import run_closed_loop
-from virco.harness.oocyte import ElasticOocyte
-from virco.harness.plant import Indenter
+from virco.harness.experiments.closed_loop import run_closed_loop
+from virco.harness.world.oocyte import ElasticOocyte
+from virco.harness.world.plant import Indenter
 from virco.harness.reference import ReferenceController, reference_design
 
 

@@ -25,9 +25,9 @@ import pytest
 
 from conftest import in_ci
 from virco.codegen.golden import GOLDEN
-from virco.harness.camera import Camera
-from virco.harness.firmware import HOST_FLAGS, WARNING_FLAGS, Firmware, build_shared
-from virco.harness.scenarios import load_unload
+from virco.harness.world.camera import Camera
+from virco.harness.runners.firmware import HOST_FLAGS, WARNING_FLAGS, Firmware, build_shared
+from virco.harness.experiments.scenarios import load_unload
 
 SANITIZE = ("-fsanitize=address,undefined", "-fsanitize=float-cast-overflow",
             "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g")
@@ -41,9 +41,9 @@ CHILD = r"""
 import ctypes, json, sys
 import numpy as np
 from virco.design.device import default_device_path, load_device
-from virco.harness.camera import Camera
-from virco.harness.firmware import Firmware
-from virco.harness.scenarios import load_unload
+from virco.harness.world.camera import Camera
+from virco.harness.runners.firmware import Firmware
+from virco.harness.experiments.scenarios import load_unload
 
 cfg = json.loads(sys.argv[1])
 libc = ctypes.CDLL(None)  # malloc is ASan's: the runtime is preloaded

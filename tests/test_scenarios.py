@@ -1,7 +1,7 @@
 """The paper's experiments as scenarios, from the command line and from Python.
 
 Each scenario runs as a user runs it (``python -m virco simulate --scenario ...``, a subprocess)
-and from :data:`virco.harness.scenarios.SCENARIOS`, with numbers checked against something
+and from :data:`virco.harness.experiments.scenarios.SCENARIOS`, with numbers checked against something
 independent: the plant's poles from numpy, the plant's true force and stiffness, the oocyte's
 imposed motion. Runs are kept short (elastic plants, or short ramps on the others).
 """
@@ -15,8 +15,8 @@ import sys
 import numpy as np
 import pytest
 
-from virco.harness.camera import Camera
-from virco.harness.scenarios import SCENARIOS, load_unload, load_unload_test
+from virco.harness.world.camera import Camera
+from virco.harness.experiments.scenarios import SCENARIOS, load_unload, load_unload_test
 
 RMS_BOUND = 0.5e-6  # m: the tracking bound for VIRCO
 

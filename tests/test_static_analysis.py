@@ -106,7 +106,7 @@ def test_every_recorded_deviation_is_still_needed(findings):
 def test_unused_functions_are_exactly_the_abi(findings):
     """The one non-MISRA deviation: cppcheck's unusedFunction may name the ABI and nothing else
     (an unused helper in the wrapper would be dead code)."""
-    from virco.harness.target import ABI
+    from virco.harness.runners.target import ABI
     names = {re.search(r"'(\w+)'", f[4]).group(1) for f in findings if f[1] == "unusedFunction"}
     assert names <= set(ABI), names - set(ABI)
 

@@ -1,4 +1,4 @@
-"""Force estimate and stiffness extraction (harness/stiffness.py).
+"""Force estimate and stiffness extraction (harness/experiments/stiffness.py).
 
 Everything is checked against the simulated plant's truth (its force, its stiffness, its
 contact point) or against synthetic data whose parameters are known.
@@ -9,11 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from virco.harness.camera import Camera
-from virco.harness.closed_loop import load_unload_reference, run_closed_loop
-from virco.harness.plant import Indenter
-from virco.harness.scenarios import make_oocyte
-from virco.harness.stiffness import branches, fit_contact, force_estimate_error
+from virco.harness.world.camera import Camera
+from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop
+from virco.harness.world.plant import Indenter
+from virco.harness.experiments.scenarios import make_oocyte
+from virco.harness.experiments.stiffness import branches, fit_contact, force_estimate_error
 
 #: Camera noise of the instrument [m RMS] (a tenth of a pixel).
 NOISE = 0.05e-6

@@ -1,4 +1,4 @@
-"""The batch Monte Carlo path (harness/batch.py, harness/c/virco_batch.c) and `virco sweep`.
+"""The batch Monte Carlo path (harness/runners/batch.py, harness/runners/c/virco_batch.c) and `virco sweep`.
 
 * The C plant is the Python plant: on the same controller, reference and ideal camera (with
   latency), the trajectories of all three oocyte models agree to 1e-12 m and the figures to 1e-9
@@ -17,12 +17,12 @@ import pytest
 
 from virco.cli import main
 from virco.codegen.golden import GOLDEN
-from virco.harness import batch
-from virco.harness.camera import Camera
-from virco.harness.closed_loop import load_unload_reference, run_closed_loop
-from virco.harness.firmware import Firmware
-from virco.harness.oocyte import ElasticOocyte, HertzOocyte, ViscoelasticOocyte
-from virco.harness.plant import Indenter
+from virco.harness.runners import batch
+from virco.harness.world.camera import Camera
+from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop
+from virco.harness.runners.firmware import Firmware
+from virco.harness.world.oocyte import ElasticOocyte, HertzOocyte, ViscoelasticOocyte
+from virco.harness.world.plant import Indenter
 
 FOLDER = next(g.path for g in GOLDEN if g.config.real == "double")
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from virco.codegen.sx_printer import UnsupportedOperation, print_function
-from virco.harness.firmware import WARNING_FLAGS
+from virco.harness.runners.firmware import WARNING_FLAGS
 
 N_IN = 4
 

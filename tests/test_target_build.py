@@ -1,6 +1,6 @@
 """Cortex-M4F cross build of the generated firmware: clean, single precision, sized and budgeted.
 
-The figures of :func:`virco.harness.target.cross_build` are checked against other measurements of
+The figures of :func:`virco.harness.runners.target.cross_build` are checked against other measurements of
 the same thing: the target's ``sizeof(virco_t)`` against the host's, flash against the symbol
 table, and (in ``test_pil.py``) the static stack figure against the stack the emulated target
 really used.
@@ -16,8 +16,8 @@ import pytest
 
 from conftest import require_tool
 from virco.codegen.golden import GOLDEN
-from virco.harness.firmware import Firmware
-from virco.harness.target import ABI, BUDGET, cross_build, format_report
+from virco.harness.runners.firmware import Firmware
+from virco.harness.runners.target import ABI, BUDGET, cross_build, format_report
 
 FOLDERS = {g.config.real: g.path for g in GOLDEN if g.config.controller == "virco"}
 

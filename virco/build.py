@@ -134,7 +134,7 @@ class BuildResult:
 
 
 def _camera():
-    from .harness.camera import Camera
+    from .harness.world.camera import Camera
     return Camera(seed=CAMERA_SEED, latency=CAMERA_LATENCY)
 
 
@@ -147,7 +147,7 @@ def _rel_dev(got, want, offset=0.0) -> float:
 def _closed_loop_checks(device: Device, double_fw, float_fw) -> tuple[list[Check], dict]:
     """double vs reference, tracking, float vs reference; and the double runs (for the report)."""
     from .harness.reference import ReferenceController
-    from .harness.scenarios import load_unload
+    from .harness.experiments.scenarios import load_unload
 
     cmp_rows, track_rows, float_rows = {}, {}, {}
     runs = {}
@@ -205,8 +205,8 @@ def _closed_loop_checks(device: Device, double_fw, float_fw) -> tuple[list[Check
 
 
 def _cross_check(float_dir: Path) -> tuple[Check, dict | None]:
-    from .harness.firmware import BuildError
-    from .harness.target import BUDGET, cross_build, cross_compiler
+    from .harness.runners.firmware import BuildError
+    from .harness.runners.target import BUDGET, cross_build, cross_compiler
 
     req = (f"the float folder builds for the Cortex-M4F with the factory flags (warnings are "
            f"errors) within the budget: flash < {BUDGET['flash']} B, state < {BUDGET['state']} "
@@ -233,10 +233,10 @@ def _cross_check(float_dir: Path) -> tuple[Check, dict | None]:
 
 
 def _pil_check(device: Device, float_dir: Path, work: Path) -> Check:
-    from .harness import pil
-    from .harness.firmware import BuildError, Firmware
-    from .harness.scenarios import load_unload
-    from .harness.target import cross_compiler
+    from .harness.runners import pil
+    from .harness.runners.firmware import BuildError, Firmware
+    from .harness.experiments.scenarios import load_unload
+    from .harness.runners.target import cross_compiler
 
     req = (f"the float controller on an emulated Cortex-M4F (QEMU mps2-an386) replays the "
            f"host float build's closed loop (-ffp-contract=off on both) bit for bit: every "
@@ -285,7 +285,7 @@ def _box_check(identification, device: Device) -> Check:
 
 
 def _host_check(double_dir: Path, float_dir: Path):
-    from .harness.firmware import BuildError, Firmware, HOST_FLAGS, WARNING_FLAGS
+    from .harness.runners.firmware import BuildError, Firmware, HOST_FLAGS, WARNING_FLAGS
 
     req = (f"both folders build with the host C compiler ({' '.join(HOST_FLAGS + WARNING_FLAGS)}"
            f", plus the ctypes harness) and load")
@@ -305,8 +305,8 @@ _SOURCE_SUFFIXES = {".py", ".j2", ".c", ".h", ".ld", ".toml"}
 
 
 def _qemu() -> str:
-    """The QEMU command, as :mod:`virco.harness.pil` runs it (environment variable ``QEMU``)."""
-    from .harness.pil import QEMU
+    """The QEMU command, as :mod:`virco.harness.runners.pil` runs it (environment variable ``QEMU``)."""
+    from .harness.runners.pil import QEMU
     return os.environ.get("QEMU", QEMU)
 
 
@@ -339,7 +339,7 @@ def toolchain_info() -> dict:
     untracked one exists there: the commit then does not describe what ran, and
     ``source_sha256`` (every source file's path and bytes) is what identifies it.
     """
-    from .harness.target import cross_compiler
+    from .harness.runners.target import cross_compiler
 
     root = _root()
     files = []

@@ -4,11 +4,11 @@
  * The yardstick of benchmarks/: what the generated firmware is measured against. It
  * implements exactly the semantics of design/control_law.py (validation, fault latch, clamp,
  * conditional integration, integrator bound, coasting observer) behind the same ABI and the same
- * struct virco (the generated virco.h is included; harness/hand.py assembles a buildable folder
+ * struct virco (the generated virco.h is included; harness/runners/hand.py assembles a buildable folder
  * from a generated one, double or float), for devices shaped like the default one:
  *
  *   - every constant is an inline literal (no table): virco_hand_constants.h, written from
- *     design.json by harness/hand.py, which also refuses a device this code does not fit;
+ *     design.json by harness/runners/hand.py, which also refuses a device this code does not fit;
  *   - terms that are zero for this device are left out (x_u = 0, the zero entries of the
  *     estimate rows);
  *   - plain branches and selects instead of arithmetic on truth values.
@@ -24,7 +24,7 @@
 #define R(x) ((virco_real_t)(x))
 
 /* H_<NAME>: the parameter table entry <name> of design.json as an inline literal, written by
- * harness/hand.py next to this file when it builds it (so the constants always match the device
+ * harness/runners/hand.py next to this file when it builds it (so the constants always match the device
  * the generated code was made for; the hand-written part is everything else). */
 #include "virco_hand_constants.h"
 

@@ -12,7 +12,7 @@
  * Exit status 0 on success, 2 on an I/O error, 3 on too many steps.
  *
  * Everything is read before the first step and written after the last, so that between the
- * steps only the controller and pil_run execute (harness/pil.py counts instructions there).
+ * steps only the controller and pil_run execute (harness/runners/pil.py counts instructions there).
  */
 #include <stddef.h>
 #include <stdint.h>
@@ -34,7 +34,7 @@ static uint32_t pil_status[PIL_MAX_STEPS];
 static virco_t pil_controller;
 
 /* Step the controller over n samples; returns the deepest stack one virco_step used [bytes]
- * (0 unless paint). noinline: harness/pil.py recognises the return from virco_step as the first
+ * (0 unless paint). noinline: harness/runners/pil.py recognises the return from virco_step as the first
  * instruction back in this function. */
 __attribute__((noinline)) static size_t pil_run(virco_t *c, size_t n, int paint_stack)
 {

@@ -16,8 +16,8 @@ import shutil
 import sys
 from pathlib import Path
 
-from ..harness.firmware import BuildError
-from ..harness.target import cross_build, cross_compiler, format_report
+from ..harness.runners.firmware import BuildError
+from ..harness.runners.target import cross_build, cross_compiler, format_report
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -2,7 +2,7 @@
 
 The firmware is generated for the device (or taken from --firmware DIR), built with the system
 C compiler and loaded with ctypes, and run against the simulated indenter. Scenarios
-(harness/scenarios.py):
+(harness/experiments/scenarios.py):
 
   load-unload        Fig. 5 (default): 2 µm before an oocyte, loaded 10 µm over 2 s, unloaded
                      back out of contact; one row per stiffness
@@ -27,9 +27,9 @@ import tempfile
 from ..codegen.config import CoreConfig, FirmwareConfig
 from ..codegen.generate import generate
 from ..codegen.numbers import REAL_TYPES
-from ..harness.camera import Camera
-from ..harness.firmware import Firmware
-from ..harness.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
+from ..harness.world.camera import Camera
+from ..harness.runners.firmware import Firmware
+from ..harness.experiments.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
 from .device_options import add_device_arguments, device_from_args
 
 #: Stiffnesses of the load-unload table when --stiffness is not given [N/m].
@@ -222,6 +222,6 @@ def run(args: argparse.Namespace) -> int:
     if args.csv:
         _write_csv(args.csv, results, args.scenario == "stiffness-sweep")
     if args.plot:
-        from ..harness.plots import PLOTS
+        from ..harness.experiments.plots import PLOTS
         PLOTS[args.scenario](results, device, args.plot)
     return 1 if lost else 0

@@ -1,7 +1,7 @@
 """Monte Carlo certification: N load/unload trials of the generated firmware on a varied plant.
 
 Each trial runs the paper's 10 µm load/unload test (as `virco simulate`) on an indenter and an
-oocyte drawn at random, in C with every core (harness/batch.py):
+oocyte drawn at random, in C with every core (harness/runners/batch.py):
 
   oocyte model     elastic, Hertz or viscoelastic (standard linear solid), equally likely
   stiffness        0.006-0.05 N/m (the paper's range): K_Oo; Hertz: F/d at 10 µm;
@@ -31,8 +31,8 @@ import numpy as np
 from ..codegen.config import CoreConfig, FirmwareConfig
 from ..codegen.generate import generate
 from ..codegen.numbers import REAL_TYPES
-from ..harness import batch
-from ..harness.scenarios import LOST_DISTANCE
+from ..harness.runners import batch
+from ..harness.experiments.scenarios import LOST_DISTANCE
 from .device_options import add_device_arguments, device_from_args, override_words
 
 PERCENTILES = (0, 50, 95, 99, 100)

@@ -102,9 +102,9 @@ def tracking_rms(device: Device, stiffnesses=TRACKING_STIFFNESSES) -> float:
     float64) closes the loop on the simulated indenter with an ideal camera; the oocyte's
     surface is at ``x_u`` and the test starts 2 µm before it, out of contact.
     """
-    from ..harness.closed_loop import load_unload_reference, run_closed_loop
-    from ..harness.oocyte import ElasticOocyte
-    from ..harness.plant import Indenter
+    from ..harness.experiments.closed_loop import load_unload_reference, run_closed_loop
+    from ..harness.world.oocyte import ElasticOocyte
+    from ..harness.world.plant import Indenter
     from ..harness.reference import ReferenceController
 
     worst = 0.0

@@ -1,6 +1,6 @@
 """Figures of the scenarios, drawn as the paper draws them (matplotlib, imported lazily).
 
-Every function takes ``results`` (label -> :class:`~virco.harness.scenarios.ScenarioResult`;
+Every function takes ``results`` (label -> :class:`~virco.harness.experiments.scenarios.ScenarioResult`;
 a label starts with the controller's name, ``"VIRCO"`` or ``"PID"``), the device and the path of
 the PNG to write. :data:`PLOTS` maps a scenario name to its function. Axes are in µm, nN, ms or
 s as the paper's figures are; forces are plotted as the force *applied to* the oocyte

@@ -2,9 +2,9 @@
 
 :func:`build_image` links a generated folder with the bare-metal driver of ``firmware_c/pil/``
 (vector table, FPU-enabling reset handler, linker script, a semihosting ``main``), compiled with
-the factory flags of :mod:`virco.harness.target`. :func:`run_image` runs it under
+the factory flags of :mod:`virco.harness.runners.target`. :func:`run_image` runs it under
 ``qemu-system-arm -M mps2-an386`` over a trajectory of ``(x_meas, x_ref)`` pairs and returns the
-same outputs as :meth:`virco.harness.firmware.Firmware.run`, plus the stack the target used per
+same outputs as :meth:`virco.harness.runners.firmware.Firmware.run`, plus the stack the target used per
 step. :func:`count_instructions` runs it with one guest instruction per translation block and an
 execution trace, and counts the instructions from each entry of ``virco_step`` to its return.
 
@@ -34,7 +34,7 @@ __all__ = ["PIL_DIR", "QEMU", "HOST_PIL_FLAGS", "PilRun", "build_image", "qemu_c
            "OUTPUTS"]
 
 #: The hand-written bare-metal driver (startup, linker script, semihosting main).
-PIL_DIR = Path(__file__).resolve().parent.parent / "firmware_c" / "pil"
+PIL_DIR = Path(__file__).resolve().parents[2] / "firmware_c" / "pil"
 #: QEMU system emulator (override with the environment variable ``QEMU``).
 QEMU = "qemu-system-arm"
 #: The host build the target is compared with: the harness build plus -ffp-contract=off.

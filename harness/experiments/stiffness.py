@@ -158,7 +158,7 @@ def force_estimate_error(trace: dict, mask=None, lag: int = ESTIMATE_LAG) -> dic
     Parameters
     ----------
     trace : dict
-        From :func:`~virco.harness.closed_loop.run_closed_loop`.
+        From :func:`~virco.harness.experiments.closed_loop.run_closed_loop`.
     mask : array_like of bool, optional
         Samples to compare (default: all after the first ``lag``).
     lag : int

@@ -11,11 +11,11 @@ import dataclasses
 
 import numpy as np
 
-from .camera import Camera
+from ..world.camera import Camera
 from .closed_loop import load_unload_reference, run_closed_loop
-from .identify import fit_free_response
-from .oocyte import ElasticOocyte, HertzOocyte, Oocyte, ViscoelasticOocyte
-from .plant import Indenter
+from ...design.free_response import fit_free_response
+from ..world.oocyte import ElasticOocyte, HertzOocyte, Oocyte, ViscoelasticOocyte
+from ..world.plant import Indenter
 from .stiffness import branches, fit_contact, force_estimate_error
 
 __all__ = ["ScenarioResult", "tracking_figures", "load_unload", "LOST_DISTANCE",
@@ -30,7 +30,7 @@ LOST_DISTANCE = 20e-6
 
 @dataclasses.dataclass
 class ScenarioResult:
-    """Trajectories (dict of arrays, see :func:`~virco.harness.closed_loop.run_closed_loop`)
+    """Trajectories (dict of arrays, see :func:`~virco.harness.experiments.closed_loop.run_closed_loop`)
     and figures (name -> SI value)."""
 
     name: str
@@ -145,7 +145,7 @@ _trapezoid = getattr(np, "trapezoid", None) or np.trapz
 #: Oocyte contact laws of the scenarios (:func:`make_oocyte`).
 OOCYTE_MODELS = ("elastic", "hertz", "viscoelastic")
 
-#: Relaxation time of the scenarios' viscoelastic oocyte [s] (harness/oocyte.py's default).
+#: Relaxation time of the scenarios' viscoelastic oocyte [s] (harness/world/oocyte.py's default).
 VISCO_TAU = 0.3
 
 #: Samples per chunk of a run: a run stops early once the indenter has left the field of view.
@@ -300,7 +300,7 @@ def load_unload_test(controller, device, model: str = "elastic", K_Oo: float = 0
     camera : Camera, optional
         Default ideal.
     approach, depth, ramp_time, hold : float
-        As for :func:`~virco.harness.closed_loop.load_unload_reference`.
+        As for :func:`~virco.harness.experiments.closed_loop.load_unload_reference`.
     start_depth : float, optional
         None (default): VIRCO's protocol, as :func:`load_unload`: the oocyte's surface at
         ``x_u``, start and end ``approach`` before it, out of contact. A depth [m]: the PID's
@@ -373,7 +373,7 @@ def free_response(controller, device, camera: Camera | None = None, offset: floa
     as in the paper) and the controller holds it there for ``hold`` seconds; then the current is
     zero and the run continues until the indenter is ``edge`` from ``x_u`` (the Petri dish's
     edge stops it in the paper) or ``max_time``. The divergence rate is fitted on the camera's
-    readings of the free phase (:func:`~virco.harness.identify.fit_free_response`) and compared
+    readings of the free phase (:func:`~virco.design.free_response.fit_free_response`) and compared
     with the unstable pole of eq. (4) at K_Oo = 0.
 
     Figures: those of the controlled hold (``rms_error``, ``max_error``, ``peak_current``,

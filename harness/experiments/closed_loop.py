@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import Camera, CoilDriver
+from ..world.camera import Camera, CoilDriver
 
 __all__ = ["run_closed_loop", "load_unload_reference"]
 

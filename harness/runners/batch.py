@@ -1,10 +1,10 @@
 """Batch Monte Carlo of closed-loop trials: the generated controller and the realistic plant in C.
 
 :func:`run_trials` runs a table of trials (numpy structured array :data:`TRIAL_DTYPE`, one row per
-trial: the true plant, the oocyte, the camera) through ``harness/c/virco_batch.c``, which is
+trial: the true plant, the oocyte, the camera) through ``harness/runners/c/virco_batch.c``, which is
 compiled together with a generated firmware folder and steps ``virco_step`` against the plant of
-:mod:`virco.harness.plant` (elastic: exact piecewise-linear; Hertz and viscoelastic: RK4 with
-contact location) and the camera of :mod:`virco.harness.camera`. :func:`run_parallel` splits the
+:mod:`virco.harness.world.plant` (elastic: exact piecewise-linear; Hertz and viscoelastic: RK4 with
+contact location) and the camera of :mod:`virco.harness.world.camera`. :func:`run_parallel` splits the
 table over processes. Each trial depends only on its own row, so the results do not depend on
 how the table is split.
 
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .closed_loop import load_unload_reference
+from ..experiments.closed_loop import load_unload_reference
 from .firmware import HOST_FLAGS, WARNING_FLAGS, build_shared
 
 __all__ = ["TRIAL_DTYPE", "RESULT_DTYPE", "MODELS", "SUBSTEPS", "Ranges", "BatchLibrary",
@@ -169,7 +169,7 @@ class Ranges:
         secant stiffness F/d at 10 µm of the Hertz oocyte (k_H = K/sqrt(10 µm)); the
         instantaneous stiffness k_inf + k_1 of the viscoelastic one (k_inf = k_1 = K/2).
     tau : (float, float)
-        Relaxation time of the viscoelastic oocyte [s] (harness/oocyte.py: 0.1-1 s).
+        Relaxation time of the viscoelastic oocyte [s] (harness/world/oocyte.py: 0.1-1 s).
     noise_rms : (float, float)
         Camera tracking noise RMS [m]: up to a fifth of the 0.5 µm pixel.
     latency : (int, int)

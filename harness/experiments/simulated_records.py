@@ -1,7 +1,7 @@
 """Simulated identification records: what the instrument would record for ``virco identify``.
 
-Both experiments run on the simulated indenter (:class:`~virco.harness.plant.Indenter`, the
-device's values as the truth) seen through a :class:`~virco.harness.camera.Camera` (default: the
+Both experiments run on the simulated indenter (:class:`~virco.harness.world.plant.Indenter`, the
+device's values as the truth) seen through a :class:`~virco.harness.world.camera.Camera` (default: the
 paper's tracker, 0.05 µm RMS sub-pixel noise, readings rounded to the 0.5 µm pixel), with the
 independent reference controller (:class:`~virco.harness.reference.ReferenceController`) holding
 the indenter where the procedure needs it held. Records are raw camera data: a free response
@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import Camera
-from .plant import Indenter
-from .reference import ReferenceController
+from ..world.camera import Camera
+from ..world.plant import Indenter
+from ..reference import ReferenceController
 
 __all__ = ["free_response_record", "steps_record", "pixel_camera"]
 

@@ -13,7 +13,7 @@ it needs (software double arithmetic, for a ``double`` build). Then
   frames along its ``-fcallgraph-info`` call graph. A call to a function outside the unit (a
   libgcc helper) has no frame size there; the report then says the figure is incomplete.
 
-The PIL image (:mod:`virco.harness.pil`) measures the stack actually used by one step, which
+The PIL image (:mod:`virco.harness.runners.pil`) measures the stack actually used by one step, which
 checks this static figure from the other side.
 """
 

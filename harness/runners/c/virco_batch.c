@@ -1,13 +1,13 @@
 /*
  * virco_batch.c: closed-loop Monte Carlo trials in C, the generated controller against the
- * realistic plant of harness/plant.py, harness/oocyte.py and harness/camera.py.
+ * realistic plant of harness/world/plant.py, harness/world/oocyte.py and harness/world/camera.py.
  *
- * Compiled together with a generated firmware folder (harness/batch.py); not part of the
- * firmware. One trial is harness/closed_loop.py's run_closed_loop with an ideal coil driver:
+ * Compiled together with a generated firmware folder (harness/runners/batch.py); not part of the
+ * firmware. One trial is harness/experiments/closed_loop.py's run_closed_loop with an ideal coil driver:
  * at sample k the camera reads the plant, virco_step computes the current, the plant advances
  * Ts under it. The plant is eq. (3) with an oocyte touching at x_c:
  *
- *   - elastic: exact, as harness/plant.py's 'exact' integrator: each region (free, contact) is
+ *   - elastic: exact, as harness/world/plant.py's 'exact' integrator: each region (free, contact) is
  *     linear and is advanced in closed form; a surface crossing inside a step is located on the
  *     analytic solution (safeguarded Newton) and the step continues in the other region;
  *   - Hertz (F = -k_H d^1.5) and viscoelastic (standard linear solid, internal state u): where
@@ -15,10 +15,10 @@
  *     reach the surface, exactly (matrix exponential, once per trial); otherwise classical
  *     Runge-Kutta with `substeps` per sample, the region fixed within a substep and a crossing
  *     located by bisection on the substep length (the force is continuous there), as
- *     harness/plant.py's 'ivp' integrator does with its terminal contact event.
+ *     harness/world/plant.py's 'ivp' integrator does with its terminal contact event.
  *
  * The camera adds Gaussian noise (xoshiro256** seeded per trial, polar method), optional
- * rounding to a quantum, and whole frames of latency, exactly as harness/camera.py's Camera
+ * rounding to a quantum, and whole frames of latency, exactly as harness/world/camera.py's Camera
  * does (its random stream differs: numpy's generator is not reproduced).
  */
 #include <math.h>
@@ -30,7 +30,7 @@
 enum { ELASTIC = 0, HERTZ = 1, VISCOELASTIC = 2 };
 enum { MAX_LATENCY = 16 };
 
-/* One trial's true plant, oocyte and camera (SI units). Mirrored by harness/batch.py. */
+/* One trial's true plant, oocyte and camera (SI units). Mirrored by harness/runners/batch.py. */
 typedef struct {
     double m, K_v, K_m, K_e, x_u;  /* the true indenter (perturbed device values) */
     int32_t model;                 /* ELASTIC, HERTZ, VISCOELASTIC */
@@ -43,7 +43,7 @@ typedef struct {
     uint64_t seed;                 /* camera noise */
 } virco_trial_t;
 
-/* Figures of one trial, as harness/scenarios.py's tracking_figures computes them. */
+/* Figures of one trial, as harness/experiments/scenarios.py's tracking_figures computes them. */
 typedef struct {
     double rms_error, max_error, peak_current;
     int64_t saturated, rejected, faulted, finite;
@@ -111,7 +111,7 @@ static double rng_normal(rng_t *r) /* Marsaglia's polar method */
     return u * q;
 }
 
-/* ---- elastic oocyte: exact piecewise-linear flow (harness/plant.py, LinearRegion) ------------ */
+/* ---- elastic oocyte: exact piecewise-linear flow (harness/world/plant.py, LinearRegion) ------------ */
 
 typedef struct {
     double a0, a1, mu, delta2, root, max_step;

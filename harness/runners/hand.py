@@ -17,7 +17,7 @@ from pathlib import Path
 __all__ = ["HAND_C", "HandMismatch", "hand_folder", "constants_header"]
 
 #: The hand-written controller.
-HAND_C = Path(__file__).resolve().parent.parent / "firmware_c" / "hand" / "virco_hand.c"
+HAND_C = Path(__file__).resolve().parents[2] / "firmware_c" / "hand" / "virco_hand.c"
 
 #: Parameter-table entries the hand code uses (every other entry must be absent: it is zero).
 EXPECTED = frozenset(
@@ -44,7 +44,7 @@ def constants_header(design: dict) -> str:
                            f"zero entry is nonzero for this device, or the law changed")
     if table["x_u"] != 0.0:
         raise HandMismatch(f"x_u = {table['x_u']!r}: the hand code assumes x_u = 0")
-    lines = ["/* Written by harness/hand.py from design.json's parameter table. */"]
+    lines = ["/* Written by harness/runners/hand.py from design.json's parameter table. */"]
     # repr is the shortest decimal of the double; R() rounds it once to virco_real_t, which is
     # exactly the value the generated table holds in float too (codegen/numbers.py).
     lines += [f"#define H_{name.upper()} R({value!r})" for name, value in table.items()]
@@ -60,7 +60,7 @@ def hand_folder(generated: str | Path, dest: str | Path) -> Path:
         A folder written by ``virco generate`` (for its ``virco.h`` and ``design.json``).
     dest : path
         Created if needed; gets ``virco.h``, ``design.json``, ``virco_hand.c`` and
-        ``virco_hand_constants.h``. :class:`virco.harness.firmware.Firmware` loads it.
+        ``virco_hand_constants.h``. :class:`virco.harness.runners.firmware.Firmware` loads it.
     """
     generated, dest = Path(generated), Path(dest)
     design = json.loads((generated / "design.json").read_text())
