@@ -1,18 +1,22 @@
 """Discretisation of a continuous linear system ``x' = A x + B u`` with ``u`` held over a sample.
 
 Methods: exact zero-order hold (``'zoh'``, the default), Tustin (``'tustin'``) and forward Euler
-(``'euler'``). The arithmetic runs in CasADi so the design shares no code with the independent
-reference (which uses scipy). CasADi's ``expm`` needs the slicot plugin, which the PyPI wheel does
-not ship, so the matrix exponential is a Taylor series with scaling and squaring; the caller should
-pass a balanced (state-scaled) system, as :mod:`virco.design.synthesis` does, so that few squarings
-are needed.
+(``'euler'``).
+
+:func:`expm` is the design's one matrix exponential (the discretisation, the closed loops of
+:mod:`virco.design.loop`, the convergence figure). It is a Taylor series with scaling and
+squaring in numpy, for two reasons: the independent reference (:mod:`virco.harness.reference`)
+uses :func:`scipy.linalg.expm`, and sharing it would make the back-to-back checks compare a
+routine with itself; and scipy's expm loops over a stack matrix by matrix, which made it the
+slowest part of the certificate. (CasADi's own ``expm`` needs the slicot plugin, which the PyPI
+wheel does not ship.) The caller passes balanced (state-scaled) matrices, as
+:mod:`virco.design.synthesis` does, so that few squarings are needed.
 """
 
 from __future__ import annotations
 
 import math
 
-import casadi as ca
 import numpy as np
 
 __all__ = ["METHODS", "discretize", "expm"]
@@ -24,23 +28,24 @@ _TAYLOR_ORDER = 18
 
 
 def expm(M: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring of a Taylor series, evaluated in CasADi.
+    """Matrix exponential of ``M`` (n, n) or of a stack of them (..., n, n).
 
-    Accurate to a few ulps for a matrix of moderate norm (the balanced observer has ``|M Ts| ~ 1``).
+    One scaling by a power of two for the whole stack, to a norm of at most 1/2; a Taylor series
+    of order 18 (truncation below ``0.5**19/19! ~ 2e-23``); as many squarings. Accurate to a few
+    ulps for matrices of moderate norm (the balanced observer has ``|M Ts| ~ 1``).
     """
     M = np.asarray(M, dtype=float)
-    norm = float(np.max(np.sum(np.abs(M), axis=1))) if M.size else 0.0
+    norm = float(np.abs(M).sum(axis=-1).max(initial=0.0))
     squarings = max(0, math.ceil(math.log2(norm)) + 1) if norm > 0.5 else 0
-    X = ca.SX.sym("X", *M.shape)
-    Xs = X / (2.0**squarings)
-    term = ca.SX.eye(M.shape[0])
-    total = ca.SX.eye(M.shape[0])
+    X = M / 2.0**squarings
+    term = np.broadcast_to(np.eye(M.shape[-1]), M.shape).copy()
+    total = term.copy()
     for k in range(1, _TAYLOR_ORDER + 1):
-        term = term @ Xs / k
-        total = total + term
+        term = term @ X / k
+        total += term
     for _ in range(squarings):
         total = total @ total
-    return np.array(ca.Function("expm", [X], [total])(ca.DM(M)), dtype=float)
+    return total
 
 
 def discretize(A: np.ndarray, B: np.ndarray, Ts: float, method: str = "zoh"
@@ -68,11 +73,8 @@ def discretize(A: np.ndarray, B: np.ndarray, Ts: float, method: str = "zoh"
         E = expm(M)
         return E[:n, :n], E[:n, n:]
     if method == "tustin":
-        Ac, Bc = ca.DM(A), ca.DM(B)
-        ima = ca.DM.eye(n) - Ac * (Ts / 2)
-        Ad = ca.solve(ima, ca.DM.eye(n) + Ac * (Ts / 2))
-        Bd = ca.solve(ima, Bc * Ts)
-        return np.array(Ad, dtype=float), np.array(Bd, dtype=float)
+        ima = np.eye(n) - A * (Ts / 2)
+        return np.linalg.solve(ima, np.eye(n) + A * (Ts / 2)), np.linalg.solve(ima, B * Ts)
     if method == "euler":
         return np.eye(n) + A * Ts, B * Ts
     raise ValueError(f"sampling.method = {method!r}: must be one of {', '.join(METHODS)}")

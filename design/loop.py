@@ -36,6 +36,7 @@ import dataclasses
 
 import numpy as np
 
+from .discretize import expm
 from .synthesis import X_SCALE, Design
 
 __all__ = ["PLANT_PARAMETERS", "Loop", "plant_zoh", "closed_loop"]
@@ -121,9 +122,7 @@ def plant_zoh(m, K_v, K_m, K_e, K_Oo, Ts: float) -> tuple[np.ndarray, np.ndarray
     The exponential of the augmented matrix ``[[A, B], [0, 0]] Ts`` is used rather than
     ``A^-1 (Ap - I) B``, because ``K_m + K_Oo = 0`` (the oocyte exactly cancelling the magnetic
     spring, K_Oo = 9.79e-4 N/m for Table I) lies inside the design range and makes ``A``
-    singular. It is a Taylor series with scaling and squaring evaluated on the whole batch at
-    once: :func:`scipy.linalg.expm` loops over a batch matrix by matrix, which made it the
-    slowest part of the certificate.
+    singular. The whole batch goes through :func:`virco.design.discretize.expm` at once.
     """
     m, K_v, K_m, K_e, K_Oo = np.broadcast_arrays(*(np.asarray(a, dtype=float)
                                                    for a in (m, K_v, K_m, K_e, K_Oo)))
@@ -132,24 +131,8 @@ def plant_zoh(m, K_v, K_m, K_e, K_Oo, Ts: float) -> tuple[np.ndarray, np.ndarray
     M[..., 1, 0] = -(K_m + K_Oo) / m * Ts
     M[..., 1, 1] = -K_v / m * Ts
     M[..., 1, 2] = K_e / m * Ts
-    E = _expm_batch(M)
+    E = expm(M)
     return E[..., :2, :2], E[..., :2, 2]
-
-
-def _expm_batch(M: np.ndarray) -> np.ndarray:
-    """``expm`` of a stack of small matrices: one scaling for the whole stack, Taylor, squaring."""
-    norm = float(np.abs(M).sum(axis=-1).max(initial=0.0))
-    squarings = max(0, int(np.ceil(np.log2(norm))) + 1) if norm > 0.5 else 0
-    X = M / 2.0**squarings
-    # Norm <= 1/2 after scaling: the truncation error of order 18 is below 0.5**19/19! ~ 2e-23.
-    term = np.broadcast_to(np.eye(M.shape[-1]), M.shape).copy()
-    total = term.copy()
-    for k in range(1, 19):
-        term = term @ X / k
-        total += term
-    for _ in range(squarings):
-        total = total @ total
-    return total
 
 
 def closed_loop(design: Design, K_Oo=0.0, factors=None, latency=0,

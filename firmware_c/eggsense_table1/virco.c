@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 936836bd8a1e3b09218f3d3f5fedf0ccd54345288fdff0eff7ae762bc1664fdf
+ * design.json SHA-256: 8726de084cfd23b202f3943480d60d2484387b760fb989ebdf5920e87cb1ddea
  * Real type: double
  *
  * Parameters (SI units):
@@ -48,16 +48,16 @@ static const virco_real_t virco_p[40] = {
     0.5298046039070492, /* [0] Ad_00: discrete observer matrix on the scaled state, row 0 column 0 */
     0.10349087955825223, /* [1] Ad_01: discrete observer matrix on the scaled state, row 0 column 1 */
     0.008044567305108736, /* [2] Ad_02: discrete observer matrix on the scaled state, row 0 column 2 */
-    0.00039478811130007574, /* [3] Ad_03: discrete observer matrix on the scaled state, row 0 column 3 */
-    -0.6535183346812484, /* [4] Ad_10: discrete observer matrix on the scaled state, row 1 column 0 */
-    0.9231830333204188, /* [5] Ad_11: discrete observer matrix on the scaled state, row 1 column 1 */
-    0.13566914877868735, /* [6] Ad_12: discrete observer matrix on the scaled state, row 1 column 2 */
-    0.009623719750309047, /* [7] Ad_13: discrete observer matrix on the scaled state, row 1 column 3 */
-    -0.42686722550408834, /* [8] Ad_20: discrete observer matrix on the scaled state, row 2 column 0 */
-    -0.03689924192289214, /* [9] Ad_21: discrete observer matrix on the scaled state, row 2 column 1 */
-    0.998099734232599, /* [10] Ad_22: discrete observer matrix on the scaled state, row 2 column 2 */
+    0.0003947881113000757, /* [3] Ad_03: discrete observer matrix on the scaled state, row 0 column 3 */
+    -0.6535183346812483, /* [4] Ad_10: discrete observer matrix on the scaled state, row 1 column 0 */
+    0.9231830333204186, /* [5] Ad_11: discrete observer matrix on the scaled state, row 1 column 1 */
+    0.13566914877868733, /* [6] Ad_12: discrete observer matrix on the scaled state, row 1 column 2 */
+    0.009623719750309043, /* [7] Ad_13: discrete observer matrix on the scaled state, row 1 column 3 */
+    -0.4268672255040884, /* [8] Ad_20: discrete observer matrix on the scaled state, row 2 column 0 */
+    -0.036899241922892144, /* [9] Ad_21: discrete observer matrix on the scaled state, row 2 column 1 */
+    0.9980997342325995, /* [10] Ad_22: discrete observer matrix on the scaled state, row 2 column 2 */
     0.1399282509688699, /* [11] Ad_23: discrete observer matrix on the scaled state, row 2 column 3 */
-    -0.10508365132836614, /* [12] Ad_30: discrete observer matrix on the scaled state, row 3 column 0 */
+    -0.10508365132836615, /* [12] Ad_30: discrete observer matrix on the scaled state, row 3 column 0 */
     -0.008044567305108738, /* [13] Ad_31: discrete observer matrix on the scaled state, row 3 column 1 */
     -0.000394788111300076, /* [14] Ad_32: discrete observer matrix on the scaled state, row 3 column 2 */
     0.9999857654963683, /* [15] Ad_33: discrete observer matrix on the scaled state, row 3 column 3 */
@@ -66,8 +66,8 @@ static const virco_real_t virco_p[40] = {
     0.32273337050032114, /* [18] Bd_10: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
     0.653518334681249, /* [19] Bd_11: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
     -0.004520402622707824, /* [20] Bd_20: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 0 */
-    0.42686722550408873, /* [21] Bd_21: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
-    -0.0009391324331309203, /* [22] Bd_30: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 0 */
+    0.42686722550408884, /* [21] Bd_21: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
+    -0.0009391324331309204, /* [22] Bd_30: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 0 */
     0.10508365132836622, /* [23] Bd_31: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
     0.0, /* [24] x_u: unstable equilibrium in the camera frame [m] */
     1000000.0, /* [25] inv_x_scale: 1/x_scale [1/m] */

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 936836bd8a1e3b09218f3d3f5fedf0ccd54345288fdff0eff7ae762bc1664fdf
+ * design.json SHA-256: 8726de084cfd23b202f3943480d60d2484387b760fb989ebdf5920e87cb1ddea
  * Real type: double
  *
  * Parameters (SI units):

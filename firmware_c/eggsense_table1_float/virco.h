@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 21a904dbfbbb77402b1ab6ff28b533508ce481e16ad437adb7b198013afcf869
+ * design.json SHA-256: 2c18445f92ed5754918aff39729b0609697eb016c940c5068894aa8110b1cf4b
  * Real type: float
  *
  * Parameters (SI units):
