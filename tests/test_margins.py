@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from control_oracle import margins_by_control
 from virco.codegen import generate as gen
 from virco.design.loop import closed_loop
 from virco.design.margins import loop_response, margins
@@ -96,17 +97,25 @@ def test_frequency_response_obeys_the_determinant_identity(design):
 
 
 def test_default_design_margins_are_comfortable_and_in_design_json(default_device, design):
-    free = margins(design, 0.0)
-    # Regression of the values reported to the lead (generous: they are read by people).
-    assert 20 * math.log10(free.gain_margin_high) == pytest.approx(11.4, abs=0.1)
-    assert free.phase_margin == pytest.approx(29.9, abs=0.2)
-    assert free.delay_margin_samples == pytest.approx(6.41, abs=0.02)
+    """design.json's margins are python-control's (tests/control_oracle.py), and comfortable."""
     doc = gen.render(default_device).design_json["margins"]
     assert set(doc) == {"K_Oo_min", "worst"}
     assert doc["K_Oo_min"]["K_Oo"] == 0.0 and doc["worst"]["latency"] == 1
-    assert doc["worst"]["delay_margin_samples"] == pytest.approx(
-        margins(design, 0.05, (0.9, 1.1, 0.9, 0.9), 1).delay_margin_samples, rel=1e-6)
-    assert doc["worst"]["gain_margin_high_dB"] > 6.0 and doc["worst"]["phase_margin_deg"] > 20
+    worst = doc["worst"]
+    f = [worst["factors"][p] for p in ("m", "K_v", "K_m", "K_e")]
+    for name, K, factors, lat in (("K_Oo_min", 0.0, (1.0, 1.0, 1.0, 1.0), 0),
+                                  ("worst", worst["K_Oo"], f, worst["latency"])):
+        high, low, pm, w_pm = margins_by_control(default_device, K, factors, lat)
+        m = doc[name]
+        assert m["gain_margin_high"] == pytest.approx(high, rel=1e-5)
+        assert m["gain_margin_low"] == pytest.approx(low, rel=1e-4)
+        assert m["phase_margin_deg"] == pytest.approx(pm, abs=1e-3)
+        assert m["gain_crossover_rad_s"] == pytest.approx(w_pm, rel=1e-5)
+    # Comfortable: the free indenter 11.4 dB / 29.9 deg / 6.4 samples, the worst case still
+    # more than 6 dB and 20 deg.
+    free = doc["K_Oo_min"]
+    assert 11.0 < free["gain_margin_high_dB"] < 12.0 and 28 < free["phase_margin_deg"] < 32
+    assert worst["gain_margin_high_dB"] > 6.0 and worst["phase_margin_deg"] > 20
 
 
 def test_an_unstable_loop_has_no_margins(default_device):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from control_oracle import noise_by_control
 from virco.codegen import generate as gen
 from virco.design.loop import closed_loop
 from virco.design.noise import noise_figures
@@ -57,9 +58,11 @@ def test_noise_grows_with_w0_and_is_in_design_json(default_device):
     high = noise_figures(make_design(default_device.with_overrides(w0=200.0)), 0.0)
     assert low.current < high.current
     doc = gen.render(default_device).design_json["noise"]
-    assert doc["K_Oo_min"]["current_A_per_um"] == pytest.approx(
-        noise_figures(make_design(default_device), 0.0).current, rel=1e-6)
-    assert doc["K_Oo_max"]["K_Oo"] == 0.05
+    for key, K in (("K_Oo_min", 0.0), ("K_Oo_max", 0.05)):
+        current, position = noise_by_control(default_device, K, 0)   # python-control's dlyap
+        assert doc[key]["K_Oo"] == K
+        assert doc[key]["current_A_per_um"] == pytest.approx(current, rel=1e-5)
+        assert doc[key]["position_um_per_um"] == pytest.approx(position / 1e-6, rel=1e-5)
 
 
 def test_unstable_loop_has_infinite_noise(default_device):
