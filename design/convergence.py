@@ -58,12 +58,17 @@ def slowest_mode_time(design: Design, tol: float = 1e-2) -> float:
 def convergence_time(design: Design, tol: float = 1e-2) -> float:
     """Settling time of ``I_hat`` after a step of the virtual input, within ``tol`` of it [s].
 
-    The first sample time after which ``|I_hat - I| <= tol |I|`` holds for good, looked for
-    over ten times :func:`slowest_mode_time` (at least 200 samples); ``inf`` if it does not
-    settle there.
+    The first sample time after which ``|I_hat - I| <= tol |I|`` holds for good; ``inf`` if it
+    does not settle within the search window. The window is ten times the decay time of the
+    slowest mode of the experiment, the observer's *or* the target model's (5): the step moves
+    the indenter along the target model's slow poles (about -13.75 rad/s for Table I), and the
+    estimate's error follows that motion, so at large w0 it settles in about 270 ms although
+    the observer's own modes decay in 20 ms.
     """
     Ts = design.device.Ts
-    n = max(200, int(math.ceil(10.0 * slowest_mode_time(design, tol) / Ts)))
+    slowest = float(np.min(np.abs(np.concatenate([design.observer_poles.real,
+                                                  design.target_poles.real]))))
+    n = max(200, int(math.ceil(10.0 * math.log(1.0 / tol) / slowest / Ts)))
     err = np.abs(virtual_input_step(design, n) - 1.0)
     outside = np.flatnonzero(err > tol)
     if outside.size == 0:

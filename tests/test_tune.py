@@ -51,6 +51,30 @@ def test_convergence_time_is_the_settling_of_the_measured_step(default_device):
     assert step[-1] == pytest.approx(1.0, abs=1e-4)
 
 
+@pytest.mark.parametrize("w0", [140.0, 340.0, 380.0, 500.0])
+def test_convergence_time_at_large_w0_is_found(default_device, w0):
+    """The step moves the indenter along the target model's slow poles; at large w0 the
+    estimate takes ~270 ms to settle although the observer's modes decay in 20 ms. Oracle: the
+    reference's observer fed eq. (6) sampled by scipy's expm, for 5 s."""
+    import scipy.linalg
+
+    from virco.harness.reference import reference_design
+
+    dev = default_device.with_overrides(w0=w0)
+    r = reference_design(dev)
+    M = np.zeros((3, 3))
+    M[0, 1], M[1, 0], M[1, 1], M[1, 2] = 1.0, -r.K_m_c / r.m, -r.K_v_c / r.m, r.K_e / r.m
+    E = scipy.linalg.expm(M * r.Ts)
+    x, z, err = np.zeros(2), np.zeros(4), []
+    for _ in range(5000):
+        err.append(abs((r.K_m_c * z[0] + r.m * z[2]) / r.K_e - 1.0))   # eq. (11), I = 1 A
+        z = r.Ad @ z + r.Bd[:, 1] * x[0]
+        x = E[:2, :2] @ x + E[:2, 2]
+    settle = (np.flatnonzero(np.array(err) > 1e-2)[-1] + 1) * r.Ts
+    assert convergence_time(make_design(dev)) == pytest.approx(settle, abs=1e-12)
+    assert settle < 0.5
+
+
 def test_tracking_rms_of_the_default_design(default_device):
     assert tracking_rms(default_device, (0.05,)) < 0.5e-6
 
