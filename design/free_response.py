@@ -208,6 +208,9 @@ class FreeFit:
         The initial guess ``(a1, a0)`` [1/s, 1/s²].
     start_method : str
         Where it came from (normally the linear recursion fit's poles).
+    rate : Estimate
+        The divergence rate, the unstable pole ``p1`` [1/s], with its interval (delta method on
+        ``(K_v/m, K_m/m)``).
     """
 
     K_v: Estimate
@@ -224,6 +227,7 @@ class FreeFit:
     start: tuple
     start_method: str
     source: str
+    rate: Estimate
 
 
 def _held_current(record: Record) -> float:
@@ -329,6 +333,9 @@ def fit_free(record: Record, m: float, x_u: float | None = None) -> FreeFit:
     e0, v0 = (theta[3], theta[4]) if fixed is None else (theta[2], theta[3])
     name = f"free response {basename(src)}"
     sd = np.sqrt(np.diag(cov))
+    # p1 = (-a1 + sqrt(a1^2 - 4 a0))/2: its gradient in (a1, a0) for the delta method.
+    root = math.sqrt(a1 * a1 - 4.0 * a0)
+    g = np.array([(-1.0 + a1 / root) / 2.0, -1.0 / root])
     return FreeFit(
         K_v=estimate("K_v", m * a1, m * sd[0], dof, "N*s/m", name),
         K_m=estimate("K_m", m * a0, m * sd[1], dof, "N/m", name),
@@ -336,4 +343,6 @@ def fit_free(record: Record, m: float, x_u: float | None = None) -> FreeFit:
               estimate("x_eq", x_eq, 0.0, dof, "m", "given (--x_u)")),
         poles=np.array([p1, p2]), i_held=i_f, cov=cov_a, e0=float(e0) * _UM,
         v0=float(v0) * _UM, n=record.n, dof=dof, residual_rms=math.sqrt(float(r @ r) / r.size)
-        * _UM, start=start, start_method=start_method, source=name)
+        * _UM, start=start, start_method=start_method, source=name,
+        rate=estimate("p1", p1, math.sqrt(max(float(g @ cov[:2, :2] @ g), 0.0)), dof, "1/s",
+                      name))

@@ -71,11 +71,34 @@ def test_load_unload_cli_and_python(firmware, tmp_path):
     assert all(new[k] == v for k, v in old.items())
 
 
+def test_free_response_interval_means_what_it_says(default_device):
+    """Over 40 camera seeds (0.05 µm noise) the 95 % interval of the divergence rate covers the
+    plant's pole in 36 to 40 runs, its half-width is the seed-to-seed spread's 1.96 sigma
+    within 30 %, and the fit is unbiased; the linear recursion fit is biased high by
+    0.2-0.35 % (camera noise in its regressors) and its white-residual standard error would
+    overstate the spread several times over."""
+    from virco.harness.reference import ReferenceController
+
+    rates, half, recursion = [], [], []
+    for seed in range(40):
+        f = SCENARIOS["free-response"](ReferenceController(default_device), default_device,
+                                       Camera(noise_rms=0.05e-6, seed=seed)).figures
+        rates.append(f["divergence_rate"])
+        half.append(f["divergence_rate_ci95"])
+        recursion.append(f["divergence_rate_recursion"])
+    pole = f["plant_pole"]
+    rates, half = np.array(rates), np.array(half)
+    assert 36 <= np.count_nonzero(np.abs(rates - pole) <= half) <= 40
+    assert np.mean(half) == pytest.approx(1.96 * np.std(rates, ddof=1), rel=0.3)
+    assert abs(np.mean(rates) / pole - 1.0) < 1e-4
+    assert 0.002 < np.mean(recursion) / pole - 1.0 < 0.0035
+
+
 def test_free_response_cli_and_python(firmware, tmp_path):
     """Fig. 2. With the instrument's camera (0.05 µm noise) the fitted divergence rate is the
     plant pole of eq. (4), 7.396 1/s from numpy's roots of m s^2 + K_v s + K_m, within 1 %
-    (its standard error is 0.01 1/s, 0.14 %; the camera noise biases it by ~0.2 %). With an
-    ideal camera the free response is exact and the fit returns both poles, and with the
+    (its 95 % interval is about ±0.0008 1/s: test_free_response_interval_means_what_it_says).
+    With an ideal camera the free response is exact and the fit returns both poles, and with the
     weighed mass K_m and K_v, to 1e-6."""
     device, virco, _ = firmware
     plot = tmp_path / "free.png"

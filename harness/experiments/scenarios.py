@@ -13,7 +13,8 @@ import numpy as np
 
 from ..world.camera import Camera
 from .closed_loop import load_unload_reference, run_closed_loop
-from ...design.free_response import fit_free_response
+from ...design.free_response import fit_free, fit_free_response
+from ...design.records import RecordError, record_from_arrays
 from ..world.oocyte import ElasticOocyte, HertzOocyte, Oocyte, ViscoelasticOocyte
 from ..world.plant import Indenter
 from .stiffness import branches, fit_contact, force_estimate_error
@@ -59,7 +60,8 @@ _UNITS = {
     "rms_current": ("A", 1.0), "current_noise": ("mA", 1e3), "max_force": ("nN", 1e9),
     "preload": ("nN", 1e9), "residual_indentation": ("µm", 1e6), "K_Oo": ("N/m", 1.0),
     "saturated_samples": ("", 1.0), "rejected_samples": ("", 1.0),
-    "divergence_rate": ("1/s", 1.0), "divergence_rate_std": ("1/s", 1.0),
+    "divergence_rate": ("1/s", 1.0), "divergence_rate_ci95": ("1/s", 1.0),
+    "divergence_rate_recursion": ("1/s", 1.0),
     "plant_pole": ("1/s", 1.0), "stable_pole": ("1/s", 1.0), "plant_stable_pole": ("1/s", 1.0),
     "rate_relative_error": ("%", 100.0), "K_m_fit": ("N/m", 1.0), "K_v_fit": ("N*s/m", 1.0),
     "time_to_edge": ("s", 1.0), "hold_rms_error": ("µm", 1e6), "x_eq_fit": ("µm", 1e6),
@@ -373,15 +375,15 @@ def free_response(controller, device, camera: Camera | None = None, offset: floa
     as in the paper) and the controller holds it there for ``hold`` seconds; then the current is
     zero and the run continues until the indenter is ``edge`` from ``x_u`` (the Petri dish's
     edge stops it in the paper) or ``max_time``. The divergence rate is fitted on the camera's
-    readings of the free phase (:func:`~virco.design.free_response.fit_free_response`) and compared
-    with the unstable pole of eq. (4) at K_Oo = 0.
+    readings of the free phase and compared with the unstable pole of eq. (4) at K_Oo = 0.
 
     Figures: those of the controlled hold (``rms_error``, ``max_error``, ``peak_current``,
     ``current_noise``; ``lost`` when the hold itself failed), ``preload`` and
-    ``residual_indentation`` (0: no oocyte), and the fit: ``divergence_rate`` and its standard
-    error, the stable pole, ``plant_pole`` (eq. (4)), ``rate_relative_error``, ``K_m_fit``,
-    ``K_v_fit`` (with the device's mass, when camera noise leaves the stable mode resolved)
-    and ``time_to_edge``.
+    ``residual_indentation`` (0: no oocyte), and the fit (:func:`~virco.design.free_response.fit_free`,
+    with the device's mass): ``divergence_rate`` and the half-width of its 95 % interval
+    ``divergence_rate_ci95``, the stable pole, ``plant_pole`` (eq. (4)), ``rate_relative_error``,
+    ``K_m_fit``, ``K_v_fit``; ``divergence_rate_recursion``, the linear recursion fit's rate
+    (biased high by the camera noise in its regressors); and ``time_to_edge``.
     """
     Ts = device.Ts
     x_start = device.x_u + offset
@@ -419,16 +421,25 @@ def free_response(controller, device, camera: Camera | None = None, offset: floa
     x_free = free["x_meas"][skip:]
     inside = np.abs(x_free - device.x_u) < edge
     x_free = x_free[:np.argmin(inside) if not inside.all() else inside.size]
+    # The rate and its interval: the nonlinear fit of the exact solution (unbiased, its 95 %
+    # interval covers the plant's pole as stated). The linear recursion fit, its initial guess,
+    # is reported beside it: the camera noise sits in its regressors as well as in its target,
+    # which biases it high (+0.26 % at 0.05 µm, errors in variables).
     try:
-        fit = fit_free_response(x_free, Ts, device.m)
-    except ValueError:
+        fit = fit_free(record_from_arrays(np.arange(x_free.size) * Ts, x_free,
+                                          source="free phase"), device.m)
+    except RecordError:
         fit = None
     if fit is not None:
-        figures.update({"divergence_rate": fit.rate, "divergence_rate_std": fit.rate_std,
-                        "rate_relative_error": (fit.rate - poles[0]) / poles[0]})
-        if fit.K_m is not None:  # the stable mode was resolved (camera noise may blur it)
-            figures.update({"stable_pole": float(fit.poles[1]), "K_m_fit": fit.K_m,
-                            "K_v_fit": fit.K_v})
+        figures.update({"divergence_rate": fit.rate.value,
+                        "divergence_rate_ci95": fit.rate.half_width,
+                        "rate_relative_error": (fit.rate.value - poles[0]) / poles[0],
+                        "stable_pole": float(fit.poles[1]), "K_m_fit": fit.K_m.value,
+                        "K_v_fit": fit.K_v.value})
+    try:
+        figures["divergence_rate_recursion"] = fit_free_response(x_free, Ts).rate
+    except ValueError:
+        pass
     figures["time_to_edge"] = float(free["t"][-1] - free["t"][0]) + Ts
     return ScenarioResult("free-response", trace, figures)
 
