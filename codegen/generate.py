@@ -22,7 +22,7 @@ import jinja2
 
 from .. import __version__
 from ..design.control_law import ControlLaw, make_control_law
-from ..design.device import Device
+from ..design.device import Device, device_from_mapping
 from ..design.pid import make_pid_law
 from ..design.assurance import Assurance, assess
 from ..design.synthesis import Design, make_design
@@ -31,7 +31,7 @@ from .config import CoreConfig, FirmwareConfig
 from .numbers import c_literal, round_to
 
 __all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "move_into_place", "generate",
-           "MARKER"]
+           "device_of", "MARKER"]
 
 #: Control laws that can be generated: name -> (title for the file banners, law builder,
 #: certified). Every law has the same C ABI, so the harness runs any of them. Only a certified
@@ -119,6 +119,14 @@ def _sections(device: Device, controller: str) -> dict:
     # A section named after another law belongs to that law alone (see LAWS).
     return {s: keys for s, keys in device.sections().items()
             if s == controller or s not in LAWS}
+
+
+def device_of(design_json: dict, source: str = "design.json") -> Device:
+    """The :class:`Device` a firmware folder was generated for, from its ``design.json``
+    (parsed): every key of the device file, validated again (``source`` names it in errors)."""
+    sections = dict(design_json["device"])
+    name = sections.pop("name")
+    return device_from_mapping(sections, name=name, source=source)
 
 
 def render(device: Device, config: FirmwareConfig = FirmwareConfig(),

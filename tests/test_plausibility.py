@@ -104,10 +104,10 @@ def test_hold_check_agrees_with_the_independent_reference(default_device):
     """The same protocol run by the numpy reference controller on the exact piecewise plant,
     through the pixel camera: the maximum tracking error agrees within a tenth of a pixel."""
     from virco.design import hold
-    from virco.harness.camera import Camera
-    from virco.harness.closed_loop import run_closed_loop
-    from virco.harness.oocyte import ElasticOocyte
-    from virco.harness.plant import Indenter
+    from virco.harness.world.camera import Camera
+    from virco.harness.experiments.closed_loop import run_closed_loop
+    from virco.harness.world.oocyte import ElasticOocyte
+    from virco.harness.world.plant import Indenter
     from virco.harness.reference import ReferenceController
 
     res = _hold(default_device)

@@ -9,9 +9,9 @@ import sys
 
 import pytest
 
-from virco.harness.camera import Camera
-from virco.harness.firmware import Firmware
-from virco.harness.scenarios import load_unload_test
+from virco.harness.world.camera import Camera
+from virco.harness.runners.firmware import Firmware
+from virco.harness.experiments.scenarios import load_unload_test
 
 #: A firmware for another indenter than the default: its own plant and tuning.
 OWN = {"K_m": -1.2e-3, "x_u": 2e-5, "w0": 120.0, "K_i": 1e5}

@@ -23,8 +23,8 @@ def test_parse_values():
             parse_values(bad, "--w0")
 
 
-def test_sweep_figures_are_the_design_modules(notes_device):
-    default_device = notes_device  # K_i = 1e5: w0 = 100 is refused there
+def test_sweep_figures_are_the_design_modules(device_ki_1e5):
+    default_device = device_ki_1e5  # K_i = 1e5: w0 = 100 is refused there
     rows = sweep(default_device, [100.0, 140.0], tracking=False)
     slow, ok = rows
     assert slow.refused and not ok.refused          # w0 = 100 settles too slowly (1.65 s)
@@ -33,7 +33,7 @@ def test_sweep_figures_are_the_design_modules(notes_device):
     np.testing.assert_array_equal(ok.observer_poles, d.observer_poles)
     assert ok.current_noise == max(noise_figures(d, k).current for k in (0.0, 0.05))
     assert ok.tracking_rms is None and ok.K_i == 1e5
-    # Design notes trap 1: the paper's gains leave the slowest pair at -62.6 ± 39.3i.
+    # docs/design.md, "Observer gains": the paper's gains leave the slowest pair at -62.6 ± 39.3i.
     assert min(abs(p.real) for p in ok.observer_poles) == pytest.approx(62.6, abs=0.1)
     rows = sweep(default_device, [140.0], K_is=[1e5, 3e5], tracking=False)
     assert [r.refused for r in rows] == [False, True]
@@ -49,6 +49,30 @@ def test_convergence_time_is_the_settling_of_the_measured_step(default_device):
     assert slowest_mode_time(d) == pytest.approx(math.log(100) / 62.6, rel=2e-3)
     # The estimate converges with zero steady-state error (a constant virtual input).
     assert step[-1] == pytest.approx(1.0, abs=1e-4)
+
+
+@pytest.mark.parametrize("w0", [140.0, 340.0, 380.0, 500.0])
+def test_convergence_time_at_large_w0_is_found(default_device, w0):
+    """The step moves the indenter along the target model's slow poles; at large w0 the
+    estimate takes ~270 ms to settle although the observer's modes decay in 20 ms. Oracle: the
+    reference's observer fed eq. (6) sampled by scipy's expm, for 5 s."""
+    import scipy.linalg
+
+    from virco.harness.reference import reference_design
+
+    dev = default_device.with_overrides(w0=w0)
+    r = reference_design(dev)
+    M = np.zeros((3, 3))
+    M[0, 1], M[1, 0], M[1, 1], M[1, 2] = 1.0, -r.K_m_c / r.m, -r.K_v_c / r.m, r.K_e / r.m
+    E = scipy.linalg.expm(M * r.Ts)
+    x, z, err = np.zeros(2), np.zeros(4), []
+    for _ in range(5000):
+        err.append(abs((r.K_m_c * z[0] + r.m * z[2]) / r.K_e - 1.0))   # eq. (11), I = 1 A
+        z = r.Ad @ z + r.Bd[:, 1] * x[0]
+        x = E[:2, :2] @ x + E[:2, 2]
+    settle = (np.flatnonzero(np.array(err) > 1e-2)[-1] + 1) * r.Ts
+    assert convergence_time(make_design(dev)) == pytest.approx(settle, abs=1e-12)
+    assert settle < 0.5
 
 
 def test_tracking_rms_of_the_default_design(default_device):

@@ -13,8 +13,8 @@ and ``DeviceError`` are imported on first use, so that ``import virco`` stays ch
 __version__ = "0.1.0"
 
 #: The public API, all from :mod:`virco.api`, imported on first access.
-_API = ("load_device", "certify", "generate", "Firmware", "simulate", "identify", "Device",
-        "DeviceError", "Certification", "Simulation")
+_API = ("load_device", "certify", "generate", "Firmware", "simulate", "identify",
+        "firmware_device", "Device", "DeviceError", "Certification", "Simulation")
 
 __all__ = ["__version__", *_API]
 

@@ -3,14 +3,13 @@
 Everything here is reached as ``virco.NAME`` and imported on first use (``import virco`` alone
 loads none of numpy, scipy or CasADi). Units are SI throughout, named by the paper's symbols.
 
-============================  ==============================================================
-``load_device(path=None)``    a device file (default: the paper's Table I) -> :class:`Device`
-``certify(device)``           what ``virco generate`` proves, as data -> :class:`Certification`
-``generate(device, out=None)`` render (and with ``out`` write) the firmware folder
-``Firmware(folder)``          a generated folder, built with the host C compiler, via ctypes
-``simulate(target, scenario)`` one of the paper's experiments -> :class:`Simulation`
-``identify(free, mass, ...)`` the plant from recorded experiments -> ``Identification``
-============================  ==============================================================
+* ``load_device(path=None)``: a device file (default: the paper's Table I) -> :class:`Device`
+* ``certify(device)``: what ``virco generate`` proves, as data -> :class:`Certification`
+* ``generate(device, out=None)``: render (and with ``out`` write) the firmware folder
+* ``Firmware(folder)``: a generated folder, built with the host C compiler, run via ctypes
+* ``firmware_device(fw)``: the device a firmware was generated for (its ``design.json``)
+* ``simulate(target, scenario)``: one of the paper's experiments -> :class:`Simulation`
+* ``identify(free, mass, ...)``: the plant from recorded experiments -> ``Identification``
 """
 
 from __future__ import annotations
@@ -22,10 +21,10 @@ from pathlib import Path
 from .codegen.config import CoreConfig, FirmwareConfig
 from .design.device import Device, DeviceError, default_device_path
 from .design.device import load_device as _load_device_file
-from .harness.firmware import Firmware
+from .harness.runners.firmware import Firmware
 
 __all__ = ["Device", "DeviceError", "Firmware", "Certification", "Simulation", "load_device",
-           "certify", "generate", "simulate", "identify"]
+           "certify", "generate", "simulate", "identify", "firmware_device"]
 
 
 def load_device(path: str | Path | None = None) -> Device:
@@ -154,11 +153,11 @@ def simulate(target, scenario: str = "load-unload", *, device: Device | None = N
         The camera: tracking noise RMS [m], latency [frames], noise seed.
     **options
         The scenario's own (``K_Oo``, ``model``, ``hold``, ``stiffnesses``, ...; see
-        :mod:`virco.harness.scenarios`).
+        :mod:`virco.harness.experiments.scenarios`).
     """
     from .codegen.generate import GeneratedFolder
-    from .harness.camera import Camera
-    from .harness.scenarios import SCENARIOS
+    from .harness.world.camera import Camera
+    from .harness.experiments.scenarios import SCENARIOS
 
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario {scenario!r}: must be one of {', '.join(SCENARIOS)}")
@@ -173,11 +172,24 @@ def simulate(target, scenario: str = "load-unload", *, device: Device | None = N
             fw = Firmware(out)
     else:
         fw = target if isinstance(target, Firmware) else Firmware(target)
-    dev = fw.device if device is None else device
+    dev = firmware_device(fw) if device is None else device
     camera = Camera(Ts=dev.Ts, noise_rms=noise, latency=latency, seed=seed)
     res = SCENARIOS[scenario](fw, dev, camera=camera, **options)
     return Simulation(scenario=scenario, figures=dict(res.figures), rows=list(res.rows),
                       firmware=fw.folder.name, device=dev, trace=res.trace)
+
+
+def firmware_device(firmware) -> Device:
+    """The device a firmware (a :class:`Firmware` or a generated folder's path) was generated
+    for, from its ``design.json``: plant, tuning, thresholds, certificate."""
+    import json
+
+    from .codegen.generate import device_of
+
+    if isinstance(firmware, Firmware):
+        return device_of(firmware.design, str(firmware.folder / "design.json"))
+    path = Path(firmware) / "design.json"
+    return device_of(json.loads(path.read_text(encoding="utf-8")), str(path))
 
 
 def identify(free_response, mass: float, steps=None, x_u: float | None = None,

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 927c621726500ea880d3481d0947f410ebf9a4c90d5fe52d21204d6dc113f2fa
+ * design.json SHA-256: e304f636df26df46087a311e35ea1c760b5fca1e53cc8b124d4173d804c34c1b
  * Real type: double
  *
  * Parameters (SI units):

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: cfbd896c960c26f032748199d5790389db2cfa19cd69ea74379ee5a65a7fafbb
+ * design.json SHA-256: a5f051ae298fbed5c0b3346a04ab4d96e261a38d1f206939c693b4b9ea366eb7
  * Real type: float
  *
  * Parameters (SI units):

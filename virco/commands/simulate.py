@@ -4,7 +4,8 @@ The firmware is generated for the device (or taken from --firmware DIR), built w
 C compiler and loaded with ctypes, and run against the simulated indenter. --firmware DIR
 simulates that firmware's own device (plant and tuning, from DIR/design.json); --device FILE or
 --set on a plant key (m, K_v, K_m, K_e, x_u) beside it makes a plant-mismatch study: the firmware
-as generated, on the plant of FILE, and the output says so. Scenarios (harness/scenarios.py):
+as generated, on the plant of FILE, and the output says so. Scenarios
+(harness/experiments/scenarios.py):
 
   load-unload        Fig. 5 (default): 2 µm before an oocyte, loaded 10 µm over 2 s, unloaded
                      back out of contact; one row per stiffness
@@ -29,11 +30,11 @@ import tempfile
 from pathlib import Path
 
 from ..codegen.config import CoreConfig, FirmwareConfig
-from ..codegen.generate import generate
+from ..codegen.generate import device_of, generate
 from ..codegen.numbers import REAL_TYPES
-from ..harness.camera import Camera
-from ..harness.firmware import Firmware
-from ..harness.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
+from ..harness.world.camera import Camera
+from ..harness.runners.firmware import Firmware
+from ..harness.experiments.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
 from .device_options import _parse_override, add_device_arguments, device_from_args
 
 #: Stiffnesses of the load-unload table when --stiffness is not given [N/m].
@@ -315,7 +316,7 @@ def run(args: argparse.Namespace) -> int:
                              f"generate (no design.json)")
         _check(args)
         loaded = Firmware(args.firmware)
-        what = setup(args, loaded.device)
+        what = setup(args, device_of(loaded.design, str(loaded.folder / "design.json")))
         if what.plant_source != _OWN:  # the own device is named in every table's header
             print(what.banner(args.firmware))
     else:
@@ -345,7 +346,7 @@ def run(args: argparse.Namespace) -> int:
     if args.csv:
         _write_csv(args.csv, results, args.scenario == "stiffness-sweep")
     if args.plot:
-        from ..harness.plots import PLOTS
+        from ..harness.experiments.plots import PLOTS
         PLOTS[args.scenario](results, device, args.plot)
     if args.json:
         from ..results import document

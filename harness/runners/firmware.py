@@ -20,7 +20,7 @@ __all__ = ["BuildError", "build_shared", "Firmware", "HOST_FLAGS", "WARNING_FLAG
 
 _HARNESS_C = Path(__file__).with_name("c") / "virco_harness.c"
 
-#: The build the issue promises works: ``cc -std=c99 -O2 -shared -fPIC DIR/*.c -lm``.
+#: The build docs/firmware.md promises works: ``cc -std=c99 -O2 -shared -fPIC DIR/*.c -lm``.
 HOST_FLAGS = ("-std=c99", "-O2", "-shared", "-fPIC")
 #: Warnings the generated code must be clean under, as errors.
 WARNING_FLAGS = ("-Wall", "-Wextra", "-Werror", "-pedantic")
@@ -115,17 +115,6 @@ class Firmware:
         w0 = dev.get("observer", {}).get("w0")
         return (f"Firmware({str(self.folder)!r}: {self.design.get('controller', 'virco')}, "
                 f"{self.real}, device {dev.get('name')!r}, w0 = {w0!r} rad/s)")
-
-    @property
-    def device(self):
-        """The :class:`~virco.design.device.Device` this firmware was generated for, from its
-        ``design.json`` (plant, tuning, faults, certificate: every key)."""
-        from ..design.device import device_from_mapping
-
-        sections = dict(self.design["device"])
-        name = sections.pop("name")
-        return device_from_mapping(sections, name=name,
-                                   source=str(self.folder / "design.json"))
 
     def state(self) -> np.ndarray:
         """The internal (scaled) state vector ``xs``: for white-box tests only."""
