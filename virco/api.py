@@ -52,8 +52,8 @@ class Certification:
     worst_spectral_radius: float
     bound: float
     reason: str
-    certificate: object = dataclasses.field(repr=False)
-    hold: object = dataclasses.field(repr=False)
+    certificate: object
+    hold: object
 
     def __repr__(self) -> str:
         rho = f"worst spectral radius {self.worst_spectral_radius:.6f} (bound {self.bound:.6f})"
@@ -118,8 +118,8 @@ class Simulation:
     figures: dict
     rows: list
     firmware: str
-    device: Device = dataclasses.field(repr=False)
-    trace: dict = dataclasses.field(repr=False)
+    device: Device
+    trace: dict
 
     @property
     def lost(self) -> bool:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -64,14 +63,8 @@ def check_json_path(path: str | os.PathLike, option: str = "--json") -> Path:
 
 def write_json(path: str | os.PathLike, doc: dict) -> Path:
     """Write ``doc`` to ``path`` atomically (a temporary sibling, then a rename)."""
+    from .commands.identify import write_text
+
     path = Path(path)
-    text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
     return path
