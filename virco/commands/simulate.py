@@ -32,6 +32,7 @@ from pathlib import Path
 from ..codegen.config import CoreConfig, FirmwareConfig
 from ..codegen.generate import device_of, generate
 from ..codegen.numbers import REAL_TYPES
+from ..design.device import Device
 from ..harness.world.camera import Camera
 from ..harness.runners.firmware import Firmware
 from ..harness.experiments.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
@@ -96,8 +97,8 @@ _OWN = "the firmware's own device"
 class Setup:
     """What is simulated: the plant's device and, with --firmware, the firmware's own."""
 
-    device: "object"               # the device of the simulated plant (the firmware's tuning)
-    firmware_device: "object"      # the firmware's own device (None: generated here)
+    device: Device                 # the device of the simulated plant (the firmware's tuning)
+    firmware_device: Device | None  # the firmware's own device (None: generated here)
     differences: dict              # "section.key" -> (firmware's, plant's), plant keys only
     plant_source: str
 
