@@ -306,7 +306,7 @@ class Device:
 #: gets the hint "did you type mA?".
 _SLIPS = {
     "kg": (("g", 1e3), ("mg", 1e6), ("µg", 1e9)),
-    "m": (("mm", 1e3), ("µm", 1e6), ("nm", 1e9)),
+    "m": (("mm", 1e3), ("µm", 1e6)),
     "s": (("ms", 1e3), ("µs", 1e6)),
     "A": (("mA", 1e3), ("µA", 1e6)),
 }
@@ -321,17 +321,22 @@ def _slips(unit: str) -> tuple[tuple[str, float], ...]:
 
 
 def _hint(field: Field, value: float) -> str:
-    """``"; did you type mA (2000 mA = 2 A)?"`` when a slip explains the value, else ``""``."""
+    """``"; did you type mA (2000 mA = 2 A)?"`` when a slip explains the value (every one that
+    does, joined by "or"), else ``""``."""
     if field.lo is None or not math.isfinite(value):
         return ""
 
-    def inside(v):
-        return field.lo <= v <= field.hi and field.check(v)
+    # A range reaching down to 0 holds every tiny value: a correction landing a thousand times
+    # below the range's largest magnitude explains nothing.
+    floor = 1e-3 * max(abs(field.lo), abs(field.hi)) if field.lo <= 0.0 <= field.hi else 0.0
 
-    for name, factor in _slips(field.unit):
-        if inside(value / factor):
-            return (f"; did you type {name} ({value:g} {name} = {value / factor:g} "
-                    f"{field.unit})?")
+    def inside(v):
+        return field.lo <= v <= field.hi and field.check(v) and abs(v) >= floor
+
+    fits = [f"{name} ({value:g} {name} = {value / factor:g} {field.unit})"
+            for name, factor in _slips(field.unit) if inside(value / factor)]
+    if fits:
+        return f"; did you type {' or '.join(fits)}?"
     if value < 0 and inside(-value):
         return f"; the sign looks wrong ({-value:g} {field.unit} would be plausible)"
     return ""

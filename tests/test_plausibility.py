@@ -74,11 +74,28 @@ def test_a_value_without_an_explaining_slip_gets_no_hint():
     assert str(err.value).endswith("is outside the plausible range [0.01, 20] A")
 
 
-def test_hints_come_from_the_range():
-    i_max = field("i_max")
-    assert "mA" in str(pytest.raises(DeviceError, load_device(default_device_path())
-                                     .with_overrides, i_max=1500.0).value)
-    assert i_max.lo <= 1500.0 / 1e3 <= i_max.hi
+def test_every_unit_slip_of_the_default_device_is_named():
+    """Each value of the default device typed in a smaller unit (x 10^3, 10^6, 10^9 where the
+    unit has that prefix) is either still plausible or refused with that very unit among the
+    ones the hint names."""
+    from virco.design.device import _slips
+
+    dev = load_device(default_device_path())
+    named = 0
+    for f in SCHEMA:
+        value = dev.values[f.name]
+        if f.choices or f.integer or value == 0.0:
+            continue
+        for unit, factor in _slips(f.unit):
+            typed = value * factor
+            if f.lo <= typed <= f.hi:
+                continue  # a slip the range cannot see (tau_max in ms, say)
+            with pytest.raises(DeviceError) as err:
+                dev.with_overrides(**{f.key: typed})
+            hint = str(err.value).split("; did you type ", 1)[1]
+            assert f"{unit} (" in hint, str(err.value)
+            named += 1
+    assert named >= 30
 
 
 def test_identify_mass_has_the_same_range(tmp_path):
