@@ -195,11 +195,13 @@ def test_report_explains_the_build(cli_build, manifest):
     _, out = cli_build
     text = (out / "report" / "report.md").read_text()
     for heading in ("## Why this firmware is safe to flash", "## Parameters", "## Poles",
-                    "## Robust-stability certificate", "## Stability margins", "## Noise",
+                    "## Robust-stability certificate", "## Hold check", "## Stability margins",
+                    "## Noise",
                     "## Load-unload response", "## Checks"):
         assert heading in text
     rho = manifest["certificate"]["worst_case"]["spectral_radius"]
     assert f"{rho:.6f}" in text
+    assert "hold: 10 µm into K_Oo = 0.05 N/m needs 1.31 A of i_max 2 A" in text  # (K_m+K_Oo)d/K_e
     for png in ("poles.png", "certificate.png", "load_unload.png"):
         data = (out / "report" / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and f"({png})" in text

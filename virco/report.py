@@ -376,6 +376,15 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
           f"Model: {doc['certificate']['model']}.", ""]
     L += ["![certificate](certificate.png)" if figures else "", ""]
 
+    # -- hold check --
+    hold = folders["float"].assurance.hold
+    if hold is not None:
+        L += ["## Hold check", "",
+              "The firmware's own arithmetic in a nonlinear closed loop on the nominal plant: the "
+              "coil current saturating at i_max, readings on the camera's pixels, the loading "
+              "test into the stiffest certified oocyte (design/hold.py).", "",
+              hold.summary() + ".", ""]
+
     # -- margins, noise --
     L += ["## Stability margins", "",
           "Loop broken at the coil current (the plant receives the external current, the "
