@@ -13,14 +13,14 @@ code that is generated) in a short nonlinear closed loop on the nominal plant:
   mode is chosen at the start of each sample);
 * the camera rounds the true position to its :data:`~virco.design.device.CAMERA_PIXEL` grid (no
   noise: the check is deterministic);
-* the reference is the loading test in short: held :data:`APPROACH` before the surface, ramped
-  :data:`DEPTH` into the oocyte in :data:`RAMP` seconds, held, ramped back and held.
+* the reference is the paper's loading test: held :data:`APPROACH` before the surface, ramped
+  to :data:`DEPTH` into the oocyte in :data:`RAMP` seconds (5 µm/s), held, ramped back and held
+  (:data:`HOLD` each).
 
-The design is refused (:class:`HoldError`, a ``ValueError``) when, anywhere in that run, the
-fault latches, a reading is rejected, or the indenter is more than :data:`TOLERANCE` from the
-reference. The static force balance at the deepest point, ``(K_m + K_Oo_max) DEPTH = K_e i``,
-gives the current the coils need there; it is reported beside the closed-loop figures, so that a
-refusal says which limit was hit.
+The design is refused (:class:`HoldError`, a ``ValueError``) when the coils cannot hold the
+deepest point (the static force balance ``(K_m + K_Oo_max) DEPTH = K_e i`` asks for more than
+``i_max``), or when, anywhere in that run, the fault latches, a reading is rejected, or the
+indenter is more than :data:`TOLERANCE` from the reference. The refusal names every limit hit.
 
 Why not the edge of the field of view: the camera sees farther than the coils can hold. For the
 paper's Table I the magnetic spring at 1 mm from ``x_u`` pulls with 0.98 µN, the coils give
