@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from .current_steps import MIN_SEGMENT, StepsFit, fit_steps
-from .device import Device
+from .device import Device, plausibility
 from .device_file import device_file_text
 from .estimate import CONFIDENCE, Estimate, estimate
 from .free_response import MIN_FREE_SAMPLES, FreeFit, fit_free
@@ -57,7 +57,26 @@ class Identification:
         return {e.name: e.value for e in self.estimates}
 
     def device(self, base: Device, name: str = "identified") -> Device:
-        """``base`` (target, observer, controller, ... values) with the identified plant."""
+        """``base`` (target, observer, controller, ... values) with the identified plant.
+
+        Raises
+        ------
+        DeviceError
+            An identified value breaks its key's rule or plausible range: named with the
+            records it came from (a unit slip in a record, or a wrong mass, which scales
+            ``K_v``, ``K_m`` and ``K_e`` alike).
+        """
+        from .device import DeviceError, field
+
+        for e in self.estimates:
+            f = field(e.name)
+            problem = ("breaks the rule: must be " + f.rule if not f.check(e.value)
+                       else plausibility(f, e.value))
+            if problem:
+                problem = problem.split("; did you type")[0]  # not typed: fitted
+                raise DeviceError(f"{e.source}: identified {f.name} = {e.value:.6g} {f.unit} "
+                                  f"{problem} (is the mass, {self.m.value:g} kg, right? K_v, "
+                                  f"K_m and K_e scale with it; are the records in s, m, A?)")
         dev = base.with_overrides(**self.overrides())
         return Device(name=name, values=dev.values, source=dev.source)
 

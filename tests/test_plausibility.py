@@ -187,3 +187,18 @@ def test_design_json_records_the_hold_check(tmp_path):
     h = json.loads((out / "design.json").read_text())["hold"]
     assert h["passed"] and h["rejected_samples"] == 0 and h["depth"] == 10e-6
     assert h["i_max"] == 2.0 and math.isclose(h["i_needed"], 1.3142, abs_tol=1e-4)
+
+
+def test_an_implausible_identified_value_names_its_records_and_the_mass(tmp_path):
+    """The largest plausible mass on the example records (8.1 mg in truth) scales the fitted
+    K_m to -0.125 N/m, beyond its range: refused, naming the record, not the base file."""
+    from pathlib import Path
+
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    out = tmp_path / "SN.toml"
+    r = virco("identify", "--free-response", examples / "SN0042_free.csv", "--mass", "1e-3",
+              "--out", out)
+    assert r.returncode == 2 and not out.exists()
+    assert "free response SN0042_free.csv: identified plant.K_m = -0.12548 N/m is outside the " \
+        "plausible range [-0.1, 0.1] N/m (is the mass, 0.001 kg, right?" in r.stderr, r.stderr
+    assert "did you type" not in r.stderr
