@@ -21,7 +21,7 @@ import jinja2
 from .. import __version__
 from ..outputs import replace_folder
 from ..design.control_law import ControlLaw, make_control_law
-from ..design.device import Device
+from ..design.device import Device, device_from_mapping
 from ..design.pid import make_pid_law
 from ..design.assurance import Assurance, assess
 from ..design.synthesis import Design, make_design
@@ -29,7 +29,7 @@ from .casadi_core import generate_core
 from .config import CoreConfig, FirmwareConfig
 from .numbers import c_literal, round_to
 
-__all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "generate"]
+__all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "generate", "device_of"]
 
 #: Control laws that can be generated: name -> (title for the file banners, law builder,
 #: certified). Every law has the same C ABI, so the harness runs any of them. Only a certified
@@ -71,6 +71,13 @@ class GeneratedFolder:
     def design_json(self) -> dict:
         return json.loads(self.files["design.json"])
 
+    def __repr__(self) -> str:
+        proof = ("certified, holds" if self.assurance is not None
+                 else "baseline, not certified")
+        return (f"GeneratedFolder({', '.join(sorted(self.files))}: {self.config.controller}, "
+                f"{self.config.real}, device {self.design.device.name!r}, "
+                f"w0 = {self.design.device.w0:g} rad/s, {proof})")
+
 
 def _design_json(design: Design, law: ControlLaw, config: FirmwareConfig,
                  assurance: Assurance | None = None) -> str:
@@ -109,6 +116,14 @@ def _sections(device: Device, controller: str) -> dict:
             if s == controller or s not in LAWS}
 
 
+def device_of(design_json: dict, source: str = "design.json") -> Device:
+    """The :class:`Device` a firmware folder was generated for, from its ``design.json``
+    (parsed): every key of the device file, validated again (``source`` names it in errors)."""
+    sections = dict(design_json["device"])
+    name = sections.pop("name")
+    return device_from_mapping(sections, name=name, source=source)
+
+
 def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
            command: str = "virco generate --out DIR") -> GeneratedFolder:
     """Render the firmware folder in memory.
@@ -125,9 +140,9 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         raise ValueError(f"controller {config.controller!r}: must be one of {', '.join(LAWS)}")
     title, make_law, certified = LAWS[config.controller]
     design = make_design(device)
-    # Refuses (CertificateError, a ValueError) before anything is rendered or written.
-    assurance = assess(design) if certified else None
     law = make_law(design)
+    # Refuses (CertificateError or HoldError, ValueErrors) before anything is rendered or written.
+    assurance = assess(design, law) if certified else None
     core = generate_core(law, config.core)
     design_json = _design_json(design, law, config, assurance)
     sha = hashlib.sha256(design_json.encode()).hexdigest()

@@ -27,8 +27,8 @@ from virco import cli
 from virco.design.device import load_device
 from virco.design.identification import identify_files
 from virco.design.records import write_record
+from virco.harness.experiments.simulated_records import free_response_record, pixel_camera, steps_record
 from virco.outputs import RECORD, OutputError
-from virco.harness.simulated_records import free_response_record, pixel_camera, steps_record
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -186,9 +186,9 @@ def test_the_numbers_are_those_of_the_firmware_in_the_folder(cli_build, manifest
     """Replay one check on the built double folder, independently of the build: the paper's
     load-unload at 0.02 N/m with the same camera gives the RMS error the manifest records (to its
     7 significant digits: the simulation is deterministic)."""
-    from virco.harness.camera import Camera
-    from virco.harness.firmware import Firmware
-    from virco.harness.scenarios import load_unload
+    from virco.harness.world.camera import Camera
+    from virco.harness.runners.firmware import Firmware
+    from virco.harness.experiments.scenarios import load_unload
 
     _, out = cli_build
     r = load_unload(Firmware(out / "double"), default_device, 0.02,
@@ -201,11 +201,13 @@ def test_report_explains_the_build(cli_build, manifest):
     _, out = cli_build
     text = (out / "report" / "report.md").read_text()
     for heading in ("## Why this firmware is safe to flash", "## Parameters", "## Poles",
-                    "## Robust-stability certificate", "## Stability margins", "## Noise",
+                    "## Robust-stability certificate", "## Hold check", "## Stability margins",
+                    "## Noise",
                     "## Load-unload response", "## Checks"):
         assert heading in text
     rho = manifest["certificate"]["worst_case"]["spectral_radius"]
     assert f"{rho:.6f}" in text
+    assert "hold: 10 µm into K_Oo = 0.05 N/m needs 1.31 A of i_max 2 A" in text  # (K_m+K_Oo)d/K_e
     for png in ("poles.png", "certificate.png", "load_unload.png"):
         data = (out / "report" / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and f"({png})" in text
@@ -229,7 +231,7 @@ def test_regenerating_in_the_folder_gives_the_same_firmware(cli_build, tmp_path,
 
 
 def test_refused_design_fails_and_writes_nothing(tmp_path, default_device, capsys):
-    """K_i = 3e5 is unstable at stiff oocytes (issue 5): the certificate refuses it."""
+    """K_i = 3e5 is unstable at stiff oocytes (docs/design.md): the certificate refuses it."""
     path = tmp_path / "SN_bad.toml"
     path.write_text(default_device.with_overrides(K_i=3e5).to_toml())
     out = tmp_path / "out" / "SN_bad"

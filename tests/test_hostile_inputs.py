@@ -185,7 +185,7 @@ CASES = [
     ("identify --mass nan", ["identify", "--free-response", "free_nan.csv", "--mass", "nan",
                              "--out", "d.toml"], "argument --mass: nan is not a finite"),
     ("identify --mass 0", ["identify", *FREE[:3], "0", "--out", "d.toml"],
-     "--mass 0.0: must be a finite mass > 0 [kg]"),
+     "--mass 0.0: plant.m = 0.0 [kg] breaks the rule"),
     # -- build
     ("build onto a user folder", ["build", "--device", "dev.toml", "--out", "userdir"],
      "--out userdir: refusing to replace it: mine.txt was not written by virco"),

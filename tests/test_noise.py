@@ -1,10 +1,11 @@
-"""Noise figures: the design notes' 12 mA, and the Lyapunov solution against Monte Carlo."""
+"""Noise figures: about 12 mA of current noise (docs/design.md), and the Lyapunov solution against Monte Carlo."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from control_oracle import noise_by_control
 from virco.codegen import generate as gen
 from virco.design.loop import closed_loop
 from virco.design.noise import noise_figures
@@ -19,7 +20,7 @@ def design(default_device):
 
 
 @pytest.mark.parametrize("K_Oo", [0.0, 0.02, 0.05])
-def test_design_notes_current_noise(design, K_Oo):
+def test_current_noise_is_about_12_mA(design, K_Oo):
     """Item 7: 0.05 µm RMS of position noise gives about 12 mA RMS at w0 = 140, K_i = 1e5."""
     n = noise_figures(design, K_Oo)
     assert n.stable and n.current * CAMERA_NOISE / 1e-6 == pytest.approx(12e-3, rel=0.05)
@@ -52,14 +53,16 @@ def test_lyapunov_matches_a_monte_carlo_run_of_the_linear_loop(design, K_Oo, lat
 
 
 def test_noise_grows_with_w0_and_is_in_design_json(default_device):
-    """w0 trades convergence speed for noise (design notes item 7)."""
+    """w0 trades convergence speed for noise (docs/design.md, "Noise")."""
     low = noise_figures(make_design(default_device.with_overrides(w0=120.0)), 0.0)
     high = noise_figures(make_design(default_device.with_overrides(w0=200.0)), 0.0)
     assert low.current < high.current
     doc = gen.render(default_device).design_json["noise"]
-    assert doc["K_Oo_min"]["current_A_per_um"] == pytest.approx(
-        noise_figures(make_design(default_device), 0.0).current, rel=1e-6)
-    assert doc["K_Oo_max"]["K_Oo"] == 0.05
+    for key, K in (("K_Oo_min", 0.0), ("K_Oo_max", 0.05)):
+        current, position = noise_by_control(default_device, K, 0)   # python-control's dlyap
+        assert doc[key]["K_Oo"] == K
+        assert doc[key]["current_A_per_um"] == pytest.approx(current, rel=1e-5)
+        assert doc[key]["position_um_per_um"] == pytest.approx(position / 1e-6, rel=1e-5)
 
 
 def test_unstable_loop_has_infinite_noise(default_device):

@@ -5,7 +5,8 @@ the mass from the balance, fits K_v and K_m (and x_u unless given) by nonlinear 
 the exact solution of eq. (3); from a record of constant-current steps (CSV `t,x,i`), K_e by the
 force balance under the held currents. Prints each value with its 95 % confidence interval and
 writes a device file: the identified plant, every other section from --base (default: the
-paper's Table I). Writes nothing on error. See design/identification.py for the method.
+paper's Table I). --json FILE writes the values, their intervals and the fits' figures (SI units;
+keys in docs/results.md). Writes nothing on error. See design/identification.py for the method.
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DEVICE.toml",
                         help="device file to write (an existing one only if virco wrote it, "
                              "or with --force)")
+    parser.add_argument("--json", metavar="FILE",
+                        help="also write the identification as JSON (SI units; keys in "
+                             "docs/results.md)")
     add_force_argument(parser)
 
 
@@ -42,8 +46,12 @@ def check_options(args: argparse.Namespace) -> None:
     """Mass and x_u as numbers the identification can use (shared with ``virco build``)."""
     from ..cli import UsageError
 
-    if not (math.isfinite(args.mass) and args.mass > 0.0):
-        raise UsageError(f"--mass {args.mass!r}: must be a finite mass > 0 [kg]")
+    from ..design.device import DeviceError, check_value, field
+
+    try:  # the device file's rule and plausible range for m, with its unit-slip hint
+        check_value(field("m"), args.mass, f"--mass {args.mass!r}")
+    except DeviceError as exc:
+        raise UsageError(str(exc)) from None
     if args.x_u is not None and not math.isfinite(args.x_u):
         raise UsageError(f"--x_u {args.x_u!r}: must be a finite position [m]")
 
@@ -61,11 +69,20 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out}: the name is not UTF-8 text, and it names the "
                          f"device in its firmware") from None
     with contextlib.ExitStack() as stack:
-        claim = claim_outputs(stack, args, {"--out": "out"})["--out"]
-        ident, device, text, _ = identify_files(args.free_response, args.mass, args.steps,
-                                                args.x_u, args.base, name=out.stem)
+        claims = claim_outputs(stack, args, {"--out": "out", "--json": "json"})
+        ident, device, text, records = identify_files(args.free_response, args.mass,
+                                                      args.steps, args.x_u, args.base,
+                                                      name=out.stem)
         print(ident.format())
-        claim.write(text)
+        claims["--out"].write(text)
+        if args.json:
+            from ..results import document, json_text
+            claims["--json"].write(json_text(document(
+                "identify", device_file=str(out),
+                device={"name": device.name, **device.sections()},
+                records={role: {"file": r.source, "sha256": r.sha256, "frames": r.n,
+                                "Ts": r.Ts} for role, r in records.items()},
+                identification=ident.to_json())))
     print(f"wrote {out}: device {device.name} (plant identified; other sections from "
           f"{Path(args.base).name if args.base else 'the default device'})")
     return 0

@@ -7,6 +7,7 @@ of camera noise (discrete Lyapunov equation, worst of K_Oo_min and K_Oo_max); th
 certificate's worst spectral radius; and the RMS tracking error of the paper's load-unload test
 (reference controller on the simulated indenter, ideal camera, worst over the stiffnesses).
 Designs the certificate refuses are marked REFUSED: `virco generate` would not build them.
+--json FILE writes every row (SI units; keys in docs/results.md).
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip the load-unload simulations (the other columns are fast)")
     parser.add_argument("--plot", metavar="FILE.png",
                         help="also draw the trade-off curves into this PNG (needs matplotlib)")
+    parser.add_argument("--json", metavar="FILE",
+                        help="write every row as JSON (SI units; keys in docs/results.md)")
     add_force_argument(parser)
 
 
@@ -106,6 +109,18 @@ class TuneRow:
     tracking_rms: float | None
     worst_case: dict
 
+    def to_json(self) -> dict:
+        """The row in SI units: noise gains per metre of camera noise (A/m, m/m)."""
+        return {"w0": self.w0, "K_i": self.K_i,
+                "observer_poles": [[p.real, p.imag] for p in self.observer_poles],
+                "convergence_time": self.convergence_time,
+                "slowest_mode_time": self.slowest_mode_time,
+                "current_noise_A_per_m": self.current_noise * 1e6,
+                "position_noise_m_per_m": self.position_noise,
+                "worst_spectral_radius": self.worst_rho, "bound": self.bound,
+                "refused": self.refused, "tracking_rms": self.tracking_rms,
+                "worst_case": self.worst_case}
+
 
 def tracking_rms(device: Device, stiffnesses=TRACKING_STIFFNESSES) -> float:
     """Worst RMS of ``x - x_ref`` [m] over the load-unload test at the given stiffnesses.
@@ -114,9 +129,9 @@ def tracking_rms(device: Device, stiffnesses=TRACKING_STIFFNESSES) -> float:
     float64) closes the loop on the simulated indenter with an ideal camera; the oocyte's
     surface is at ``x_u`` and the test starts 2 µm before it, out of contact.
     """
-    from ..harness.closed_loop import load_unload_reference, run_closed_loop
-    from ..harness.oocyte import ElasticOocyte
-    from ..harness.plant import Indenter
+    from ..harness.experiments.closed_loop import load_unload_reference, run_closed_loop
+    from ..harness.world.oocyte import ElasticOocyte
+    from ..harness.world.plant import Indenter
     from ..harness.reference import ReferenceController
 
     worst = 0.0
@@ -246,8 +261,8 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     if any(k > 1.0 for k in stiff):
         raise ValueError(f"--stiffness {args.stiffness!r}: K_Oo must be <= 1 N/m (the paper's "
                          f"oocytes: 0.006-0.05 N/m)")
-    # Options and the output path first: never a refusal after the sweep.
-    outputs = claim_outputs(stack, args, {"--plot": "plot"}, plots=("--plot",))
+    # Options and the output paths first: never a refusal after the sweep.
+    outputs = claim_outputs(stack, args, {"--plot": "plot", "--json": "json"}, plots=("--plot",))
     device = device_from_args(argparse.Namespace(device=args.device, set=args.set, w0=None))
     rows = sweep(device, w0s, K_is, tracking=not args.no_tracking, stiffnesses=stiff)
     print(f"virco tune: device {device.name}, {device.gains} gains, {device.method}, "
@@ -256,4 +271,9 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     if args.plot:
         write_claimed(outputs["--plot"], lambda path: plot(rows, path))
         print(f"wrote {args.plot}")
+    if args.json:
+        from ..results import document, json_text
+        outputs["--json"].write(json_text(document(
+            "tune", device={"name": device.name, **device.sections()},
+            tracking_stiffnesses=list(stiff), rows=[r.to_json() for r in rows])))
     return 0
