@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import reprlib
-import stat
 import tomllib
 from pathlib import Path
 from typing import Any, Callable, Mapping
+
+from .user_file import read_user_text
 
 __all__ = [
     "DeviceError",
@@ -480,21 +480,7 @@ def load_device(path: str | Path) -> Device:
         is not UTF-8 TOML (or nests too deeply to parse), or breaks a rule.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
-                raise DeviceError(f"{path}: not a device file (not a regular file)")
-            data_bytes = f.read(MAX_FILE_BYTES + 1)
-    except OSError as exc:
-        raise DeviceError(f"{path}: cannot read device file: {exc.strerror}") from None
-    if len(data_bytes) > MAX_FILE_BYTES:
-        raise DeviceError(f"{path}: larger than {MAX_FILE_BYTES >> 20} MiB: not a device file")
-    try:
-        text = data_bytes.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data_bytes[:exc.start].count(b"\n") + 1
-        raise DeviceError(f"{path}: line {line}: byte 0x{data_bytes[exc.start]:02x} is not "
-                          f"UTF-8: a device file is UTF-8 text") from None
+    text, _ = read_user_text(path, MAX_FILE_BYTES, "device file", DeviceError)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

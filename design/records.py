@@ -22,11 +22,11 @@ import csv
 import dataclasses
 import hashlib
 import math
-import os
-import stat
 from pathlib import Path
 
 import numpy as np
+
+from .user_file import read_user_text
 
 __all__ = ["RecordError", "Record", "COLUMNS", "UNIFORM_TOLERANCE", "read_record",
            "record_from_arrays", "write_record", "basename"]
@@ -107,21 +107,7 @@ def read_record(path: str | Path, required: tuple[str, ...] = ("t", "x"),
         number; time is not strictly increasing or not uniform; too few samples.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
-                raise RecordError(f"{path}: not a record (not a regular file)")
-            data = f.read(MAX_RECORD_BYTES + 1)
-    except OSError as exc:
-        raise RecordError(f"{path}: cannot read record: {exc.strerror}") from None
-    if len(data) > MAX_RECORD_BYTES:
-        raise RecordError(f"{path}: larger than {MAX_RECORD_BYTES >> 20} MiB: not a record")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data[:exc.start].count(b"\n") + 1
-        raise RecordError(f"{path}: line {line}: byte 0x{data[exc.start]:02x} is not UTF-8: a "
-                          f"record is a text (UTF-8) CSV file") from None
+    text, data = read_user_text(path, MAX_RECORD_BYTES, "record", RecordError)
     if "\0" in text:
         line = text[:text.index("\0")].count("\n") + 1
         raise RecordError(f"{path}: line {line}: a NUL character: a record is a text CSV file")

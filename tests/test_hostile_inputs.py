@@ -62,6 +62,7 @@ def hostile(tmp_path, monkeypatch):
     (tmp_path / "free_nan.csv").write_text("t,x\n0.0,nan\n0.001,1e-4\n")
     (tmp_path / "free_field.csv").write_text('t,x\n0.0,"' + "1" * 200_000 + '"\n')
     (tmp_path / "free_col.csv").write_text("t," + "x" * 4096 + "\n0.0,1e-4\n")
+    os.mkfifo(tmp_path / "fifo.toml")  # opening it for reading waits for a writer
     (tmp_path / "bad_design").mkdir()
     for name in ("virco.c", "virco.h"):
         (tmp_path / "bad_design" / name).write_text("/* */\n")
@@ -101,8 +102,12 @@ CASES = [
      "utf16.toml: line 1: byte 0xff is not UTF-8"),
     ("device /dev/zero", ["generate", "--device", "/dev/zero", "--out", "fw"],
      "/dev/zero: not a device file (not a regular file)"),
+    ("device a FIFO", ["generate", "--device", "fifo.toml", "--out", "fw"],
+     "fifo.toml: not a device file (not a regular file)"),
+    ("record a FIFO", ["identify", "--free-response", "fifo.toml", "--mass", "8e-6", "--out",
+                       "d.toml"], "fifo.toml: not a record (not a regular file)"),
     ("device a folder", ["generate", "--device", "userdir", "--out", "fw"],
-     "userdir: cannot read device file: Is a directory"),
+     "userdir: not a device file (not a regular file)"),
     ("device missing", ["generate", "--device", "nothere.toml", "--out", "fw"],
      "nothere.toml: cannot read device file: No such file or directory"),
     ("4 KB key", ["generate", "--device", "longkey.toml", "--out", "fw"],
@@ -172,7 +177,7 @@ CASES = [
     ("identify --json onto --out", ["identify", *FREE, "--out", "d.toml", "--json", "d.toml"],
      "--json d.toml: the same file as --out"),
     ("record latin-1", ["identify", *FREE, "--out", "d.toml"],
-     "free_latin1.csv: line 3: byte 0xe9 is not UTF-8"),
+     "free_latin1.csv: line 3: byte 0xe9 is not UTF-8: a record is UTF-8 text"),
     ("record NUL", ["identify", "--free-response", "free_nul.csv", "--mass", "8e-6", "--out",
                     "d.toml"], "free_nul.csv: line 3: a NUL character"),
     ("record 400 digits", ["identify", "--free-response", "free_big.csv", "--mass", "8e-6",
