@@ -397,7 +397,8 @@ def _token() -> str:
 
 
 class _Claim:
-    """The lock on one output path, its temporaries, and the folders created for it."""
+    """The lock on one output path, its temporaries, and the folders created for it; a context
+    manager (the path is checked when made, locked and checked again on entry)."""
 
     def __init__(self, full: Path, option: str, text: str, created: list[Path]):
         self.path = full
@@ -412,8 +413,8 @@ class _Claim:
     def _lock(self) -> None:
         while True:
             try:
-                fd = os.open(self._lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC,
-                             0o644)
+                fd = os.open(self._lock_path,
+                             os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
             except OSError as exc:
                 raise OutputError(f"{self.option} {self.text}: cannot write in "
                                   f"{self.path.parent}: {exc.strerror}") from None
@@ -430,7 +431,8 @@ class _Claim:
             # The holder before us may have removed the file between our open and our lock:
             # then we hold a lock on a name nobody else sees; take the current one instead.
             try:
-                same = os.stat(self._lock_path, follow_symlinks=False).st_ino == os.fstat(fd).st_ino
+                same = (os.stat(self._lock_path, follow_symlinks=False).st_ino
+                        == os.fstat(fd).st_ino)
             except FileNotFoundError:
                 same = False
             if same:
@@ -481,7 +483,8 @@ class _Claim:
         self._temps.append(p)
         return p
 
-    def _enter(self):
+    def __enter__(self):
+        """Make the missing folders, lock, clean a killed run's leftovers, check again."""
         if self._created:
             for d in self._created:
                 try:
@@ -509,7 +512,7 @@ class _Claim:
                 os.rmdir(d)
         self._created = []
 
-    def _exit(self) -> None:
+    def __exit__(self, *exc) -> None:
         try:
             for p in self._temps:
                 if os.path.lexists(p):
@@ -584,7 +587,7 @@ class FolderClaim(_Claim):
                 _checkpoint("exchange")
             if _rename2(tmp, out, _RENAME_EXCHANGE):
                 _checkpoint("exchanged")
-                # tmp now holds the old folder; removing it is cleaning up (see _exit).
+                # tmp now holds the old folder: removed below, with the other temporaries.
             else:
                 old = out.with_name(f".{out.name}{_OLD}{_token()}")
                 _checkpoint("aside")
@@ -660,8 +663,7 @@ class FileClaim(_Claim):
         return out
 
 
-@contextlib.contextmanager
-def claim_folder(path: str | Path, option: str = "--out") -> Iterator[FolderClaim]:
+def claim_folder(path: str | Path, option: str = "--out") -> FolderClaim:
     """Check ``path`` for a folder output, lock it, and clean a killed run's leftovers.
 
     Use it before the work starts; write in the block (``claim.write(files)``, or
@@ -674,25 +676,14 @@ def claim_folder(path: str | Path, option: str = "--out") -> Iterator[FolderClai
         The path breaks a rule, is not virco's, or another run holds it.
     """
     full, missing = _folder_rules(path, option)
-    claim = FolderClaim(full, option, os.fspath(path), missing)
-    claim._enter()
-    try:
-        yield claim
-    finally:
-        claim._exit()
+    return FolderClaim(full, option, os.fspath(path), missing)
 
 
-@contextlib.contextmanager
-def claim_file(path: str | Path, option: str, force: bool = False) -> Iterator[FileClaim]:
+def claim_file(path: str | Path, option: str, force: bool = False) -> FileClaim:
     """Check ``path`` for a file output and lock it; see :func:`claim_folder`."""
     full = _check_path(path, option)
     _file_parent_rules(full, option, os.fspath(path))
-    claim = FileClaim(full, option, os.fspath(path), force)
-    claim._enter()
-    try:
-        yield claim
-    finally:
-        claim._exit()
+    return FileClaim(full, option, os.fspath(path), force)
 
 
 def write_tree(folder: str | Path, files: Mapping[str, str | bytes]) -> Path:
