@@ -1,4 +1,4 @@
-"""Every file and folder virco writes: checked first, replaced atomically, and only when virco's own.
+"""Every file and folder virco writes: checked first, replaced atomically, only when its own.
 
 The rules (``docs/outputs.md`` explains them for users):
 
