@@ -26,6 +26,7 @@ from ..design.device import Device
 from ..design.pid import make_pid_law
 from ..design.assurance import Assurance, assess
 from ..design.synthesis import Design, make_design
+from .c_text import UserText, install_filters
 from .casadi_core import generate_core
 from .config import CoreConfig, FirmwareConfig
 from .numbers import c_literal, round_to
@@ -52,7 +53,9 @@ _TEMPLATES = Path(__file__).with_name("templates")
 
 def _environment() -> jinja2.Environment:
     # StrictUndefined: a misspelt variable is an error, not an empty string in shipped C.
-    return jinja2.Environment(
+    # install_filters: text a user controls comes as UserText, which only the c_comment and
+    # c_string filters print (codegen/c_text.py); unfiltered, rendering fails.
+    env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(_TEMPLATES)),
         undefined=jinja2.StrictUndefined,
         keep_trailing_newline=True,
@@ -60,6 +63,8 @@ def _environment() -> jinja2.Environment:
         lstrip_blocks=True,
         autoescape=False,
     )
+    install_filters(env)
+    return env
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,9 +114,11 @@ _BASELINE = ("NOT FOR FLASHING: a baseline controller for simulation and compari
 
 
 def _sections(device: Device, controller: str) -> dict:
-    # A section named after another law belongs to that law alone (see LAWS).
-    return {s: keys for s, keys in device.sections().items()
-            if s == controller or s not in LAWS}
+    # A section named after another law belongs to that law alone (see LAWS). An optional key
+    # without a default (device.serial) that is not set is left out, and so is its section.
+    sections = {s: {k: v for k, v in keys.items() if v is not None}
+                for s, keys in device.sections().items() if s == controller or s not in LAWS}
+    return {s: keys for s, keys in sections.items() if keys}
 
 
 def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
@@ -143,11 +150,14 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         "baseline": None if certified else _BASELINE,
         "tool_version": __version__,
         "casadi_version": ca.__version__,
-        "command": command,
-        "device_name": device.name,
+        # Text a user controls (paths in the command, the device's name, its serial): UserText.
+        "command": UserText(command),
+        "device_name": UserText(device.name),
+        "serial": None if device.serial is None else UserText(device.serial),
         "design_sha256": sha,
         "real": config.real,
-        "parameters": {s: {k: (repr(v) if isinstance(v, float) else v) for k, v in keys.items()}
+        "parameters": {s: {k: (UserText(v) if isinstance(v, str) else repr(v))
+                           for k, v in keys.items()}
                        for s, keys in _sections(device, config.controller).items()},
         "Ts_literal": c_literal(device.Ts, config.real),
         "i_max_literal": c_literal(device.i_max, config.real),

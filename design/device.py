@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -56,6 +57,8 @@ class Field:
         For string keys, the accepted values.
     integer : bool
         The value is a whole number (a count); stored as ``int``.
+    pattern : str, optional
+        For free-text keys (not a choice), the regular expression the whole value must match.
     """
 
     section: str
@@ -67,6 +70,7 @@ class Field:
     default: Any = _REQUIRED
     choices: tuple[str, ...] = ()
     integer: bool = False
+    pattern: str | None = None
 
     @property
     def required(self) -> bool:
@@ -105,6 +109,11 @@ def _choice(section, key, meaning, choices, default):
     return Field(section, key, "-", meaning, "one of " + ", ".join(repr(c) for c in choices),
                  lambda v, c=choices: v in c, default, tuple(choices))
 
+
+#: A serial number: what the factory engraves and the firmware reports (``VIRCO_SERIAL``).
+SERIAL_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,31}"
+SERIAL_RULE = ("1 to 32 characters from A-Z, a-z, 0-9, '.', '_', '-', the first a letter or "
+               "digit")
 
 FINITE = "finite"
 POSITIVE = "finite and > 0"
@@ -187,6 +196,15 @@ SCHEMA: tuple[Field, ...] = (
          "follows from the placement)", POSITIVE, _positive, 90.0),
 )
 
+# The instrument a file describes, first in file order: required by `virco build` (which
+# refuses a device without it), optional for every other command.
+SCHEMA = (
+    Field("device", "serial", "-",
+          "serial number of the indenter; in the generated header as VIRCO_SERIAL, in the "
+          "build's manifest and report", SERIAL_RULE,
+          lambda v: re.fullmatch(SERIAL_PATTERN, v) is not None, None, pattern=SERIAL_PATTERN),
+) + SCHEMA
+
 #: Rules between keys: (keys involved, check on the values dict, rule as shown to the user).
 CROSS_RULES: list[tuple[tuple[str, ...], Callable[[Mapping[str, Any]], bool], str]] = [
     (("faults.x_min", "faults.x_max"), lambda v: v["faults.x_min"] < v["faults.x_max"],
@@ -236,16 +254,22 @@ class Device:
         for key, value in overrides.items():
             field = _field_by_key(key)
             data[field.section][field.key] = value
+        # An optional key without a default (device.serial) that is None is absent.
+        data = {s: {k: v for k, v in keys.items() if v is not None} for s, keys in data.items()}
         return device_from_mapping(data, name=self.name, source=self.source + " (overridden)")
 
     def to_toml(self) -> str:
         """The device as a TOML file that loads back to the same values (exact round trip)."""
         lines = []
         for section, keys in self.sections().items():
+            if all(v is None for v in keys.values()):
+                continue
             if lines:
                 lines.append("")
             lines.append(f"[{section}]")
             for key, value in keys.items():
+                if value is None:  # an optional key without a default (device.serial)
+                    continue
                 field = _BY_SECTION[section][key]
                 text = f'"{value}"' if isinstance(value, str) else repr(value)
                 lines.append(f"{key} = {text}  # [{field.unit}] {field.meaning.split(':')[0]}")
@@ -260,7 +284,7 @@ def _field_by_key(key: str) -> Field:
 
 
 def _coerce(field: Field, value: Any, where: str) -> Any:
-    if field.choices:
+    if field.choices or field.pattern:
         if not isinstance(value, str):
             raise DeviceError(f"{where}: {field.name} = {value!r} must be a string, "
                               f"{field.rule}")

@@ -29,7 +29,7 @@ def _parse_override(text: str) -> tuple[str, object]:
     if field is None:
         raise DeviceError(f"--set {text!r}: unknown parameter {key!r}; known: "
                           f"{', '.join(f.key for f in SCHEMA)}")
-    if field.choices:
+    if field.choices or field.pattern:
         return key, value.strip()
     try:
         return key, float(value)
