@@ -14,10 +14,12 @@ import json
 import shutil
 from pathlib import Path
 
+from .. import firmware_c
+
 __all__ = ["HAND_C", "HandMismatch", "hand_folder", "constants_header"]
 
 #: The hand-written controller.
-HAND_C = Path(__file__).resolve().parent.parent / "firmware_c" / "hand" / "virco_hand.c"
+HAND_C = firmware_c.path("hand", "virco_hand.c")  # package data of virco.firmware_c
 
 #: Parameter-table entries the hand code uses (every other entry must be absent: it is zero).
 EXPECTED = frozenset(

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import firmware_c
 from .firmware import BuildError, HOST_FLAGS, WARNING_FLAGS
 from .target import CPU_FLAGS, compile_flags, cross_compiler, cross_tool
 
@@ -33,8 +34,9 @@ __all__ = ["PIL_DIR", "QEMU", "HOST_PIL_FLAGS", "PilRun", "build_image", "qemu_c
            "run_image", "count_instructions", "static_path_lengths", "bit_identical", "host_library",
            "OUTPUTS"]
 
-#: The hand-written bare-metal driver (startup, linker script, semihosting main).
-PIL_DIR = Path(__file__).resolve().parent.parent / "firmware_c" / "pil"
+#: The hand-written bare-metal driver (startup, linker script, semihosting main), shipped as
+#: package data of :mod:`virco.firmware_c`.
+PIL_DIR = firmware_c.path("pil")
 #: QEMU system emulator (override with the environment variable ``QEMU``).
 QEMU = "qemu-system-arm"
 #: The host build the target is compared with: the harness build plus -ffp-contract=off.
