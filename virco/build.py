@@ -6,11 +6,17 @@ Stages, each of which must pass before the next runs:
 2. the double and float firmware folders (:func:`virco.codegen.generate.render`, whose
    robust-stability certificate refuses an unsafe design before anything is written);
 3. checks (:data:`CHECKS`): host build through ctypes, the generated C against the independent
-   reference in the paper's load-unload test, the float build within its bound, the cross build
-   for the Cortex-M4F against its budget, processor-in-the-loop on QEMU bit-identical to the
-   host. A check whose tool is missing is *skipped* with the reason (``require_all`` makes that
-   a failure);
+   reference in the paper's load-unload test, the float build within its bound, both folders
+   under AddressSanitizer and UndefinedBehaviorSanitizer in closed loop and on fuzz inputs
+   (:mod:`virco.harness.sanitizers`), cppcheck's MISRA C:2012 addon against the recorded
+   deviations (:mod:`virco.harness.misra`), the cross build for the Cortex-M4F against its
+   budget, processor-in-the-loop on QEMU bit-identical to the host;
 4. the design report (:mod:`virco.report`) and the manifest (:func:`manifest`).
+
+The verdict: a check whose tool is missing is *skipped* with the reason, and a skipped check
+fails the build (:class:`BuildFailed`, nothing written) unless ``allow_skip`` is given; then the
+build is written with the manifest's ``result`` ``"incomplete"``, never ``"passed"``, and
+``virco verify`` refuses it for flashing. ``"passed"`` means every check ran and passed.
 
 Everything is made in a temporary sibling of the output folder and moved into place only when
 every check passed, so a refused design or a failed check leaves nothing behind. The output is
@@ -22,7 +28,8 @@ Layout of the output folder::
     NAME.toml         the device file built (a verbatim copy, or the identified one), named
                       after the device: ``virco generate --device NAME.toml`` there regenerates
                       double/ and float/ byte for byte
-    double/, float/   virco.h, virco.c, design.json of each real type (float is the one to flash)
+    double/, float/   virco.h, virco.c, design.json of each real type (float is the one to flash);
+                      the headers carry the device's serial as VIRCO_SERIAL
     report/           report.md and its PNG figures
     manifest.json     what went in, what came out, with which tools, and the checks' numbers
 """
@@ -36,6 +43,7 @@ import json
 import math
 import os
 import platform
+import re
 import shutil
 import subprocess
 import tempfile
@@ -46,10 +54,10 @@ import numpy as np
 from . import __version__
 from .codegen.config import CoreConfig, FirmwareConfig
 from .codegen.generate import GeneratedFolder, move_into_place, render, write_folder
-from .design.device import Device
+from .design.device import SERIAL_RULE, Device, DeviceError
 
 __all__ = ["Check", "BuildFailed", "BuildResult", "build", "manifest", "toolchain_info",
-           "STIFFNESSES", "REL_TOL", "RMS_BOUND", "FLOAT_CURRENT_FRACTION", "FLOAT_POSITION_BOUND",
+           "verdict", "verify", "Verification", "PASSED", "INCOMPLETE", "STIFFNESSES", "REL_TOL", "RMS_BOUND", "FLOAT_CURRENT_FRACTION", "FLOAT_POSITION_BOUND",
            "CAMERA_SEED", "MANIFEST", "DIGITS"]
 
 #: Oocyte stiffnesses of the load-unload checks [N/m]: the paper's measured range (Section II).
@@ -75,7 +83,11 @@ DIGITS = 7
 MANIFEST = "manifest.json"
 #: The checks, in the order they run.
 CHECKS = ("certificate", "identification_within_box", "host_build", "double_vs_reference",
-          "tracking", "float_vs_reference", "cross_build", "pil", "report_figures")
+          "tracking", "float_vs_reference", "sanitizers", "misra", "cross_build", "pil",
+          "report_figures")
+#: The manifest's ``result``: every check ran and passed, or some were skipped (``allow_skip``).
+PASSED = "passed"
+INCOMPLETE = "incomplete"
 _OUTPUTS = ("i", "x_true", "virtual_input", "position_estimate", "force_estimate")
 
 
@@ -111,14 +123,33 @@ class Check:
 
 
 class BuildFailed(RuntimeError):
-    """A check failed (or was skipped under ``require_all``); nothing was written."""
+    """A check failed, or could not run without ``allow_skip``; nothing was written."""
 
-    def __init__(self, checks: list[Check], require_all: bool):
+    def __init__(self, checks: list[Check], allow_skip: bool):
         self.checks = checks
         bad = [c for c in checks if c.status == "failed"
-               or (require_all and c.status == "skipped")]
+               or (not allow_skip and c.status == "skipped")]
+        hint = "" if allow_skip or not any(c.status == "skipped" for c in bad) else (
+            " (a check that could not run fails the build; --allow-skip writes it as "
+            "incomplete, not for flashing)")
         super().__init__("build failed, nothing written; "
-                         + "; ".join(f"check {c.name} {c.status}: {c.reason}" for c in bad))
+                         + "; ".join(f"check {c.name} {c.status}: {c.reason}" for c in bad)
+                         + hint)
+
+
+def verdict(checks: list[Check], allow_skip: bool = False) -> str:
+    """The build's result from its checks: :data:`PASSED` when every check passed,
+    :data:`INCOMPLETE` when some were skipped and ``allow_skip``.
+
+    Raises
+    ------
+    BuildFailed
+        When a check failed, or one was skipped without ``allow_skip``.
+    """
+    if any(c.status == "failed" for c in checks) or (
+            not allow_skip and any(c.status == "skipped" for c in checks)):
+        raise BuildFailed(checks, allow_skip)
+    return INCOMPLETE if any(c.status == "skipped" for c in checks) else PASSED
 
 
 @dataclasses.dataclass
@@ -297,11 +328,74 @@ def _host_check(double_dir: Path, float_dir: Path):
                                                                 "float": fws[1].size()}}), fws
 
 
+def _sanitizer_check(device: Device, device_file: Path, folders: dict[str, Path]) -> Check:
+    from .harness import sanitizers as san
+    from .harness.firmware import BuildError
+
+    xm, _ = fuzz = san.fuzz_inputs()
+    req = (f"both folders built with {' '.join(san.SANITIZE[:2])} (every report fatal) run the "
+           f"load-unload test at K_Oo = {san.K_OO:g} N/m in closed loop and {xm.size} arbitrary "
+           f"inputs (NaN, infinities, huge, denormal, random bits; one run call and "
+           f"{san.STEP_CALLS} single steps) without a report, bit-identical to the ordinary "
+           f"build")
+    try:
+        out = san.sanitized_run(folders, device_file, fuzz)
+    except san.SanitizerUnavailable as exc:
+        return Check("sanitizers", "skipped", req, reason=str(exc))
+    except (san.SanitizerReport, BuildError) as exc:
+        return Check("sanitizers", "failed", req, reason=str(exc).splitlines()[0])
+    diff = san.differing_samples(out, san.reference_run(folders, device, fuzz))
+    bad = {k: v for k, v in diff.items() if v}
+    measured = {real: {"closed_loop_steps": int(out[f"{real}/closed/i"].size),
+                       "fuzz_samples": int(out[f"{real}/fuzz/i"].size),
+                       "single_steps": int(out[f"{real}/fuzzstep/i"].size),
+                       "differing_samples": sum(v for k, v in diff.items()
+                                                if k.startswith(real + "/"))}
+                for real in folders}
+    return Check("sanitizers", "failed" if bad else "passed", req, measured,
+                 f"outputs differ from the ordinary build: {bad}" if bad else None)
+
+
+def _misra_check(folders: dict[str, Path]) -> Check:
+    from .harness import misra
+
+    req = ("cppcheck --enable=all --addon=misra (C99, arm32) over virco.c and virco.h of both "
+           "folders finds nothing but the deviations recorded in virco's misra/deviations.md "
+           "(each one rule, one region, matching lines), unused functions only of the ABI, and "
+           "no finding of cppcheck's own checks")
+    try:
+        res = misra.analyse(folders)
+    except FileNotFoundError as exc:
+        return Check("misra", "skipped", req, reason=f"{exc} (apt-get install cppcheck)")
+    except RuntimeError as exc:
+        return Check("misra", "failed", req, reason=str(exc).splitlines()[0])
+    by_rule: dict[str, int] = {}
+    for f in res.findings:
+        key = f"{f.id} ({f.region})"
+        by_rule[key] = by_rule.get(key, 0) + 1
+    measured = {"cppcheck": misra.cppcheck_version(), "findings": len(res.findings),
+                "deviated_findings_by_rule": dict(sorted(by_rule.items())),
+                "uncovered": len(res.uncovered),
+                "unused_functions_outside_abi": sorted(res.unused_outside_abi)}
+    problems = [f.describe() for f in res.uncovered[:3]] + [
+        f"unused function {n} outside the ABI" for n in sorted(res.unused_outside_abi)]
+    return Check("misra", "passed" if res.clean else "failed", req, measured,
+                 None if res.clean else f"{len(res.uncovered)} finding(s) not recorded as "
+                 f"deviations: " + "; ".join(problems))
+
+
 # -- provenance ------------------------------------------------------------------------------
 
-#: What the toolchain is made of, relative to its root: the source fingerprint covers these.
-_SOURCES = ("virco", "design", "codegen", "harness", "firmware_c/pil", "pyproject.toml")
-_SOURCE_SUFFIXES = {".py", ".j2", ".c", ".h", ".ld", ".toml"}
+#: What the toolchain is made of: its packages (with their data) and, of virco.firmware_c, the
+#: folders a build uses. The source fingerprint covers these files as installed, so a wheel
+#: and the checkout it was built from give the same fingerprint.
+_PACKAGES = ("virco", "virco.commands", "virco.design", "virco.codegen", "virco.harness",
+             "virco.firmware_c")
+_FIRMWARE_C = ("pil", "misra", "hand")
+_SOURCE_SUFFIXES = {".py", ".j2", ".c", ".h", ".ld", ".toml", ".md", ".txt"}
+#: The same files in a checkout, for git (relative to the checkout's root).
+_SOURCES = ("virco", "design", "codegen", "harness", "firmware_c/__init__.py", "firmware_c/pil",
+            "firmware_c/misra", "firmware_c/hand", "pyproject.toml")
 
 
 def _qemu() -> str:
@@ -311,7 +405,30 @@ def _qemu() -> str:
 
 
 def _root() -> Path:
+    """The checkout the package is imported from (meaningful only if it holds ``.git``)."""
     return Path(__file__).resolve().parent.parent
+
+
+def _source_files() -> dict[str, Path]:
+    """Installed path -> file of every source of the toolchain (see :data:`_PACKAGES`)."""
+    import importlib.resources
+
+    out = {}
+    for package in _PACKAGES:
+        base = Path(str(importlib.resources.files(package)))
+        for q in sorted(base.rglob("*")):
+            rel = q.relative_to(base)
+            if not q.is_file() or q.suffix not in _SOURCE_SUFFIXES or "__pycache__" in rel.parts:
+                continue
+            # A subfolder that is a package of its own is listed under its own name.
+            if any((base / Path(*rel.parts[:k]) / "__init__.py").is_file()
+                   for k in range(1, len(rel.parts))):
+                continue
+            if package == "virco.firmware_c" and len(rel.parts) > 1 \
+                    and rel.parts[0] not in _FIRMWARE_C:
+                continue  # the golden folders of a checkout are not installed
+            out[f"{package.replace('.', '/')}/{rel.as_posix()}"] = q
+    return out
 
 
 def _first_line(cmd: list[str]) -> str | None:
@@ -341,16 +458,12 @@ def toolchain_info() -> dict:
     """
     from .harness.target import cross_compiler
 
+    from .harness.misra import cppcheck_version
+
     root = _root()
-    files = []
-    for entry in _SOURCES:
-        p = root / entry
-        found = [p] if p.is_file() else sorted(q for q in p.rglob("*") if q.is_file())
-        files += [q for q in found if q.suffix in _SOURCE_SUFFIXES
-                  and "__pycache__" not in q.parts]
     digest = hashlib.sha256()
-    for q in sorted(files):
-        digest.update(q.relative_to(root).as_posix().encode() + b"\0" + q.read_bytes() + b"\0")
+    for name, q in sorted(_source_files().items()):
+        digest.update(name.encode() + b"\0" + q.read_bytes() + b"\0")
     git = {"commit": None, "dirty": None, "source_sha256": digest.hexdigest()}
     if shutil.which("git") and (root / ".git").exists():
         head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
@@ -369,6 +482,7 @@ def toolchain_info() -> dict:
         "cc": _first_line([os.environ.get("CC", "cc"), "--version"]),
         "arm-none-eabi-gcc": _first_line([cross_compiler(), "--version"]),
         "qemu-system-arm": _first_line([_qemu(), "--version"]),
+        "cppcheck": cppcheck_version(),
         "git": git,
     }
 
@@ -394,14 +508,19 @@ def _sha256(path: Path) -> str:
 
 
 def manifest(folder: Path, device: dict, inputs: dict, folders: dict[str, GeneratedFolder],
-             checks: list[Check], target: dict | None, tools: dict) -> dict:
-    """The manifest of a build folder (every file in it but the manifest, hashed)."""
+             checks: list[Check], target: dict | None, tools: dict,
+             result: str = PASSED) -> dict:
+    """The manifest of a build folder (every file in it but the manifest, hashed).
+
+    ``result`` is :func:`verdict` of the checks: ``"passed"`` or ``"incomplete"`` (with the
+    skipped checks listed under ``skipped``)."""
     files = {p.relative_to(folder).as_posix(): _sha256(p)
              for p in sorted(folder.rglob("*")) if p.is_file() and p.name != MANIFEST}
     doc = folders["float"].design_json
     return _rounded({
         "manifest_version": 1,
-        "result": "passed",
+        "result": result,
+        "skipped": [c.name for c in checks if c.status == "skipped"],
         "device": device,
         "inputs": inputs,
         "files": files,
@@ -428,22 +547,24 @@ def _prepare_out(out: Path) -> None:
 
 
 def build(device: Device, device_text: str, device_file: str, out: str | Path,
-          require_all: bool = False, identification=None, records: dict | None = None,
+          allow_skip: bool = False, identification=None, records: dict | None = None,
           log=None) -> BuildResult:
     """Build, check and document the firmware of one device into ``out``.
 
     Parameters
     ----------
     device : Device
-        The validated device.
+        The validated device; it must have a serial (``[device] serial``).
     device_text : str
         Its device file's text (copied verbatim to ``out/NAME.toml`` and hashed).
     device_file : str
         The name the manifest gives the device file (no folder).
     out : path
         Output folder; replaced only if it holds an earlier build (a manifest).
-    require_all : bool
-        A skipped check (a tool missing) fails the build.
+    allow_skip : bool
+        A check that cannot run (a tool missing) is recorded as skipped and the build written
+        with the result ``"incomplete"``; without it (the default) such a check fails the
+        build.
     identification : Identification, optional
         When the device was identified: goes into the manifest and the report.
     records : dict, optional
@@ -456,13 +577,19 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
     CertificateError
         The certificate refuses the design (nothing written).
     BuildFailed
-        A check failed (nothing written).
+        A check failed, or was skipped without ``allow_skip`` (nothing written).
+    DeviceError
+        The device has no serial (nothing done).
     FileExistsError
         ``out`` is something other than an earlier build.
     """
     from .report import write_report
 
     log = log or (lambda line: None)
+    if device.serial is None:
+        raise DeviceError(f"{device.source}: missing key device.serial, which virco build "
+                          f"requires (the indenter's serial number, {SERIAL_RULE}): add "
+                          f"[device] serial = \"...\"")
     out = Path(out)
     _prepare_out(out)
     copy = f"{device.name}.toml"  # the device's name is its file's stem: keep it
@@ -502,31 +629,33 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
             checks += loop_checks
             for c in loop_checks:
                 log(c.line())
+        dirs = {real: tmp / real for real in folders}
+        for check in (_sanitizer_check(device, tmp / copy, dirs), _misra_check(dirs)):
+            checks.append(check)
+            log(check.line())
         cross, target = _cross_check(tmp / "float")
         checks.append(cross)
         log(cross.line())
         pil_check = _pil_check(device, tmp / "float", work / "pil")
         checks.append(pil_check)
         log(pil_check.line())
-        if any(c.status == "failed" for c in checks) or (
-                require_all and any(c.status == "skipped" for c in checks)):
-            raise BuildFailed(checks, require_all)
+        verdict(checks, allow_skip)  # raises BuildFailed before the report is drawn
         # The report comes last: it shows every check, its own (the figures) included.
         figures = write_report(tmp / "report", device, folders, checks, runs, identification)
         checks.append(figures)
         log(figures.line())
-        if figures.status == "failed" or (require_all and figures.status == "skipped"):
-            raise BuildFailed(checks, require_all)
+        result = verdict(checks, allow_skip)
         dev_entry = {"file": device_file, "sha256": hashlib.sha256(
             device_text.encode("utf-8")).hexdigest(), "name": device.name,
-                     "copy": copy}
+                     "copy": copy, "serial": device.serial}
         inputs = {}
         if identification is not None:
             dev_entry["identified"] = identification.to_json()
             inputs = {role: {"file": r.source.replace("\\", "/").rsplit("/", 1)[-1],
                              "sha256": r.sha256, "frames": r.n}
                       for role, r in (records or {}).items()}
-        doc = manifest(tmp, dev_entry, inputs, folders, checks, target, toolchain_info())
+        doc = manifest(tmp, dev_entry, inputs, folders, checks, target, toolchain_info(),
+                       result)
         (tmp / MANIFEST).write_text(json.dumps(doc, indent=2, sort_keys=True, allow_nan=False)
                                     + "\n", encoding="utf-8")
         move_into_place(tmp, out)
@@ -535,3 +664,112 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
         if tmp.exists():
             shutil.rmtree(tmp)
         shutil.rmtree(work, ignore_errors=True)
+
+
+# -- verification ----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Verification:
+    """What :func:`verify` found in a build folder.
+
+    Attributes
+    ----------
+    manifest : dict
+        The folder's manifest.
+    manifest_sha256 : str
+        SHA-256 of ``manifest.json`` itself (for the factory's log).
+    problems : list of str
+        One line per difference: ``modified``, ``missing``, ``extra``, ``not a regular file``,
+        or a header whose ``VIRCO_SERIAL`` is not the manifest's serial. Empty when the folder
+        is exactly what the build wrote.
+    """
+
+    manifest: dict
+    manifest_sha256: str
+    problems: list[str]
+
+    @property
+    def result(self) -> str:
+        return self.manifest.get("result")
+
+
+def _read_manifest(folder: Path) -> tuple[dict, str]:
+    path = folder / MANIFEST
+    if not folder.is_dir():
+        raise ValueError(f"{folder}: not a folder (give the build folder, which holds "
+                         f"{MANIFEST})")
+    if path.is_symlink() or not path.is_file():
+        raise ValueError(f"{path}: no {MANIFEST} (a regular file) here: not a virco build folder")
+    data = path.read_bytes()
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    files = doc.get("files") if isinstance(doc, dict) else None
+    if not isinstance(files, dict) or not files or not all(
+            isinstance(k, str) and isinstance(v, str) and len(v) == 64 for k, v in files.items()):
+        raise ValueError(f"{path}: not a virco build manifest (no 'files' table of SHA-256 "
+                         f"digests)")
+    return doc, hashlib.sha256(data).hexdigest()
+
+
+def verify(folder: str | Path) -> Verification:
+    """Re-hash every file of a build folder against its manifest.
+
+    Every file the manifest lists must be there, a regular file (not a symbolic link), with its
+    SHA-256; no other file or folder may be there; the headers' ``VIRCO_SERIAL`` must be the
+    manifest's serial.
+
+    Raises
+    ------
+    ValueError
+        If ``folder`` is not a build folder (no readable manifest): nothing can be verified.
+    """
+    from .codegen.c_text import unstring
+
+    folder = Path(folder)
+    doc, digest = _read_manifest(folder)
+    want: dict[str, str] = doc["files"]
+    problems = []
+    seen_files, seen_dirs = set(), set()
+    for dirpath, dirnames, filenames in os.walk(folder):  # does not follow symbolic links
+        base = Path(dirpath)
+        for name in dirnames + filenames:
+            p = base / name
+            rel = p.relative_to(folder).as_posix()
+            if p.is_symlink():
+                problems.append(f"not a regular file: {rel} (a symbolic link)")
+                seen_files.add(rel)
+            elif name in dirnames:
+                seen_dirs.add(rel)
+            elif rel != MANIFEST:
+                seen_files.add(rel)
+                if not p.is_file():
+                    problems.append(f"not a regular file: {rel}")
+                elif rel not in want:
+                    problems.append(f"extra: {rel} (not in {MANIFEST})")
+                elif _sha256(p) != want[rel]:
+                    problems.append(f"modified: {rel} (SHA-256 {_sha256(p)}, the manifest "
+                                    f"records {want[rel]})")
+        dirnames[:] = [d for d in dirnames if not (base / d).is_symlink()]
+    for rel in sorted(set(want) - seen_files):
+        problems.append(f"missing: {rel}")
+    parents = {"/".join(r.split("/")[:k]) for r in want for k in range(1, r.count("/") + 1)}
+    problems += [f"extra: {d}/ (a folder not in {MANIFEST})" for d in sorted(seen_dirs - parents)]
+    serial = (doc.get("device") or {}).get("serial")
+    for real in ("double", "float"):
+        header = folder / real / "virco.h"
+        if f"{real}/virco.h" not in want or not header.is_file() or header.is_symlink():
+            continue
+        m = re.search(r'^#define VIRCO_SERIAL (".*")$', header.read_text(
+            encoding="utf-8", errors="replace"), re.M)
+        try:
+            got = unstring(m.group(1)) if m else None
+        except ValueError:  # not a literal virco writes (the hash check names the file too)
+            got = m.group(1)
+        if got != serial:
+            problems.append(f"serial: {real}/virco.h has VIRCO_SERIAL {got!r}, the manifest's "
+                            f"device.serial is {serial!r}")
+    problems.sort(key=lambda line: line.split(": ", 1)[1])
+    return Verification(manifest=doc, manifest_sha256=digest, problems=problems)

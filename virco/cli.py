@@ -22,6 +22,7 @@ COMMANDS = {
     "tune": "tune",
     "identify": "identify",
     "build": "build",
+    "verify": "verify",
 }
 
 

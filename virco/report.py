@@ -254,6 +254,14 @@ def _check_numbers(c) -> str:
     if c.name == "pil" and m:
         return ", ".join(f"{k} N/m: {v['steps']} steps, "
                          f"{sum(v['differing_samples'].values())} differing" for k, v in m.items())
+    if c.name == "sanitizers" and m:
+        return ", ".join(f"{k}: {v['closed_loop_steps']} closed-loop steps, "
+                         f"{v['fuzz_samples']} fuzz inputs, {v['differing_samples']} differing"
+                         for k, v in m.items())
+    if c.name == "misra" and m:
+        return (f"{m['findings']} findings, all recorded deviations "
+                f"({', '.join(m['deviated_findings_by_rule'])})" if not m["uncovered"]
+                else f"{m['uncovered']} findings not recorded")
     if c.name == "identification_within_box" and m:
         return ", ".join(f"{k} ±{v * 100:.2f} %" for k, v in m["relative_half_width"].items())
     return ""
@@ -268,6 +276,15 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
     L = [f"# Design report: VIRCO firmware for device `{device.name}`", ""]
     passed = [c.name for c in checks if c.status == "passed"]
     skipped = [c for c in checks if c.status == "skipped"]
+    # The verdict as the manifest records it (a failed build writes no report).
+    result = "incomplete" if skipped else "passed"
+    L += [f"Serial number: `{device.serial}` (`VIRCO_SERIAL` in `float/virco.h` and "
+          f"`double/virco.h`).", "",
+          f"**Result: {result}.** " + (
+              "Every check ran and passed." if not skipped else
+              f"{len(skipped)} check(s) could not run ({', '.join(c.name for c in skipped)}): "
+              "this build was written with `--allow-skip`, it is **not for flashing**, and "
+              "`virco verify` refuses it."), ""]
     L += [f"Built by `virco build`. {len(passed)} checks passed"
           + (f", {len(skipped)} skipped ({'; '.join(f'{c.name}: {c.reason}' for c in skipped)})"
              if skipped else "") + ". The firmware to flash on the Cortex-M4F is `float/`; "
@@ -309,8 +326,8 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
         L.append(f"3. **The plant is the device file's** (`{device.name}.toml`, SHA-256 in the "
                  f"manifest); the certificate covers deviations of the true plant of up to "
                  f"±{cert.uncertainty * 100:g} % on m, K_v, K_m, K_e.")
-    code = [by[n] for n in ("double_vs_reference", "float_vs_reference", "cross_build", "pil")
-            if n in by]
+    code = [by[n] for n in ("double_vs_reference", "float_vs_reference", "sanitizers", "misra",
+                            "cross_build", "pil") if n in by]
     L.append("4. **The C is the design.** " + "; ".join(
         f"`{c.name}` {c.status}" + (f" ({_check_numbers(c)})" if c.status == "passed" else
                                     f" ({c.reason})") for c in code) + ".")

@@ -1,15 +1,22 @@
 """Build a device's firmware with every check, a design report and a manifest.
 
 `virco build --device devices/SN.toml --out DIR`, or, to identify the device first,
-`virco build --free-response FREE.csv --mass M [--steps STEPS.csv] [--x_u X] [--base B.toml]
---out DIR`. Stages: identify or load the device; the robust-stability certificate (refuses an
-unsafe design: exit 2); generate the double and float folders; build them on the host and run
-them through ctypes; cross build the float folder for the Cortex-M4F; closed-loop load-unload
-checks against the independent reference; processor-in-the-loop on QEMU; the design report
+`virco build --free-response FREE.csv --mass M --serial SN [--steps STEPS.csv] [--x_u X]
+[--base B.toml] --out DIR`. The device must have a serial number ([device] serial in its file,
+or --serial when identifying). Stages: identify or load the device; the robust-stability
+certificate (refuses an unsafe design: exit 2); generate the double and float folders; build
+them on the host and run them through ctypes; closed-loop load-unload checks against the
+independent reference; AddressSanitizer and UndefinedBehaviorSanitizer in closed loop and on
+fuzz inputs; cppcheck's MISRA C:2012 addon against the recorded deviations; cross build the
+float folder for the Cortex-M4F; processor-in-the-loop on QEMU; the design report
 (DIR/report/report.md) and DIR/manifest.json (hashes, versions, git commit, certificate, the
-checks' numbers). A check whose tool is missing is recorded as skipped with the reason;
---require-all makes that a failure. Any failed check: exit 1, naming it, nothing written.
-The same inputs give the same bytes, manifest included.
+checks' numbers).
+
+Verdict: any failed check, and any check that could not run (a tool missing), exits 1 naming
+it, with nothing written. With --allow-skip a check that could not run is recorded as skipped
+with its reason and the build is written with the result "incomplete": not for flashing
+(virco verify refuses it). "passed" means every check ran and passed. The same inputs give the
+same bytes, manifest included. Before flashing, `virco verify DIR`.
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ import time
 from pathlib import Path
 
 from ..build import BuildFailed, build
-from ..design.device import load_device
+from ..design.device import SERIAL_RULE, load_device
 from .identify import check_options
 
 
@@ -41,10 +48,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--name", default="identified",
                         help="with --free-response: name of the identified device "
                              "(default: identified)")
+    parser.add_argument("--serial", metavar="SN",
+                        help=f"with --free-response: the indenter's serial number ({SERIAL_RULE})"
+                             f"; a --device file holds it as [device] serial")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output folder; replaced only if it holds an earlier build")
-    parser.add_argument("--require-all", action="store_true",
-                        help="a check skipped for a missing tool fails the build")
+    parser.add_argument("--allow-skip", action="store_true",
+                        help="write the build even if a check could not run (a tool missing): "
+                             "its result is then 'incomplete', not for flashing (default: such "
+                             "a check fails the build)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     identify_only = ("--mass", args.mass), ("--steps", args.steps), ("--x_u", args.x_u), \
-        ("--base", args.base)
+        ("--base", args.base), ("--serial", args.serial)
     if (args.device is None) == (args.free_response is None):
         raise UsageError("give either --device FILE or --free-response FREE.csv --mass M")
     if args.device is not None:
@@ -61,26 +73,49 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{', '.join(given)}: only with --free-response (identify first), "
                              f"not with --device")
         device = load_device(args.device)
+        if device.serial is None:
+            raise UsageError(f"{args.device}: missing key device.serial, which virco build "
+                             f"requires (the indenter's serial number, {SERIAL_RULE}): add "
+                             f"[device] serial = \"...\" to the file")
         text = Path(args.device).read_text(encoding="utf-8")
         ident = records = None
         name = Path(args.device).name
     else:
-        from ..design.identification import identify_files
+        from ..design.device import DeviceError, default_device_path
+        from ..design.identification import device_file_text, identify_files
         if args.mass is None:
             raise UsageError("--free-response needs --mass M (the balance's mass [kg])")
+        if args.serial is None:
+            raise UsageError(f"--free-response needs --serial SN (the indenter's serial number, "
+                             f"{SERIAL_RULE})")
         check_options(args)
+        try:
+            base = load_device(args.base or default_device_path()).with_overrides(
+                serial=args.serial)
+        except DeviceError as exc:
+            raise UsageError(f"--serial {args.serial!r}: must be {SERIAL_RULE}") \
+                if "device.serial" in str(exc) else exc from None
         ident, device, text, records = identify_files(args.free_response, args.mass,
                                                       args.steps, args.x_u, args.base,
                                                       name=args.name)
+        # The new indenter's serial, not the base file's: in the device and in its file.
+        device = ident.device(base, args.name)
+        text = device_file_text(ident, base, records)
         print(ident.format())
         name = f"{device.name}.toml"
     try:
-        result = build(device, text, name, args.out, require_all=args.require_all,
+        result = build(device, text, name, args.out, allow_skip=args.allow_skip,
                        identification=ident, records=records, log=lambda s: print("  " + s))
     except BuildFailed as exc:
         print(f"virco build: {exc}", file=sys.stderr)
         return 1
     files = result.manifest["files"]
-    print(f"wrote {args.out}: {len(files)} files (device {device.name}; flash float/), "
-          f"report/report.md, manifest.json; {time.perf_counter() - start:.1f} s")
+    verdict = result.manifest["result"]
+    print(f"wrote {args.out}: {len(files)} files (device {device.name}, serial {device.serial}; "
+          f"flash float/), report/report.md, manifest.json; result {verdict}; "
+          f"{time.perf_counter() - start:.1f} s")
+    if verdict != "passed":
+        skipped = ", ".join(result.manifest["skipped"])
+        print(f"virco build: INCOMPLETE (--allow-skip): {skipped} could not run; this build is "
+              f"not for flashing", file=sys.stderr)
     return 0
