@@ -3,7 +3,8 @@
 The builds are made once per module (fixtures) and inspected by several tests: one through the
 command line (a subprocess, as the factory runs it), one in-process from the same device file
 (which must give the same bytes), one identified from simulated records. The failure paths
-(a refused design, a failed check, a missing tool under --require-all) must write nothing.
+(a refused design, a failed check, a check that could not run without --allow-skip, a device
+without a serial) must write nothing; `virco verify` names every difference from the manifest.
 """
 
 from __future__ import annotations
@@ -30,6 +31,17 @@ from virco.design.records import write_record
 from virco.harness.simulated_records import free_response_record, pixel_camera, steps_record
 
 ROOT = Path(__file__).resolve().parent.parent
+#: The tools each check needs (a check may be skipped only where one is missing, never in CI).
+TOOLS = {"cross_build": ["arm-none-eabi-gcc"], "pil": ["arm-none-eabi-gcc", "qemu-system-arm"],
+         "misra": ["cppcheck"], "sanitizers": []}
+
+
+def _missing_tools() -> bool:
+    return any(shutil.which(t) is None for ts in TOOLS.values() for t in ts)
+
+
+#: On a machine without some tool (never in CI) the builds below are made with --allow-skip.
+ALLOW_SKIP = _missing_tools() and not in_ci()
 
 
 def virco(*args):
@@ -47,17 +59,23 @@ def sha(data: bytes) -> str:
 
 
 @pytest.fixture(scope="module")
-def device_file(tmp_path_factory, default_device):
+def serial_device(default_device):
+    return default_device.with_overrides(serial="SN0001")
+
+
+@pytest.fixture(scope="module")
+def device_file(tmp_path_factory, serial_device):
     """The default device written as a factory device file, devices/SN0001.toml."""
     path = tmp_path_factory.mktemp("devices") / "SN0001.toml"
-    path.write_text(default_device.to_toml(), encoding="utf-8")
+    path.write_text(serial_device.to_toml(), encoding="utf-8")
     return path
 
 
 @pytest.fixture(scope="module")
 def cli_build(tmp_path_factory, device_file):
     out = tmp_path_factory.mktemp("cli") / "SN0001"
-    r = virco("build", "--device", device_file, "--out", out)
+    r = virco("build", "--device", device_file, "--out", out,
+              *(["--allow-skip"] if ALLOW_SKIP else []))
     return r, out
 
 
@@ -66,7 +84,7 @@ def second_build(tmp_path_factory, device_file):
     """The same device built again, in-process, into another folder."""
     out = tmp_path_factory.mktemp("again") / "build"
     return vbuild.build(load_device(device_file), device_file.read_text(encoding="utf-8"),
-                        device_file.name, out)
+                        device_file.name, out, allow_skip=ALLOW_SKIP)
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +101,10 @@ def test_build_passes_and_writes_everything(cli_build, manifest):
                                           for f in ("virco.h", "virco.c", "design.json")),
         "report/report.md", "report/poles.png", "report/certificate.png",
         "report/load_unload.png"}
-    assert manifest["result"] == "passed" and manifest["flash"] == "float"
+    assert manifest["result"] == ("incomplete" if ALLOW_SKIP else "passed")
+    assert manifest["flash"] == "float" and manifest["skipped"] == [
+        n for n, c in manifest["checks"].items() if c["status"] == "skipped"]
+    assert bool(manifest["skipped"]) == ALLOW_SKIP
     for name in vbuild.CHECKS:
         if name != "identification_within_box":
             assert f" {name}" in r.stdout  # each check printed with its status
@@ -111,11 +132,13 @@ def test_manifest_hashes_match_the_files(cli_build, manifest, device_file):
     # The device: a verbatim copy of the file given, hashed as given.
     dev = manifest["device"]
     assert dev == {"file": "SN0001.toml", "copy": "SN0001.toml", "name": "SN0001",
-                   "sha256": sha(device_file.read_bytes())}
+                   "serial": "SN0001", "sha256": sha(device_file.read_bytes())}
     assert files["SN0001.toml"] == device_file.read_bytes()
     # The generated headers carry the SHA-256 of their design.json: consistent with the files.
     for real in ("double", "float"):
-        assert manifest["files"][f"{real}/design.json"] in files[f"{real}/virco.h"].decode()
+        header = files[f"{real}/virco.h"].decode()
+        assert manifest["files"][f"{real}/design.json"] in header
+        assert '\n#define VIRCO_SERIAL "SN0001"\n' in header
 
 
 def test_manifest_records_the_toolchain(manifest):
@@ -138,18 +161,16 @@ def test_manifest_records_the_toolchain(manifest):
 
 
 def _tool_checks_must_run(name: str) -> bool:
-    """The cross build and PIL checks may be skipped only where their tools are missing, and
-    never in CI (as tests/conftest.py's require_tool)."""
-    tools = {"cross_build": ["arm-none-eabi-gcc"], "pil": ["arm-none-eabi-gcc",
-                                                           "qemu-system-arm"]}[name]
-    return in_ci() or all(shutil.which(t) for t in tools)
+    """The cross build, PIL, MISRA and sanitizer checks may be skipped only where their tools
+    are missing, and never in CI (as tests/conftest.py's require_tool)."""
+    return in_ci() or all(shutil.which(t) for t in TOOLS[name])
 
 
 def test_checks_are_recorded_with_their_numbers(manifest, default_device):
     checks = manifest["checks"]
     assert set(checks) == set(vbuild.CHECKS) - {"identification_within_box"}
     for name, c in checks.items():
-        if name in ("cross_build", "pil") and not _tool_checks_must_run(name):
+        if name in TOOLS and not _tool_checks_must_run(name):
             assert c["status"] == "skipped" and "not found on PATH" in c["reason"]
             continue
         assert c["status"] == "passed", (name, c)
@@ -174,6 +195,18 @@ def test_checks_are_recorded_with_their_numbers(manifest, default_device):
         for k in K:
             run = checks["pil"]["measured"][k]
             assert run["steps"] == 5701 and not any(run["differing_samples"].values())
+    san = checks["sanitizers"]
+    if san["status"] == "passed" or in_ci():
+        for real in ("double", "float"):
+            assert san["measured"][real] == {"closed_loop_steps": 5701, "fuzz_samples": 4000,
+                                             "single_steps": 500, "differing_samples": 0}
+    if checks["misra"]["status"] == "passed" or in_ci():
+        m = checks["misra"]["measured"]
+        assert m["uncovered"] == 0 and m["unused_functions_outside_abi"] == []
+        # Both folders, the deviated rules only; unusedFunction names the 7 ABI functions.
+        assert set(m["deviated_findings_by_rule"]) <= {
+            "misra-c2012-10.3 (core)", "misra-c2012-2.5 (header)", "unusedFunction (wrapper)"}
+        assert m["deviated_findings_by_rule"]["unusedFunction (wrapper)"] == 14  # 7 ABI x 2
 
 
 def test_the_numbers_are_those_of_the_firmware_in_the_folder(cli_build, manifest, default_device):
@@ -222,10 +255,10 @@ def test_regenerating_in_the_folder_gives_the_same_firmware(cli_build, tmp_path,
 # -- failures write nothing ------------------------------------------------------------------
 
 
-def test_refused_design_fails_and_writes_nothing(tmp_path, default_device, capsys):
+def test_refused_design_fails_and_writes_nothing(tmp_path, serial_device, capsys):
     """K_i = 3e5 is unstable at stiff oocytes (issue 5): the certificate refuses it."""
     path = tmp_path / "SN_bad.toml"
-    path.write_text(default_device.with_overrides(K_i=3e5).to_toml())
+    path.write_text(serial_device.with_overrides(K_i=3e5).to_toml())
     out = tmp_path / "out" / "SN_bad"
     assert cli.main(["build", "--device", str(path), "--out", str(out)]) == 2
     err = capsys.readouterr().err
@@ -234,48 +267,200 @@ def test_refused_design_fails_and_writes_nothing(tmp_path, default_device, capsy
     assert not (tmp_path / "out").exists()
 
 
-def test_failed_check_fails_the_build_naming_it(tmp_path, monkeypatch, default_device):
-    """A tracking bound no controller meets (1 nm), and both target tools missing under
-    --require-all: the build fails naming the failed and the skipped checks, writes nothing."""
+def test_failed_check_fails_the_build_naming_it(tmp_path, monkeypatch, serial_device):
+    """A tracking bound no controller meets (1 nm), and both target tools missing: the build
+    fails naming the failed and the checks that could not run, writes nothing."""
     monkeypatch.setattr(vbuild, "RMS_BOUND", 1e-9)
     monkeypatch.setenv("CROSS_CC", "no-such-arm-gcc")
     out = tmp_path / "SN"
     with pytest.raises(vbuild.BuildFailed) as exc:
-        vbuild.build(default_device, default_device.to_toml(), "SN.toml", out,
-                     require_all=True)
+        vbuild.build(serial_device, serial_device.to_toml(), "SN.toml", out)
     msg = str(exc.value)
     assert "nothing written" in msg
     assert "check tracking failed: K_Oo = 0.006 N/m: RMS" in msg
     assert "check cross_build skipped: no-such-arm-gcc not found on PATH" in msg
-    assert "check pil skipped" in msg
+    assert "check pil skipped" in msg and "--allow-skip" in msg
     status = {c.name: c.status for c in exc.value.checks}
     assert status["double_vs_reference"] == "passed" and status["tracking"] == "failed"
     assert list(tmp_path.iterdir()) == []
 
 
-def test_missing_tools_are_recorded_as_skipped(tmp_path, monkeypatch, default_device):
-    """Without --require-all a missing tool is a skipped check, with its reason, not a
-    failure; the other checks still run and pass."""
+def test_verdict():
+    """passed only when every check passed; a skipped check fails unless allowed, and then the
+    result is incomplete; a failed check fails whatever is allowed."""
+    ok, skip, bad = (vbuild.Check(n, s, "r") for n, s in (("a", "passed"), ("b", "skipped"),
+                                                          ("c", "failed")))
+    assert vbuild.verdict([ok]) == vbuild.verdict([ok], allow_skip=True) == "passed"
+    assert vbuild.verdict([ok, skip], allow_skip=True) == "incomplete"
+    for checks, allow in (([ok, skip], False), ([ok, bad], True), ([skip, bad], True)):
+        with pytest.raises(vbuild.BuildFailed):
+            vbuild.verdict(checks, allow_skip=allow)
+
+
+def test_a_check_that_cannot_run_fails_the_build(tmp_path, monkeypatch, device_file, capsys):
+    """Without --allow-skip, a missing cross compiler (cross_build and pil cannot run) is exit
+    1 naming both checks, with nothing written."""
     monkeypatch.setenv("CROSS_CC", "no-such-arm-gcc")
     monkeypatch.setattr(vbuild, "STIFFNESSES", (0.02,))  # one stiffness: this is about skipping
-    res = vbuild.build(default_device, default_device.to_toml(), "SN.toml", tmp_path / "SN")
-    checks = res.manifest["checks"]
+    out = tmp_path / "SN0001"
+    assert cli.main(["build", "--device", str(device_file), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "check cross_build skipped: no-such-arm-gcc not found on PATH" in err
+    assert "check pil skipped" in err and "--allow-skip" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_allow_skip_writes_an_incomplete_build_that_verify_refuses(tmp_path, monkeypatch,
+                                                                  device_file, capsys):
+    """With --allow-skip a missing tool is a skipped check with its reason; the other checks
+    still run and pass; the result is 'incomplete' in the manifest and the report, never
+    'passed', and virco verify refuses the folder for flashing."""
+    monkeypatch.setenv("CROSS_CC", "no-such-arm-gcc")
+    monkeypatch.setattr(vbuild, "STIFFNESSES", (0.02,))
+    out = tmp_path / "SN0001"
+    assert cli.main(["build", "--device", str(device_file), "--out", str(out),
+                     "--allow-skip"]) == 0
+    captured = capsys.readouterr()
+    assert "result incomplete" in captured.out and "INCOMPLETE" in captured.err
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["result"] == "incomplete" and m["skipped"] == ["cross_build", "pil"]
+    checks = m["checks"]
     for name in ("cross_build", "pil"):
         assert checks[name]["status"] == "skipped"
         assert "no-such-arm-gcc not found on PATH" in checks[name]["reason"]
-    assert res.manifest["target_build"] is None
-    assert all(c["status"] == "passed" for n, c in checks.items() if n not in ("cross_build",
-                                                                                "pil"))
-    assert "2 skipped" in (tmp_path / "SN" / "report" / "report.md").read_text()
+    assert m["target_build"] is None
+    assert all(c["status"] == "passed" for n, c in checks.items()
+               if n not in ("cross_build", "pil") and not (ALLOW_SKIP and n in TOOLS))
+    report = (out / "report" / "report.md").read_text()
+    assert "**Result: incomplete.**" in report and "not for flashing" in report
+    assert "2 skipped" in report
+    assert cli.main(["verify", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "result 'incomplete'" in err and "cross_build, pil" in err and "not for flashing" in err
+    assert cli.main(["verify", str(out), "--allow-incomplete"]) == 0
+    assert "result incomplete" in capsys.readouterr().out
 
 
-def test_an_existing_folder_that_is_no_build_is_not_replaced(tmp_path, default_device):
+def test_an_existing_folder_that_is_no_build_is_not_replaced(tmp_path, serial_device):
     out = tmp_path / "precious"
     out.mkdir()
     (out / "notes.txt").write_text("keep me")
     with pytest.raises(FileExistsError, match="holds no manifest.json"):
-        vbuild.build(default_device, default_device.to_toml(), "SN.toml", out)
+        vbuild.build(serial_device, serial_device.to_toml(), "SN.toml", out)
     assert files_of(out) == {"notes.txt": b"keep me"}
+
+
+# -- the serial number --------------------------------------------------------------------------
+
+
+def test_build_requires_a_serial(tmp_path, default_device, capsys):
+    """A device file without [device] serial: one line naming the file and the key, exit 2,
+    before any work, nothing written. Also through the API."""
+    path = tmp_path / "SN9.toml"
+    path.write_text(default_device.to_toml())
+    out = tmp_path / "out" / "SN9"
+    assert cli.main(["build", "--device", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(path) in err and "device.serial" in err, err
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(vbuild.DeviceError, match="device.serial"):
+        vbuild.build(default_device, default_device.to_toml(), "SN9.toml", out)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--free-response", "free.csv", "--mass", "8e-6"], "--free-response needs --serial SN"),
+    (["--free-response", "free.csv", "--mass", "8e-6", "--serial", "SN 1"],
+     "--serial 'SN 1': must be 1 to 32 characters"),
+    (["--device", "d.toml", "--serial", "SN1"], "--serial: only with --free-response"),
+])
+def test_serial_options(tmp_path, capsys, argv, message):
+    assert cli.main(["build", *argv, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert not (tmp_path / "o").exists()
+
+
+# -- virco verify -----------------------------------------------------------------------------
+
+
+@pytest.fixture
+def built_copy(cli_build, manifest, tmp_path):
+    _, out = cli_build
+    copy = tmp_path / "SN0001"
+    shutil.copytree(out, copy, symlinks=True)
+    return copy
+
+
+def test_verify_accepts_the_build_as_written(built_copy, manifest, capsys):
+    argv = ["verify", str(built_copy)] + (["--allow-incomplete"] if ALLOW_SKIP else [])
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert f"{len(manifest['files'])} files match manifest.json" in out
+    assert "serial SN0001" in out and sha((built_copy / "manifest.json").read_bytes()) in out
+
+
+def _tamper_modified(folder):
+    p = folder / "float" / "virco.c"
+    data = bytearray(p.read_bytes())
+    data[len(data) // 2] ^= 0x01  # one bit
+    p.write_bytes(bytes(data))
+    return "modified: float/virco.c"
+
+
+def _tamper_missing(folder):
+    (folder / "double" / "design.json").unlink()
+    return "missing: double/design.json"
+
+
+def _tamper_extra(folder):
+    (folder / "float" / "virco_patch.c").write_text("int virco_patch;\n")
+    return "extra: float/virco_patch.c"
+
+
+def _tamper_extra_folder(folder):
+    (folder / "float" / "old").mkdir()
+    return "extra: float/old/"
+
+
+def _tamper_symlink(folder):
+    p = folder / "float" / "virco.h"
+    target = folder.parent / "elsewhere.h"
+    target.write_bytes(p.read_bytes())  # same bytes, but not the folder's own file
+    p.unlink()
+    p.symlink_to(target)
+    return "not a regular file: float/virco.h"
+
+
+def _tamper_serial(folder):
+    """Another serial in the header, with the manifest's hash forged to match: only the serial
+    cross-check can see it."""
+    p = folder / "float" / "virco.h"
+    text = p.read_text().replace('VIRCO_SERIAL "SN0001"', 'VIRCO_SERIAL "SN0002"')
+    p.write_text(text)
+    m = json.loads((folder / "manifest.json").read_text())
+    m["files"]["float/virco.h"] = sha(text.encode())
+    (folder / "manifest.json").write_text(json.dumps(m))
+    return "serial: float/virco.h has VIRCO_SERIAL 'SN0002'"
+
+
+@pytest.mark.parametrize("tamper", [_tamper_modified, _tamper_missing, _tamper_extra,
+                                    _tamper_extra_folder, _tamper_symlink, _tamper_serial])
+def test_verify_names_every_difference(built_copy, capsys, tamper):
+    expected = tamper(built_copy)
+    assert cli.main(["verify", str(built_copy), "--allow-incomplete"]) == 1
+    err = capsys.readouterr().err
+    assert expected in err, err
+    assert "FAILED" in err and "do not flash" in err
+    assert len([line for line in err.splitlines() if "FAILED" not in line]) == 1, err
+
+
+def test_verify_refuses_what_is_no_build(tmp_path, capsys):
+    (tmp_path / "manifest.json").write_text("{not json")
+    for folder in (tmp_path / "missing", tmp_path, tmp_path / "manifest.json"):
+        assert cli.main(["verify", str(folder)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and err.startswith("virco verify: error: "), err
 
 
 # -- identify, then build ---------------------------------------------------------------------
@@ -289,9 +474,12 @@ def test_identify_then_build(tmp_path, monkeypatch, default_device):
     truth = default_device.with_overrides(x_u=120e-6)
     free = write_record(tmp_path / "free.csv", *free_response_record(truth, pixel_camera(0))[:2])
     steps = write_record(tmp_path / "steps.csv", *steps_record(truth, pixel_camera(1000)))
-    ident, device, text, records = identify_files(free, truth.m, steps, name="SN0002")
+    base = tmp_path / "base.toml"  # the non-plant sections, with this indenter's serial
+    base.write_text(default_device.with_overrides(serial="SN0002").to_toml())
+    ident, device, text, records = identify_files(free, truth.m, steps, base=base,
+                                                  name="SN0002")
     res = vbuild.build(device, text, "SN0002.toml", tmp_path / "SN0002",
-                       identification=ident, records=records)
+                       identification=ident, records=records, allow_skip=ALLOW_SKIP)
     m = res.manifest
     assert m["inputs"] == {"free response": {"file": "free.csv", "sha256": sha(
         free.read_bytes()), "frames": records["free response"].n},
