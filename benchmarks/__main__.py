@@ -9,6 +9,23 @@ median of several rounds (the machine may be shared: its speed drifts). Instruct
 
 from __future__ import annotations
 
+import sys as _sys
+from pathlib import Path as _Path
+
+# Checkout-only: the benchmarks time the checked-in golden firmware and the hand-written
+# baseline against the virco installed from this checkout (pip install -e .). Said in one line,
+# before anything that would fail less clearly.
+_CHECKOUT = _Path(__file__).resolve().parent.parent
+try:
+    import virco as _virco
+    _ok = (_CHECKOUT / "firmware_c" / "eggsense_table1").is_dir() and \
+        _Path(_virco.__file__).resolve().is_relative_to(_CHECKOUT)
+except ImportError:
+    _ok = False
+if not _ok:
+    _sys.exit(f"python -m benchmarks: checkout-only; run it in a virco checkout with virco "
+              f"installed from it (pip install -e .), not from {_CHECKOUT}")
+
 import argparse
 import dataclasses
 import json

@@ -381,6 +381,25 @@ def test_serial_options(tmp_path, capsys, argv, message):
     assert not (tmp_path / "o").exists()
 
 
+def test_identify_writes_the_new_serial_never_the_base_files(tmp_path, default_device, capsys):
+    """`virco identify --serial` writes [device] serial; without it the file has none, even
+    when --base has one (that is another indenter's)."""
+    truth = default_device.with_overrides(x_u=120e-6)
+    free = write_record(tmp_path / "free.csv", *free_response_record(truth, pixel_camera(0))[:2])
+    base = tmp_path / "SN0001.toml"
+    base.write_text(default_device.with_overrides(serial="SN0001").to_toml())
+    common = ["identify", "--free-response", str(free), "--mass", repr(truth.m),
+              "--base", str(base)]
+    assert cli.main([*common, "--serial", "SN0042", "--out", str(tmp_path / "a.toml")]) == 0
+    assert load_device(tmp_path / "a.toml").serial == "SN0042"
+    assert cli.main([*common, "--out", str(tmp_path / "b.toml")]) == 0
+    assert load_device(tmp_path / "b.toml").serial is None
+    assert "[device]" not in (tmp_path / "b.toml").read_text()
+    assert cli.main([*common, "--serial", "SN/42", "--out", str(tmp_path / "c.toml")]) == 2
+    assert "--serial 'SN/42': must be 1 to 32 characters" in capsys.readouterr().err
+    assert not (tmp_path / "c.toml").exists()
+
+
 # -- virco verify -----------------------------------------------------------------------------
 
 

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from ..build import BuildFailed, build
 from ..design.device import SERIAL_RULE, load_device
-from .identify import check_options
+from .identify import check_options, identify_device
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,26 +81,13 @@ def run(args: argparse.Namespace) -> int:
         ident = records = None
         name = Path(args.device).name
     else:
-        from ..design.device import DeviceError, default_device_path
-        from ..design.identification import device_file_text, identify_files
         if args.mass is None:
             raise UsageError("--free-response needs --mass M (the balance's mass [kg])")
         if args.serial is None:
             raise UsageError(f"--free-response needs --serial SN (the indenter's serial number, "
                              f"{SERIAL_RULE})")
         check_options(args)
-        try:
-            base = load_device(args.base or default_device_path()).with_overrides(
-                serial=args.serial)
-        except DeviceError as exc:
-            raise UsageError(f"--serial {args.serial!r}: must be {SERIAL_RULE}") \
-                if "device.serial" in str(exc) else exc from None
-        ident, device, text, records = identify_files(args.free_response, args.mass,
-                                                      args.steps, args.x_u, args.base,
-                                                      name=args.name)
-        # The new indenter's serial, not the base file's: in the device and in its file.
-        device = ident.device(base, args.name)
-        text = device_file_text(ident, base, records)
+        ident, device, text, records = identify_device(args, args.name)
         print(ident.format())
         name = f"{device.name}.toml"
     try:

@@ -5,7 +5,8 @@ the mass from the balance, fits K_v and K_m (and x_u unless given) by nonlinear 
 the exact solution of eq. (3); from a record of constant-current steps (CSV `t,x,i`), K_e by the
 force balance under the held currents. Prints each value with its 95 % confidence interval and
 writes a device file: the identified plant, every other section from --base (default: the
-paper's Table I). Writes nothing on error. See design/identification.py for the method.
+paper's Table I), and --serial as [device] serial (which `virco build` requires; a serial of the
+base file is not carried over to another indenter). Writes nothing on error. See design/identification.py for the method.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import os
 import tempfile
 from pathlib import Path
 
+from ..design.device import SERIAL_RULE
 from ..design.identification import identify_files
 
 
@@ -34,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: the paper's Table I)")
     parser.add_argument("--out", required=True, metavar="DEVICE.toml",
                         help="device file to write (replaced if it exists)")
+    parser.add_argument("--serial", metavar="SN",
+                        help=f"the indenter's serial number, written as [device] serial "
+                             f"({SERIAL_RULE}; virco build requires it)")
 
 
 def check_options(args: argparse.Namespace) -> None:
@@ -44,6 +49,27 @@ def check_options(args: argparse.Namespace) -> None:
         raise UsageError(f"--mass {args.mass!r}: must be a finite mass > 0 [kg]")
     if args.x_u is not None and not math.isfinite(args.x_u):
         raise UsageError(f"--x_u {args.x_u!r}: must be a finite position [m]")
+
+
+def identify_device(args: argparse.Namespace, name: str):
+    """``identify_files`` of the options, with ``--serial`` as the device's serial (never the
+    base file's): (identification, device, device file text, records)."""
+    from ..cli import UsageError
+    from ..design.device import DeviceError, default_device_path, load_device
+    from ..design.identification import device_file_text
+
+    try:  # serial=None drops a serial the base file may have: it is another indenter's
+        base = load_device(args.base or default_device_path()).with_overrides(
+            serial=args.serial)
+    except DeviceError as exc:
+        if "device.serial" not in str(exc):
+            raise
+        raise UsageError(f"--serial {args.serial!r}: must be {SERIAL_RULE}") from None
+    ident, _, _, records = identify_files(args.free_response, args.mass, args.steps, args.x_u,
+                                          args.base, name=name)
+    device = ident.device(base, name)
+    text = device_file_text(ident, base, records)
+    return ident, device, text, records
 
 
 def write_text(path: Path, text: str) -> None:
@@ -62,8 +88,7 @@ def write_text(path: Path, text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     check_options(args)
     out = Path(args.out)
-    ident, device, text, _ = identify_files(args.free_response, args.mass, args.steps, args.x_u,
-                                            args.base, name=out.stem)
+    ident, device, text, _ = identify_device(args, out.stem)
     print(ident.format())
     write_text(out, text)
     print(f"wrote {out}: device {device.name} (plant identified; other sections from "
