@@ -12,6 +12,7 @@ base file is not carried over to another indenter). Writes nothing on error. See
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import tempfile
@@ -59,8 +60,8 @@ def identify_device(args: argparse.Namespace, name: str):
     from ..design.identification import device_file_text
 
     try:  # serial=None drops a serial the base file may have: it is another indenter's
-        base = load_device(args.base or default_device_path()).with_overrides(
-            serial=args.serial)
+        base = load_device(args.base or default_device_path())
+        base = dataclasses.replace(base, values=base.with_overrides(serial=args.serial).values)
     except DeviceError as exc:
         if "device.serial" not in str(exc):
             raise
