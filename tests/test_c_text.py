@@ -28,8 +28,8 @@ from virco.codegen.c_text import (UnescapedUserText, UserText, comment, comment_
                                   string_literal, uncomment, unstring)
 from virco.codegen.generate import render
 from virco.design.device import Device, load_device
-from virco.harness.firmware import HOST_FLAGS, WARNING_FLAGS
-from virco.harness.target import ABI
+from virco.harness.runners.firmware import HOST_FLAGS, WARNING_FLAGS
+from virco.harness.runners.target import ABI
 
 INJECTION = "p*/ int virco_injected; /*"
 HOSTILE = [

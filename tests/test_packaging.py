@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -22,22 +23,27 @@ import pytest
 
 from conftest import in_ci, require_tool
 from virco import build as vbuild
-from virco.harness import misra
+from virco.harness.runners import misra
 
 ROOT = Path(__file__).resolve().parent.parent
 NEEDED = ("virco/firmware_c/pil/startup.c", "virco/firmware_c/pil/pil_main.c",
           "virco/firmware_c/pil/mps2_an386.ld", "virco/firmware_c/misra/deviations.md",
           "virco/firmware_c/misra/suppressions.txt", "virco/firmware_c/hand/virco_hand.c",
           "virco/codegen/templates/_banner.j2", "virco/codegen/templates/virco.h.j2",
-          "virco/codegen/templates/virco.c.j2", "virco/harness/c/virco_harness.c",
+          "virco/codegen/templates/virco.c.j2", "virco/harness/runners/c/virco_harness.c",
           "virco/design/devices/eggsense_table1.toml")
 
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory):
     out = tmp_path_factory.mktemp("wheel")
+    # From a clean copy of the sources: setuptools would reuse a stale build/ of the checkout.
+    src = out / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        ".git", "build", "dist", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis",
+        "out"))
     proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet",
-                           "--disable-pip-version-check", "-w", str(out), str(ROOT)],
+                           "--disable-pip-version-check", "-w", str(out), str(src)],
                           capture_output=True, text=True, timeout=600)
     if proc.returncode != 0:
         message = f"pip wheel failed (no package index for the build backend?): {proc.stderr}"
@@ -68,7 +74,7 @@ _CHILD = r"""
 import json, sys
 from pathlib import Path
 import virco
-from virco.harness import pil, hand, misra
+from virco.harness.runners import pil, hand, misra
 from virco.codegen.config import CoreConfig, FirmwareConfig
 from virco.codegen.generate import generate
 from virco.design.device import default_device_path, load_device

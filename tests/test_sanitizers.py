@@ -1,6 +1,6 @@
 """The harness build under AddressSanitizer and UndefinedBehaviorSanitizer.
 
-The machinery is :mod:`virco.harness.sanitizers` (``virco build`` runs it as its ``sanitizers``
+The machinery is :mod:`virco.sanitizers` (``virco build`` runs it as its ``sanitizers``
 check); here it runs on the checked-in folders: the closed loop and the fuzz inputs must run
 without a report, and bit-identical to the ordinary build. A negative control proves that the
 same flags and child environment do report a heap overflow and a signed overflow.
@@ -17,8 +17,8 @@ import pytest
 from conftest import in_ci
 from virco.codegen.golden import GOLDEN
 from virco.design.device import default_device_path
-from virco.harness import sanitizers as san
-from virco.harness.firmware import HOST_FLAGS, build_shared
+from virco import sanitizers as san
+from virco.harness.runners.firmware import HOST_FLAGS, build_shared
 
 FOLDERS = {g.config.real: str(g.path) for g in GOLDEN if g.config.controller == "virco"}
 

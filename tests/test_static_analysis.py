@@ -2,7 +2,7 @@
 deviation (misra/deviations.md of virco.firmware_c), and every recorded deviation is still
 needed.
 
-The analysis itself is :mod:`virco.harness.misra` (``virco build`` runs it as its ``misra``
+The analysis itself is :mod:`virco.harness.runners.misra` (``virco build`` runs it as its ``misra``
 check); here it runs on the checked-in folders. A deviation row covers one finding id in one
 region of the code (the CasADi core, the template wrapper, the header) and only on source
 lines matching its pattern, so a new violation of an already deviated rule elsewhere is still
@@ -17,8 +17,8 @@ import pytest
 
 from conftest import require_tool
 from virco.codegen.golden import GOLDEN
-from virco.harness import misra
-from virco.harness.target import ABI
+from virco.harness.runners import misra
+from virco.harness.runners.target import ABI
 
 FOLDERS = {g.path.name: g.path for g in GOLDEN if g.config.controller == "virco"}
 

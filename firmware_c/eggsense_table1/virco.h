@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 0db21d211f2c9e8c1dd44dc5782d40fbe859135e82b21e118522251c12c49408
+ * design.json SHA-256: 8726de084cfd23b202f3943480d60d2484387b760fb989ebdf5920e87cb1ddea
  * Real type: double
  *
  * Parameters (SI units):

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 50146a16a128d35f2f2a473769f58a3c6fe25f34d1d61c9515759451bd329cdc
+ * design.json SHA-256: 2c18445f92ed5754918aff39729b0609697eb016c940c5068894aa8110b1cf4b
  * Real type: float
  *
  * Parameters (SI units):

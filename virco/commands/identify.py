@@ -57,7 +57,7 @@ def identify_device(args: argparse.Namespace, name: str):
     base file's): (identification, device, device file text, records)."""
     from ..cli import UsageError
     from ..design.device import DeviceError, default_device_path, load_device
-    from ..design.identification import device_file_text
+    from ..design.device_file import device_file_text
 
     try:  # serial=None drops a serial the base file may have: it is another indenter's
         base = load_device(args.base or default_device_path())

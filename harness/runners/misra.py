@@ -18,7 +18,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from .. import firmware_c
+from ... import firmware_c
 from .target import ABI
 
 __all__ = ["MISRA_DIR", "CPPCHECK", "Finding", "MisraResult", "cppcheck_command", "deviations",

@@ -12,7 +12,8 @@ are exact-size numpy buffers, so an access one byte outside either lands in an A
 The child's outputs must also be bit-identical to the ordinary build's (:func:`reference_run`):
 instrumentation must not change the arithmetic (it would mean undefined behaviour the optimiser
 exploited). ``virco build`` runs this as its ``sanitizers`` check; ``tests/test_sanitizers.py``
-on the checked-in folders.
+on the checked-in folders. (It is part of the factory build, not of :mod:`virco.harness`: it
+combines a runner, the sanitized build, with an experiment, the load-unload test.)
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .firmware import HOST_FLAGS, WARNING_FLAGS, Firmware, build_shared
+from .harness.runners.firmware import HOST_FLAGS, WARNING_FLAGS, Firmware, build_shared
 
 __all__ = ["SANITIZE", "REPORT_MARKERS", "OUTPUT_KEYS", "K_OO", "SanitizerUnavailable",
            "SanitizerReport", "fuzz_inputs", "child_env", "sanitized_run", "reference_run",
@@ -57,9 +58,9 @@ _CHILD = r"""
 import ctypes, json, sys
 import numpy as np
 from virco.design.device import load_device
-from virco.harness.camera import Camera
-from virco.harness.firmware import Firmware
-from virco.harness.scenarios import load_unload
+from virco.harness.experiments.scenarios import load_unload
+from virco.harness.runners.firmware import Firmware
+from virco.harness.world.camera import Camera
 
 cfg = json.loads(sys.argv[1])
 libc = ctypes.CDLL(None)  # malloc is ASan's: the runtime is preloaded
@@ -150,7 +151,7 @@ def sanitized_run(folders: dict[str, str | Path], device_file: str | Path,
     Raises
     ------
     SanitizerUnavailable, SanitizerReport
-    virco.harness.firmware.BuildError
+    virco.harness.runners.firmware.BuildError
         If a folder does not compile with the sanitizers.
     """
     env = child_env()
@@ -173,8 +174,8 @@ def reference_run(folders: dict[str, str | Path], device,
                   fuzz: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """The same runs as :func:`sanitized_run` on the ordinary (uninstrumented) builds,
     in this process."""
-    from .camera import Camera
-    from .scenarios import load_unload
+    from .harness.experiments.scenarios import load_unload
+    from .harness.world.camera import Camera
 
     xm, xr = fuzz if fuzz is not None else fuzz_inputs()
     out = {}

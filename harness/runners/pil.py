@@ -2,9 +2,9 @@
 
 :func:`build_image` links a generated folder with the bare-metal driver of ``firmware_c/pil/``
 (vector table, FPU-enabling reset handler, linker script, a semihosting ``main``), compiled with
-the factory flags of :mod:`virco.harness.target`. :func:`run_image` runs it under
+the factory flags of :mod:`virco.harness.runners.target`. :func:`run_image` runs it under
 ``qemu-system-arm -M mps2-an386`` over a trajectory of ``(x_meas, x_ref)`` pairs and returns the
-same outputs as :meth:`virco.harness.firmware.Firmware.run`, plus the stack the target used per
+same outputs as :meth:`virco.harness.runners.firmware.Firmware.run`, plus the stack the target used per
 step. :func:`count_instructions` runs it with one guest instruction per translation block and an
 execution trace, and counts the instructions from each entry of ``virco_step`` to its return.
 
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import firmware_c
+from ... import firmware_c
 from .firmware import BuildError, HOST_FLAGS, WARNING_FLAGS
 from .target import CPU_FLAGS, compile_flags, cross_compiler, cross_tool
 
