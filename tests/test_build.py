@@ -14,6 +14,7 @@ import importlib.metadata
 import json
 import os
 import platform
+import re
 import shutil
 import subprocess
 import sys
@@ -268,10 +269,17 @@ def test_refused_design_fails_and_writes_nothing(tmp_path, serial_device, capsys
 
 
 def test_failed_check_fails_the_build_naming_it(tmp_path, monkeypatch, serial_device):
-    """A tracking bound no controller meets (1 nm), and both target tools missing: the build
-    fails naming the failed and the checks that could not run, writes nothing."""
+    """A tracking bound no controller meets (1 nm), a MISRA deviations table with no rows, and
+    both target tools missing: the build fails naming the failed checks and those that could
+    not run, writes nothing."""
+    from virco.harness.runners import misra
     monkeypatch.setattr(vbuild, "RMS_BOUND", 1e-9)
     monkeypatch.setenv("CROSS_CC", "no-such-arm-gcc")
+    no_rows = tmp_path.parent / f"{tmp_path.name}-misra"
+    no_rows.mkdir()
+    shutil.copy(misra.MISRA_DIR / "suppressions.txt", no_rows)
+    (no_rows / "deviations.md").write_text("# No deviations\n")
+    monkeypatch.setattr(misra, "MISRA_DIR", no_rows)
     out = tmp_path / "SN"
     with pytest.raises(vbuild.BuildFailed) as exc:
         vbuild.build(serial_device, serial_device.to_toml(), "SN.toml", out)
@@ -282,6 +290,11 @@ def test_failed_check_fails_the_build_naming_it(tmp_path, monkeypatch, serial_de
     assert "check pil skipped" in msg and "--allow-skip" in msg
     status = {c.name: c.status for c in exc.value.checks}
     assert status["double_vs_reference"] == "passed" and status["tracking"] == "failed"
+    if shutil.which("cppcheck") or in_ci():
+        assert status["misra"] == "failed"
+        # Every finding of the generated code, none deviated (the MISRA suite itself counts).
+        assert re.search(r"check misra failed: [1-9]\d* finding\(s\) not recorded as "
+                         r"deviations: (double|float): misra-c2012-", msg), msg
     assert list(tmp_path.iterdir()) == []
 
 
