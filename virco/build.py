@@ -631,9 +631,10 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
             for c in loop_checks:
                 log(c.line())
         dirs = {real: tmp / real for real in folders}
-        for check in (_sanitizer_check(device, tmp / copy, dirs), _misra_check(dirs)):
-            checks.append(check)
-            log(check.line())
+        for run_check in (lambda: _sanitizer_check(device, tmp / copy, dirs),
+                          lambda: _misra_check(dirs)):
+            checks.append(run_check())
+            log(checks[-1].line())
         cross, target = _cross_check(tmp / "float")
         checks.append(cross)
         log(cross.line())
