@@ -457,9 +457,8 @@ def toolchain_info() -> dict:
     untracked one exists there: the commit then does not describe what ran, and
     ``source_sha256`` (every source file's path and bytes) is what identifies it.
     """
-    from .harness.runners.target import cross_compiler
-
     from .harness.runners.misra import cppcheck_version
+    from .harness.runners.target import cross_compiler
 
     root = _root()
     digest = hashlib.sha256()
