@@ -702,7 +702,10 @@ def _read_manifest(folder: Path) -> tuple[dict, str]:
                          f"{MANIFEST})")
     if path.is_symlink() or not path.is_file():
         raise ValueError(f"{path}: no {MANIFEST} (a regular file) here: not a virco build folder")
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc.strerror}") from None
     try:
         doc = json.loads(data.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -750,9 +753,15 @@ def verify(folder: str | Path) -> Verification:
                     problems.append(f"not a regular file: {rel}")
                 elif rel not in want:
                     problems.append(f"extra: {rel} (not in {MANIFEST})")
-                elif _sha256(p) != want[rel]:
-                    problems.append(f"modified: {rel} (SHA-256 {_sha256(p)}, the manifest "
-                                    f"records {want[rel]})")
+                else:
+                    try:
+                        got = _sha256(p)
+                    except OSError as exc:
+                        problems.append(f"unreadable: {rel} ({exc.strerror})")
+                        continue
+                    if got != want[rel]:
+                        problems.append(f"modified: {rel} (SHA-256 {got}, the manifest "
+                                        f"records {want[rel]})")
         dirnames[:] = [d for d in dirnames if not (base / d).is_symlink()]
     for rel in sorted(set(want) - seen_files):
         problems.append(f"missing: {rel}")
@@ -763,8 +772,11 @@ def verify(folder: str | Path) -> Verification:
         header = folder / real / "virco.h"
         if f"{real}/virco.h" not in want or not header.is_file() or header.is_symlink():
             continue
-        m = re.search(r'^#define VIRCO_SERIAL (".*")$', header.read_text(
-            encoding="utf-8", errors="replace"), re.M)
+        try:
+            text = header.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            continue  # named above as unreadable
+        m = re.search(r'^#define VIRCO_SERIAL (".*")$', text, re.M)
         try:
             got = unstring(m.group(1)) if m else None
         except ValueError:  # not a literal virco writes (the hash check names the file too)
