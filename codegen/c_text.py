@@ -73,7 +73,8 @@ class UserText:
         return self.__str__()
 
     def __repr__(self) -> str:
-        return f"UserText({self.text!r})"
+        # Escaped too: a template's pprint filter prints the repr.
+        return f"UserText('{comment(self.text)}')"
 
     def __eq__(self, other) -> bool:
         return isinstance(other, UserText) and other.text == self.text

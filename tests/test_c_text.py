@@ -101,6 +101,9 @@ def test_a_template_cannot_print_user_text_unfiltered():
             env.from_string(template).render(v=value)
     with pytest.raises(UnescapedUserText):
         str(value)
+    # Its repr (what the pprint filter prints) is escaped too.
+    assert INJECTION not in env.from_string("/* {{ v|pprint }} */").render(v=value)
+    assert "*" not in repr(value)
 
 
 # -- through the generator, into compiled C ---------------------------------------------------
