@@ -32,17 +32,24 @@ from virco.design.records import write_record
 from virco.harness.experiments.simulated_records import free_response_record, pixel_camera, steps_record
 
 ROOT = Path(__file__).resolve().parent.parent
-#: The tools each check needs (a check may be skipped only where one is missing, never in CI).
+#: The tools each check needs (a check may be skipped only where one is missing, never in CI);
+#: the sanitizers need the C compiler's ASan runtime.
 TOOLS = {"cross_build": ["arm-none-eabi-gcc"], "pil": ["arm-none-eabi-gcc", "qemu-system-arm"],
          "misra": ["cppcheck"], "sanitizers": []}
 
 
-def _missing_tools() -> bool:
-    return any(shutil.which(t) is None for ts in TOOLS.values() for t in ts)
+def _can_run(name: str) -> bool:
+    if name == "sanitizers":
+        from virco import sanitizers
+        try:
+            sanitizers.child_env()
+        except sanitizers.SanitizerUnavailable:
+            return False
+    return all(shutil.which(t) for t in TOOLS[name])
 
 
 #: On a machine without some tool (never in CI) the builds below are made with --allow-skip.
-ALLOW_SKIP = _missing_tools() and not in_ci()
+ALLOW_SKIP = not in_ci() and not all(_can_run(name) for name in TOOLS)
 
 
 def virco(*args):
@@ -164,7 +171,7 @@ def test_manifest_records_the_toolchain(manifest):
 def _tool_checks_must_run(name: str) -> bool:
     """The cross build, PIL, MISRA and sanitizer checks may be skipped only where their tools
     are missing, and never in CI (as tests/conftest.py's require_tool)."""
-    return in_ci() or all(shutil.which(t) for t in TOOLS[name])
+    return in_ci() or _can_run(name)
 
 
 def test_checks_are_recorded_with_their_numbers(manifest, default_device):
@@ -172,7 +179,7 @@ def test_checks_are_recorded_with_their_numbers(manifest, default_device):
     assert set(checks) == set(vbuild.CHECKS) - {"identification_within_box"}
     for name, c in checks.items():
         if name in TOOLS and not _tool_checks_must_run(name):
-            assert c["status"] == "skipped" and "not found on PATH" in c["reason"]
+            assert c["status"] == "skipped" and c["reason"]
             continue
         assert c["status"] == "passed", (name, c)
         assert c["measured"] and c["requirement"] and c["reason"] is None
@@ -336,7 +343,9 @@ def test_allow_skip_writes_an_incomplete_build_that_verify_refuses(tmp_path, mon
     captured = capsys.readouterr()
     assert "result incomplete" in captured.out and "INCOMPLETE" in captured.err
     m = json.loads((out / "manifest.json").read_text())
-    assert m["result"] == "incomplete" and m["skipped"] == ["cross_build", "pil"]
+    assert m["result"] == "incomplete"
+    assert m["skipped"] == ["cross_build", "pil"] or ALLOW_SKIP and {"cross_build", "pil"} <= set(
+        m["skipped"])
     checks = m["checks"]
     for name in ("cross_build", "pil"):
         assert checks[name]["status"] == "skipped"
@@ -349,7 +358,8 @@ def test_allow_skip_writes_an_incomplete_build_that_verify_refuses(tmp_path, mon
     assert "2 skipped" in report
     assert cli.main(["verify", str(out)]) == 1
     err = capsys.readouterr().err
-    assert "result 'incomplete'" in err and "cross_build, pil" in err and "not for flashing" in err
+    assert "result 'incomplete'" in err and "not for flashing" in err
+    assert ", ".join(m["skipped"]) in err
     assert cli.main(["verify", str(out), "--allow-incomplete"]) == 0
     assert "result incomplete" in capsys.readouterr().out
 
