@@ -355,7 +355,7 @@ def test_allow_skip_writes_an_incomplete_build_that_verify_refuses(tmp_path, mon
                if n not in ("cross_build", "pil") and not (ALLOW_SKIP and n in TOOLS))
     report = (out / "report" / "report.md").read_text()
     assert "**Result: incomplete.**" in report and "not for flashing" in report
-    assert "2 skipped" in report
+    assert f"{len(m['skipped'])} skipped" in report
     assert cli.main(["verify", str(out)]) == 1
     err = capsys.readouterr().err
     assert "result 'incomplete'" in err and "not for flashing" in err
