@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -65,6 +66,8 @@ class Field:
         satisfies ``rule`` but lies outside it is refused as implausible, with a hint when it
         looks like a unit slip (mA typed for A, ms for s, mg for kg, µm for m, ...); see
         :func:`plausibility`.
+    pattern : str, optional
+        For free-text keys (not a choice), the regular expression the whole value must match.
     """
 
     section: str
@@ -78,6 +81,7 @@ class Field:
     integer: bool = False
     lo: float | None = None
     hi: float | None = None
+    pattern: str | None = None
 
     @property
     def required(self) -> bool:
@@ -129,6 +133,10 @@ MAX_COUNT = 2 ** 24
 MAX_K_OO_POINTS = 10_000
 #: Largest n_K_Oo * (latency_max + 1)^2: the certificate's work, about 5 s on one core.
 CERTIFICATE_WORK = 40_000
+#: A serial number: what the factory engraves and the firmware reports (``VIRCO_SERIAL``).
+SERIAL_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,31}"
+SERIAL_RULE = ("1 to 32 characters from A-Z, a-z, 0-9, '.', '_', '-', the first a letter or "
+               "digit")
 
 FINITE = "finite"
 POSITIVE = "finite and > 0"
@@ -223,6 +231,15 @@ SCHEMA: tuple[Field, ...] = (
          "follows from the placement)", POSITIVE, _positive, 90.0, span=(0.1, 1e4)),
 )
 
+# The instrument a file describes, first in file order: required by `virco build` (which
+# refuses a device without it), optional for every other command.
+SCHEMA = (
+    Field("device", "serial", "-",
+          "serial number of the indenter; in the generated header as VIRCO_SERIAL, in the "
+          "build's manifest and report", SERIAL_RULE,
+          lambda v: re.fullmatch(SERIAL_PATTERN, v) is not None, None, pattern=SERIAL_PATTERN),
+) + SCHEMA
+
 #: Rules between keys: (keys involved, check on the values dict, rule as shown to the user).
 CROSS_RULES: list[tuple[tuple[str, ...], Callable[[Mapping[str, Any]], bool], str]] = [
     (("faults.x_min", "faults.x_max"), lambda v: v["faults.x_min"] < v["faults.x_max"],
@@ -285,16 +302,22 @@ class Device:
         for key, value in overrides.items():
             field = _field_by_key(key)
             data[field.section][field.key] = value
+        # An optional key without a default (device.serial) that is None is absent.
+        data = {s: {k: v for k, v in keys.items() if v is not None} for s, keys in data.items()}
         return device_from_mapping(data, name=self.name, source=self.source + " (overridden)")
 
     def to_toml(self) -> str:
         """The device as a TOML file that loads back to the same values (exact round trip)."""
         lines = []
         for section, keys in self.sections().items():
+            if all(v is None for v in keys.values()):
+                continue
             if lines:
                 lines.append("")
             lines.append(f"[{section}]")
             for key, value in keys.items():
+                if value is None:  # an optional key without a default (device.serial)
+                    continue
                 field = _BY_SECTION[section][key]
                 text = f'"{value}"' if isinstance(value, str) else repr(value)
                 lines.append(f"{key} = {text}  # [{field.unit}] {field.meaning.split(':')[0]}")
@@ -383,7 +406,7 @@ def _field_by_key(key: str) -> Field:
 
 
 def _coerce(field: Field, value: Any, where: str) -> Any:
-    if field.choices:
+    if field.choices or field.pattern:
         if not isinstance(value, str):
             raise DeviceError(f"{where}: {field.name} = {value!r} must be a string, "
                               f"{field.rule}")

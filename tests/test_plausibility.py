@@ -22,7 +22,7 @@ def virco(*args):
 def test_every_number_has_a_range_with_its_unit_and_the_default_device_is_inside():
     dev = load_device(default_device_path())
     for f in SCHEMA:
-        if f.choices:
+        if f.choices or f.pattern:  # a choice or a free-text key (the serial) is no number
             continue
         assert f.lo is not None and f.hi is not None and f.lo < f.hi, f.name
         assert f.unit, f.name
