@@ -52,6 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .check import Check
 from .codegen.config import CoreConfig, FirmwareConfig
 from .codegen.generate import GeneratedFolder, move_into_place, render, write_folder
 from .design.device import SERIAL_RULE, Device, DeviceError
@@ -89,37 +90,6 @@ CHECKS = ("certificate", "identification_within_box", "host_build", "double_vs_r
 PASSED = "passed"
 INCOMPLETE = "incomplete"
 _OUTPUTS = ("i", "x_true", "virtual_input", "position_estimate", "force_estimate")
-
-
-@dataclasses.dataclass
-class Check:
-    """Outcome of one check.
-
-    Attributes
-    ----------
-    name : str
-    status : {'passed', 'failed', 'skipped'}
-    requirement : str
-        What was checked, with its tolerance.
-    measured : dict
-        The numbers measured (SI units; keys say what).
-    reason : str or None
-        Why it failed or was skipped.
-    """
-
-    name: str
-    status: str
-    requirement: str
-    measured: dict = dataclasses.field(default_factory=dict)
-    reason: str | None = None
-
-    def to_json(self) -> dict:
-        return {"status": self.status, "requirement": self.requirement,
-                "measured": self.measured, "reason": self.reason}
-
-    def line(self) -> str:
-        tail = f": {self.reason}" if self.reason else ""
-        return f"{self.status.upper():7} {self.name}{tail}"
 
 
 class BuildFailed(RuntimeError):

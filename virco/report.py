@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .check import Check
 from .codegen.generate import LAWS
 from .design.device import SCHEMA
 
@@ -459,8 +460,6 @@ def write_report(folder: Path, device, folders: dict, checks: list, runs: dict,
 
     Without matplotlib the text is written without figures and the check is skipped.
     """
-    from .build import Check
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     req = f"the report's figures ({', '.join(FIGURES)}) are drawn (matplotlib, Agg)"
