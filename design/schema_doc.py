@@ -72,7 +72,8 @@ def markdown() -> str:
                   "| key | unit | default | rule | plausible range | meaning |",
                   "| --- | --- | --- | --- | --- | --- |"]
         for f in fields:
-            default = "required" if f.required else f"`{_number(f.default)}`"
+            default = ("required" if f.required else "none (optional)" if f.default is None
+                       else f"`{_number(f.default)}`")
             lines.append(f"| `{f.key}` | {_cell(f.unit)} | {default} | {_cell(f.rule)} | "
                          f"{_cell(_range(f))} | {_cell(f.meaning)} |")
         lines.append("")

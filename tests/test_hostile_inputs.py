@@ -215,6 +215,9 @@ CASES = [
      "deep.toml: not a device file: values nested too deeply"),
     ("build both inputs", ["build", "--device", "dev.toml", *FREE, "--out", "b"],
      "give either --device FILE or --free-response"),
+    # -- verify
+    ("verify a user folder", ["verify", "userdir"], "no manifest.json"),
+    ("verify a file", ["verify", "notes.txt"], "notes.txt: not a folder"),
     # -- cross
     ("cross foreign folder", ["cross", "--folder", "userdir"],
      "--folder userdir: not a folder written by virco generate"),

@@ -14,7 +14,7 @@ import pytest
 
 from conftest import require_tool
 from test_float_precision import POSITION_BOUND, RMS_BOUND, current_bound
-from test_sanitizers import fuzz_inputs
+from virco.sanitizers import fuzz_inputs
 from virco.codegen.golden import GOLDEN
 from virco.harness.runners import pil
 from virco.harness.world.camera import Camera

@@ -23,7 +23,7 @@ def test_page_lists_every_key_with_unit_and_range():
     for f in SCHEMA:
         row = next(line for line in text.splitlines() if line.startswith(f"| `{f.key}` |"))
         assert f"| {f.unit} |" in row
-        if not f.choices:
+        if not (f.choices or f.pattern):
             assert f"{f.lo:g}" in row or str(int(f.lo)) in row
 
 

@@ -23,6 +23,7 @@ COMMANDS = {
     "tune": "tune",
     "identify": "identify",
     "build": "build",
+    "verify": "verify",
 }
 
 

@@ -5,17 +5,21 @@ the mass from the balance, fits K_v and K_m (and x_u unless given) by nonlinear 
 the exact solution of eq. (3); from a record of constant-current steps (CSV `t,x,i`), K_e by the
 force balance under the held currents. Prints each value with its 95 % confidence interval and
 writes a device file: the identified plant, every other section from --base (default: the
-paper's Table I). --json FILE writes the values, their intervals and the fits' figures (SI units;
-keys in docs/results.md). Writes nothing on error. See design/identification.py for the method.
+paper's Table I), and --serial as [device] serial (which `virco build` requires; a serial of the
+base file is not carried over to another indenter). --json FILE writes the values, their
+intervals and the fits' figures (SI units; keys in docs/results.md). Writes nothing on error.
+See design/identification.py for the method.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import math
 from pathlib import Path
 
+from ..design.device import SERIAL_RULE
 from ..design.identification import identify_files
 from .output_options import add_force_argument, claim_outputs
 
@@ -39,6 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="FILE",
                         help="also write the identification as JSON (SI units; keys in "
                              "docs/results.md)")
+    parser.add_argument("--serial", metavar="SN",
+                        help=f"the indenter's serial number, written as [device] serial "
+                             f"({SERIAL_RULE}; virco build requires it)")
     add_force_argument(parser)
 
 
@@ -56,6 +63,27 @@ def check_options(args: argparse.Namespace) -> None:
         raise UsageError(f"--x_u {args.x_u!r}: must be a finite position [m]")
 
 
+def identify_device(args: argparse.Namespace, name: str):
+    """``identify_files`` of the options, with ``--serial`` as the device's serial (never the
+    base file's): (identification, device, device file text, records)."""
+    from ..cli import UsageError
+    from ..design.device import DeviceError, default_device_path, load_device
+    from ..design.device_file import device_file_text
+
+    try:  # serial=None drops a serial the base file may have: it is another indenter's
+        base = load_device(args.base or default_device_path())
+        base = dataclasses.replace(base, values=base.with_overrides(serial=args.serial).values)
+    except DeviceError as exc:
+        if "device.serial" not in str(exc):
+            raise
+        raise UsageError(f"--serial {args.serial!r}: must be {SERIAL_RULE}") from None
+    ident, _, _, records = identify_files(args.free_response, args.mass, args.steps, args.x_u,
+                                          args.base, name=name)
+    device = ident.device(base, name)
+    text = device_file_text(ident, base, records)
+    return ident, device, text, records
+
+
 def run(args: argparse.Namespace) -> int:
     from ..cli import UsageError
 
@@ -70,9 +98,7 @@ def run(args: argparse.Namespace) -> int:
                          f"device in its firmware") from None
     with contextlib.ExitStack() as stack:
         claims = claim_outputs(stack, args, {"--out": "out", "--json": "json"})
-        ident, device, text, records = identify_files(args.free_response, args.mass,
-                                                      args.steps, args.x_u, args.base,
-                                                      name=out.stem)
+        ident, device, text, records = identify_device(args, out.stem)
         print(ident.format())
         claims["--out"].write(text)
         if args.json:
