@@ -511,11 +511,6 @@ def load_device(path: str | Path) -> Device:
     except RecursionError:
         raise DeviceError(f"{path}: not a device file: values nested too deeply to "
                           f"parse") from None
-    try:
-        path.stem.encode("utf-8")
-    except UnicodeEncodeError:
-        raise DeviceError(f"{path}: the file's name is not UTF-8 text, and it names the device "
-                          f"in the firmware: rename the file") from None
     return device_from_mapping(data, name=path.stem, source=str(path))
 
 

@@ -283,16 +283,6 @@ def test_a_path_that_is_not_utf8_is_shown_escaped(hostile):
     assert "notes.txt is not a folder" in err and "\\udce9" in err
 
 
-def test_a_device_file_name_that_is_not_utf8_is_refused(hostile):
-    name = os.fsdecode(b"caf\xe9.toml")
-    (hostile / name).write_text(default_device_path().read_text())
-    r = run("generate", "--device", name, "--out", "fw", cwd=hostile)
-    err = r.stderr.decode("utf-8")
-    assert r.returncode == 2 and err.count("\n") == 1, err
-    assert "caf\\udce9.toml: the file's name is not UTF-8 text" in err
-    assert not (hostile / "fw").exists()
-
-
 def test_the_command_prints_one_line_for_argparse_and_for_virco(hostile):
     for args, needle in ((["simulate", "--noise", "nan"], "argument --noise: nan"),
                          (["generate", "--out", "userdir"], "mine.txt was not written"),
