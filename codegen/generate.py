@@ -4,7 +4,8 @@ The folder holds ``virco.h``, ``virco.c`` and ``design.json`` and builds with
 ``cc -std=c99 -O2 -shared -fPIC DIR/*.c -lm`` and nothing else. Output is deterministic: the same
 device and options give byte-identical files; headers carry the parameters and the SHA-256 of
 ``design.json``, never a timestamp. Nothing is written unless every stage succeeds: the files are
-rendered in memory, written to a temporary sibling folder and moved into place.
+rendered in memory, written to a temporary sibling folder and exchanged with the old one in one
+step, and an existing folder is replaced only if virco wrote it (:mod:`virco.outputs`).
 """
 
 from __future__ import annotations
@@ -12,26 +13,24 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import casadi as ca
 import jinja2
 
 from .. import __version__
+from ..outputs import replace_folder
 from ..design.control_law import ControlLaw, make_control_law
-from ..design.device import Device
+from ..design.device import Device, device_from_mapping
 from ..design.pid import make_pid_law
 from ..design.assurance import Assurance, assess
 from ..design.synthesis import Design, make_design
+from .c_text import UserText, install_filters
 from .casadi_core import generate_core
 from .config import CoreConfig, FirmwareConfig
 from .numbers import c_literal, round_to
 
-__all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "move_into_place", "generate",
-           "MARKER"]
+__all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "generate", "device_of"]
 
 #: Control laws that can be generated: name -> (title for the file banners, law builder,
 #: certified). Every law has the same C ABI, so the harness runs any of them. Only a certified
@@ -44,15 +43,14 @@ LAWS = {
     "pid": ("PID baseline position controller (simulation only)", make_pid_law, False),
 }
 
-#: File whose presence marks a folder as virco output (and so safe to replace).
-MARKER = "design.json"
-
 _TEMPLATES = Path(__file__).with_name("templates")
 
 
 def _environment() -> jinja2.Environment:
     # StrictUndefined: a misspelt variable is an error, not an empty string in shipped C.
-    return jinja2.Environment(
+    # install_filters: text a user controls comes as UserText, which only the c_comment and
+    # c_string filters print (codegen/c_text.py); unfiltered, rendering fails.
+    env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(_TEMPLATES)),
         undefined=jinja2.StrictUndefined,
         keep_trailing_newline=True,
@@ -60,6 +58,8 @@ def _environment() -> jinja2.Environment:
         lstrip_blocks=True,
         autoescape=False,
     )
+    install_filters(env)
+    return env
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +75,13 @@ class GeneratedFolder:
     @property
     def design_json(self) -> dict:
         return json.loads(self.files["design.json"])
+
+    def __repr__(self) -> str:
+        proof = ("certified, holds" if self.assurance is not None
+                 else "baseline, not certified")
+        return (f"GeneratedFolder({', '.join(sorted(self.files))}: {self.config.controller}, "
+                f"{self.config.real}, device {self.design.device.name!r}, "
+                f"w0 = {self.design.device.w0:g} rad/s, {proof})")
 
 
 def _design_json(design: Design, law: ControlLaw, config: FirmwareConfig,
@@ -109,9 +116,19 @@ _BASELINE = ("NOT FOR FLASHING: a baseline controller for simulation and compari
 
 
 def _sections(device: Device, controller: str) -> dict:
-    # A section named after another law belongs to that law alone (see LAWS).
-    return {s: keys for s, keys in device.sections().items()
-            if s == controller or s not in LAWS}
+    # A section named after another law belongs to that law alone (see LAWS). An optional key
+    # without a default (device.serial) that is not set is left out, and so is its section.
+    sections = {s: {k: v for k, v in keys.items() if v is not None}
+                for s, keys in device.sections().items() if s == controller or s not in LAWS}
+    return {s: keys for s, keys in sections.items() if keys}
+
+
+def device_of(design_json: dict, source: str = "design.json") -> Device:
+    """The :class:`Device` a firmware folder was generated for, from its ``design.json``
+    (parsed): every key of the device file, validated again (``source`` names it in errors)."""
+    sections = dict(design_json["device"])
+    name = sections.pop("name")
+    return device_from_mapping(sections, name=name, source=source)
 
 
 def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
@@ -130,9 +147,9 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         raise ValueError(f"controller {config.controller!r}: must be one of {', '.join(LAWS)}")
     title, make_law, certified = LAWS[config.controller]
     design = make_design(device)
-    # Refuses (CertificateError, a ValueError) before anything is rendered or written.
-    assurance = assess(design) if certified else None
     law = make_law(design)
+    # Refuses (CertificateError or HoldError, ValueErrors) before anything is rendered or written.
+    assurance = assess(design, law) if certified else None
     core = generate_core(law, config.core)
     design_json = _design_json(design, law, config, assurance)
     sha = hashlib.sha256(design_json.encode()).hexdigest()
@@ -143,11 +160,14 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         "baseline": None if certified else _BASELINE,
         "tool_version": __version__,
         "casadi_version": ca.__version__,
-        "command": command,
-        "device_name": device.name,
+        # Text a user controls (paths in the command, the device's name, its serial): UserText.
+        "command": UserText(command),
+        "device_name": UserText(device.name),
+        "serial": None if device.serial is None else UserText(device.serial),
         "design_sha256": sha,
         "real": config.real,
-        "parameters": {s: {k: (repr(v) if isinstance(v, float) else v) for k, v in keys.items()}
+        "parameters": {s: {k: (UserText(v) if isinstance(v, str) else repr(v))
+                           for k, v in keys.items()}
                        for s, keys in _sections(device, config.controller).items()},
         "Ts_literal": c_literal(device.Ts, config.real),
         "i_max_literal": c_literal(device.i_max, config.real),
@@ -169,49 +189,19 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
                            assurance=assurance)
 
 
-def write_folder(folder: GeneratedFolder, out: str | Path) -> Path:
+def write_folder(folder: GeneratedFolder, out: str | Path, option: str = "--out") -> Path:
     """Write the files to ``out``, replacing an earlier virco output there, atomically.
+
+    The folder gets virco's record of what it wrote (:data:`virco.outputs.RECORD`); an existing
+    ``out`` is replaced only if it holds exactly such files (:func:`virco.outputs.replace_folder`).
 
     Raises
     ------
-    FileExistsError
-        If ``out`` exists and is not an earlier virco output folder (no ``design.json``), so a
-        mistyped path cannot wipe unrelated files.
+    OutputError
+        If ``out`` is not provably an earlier virco output, or cannot be written; naming the
+        first file that is not virco's, so a mistyped path cannot wipe unrelated files.
     """
-    out = Path(out)
-    if out.exists():
-        if not out.is_dir():
-            raise FileExistsError(f"--out {out}: exists and is not a folder")
-        if any(out.iterdir()) and not (out / MARKER).is_file():
-            raise FileExistsError(f"--out {out}: folder exists, is not empty and holds no "
-                                  f"{MARKER}; refusing to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        for name, text in folder.files.items():
-            (tmp / name).write_text(text, encoding="utf-8")
-        move_into_place(tmp, out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
-    return out
-
-
-def move_into_place(tmp: Path, out: Path) -> None:
-    """Replace ``out`` with the finished folder ``tmp`` (a sibling of it).
-
-    The old folder is moved aside before the new one takes its name and deleted only after, so
-    ``out`` holds either the old complete output or the new one, never a mix.
-    """
-    os.chmod(tmp, 0o755)
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-        old.rmdir()
-        out.rename(old)
-        tmp.rename(out)
-        shutil.rmtree(old)
-    else:
-        tmp.rename(out)
+    return replace_folder(out, folder.files, option)
 
 
 def generate(device: Device, out: str | Path, config: FirmwareConfig = FirmwareConfig(),

@@ -16,9 +16,9 @@ from virco.design.certificate import CertificateError, certify, corners, spectra
 from virco.design.device import DeviceError, device_from_mapping
 from virco.design.loop import closed_loop
 from virco.design.synthesis import make_design
-from virco.harness.camera import Camera
-from virco.harness.oocyte import ElasticOocyte
-from virco.harness.plant import Indenter
+from virco.harness.world.camera import Camera
+from virco.harness.world.oocyte import ElasticOocyte
+from virco.harness.world.plant import Indenter
 from virco.harness.reference import ReferenceController, reference_design
 
 K_GRID = np.linspace(0.0, 0.05, 201)  # the certified range, the default grid
@@ -226,7 +226,7 @@ def test_certificate_keys_have_the_issue_defaults():
                                            "= 0.02 breaks the rule: certificate.K_Oo_min <= "
                                            "certificate.K_Oo_max"),
     ({"n_K_Oo": 1}, "certificate.n_K_Oo = 1 [-] breaks the rule: must be a whole number in "
-                    "[2, 100000]"),
+                    "[2, 10000]"),
     ({"n_K_Oo": 20.5}, "certificate.n_K_Oo = 20.5 must be a whole number"),
     ({"uncertainty": 1.0}, "certificate.uncertainty = 1.0 [-] breaks the rule: must be finite, "
                            ">= 0 and < 1"),

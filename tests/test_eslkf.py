@@ -12,12 +12,12 @@ import pytest
 import scipy.linalg
 
 from virco.design.eslkf import make_eslkf
-from virco.harness.camera import Camera
-from virco.harness.closed_loop import load_unload_reference, run_closed_loop
+from virco.harness.world.camera import Camera
+from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop
 from virco.harness.force_reference import ForceLimitedReference, ReferenceESLKF
-from virco.harness.plant import Indenter
-from virco.harness.scenarios import make_oocyte
-from virco.harness.stiffness import branches, fit_contact, force_estimate_error
+from virco.harness.world.plant import Indenter
+from virco.harness.experiments.scenarios import make_oocyte
+from virco.harness.experiments.stiffness import branches, fit_contact, force_estimate_error
 
 
 @pytest.mark.parametrize("latency", [0, 1, 2])

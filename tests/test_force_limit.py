@@ -16,13 +16,13 @@ import pytest
 from virco.design.eslkf import make_eslkf
 from virco.design.force_limit import check_limited_loop, limited_loop
 from virco.design.synthesis import make_design
-from virco.harness.camera import Camera
-from virco.harness.closed_loop import load_unload_reference, run_closed_loop
+from virco.harness.world.camera import Camera
+from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop
 from virco.harness.force_reference import LIMITED, ForceLimitedReference
-from virco.harness.oocyte import ElasticOocyte
-from virco.harness.plant import Indenter
+from virco.harness.world.oocyte import ElasticOocyte
+from virco.harness.world.plant import Indenter
 from virco.harness.reference import ReferenceController
-from virco.harness.scenarios import make_oocyte
+from virco.harness.experiments.scenarios import make_oocyte
 
 F_MAX = 3e-7
 

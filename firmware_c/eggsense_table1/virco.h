@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: c698e77ae11e6ef93e61104b95e0755cb5cadbe564cdbc17d748423f68ee5509
+ * design.json SHA-256: 858228c8e64c1134cbf16357ff5b49fad95600804db6e7979ec268c8043e0e7b
  * Real type: double
  *
  * Parameters (SI units):

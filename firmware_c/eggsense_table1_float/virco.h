@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: fcd9c2b6be72ea22cb1ac0ebd2840859350afd027afd2f52e7c14d7c19d9cd07
+ * design.json SHA-256: fa6fa84e7641d40f112b3bfb60b72b9ef78939d2364537a5455fd0509cd09fbd
  * Real type: float
  *
  * Parameters (SI units):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from ..design.device import SCHEMA, Device, DeviceError, default_device_path, load_device
 
@@ -29,12 +30,17 @@ def _parse_override(text: str) -> tuple[str, object]:
     if field is None:
         raise DeviceError(f"--set {text!r}: unknown parameter {key!r}; known: "
                           f"{', '.join(f.key for f in SCHEMA)}")
-    if field.choices:
+    if field.choices or field.pattern:
         return key, value.strip()
     try:
-        return key, float(value)
+        number = float(value)
     except ValueError:
-        raise DeviceError(f"--set {key}={value!r}: must be a number [{field.unit}]") from None
+        raise DeviceError(f"--set {key}={value[:40]!r}: must be a number [{field.unit}]") from None
+    if not math.isfinite(number):
+        shown = value if len(value) <= 40 else f"{value[:20]}...({len(value)} characters)"
+        raise DeviceError(f"--set {key}={shown}: must be a finite number [{field.unit}] "
+                          f"({field.rule})")
+    return key, number
 
 
 def device_from_args(args: argparse.Namespace) -> Device:

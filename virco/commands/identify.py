@@ -5,18 +5,23 @@ the mass from the balance, fits K_v and K_m (and x_u unless given) by nonlinear 
 the exact solution of eq. (3); from a record of constant-current steps (CSV `t,x,i`), K_e by the
 force balance under the held currents. Prints each value with its 95 % confidence interval and
 writes a device file: the identified plant, every other section from --base (default: the
-paper's Table I). Writes nothing on error. See design/identification.py for the method.
+paper's Table I), and --serial as [device] serial (which `virco build` requires; a serial of the
+base file is not carried over to another indenter). --json FILE writes the values, their
+intervals and the fits' figures (SI units; keys in docs/results.md). Writes nothing on error.
+See design/identification.py for the method.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import math
-import os
-import tempfile
 from pathlib import Path
 
+from ..design.device import SERIAL_RULE
 from ..design.identification import identify_files
+from .output_options import add_force_argument, claim_outputs
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,39 +38,77 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="device file for the target, observer, controller, ... sections "
                              "(default: the paper's Table I)")
     parser.add_argument("--out", required=True, metavar="DEVICE.toml",
-                        help="device file to write (replaced if it exists)")
+                        help="device file to write (an existing one only if virco wrote it, "
+                             "or with --force)")
+    parser.add_argument("--json", metavar="FILE",
+                        help="also write the identification as JSON (SI units; keys in "
+                             "docs/results.md)")
+    parser.add_argument("--serial", metavar="SN",
+                        help=f"the indenter's serial number, written as [device] serial "
+                             f"({SERIAL_RULE}; virco build requires it)")
+    add_force_argument(parser)
 
 
 def check_options(args: argparse.Namespace) -> None:
     """Mass and x_u as numbers the identification can use (shared with ``virco build``)."""
     from ..cli import UsageError
 
-    if not (math.isfinite(args.mass) and args.mass > 0.0):
-        raise UsageError(f"--mass {args.mass!r}: must be a finite mass > 0 [kg]")
+    from ..design.device import DeviceError, check_value, field
+
+    try:  # the device file's rule and plausible range for m, with its unit-slip hint
+        check_value(field("m"), args.mass, f"--mass {args.mass!r}")
+    except DeviceError as exc:
+        raise UsageError(str(exc)) from None
     if args.x_u is not None and not math.isfinite(args.x_u):
         raise UsageError(f"--x_u {args.x_u!r}: must be a finite position [m]")
 
 
-def write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (a temporary sibling, then a rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+def identify_device(args: argparse.Namespace, name: str):
+    """``identify_files`` of the options, with ``--serial`` as the device's serial (never the
+    base file's): (identification, device, device file text, records)."""
+    from ..cli import UsageError
+    from ..design.device import DeviceError, default_device_path, load_device
+    from ..design.device_file import device_file_text
+
+    try:  # serial=None drops a serial the base file may have: it is another indenter's
+        base = load_device(args.base or default_device_path())
+        base = dataclasses.replace(base, values=base.with_overrides(serial=args.serial).values)
+    except DeviceError as exc:
+        if "device.serial" not in str(exc):
+            raise
+        raise UsageError(f"--serial {args.serial!r}: must be {SERIAL_RULE}") from None
+    ident, _, _, records = identify_files(args.free_response, args.mass, args.steps, args.x_u,
+                                          args.base, name=name)
+    device = ident.device(base, name)
+    text = device_file_text(ident, base, records)
+    return ident, device, text, records
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..cli import UsageError
+
     check_options(args)
     out = Path(args.out)
-    ident, device, text, _ = identify_files(args.free_response, args.mass, args.steps, args.x_u,
-                                            args.base, name=out.stem)
-    print(ident.format())
-    write_text(out, text)
+    if out.suffix != ".toml":
+        raise UsageError(f"--out {args.out}: a device file's name ends in .toml")
+    try:
+        out.stem.encode("utf-8")
+    except UnicodeEncodeError:
+        raise UsageError(f"--out {args.out}: the name is not UTF-8 text, and it names the "
+                         f"device in its firmware") from None
+    with contextlib.ExitStack() as stack:
+        claims = claim_outputs(stack, args, {"--out": "out", "--json": "json"})
+        ident, device, text, records = identify_device(args, out.stem)
+        print(ident.format())
+        claims["--out"].write(text)
+        if args.json:
+            from ..results import document, json_text
+            claims["--json"].write(json_text(document(
+                "identify", device_file=str(out),
+                device={"name": device.name, **device.sections()},
+                records={role: {"file": r.source, "sha256": r.sha256, "frames": r.n,
+                                "Ts": r.Ts} for role, r in records.items()},
+                identification=ident.to_json())))
     print(f"wrote {out}: device {device.name} (plant identified; other sections from "
           f"{Path(args.base).name if args.base else 'the default device'})")
     return 0

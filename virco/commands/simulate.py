@@ -1,8 +1,11 @@
 """Run the paper's experiments on the generated firmware and print their figures.
 
 The firmware is generated for the device (or taken from --firmware DIR), built with the system
-C compiler and loaded with ctypes, and run against the simulated indenter. Scenarios
-(harness/scenarios.py):
+C compiler and loaded with ctypes, and run against the simulated indenter. --firmware DIR
+simulates that firmware's own device (plant and tuning, from DIR/design.json); --device FILE or
+--set on a plant key (m, K_v, K_m, K_e, x_u) beside it makes a plant-mismatch study: the firmware
+as generated, on the plant of FILE, and the output says so. Scenarios
+(harness/experiments/scenarios.py):
 
   load-unload        Fig. 5 (default): 2 µm before an oocyte, loaded 10 µm over 2 s, unloaded
                      back out of contact; one row per stiffness
@@ -17,23 +20,29 @@ force-indentation and stiffness-sweep report both force estimates against the pl
 force: the GeLESO's (F RMS) and the ES-LKF's (design/eslkf.py), the latter raw, unaveraged.
 
 --controller pid runs the Section III PID baseline (a simulation-only, uncertified law);
---controller both runs VIRCO and the PID and plots them together. Exits 1 if the indenter is
-lost in any run.
+--controller both runs VIRCO and the PID and plots them together. --json FILE writes the
+figures (SI units; keys in docs/results.md). Exits 1 if the indenter is lost in any run.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import dataclasses
+import json
 import tempfile
+from pathlib import Path
 
 from ..codegen.config import CoreConfig, FirmwareConfig
-from ..codegen.generate import generate
+from ..codegen.generate import device_of, generate
 from ..codegen.numbers import REAL_TYPES
-from ..harness.camera import Camera
-from ..harness.firmware import Firmware
-from ..harness.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
-from .device_options import add_device_arguments, device_from_args
+from ..design.device import Device
+from ..harness.world.camera import Camera
+from ..harness.runners.firmware import Firmware
+from ..harness.experiments.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
+from .device_options import _parse_override, add_device_arguments, device_from_args
+from .output_options import add_force_argument, claim_outputs, write_claimed
 
 #: Stiffnesses of the load-unload table when --stiffness is not given [N/m].
 DEFAULT_STIFFNESSES = (0.006, 0.02, 0.05)
@@ -79,11 +88,100 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write the scenario's figure (needs matplotlib)")
     parser.add_argument("--csv", metavar="FILE",
                         help="write the trajectories (or, for stiffness-sweep, the table) as CSV")
+    parser.add_argument("--json", metavar="FILE",
+                        help="write the figures of every run as JSON (SI units; keys in "
+                             "docs/results.md)")
+    add_force_argument(parser)
 
 
-def _firmware(args, device, workdir: str, controller: str) -> Firmware:
+#: The keys of the simulated plant: the truth the firmware meets. A firmware's other keys (its
+#: tuning, thresholds, certificate) are fixed when it is generated.
+PLANT_KEYS = ("m", "K_v", "K_m", "K_e", "x_u")
+_OWN = "the firmware's own device"
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """What is simulated: the plant's device and, with --firmware, the firmware's own."""
+
+    device: Device                 # the device of the simulated plant (the firmware's tuning)
+    firmware_device: Device | None  # the firmware's own device (None: generated here)
+    differences: dict              # "section.key" -> (firmware's, plant's), plant keys only
+    plant_source: str
+
+    @property
+    def mismatch(self) -> bool:
+        return bool(self.differences)
+
+    def banner(self, folder: str) -> str:
+        fw = self.firmware_device
+        own = (f"firmware {folder}: designed for device {fw.name} (w0 = {fw.w0!r} rad/s, "
+               f"from {Path(folder) / 'design.json'})")
+        if not self.mismatch:
+            if self.plant_source != _OWN:
+                return (own + f"; simulated on the plant of {self.plant_source}, identical to "
+                        f"the firmware's own (no mismatch)")
+            return own + "; simulated on its own plant"
+        diffs = ", ".join(f"{k} = {b!r} (firmware: {a!r})"
+                          for k, (a, b) in self.differences.items())
+        return (f"PLANT-MISMATCH STUDY: {own}; simulated on the plant of {self.plant_source}: "
+                f"{diffs}")
+
+    def to_json(self, folder: str | None) -> dict:
+        return {"firmware_folder": folder,
+                "firmware_device": None if self.firmware_device is None
+                else self.firmware_device.name,
+                "plant_device": self.device.name, "plant_source": self.plant_source,
+                "mismatch": self.mismatch,
+                "differences": {k: {"firmware": a, "plant": b}
+                                for k, (a, b) in self.differences.items()}}
+
+
+def setup(args: argparse.Namespace, firmware_device=None) -> Setup:
+    """The simulated device: the options' (a firmware is generated for it), or with --firmware
+    the firmware's own, its plant replaced by --device's and --set's (a plant-mismatch study).
+
+    Raises
+    ------
+    UsageError
+        --w0 or --set of a key other than the plant's that differs from the firmware's: a
+        generated firmware's tuning cannot change at simulation time.
+    """
+    from ..cli import UsageError
+    from ..design.device import field, load_device
+
+    if firmware_device is None:
+        return Setup(device_from_args(args), None, {}, "the options")
+    fw = firmware_device
+    overrides = dict(_parse_override(t) for t in args.set)
+    if args.w0 is not None:
+        overrides["w0"] = args.w0
+    for key, value in overrides.items():
+        f = field(key)
+        if key not in PLANT_KEYS and value != fw.values[f.name]:
+            option = "--w0" if key == "w0" else f"--set {key}"
+            raise UsageError(
+                f"{option} {value!r}: the firmware in {args.firmware} was generated with "
+                f"{f.name} = {fw.values[f.name]!r}; a generated firmware's {f.section} cannot "
+                f"change at simulation time (regenerate it with virco generate, or give only "
+                f"plant keys, {', '.join(PLANT_KEYS)}, for a plant-mismatch study)")
+    base = load_device(args.device) if args.device else fw
+    plant = {k: overrides.get(k, base.values[field(k).name]) for k in PLANT_KEYS}
+    device = fw.with_overrides(**plant)
+    sources = ([f"--device {args.device}"] if args.device else []) + \
+        [f"--set {k}" for k in overrides if k in PLANT_KEYS]
+    name = base.name if args.device else fw.name
+    device = dataclasses.replace(device, name=name)
+    diffs = {field(k).name: (fw.values[field(k).name], device.values[field(k).name])
+             for k in PLANT_KEYS if device.values[field(k).name] != fw.values[field(k).name]}
+    if diffs:
+        device = dataclasses.replace(device, name=f"{name} (mismatched plant)")
+    return Setup(device, fw, diffs, " and ".join(sources) or _OWN)
+
+
+def _firmware(args, device, workdir: str, controller: str, loaded=None) -> Firmware:
     if args.firmware:
-        return Firmware(args.firmware)
+        return loaded
     config = FirmwareConfig(core=CoreConfig(real=args.real), controller=controller)
     generate(device, f"{workdir}/{controller}", config)
     return Firmware(f"{workdir}/{controller}")
@@ -93,19 +191,49 @@ def _camera(args, device) -> Camera:
     return Camera(Ts=device.Ts, noise_rms=args.noise, latency=args.latency, seed=args.seed)
 
 
+#: Limits of the options: beyond them a run means nothing physical, or does not fit in memory.
+MAX_NOISE = 100e-6       # camera noise RMS [m]: a tenth of the field of view
+MAX_LATENCY = 100        # camera latency [frames]
+MAX_STIFFNESS = 1.0      # oocyte stiffness [N/m]: 20x the stiffest oocyte the paper measures
+MAX_HOLD = 60.0          # each hold [s]: a minute of 1 kHz frames per hold
+MAX_SEED = 2**63 - 1
+
+
 def _check(args) -> None:
-    if args.noise < 0 or args.latency < 0:
-        raise ValueError(f"--noise {args.noise!r} and --latency {args.latency!r} must be >= 0")
+    if not 0 <= args.noise <= MAX_NOISE:
+        raise ValueError(f"--noise {args.noise!r}: camera noise RMS must be in "
+                         f"[0, {MAX_NOISE:g}] m (5e-08 is the paper's tracker)")
+    if not 0 <= args.latency <= MAX_LATENCY:
+        raise ValueError(f"--latency {args.latency!r}: must be a whole number of frames in "
+                         f"[0, {MAX_LATENCY}]")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise ValueError(f"--seed {args.seed!r}: must be a whole number in [0, 2**63 - 1]")
     for k in args.stiffness or ():
-        if not k >= 0:
-            raise ValueError(f"--stiffness {k!r}: K_Oo must be finite and >= 0 [N/m]")
+        if not 0 <= k <= MAX_STIFFNESS:
+            raise ValueError(f"--stiffness {k!r}: K_Oo must be in [0, {MAX_STIFFNESS:g}] N/m "
+                             f"(the paper's oocytes: 0.006-0.05 N/m)")
+    if args.firmware:
+        folder = Path(args.firmware)
+        if not folder.is_dir():
+            raise ValueError(f"--firmware {folder}: no such folder")
+        for name in ("design.json", "virco.c", "virco.h"):
+            if not (folder / name).is_file():
+                raise ValueError(f"--firmware {folder}: not a folder written by virco generate "
+                                 f"(no {name})")
+        try:
+            design = json.loads((folder / "design.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError, RecursionError):
+            design = None
+        if not isinstance(design, dict) or design.get("real") not in REAL_TYPES:
+            raise ValueError(f"--firmware {folder}: {folder / 'design.json'} is not a design "
+                             f"record virco wrote")
     if args.firmware and args.controller == "both":
         raise ValueError("--firmware runs one controller: it cannot be combined with "
                          "--controller both")
     if args.start_depth is not None and not 0 <= args.start_depth < 10e-6:
         raise ValueError(f"--start-depth {args.start_depth!r}: must be in [0, 1e-05) m")
-    if args.hold is not None and not args.hold > 0:
-        raise ValueError(f"--hold {args.hold!r}: must be > 0 [s]")
+    if args.hold is not None and not 0 < args.hold <= MAX_HOLD:
+        raise ValueError(f"--hold {args.hold!r}: must be in (0, {MAX_HOLD:g}] s")
     if args.start_depth is not None and args.scenario in ("free-response", "contact-loss"):
         raise ValueError(f"--start-depth does not apply to --scenario {args.scenario}")
 
@@ -200,14 +328,37 @@ def _write_csv(path: str, results: dict, sweep: bool) -> None:
                                        for v in row)])
 
 
+def _figures_json(results: dict) -> list:
+    runs = []
+    for label, res in results.items():
+        runs.append({"label": label, "scenario": res.name, "figures": res.figures,
+                     **({"rows": res.rows} if res.rows else {})})
+    return runs
+
+
 def run(args: argparse.Namespace) -> int:
-    device = device_from_args(args)
-    _check(args)
+    _check(args)  # options and output paths first: never a refusal after the simulation
+    with contextlib.ExitStack() as stack:
+        outputs = claim_outputs(stack, args, {"--csv": "csv", "--plot": "plot",
+                                              "--json": "json"}, plots=("--plot",))
+        return _run(args, outputs)
+
+
+def _run(args: argparse.Namespace, outputs: dict) -> int:
+    loaded = None
+    if args.firmware:
+        loaded = Firmware(args.firmware)
+        what = setup(args, device_of(loaded.design, str(loaded.folder / "design.json")))
+        if what.plant_source != _OWN:  # the own device is named in every table's header
+            print(what.banner(args.firmware))
+    else:
+        what = setup(args)
+    device = what.device
     controllers = ["virco", "pid"] if args.controller == "both" else [args.controller]
     results, lost = {}, False
     with tempfile.TemporaryDirectory(prefix="virco-simulate-") as workdir:
         for n, controller in enumerate(controllers):
-            fw = _firmware(args, device, workdir, controller)
+            fw = _firmware(args, device, workdir, controller, loaded)
             law = fw.design.get("controller", "virco")
             label = _NAMES.get(law, law)
             if n:
@@ -224,8 +375,18 @@ def run(args: argparse.Namespace) -> int:
             results.update(res)
             lost |= l
     if args.csv:
-        _write_csv(args.csv, results, args.scenario == "stiffness-sweep")
+        write_claimed(outputs["--csv"], lambda path: _write_csv(
+            path, results, args.scenario == "stiffness-sweep"))
     if args.plot:
-        from ..harness.plots import PLOTS
-        PLOTS[args.scenario](results, device, args.plot)
+        from ..harness.experiments.plots import PLOTS
+        write_claimed(outputs["--plot"], lambda path: PLOTS[args.scenario](results, device, path))
+    if args.json:
+        from ..results import document, json_text
+        outputs["--json"].write(json_text(document(
+            "simulate", scenario=args.scenario,
+            controllers=[_NAMES.get(c, c) for c in controllers],
+            device={"name": device.name, **device.sections()},
+            setup=what.to_json(args.firmware),
+            camera={"noise_rms": args.noise, "latency": args.latency, "seed": args.seed},
+            runs=_figures_json(results), lost=lost)))
     return 1 if lost else 0

@@ -7,11 +7,13 @@ of camera noise (discrete Lyapunov equation, worst of K_Oo_min and K_Oo_max); th
 certificate's worst spectral radius; and the RMS tracking error of the paper's load-unload test
 (reference controller on the simulated indenter, ideal camera, worst over the stiffnesses).
 Designs the certificate refuses are marked REFUSED: `virco generate` would not build them.
+--json FILE writes every row (SI units; keys in docs/results.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import math
 
@@ -23,6 +25,7 @@ from ..design.device import SCHEMA, Device
 from ..design.noise import noise_figures
 from ..design.synthesis import make_design
 from .device_options import device_from_args
+from .output_options import add_force_argument, claim_outputs, write_claimed
 
 __all__ = ["TuneRow", "parse_values", "sweep", "tracking_rms", "format_table", "plot"]
 
@@ -49,6 +52,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip the load-unload simulations (the other columns are fast)")
     parser.add_argument("--plot", metavar="FILE.png",
                         help="also draw the trade-off curves into this PNG (needs matplotlib)")
+    parser.add_argument("--json", metavar="FILE",
+                        help="write every row as JSON (SI units; keys in docs/results.md)")
+    add_force_argument(parser)
+
+
+#: Most values one option of the sweep may give (each costs a certificate, ~0.1 s).
+MAX_VALUES = 1000
 
 
 def parse_values(text: str, name: str) -> list[float]:
@@ -70,10 +80,15 @@ def parse_values(text: str, name: str) -> list[float]:
         start, stop, step = parts
         if not (step > 0 and stop >= start):
             raise ValueError(f"{name} {text!r}: need START <= STOP and STEP > 0")
+        count = (stop - start) / step + 1
+        if not count <= MAX_VALUES:
+            raise ValueError(f"{name} {text!r}: {count:.3g} values; at most {MAX_VALUES}")
         # The 1e-9 keeps STOP in the sweep despite rounding in (stop - start) / step.
         parts = [start + k * step for k in range(int(math.floor((stop - start) / step + 1e-9)) + 1)]
     if not parts or not all(math.isfinite(v) and v >= 0 for v in parts):
         raise ValueError(f"{name} {text!r}: values must be finite and >= 0")
+    if len(parts) > MAX_VALUES:
+        raise ValueError(f"{name} {text!r}: {len(parts)} values; at most {MAX_VALUES}")
     return parts
 
 
@@ -94,6 +109,18 @@ class TuneRow:
     tracking_rms: float | None
     worst_case: dict
 
+    def to_json(self) -> dict:
+        """The row in SI units: noise gains per metre of camera noise (A/m, m/m)."""
+        return {"w0": self.w0, "K_i": self.K_i,
+                "observer_poles": [[p.real, p.imag] for p in self.observer_poles],
+                "convergence_time": self.convergence_time,
+                "slowest_mode_time": self.slowest_mode_time,
+                "current_noise_A_per_m": self.current_noise * 1e6,
+                "position_noise_m_per_m": self.position_noise,
+                "worst_spectral_radius": self.worst_rho, "bound": self.bound,
+                "refused": self.refused, "tracking_rms": self.tracking_rms,
+                "worst_case": self.worst_case}
+
 
 def tracking_rms(device: Device, stiffnesses=TRACKING_STIFFNESSES) -> float:
     """Worst RMS of ``x - x_ref`` [m] over the load-unload test at the given stiffnesses.
@@ -102,9 +129,9 @@ def tracking_rms(device: Device, stiffnesses=TRACKING_STIFFNESSES) -> float:
     float64) closes the loop on the simulated indenter with an ideal camera; the oocyte's
     surface is at ``x_u`` and the test starts 2 µm before it, out of contact.
     """
-    from ..harness.closed_loop import load_unload_reference, run_closed_loop
-    from ..harness.oocyte import ElasticOocyte
-    from ..harness.plant import Indenter
+    from ..harness.experiments.closed_loop import load_unload_reference, run_closed_loop
+    from ..harness.world.oocyte import ElasticOocyte
+    from ..harness.world.plant import Indenter
     from ..harness.reference import ReferenceController
 
     worst = 0.0
@@ -217,18 +244,36 @@ def plot(rows: list[TuneRow], path: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    device = device_from_args(argparse.Namespace(device=args.device, set=args.set, w0=None))
+    with contextlib.ExitStack() as stack:
+        return _run(args, stack)
+
+
+def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     w0s = parse_values(args.w0, "--w0")
     K_is = parse_values(args.K_i, "--K_i") if args.K_i else None
     stiff = (parse_values(args.stiffness, "--stiffness") if args.stiffness
              else TRACKING_STIFFNESSES)
     if any(w <= 0 for w in w0s):
         raise ValueError(f"--w0 {args.w0!r}: w0 must be > 0")
+    if len(w0s) * len(K_is or [None]) > MAX_VALUES:
+        raise ValueError(f"--w0 {args.w0!r} with --K_i {args.K_i!r}: "
+                         f"{len(w0s) * len(K_is or [None])} designs; at most {MAX_VALUES}")
+    if any(k > 1.0 for k in stiff):
+        raise ValueError(f"--stiffness {args.stiffness!r}: K_Oo must be <= 1 N/m (the paper's "
+                         f"oocytes: 0.006-0.05 N/m)")
+    # Options and the output paths first: never a refusal after the sweep.
+    outputs = claim_outputs(stack, args, {"--plot": "plot", "--json": "json"}, plots=("--plot",))
+    device = device_from_args(argparse.Namespace(device=args.device, set=args.set, w0=None))
     rows = sweep(device, w0s, K_is, tracking=not args.no_tracking, stiffnesses=stiff)
     print(f"virco tune: device {device.name}, {device.gains} gains, {device.method}, "
           f"Ts = {device.Ts:g} s")
     print(format_table(rows, device))
     if args.plot:
-        plot(rows, args.plot)
+        write_claimed(outputs["--plot"], lambda path: plot(rows, path))
         print(f"wrote {args.plot}")
+    if args.json:
+        from ..results import document, json_text
+        outputs["--json"].write(json_text(document(
+            "tune", device={"name": device.name, **device.sections()},
+            tracking_stiffnesses=list(stiff), rows=[r.to_json() for r in rows])))
     return 0
