@@ -243,7 +243,8 @@ SCHEMA: tuple[Field, ...] = (
          POSITIVE, _positive, 2.0e-14, span=(1e-20, 1e-8)),
     _count("force", "latency",
            "camera latency the ES-LKF models: the reading of frame k shows the position at "
-           "frame k - latency", "a whole number in [0, 10]", lambda v: 0 <= v <= 10, 1),
+           "frame k - latency", "a whole number in [0, 10]", lambda v: 0 <= v <= 10, 1,
+           span=(0, 10)),
     # Force-limited indentation (design/force_limit.py).
     _num("safety", "F_max", "N",
          "largest force the indenter may apply to the oocyte (-F_Oo, by the ES-LKF): the "
