@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 
+from . import batch
 from .camera import Camera
 from .closed_loop import load_unload_reference, run_closed_loop
 from .identify import fit_free_response
@@ -222,26 +223,42 @@ def _ideal_like(camera: Camera) -> Camera:
     return Camera(Ts=camera.Ts, noise_rms=0.0, latency=camera.latency)
 
 
-def _run(controller, device, make_plant, x_ref, camera, driver_factory=None, on_sample=None):
+#: Run scenarios in C where the controller, plant and camera allow it
+#: (:func:`~virco.harness.batch.run_compiled`); False: always the Python closed loop.
+COMPILED = True
+
+
+def _run(controller, device, make_plant, x_ref, camera, driver_factory=None, surface=None,
+         compiled=None):
     """One test, and again with an ideal camera when the camera is not ideal.
+
+    ``surface``: the oocyte's surface during each sample (default fixed). ``compiled``: run in
+    C when possible (default :data:`COMPILED`), else with the Python closed loop.
 
     Returns the trace (with ``x_c``, the oocyte's rest surface, and ``indentation``, the tip's
     depth past it while in contact, per sample) and the current noise: the RMS difference of the
     two currents, the part of the current the camera's errors cause.
     """
+    compiled = COMPILED if compiled is None else compiled
+
     def once(cam):
         if cam is not None:
             cam.reset()  # every run from the camera's seed: scenarios are reproducible
         plant = make_plant()
-        x_c = []
-
-        def hook(k, t, pl):
-            if on_sample is not None:
-                on_sample(k, t, pl)
-            x_c.append(pl.oocyte.x_c if pl.oocyte is not None else np.nan)
         driver = driver_factory() if driver_factory is not None else None
-        tr = _run_chunked(controller, plant, x_ref, cam, device, driver, hook)
-        tr["x_c"] = np.array(x_c[:tr["t"].size])
+        tr = None
+        if compiled and driver is None:
+            tr = batch.run_compiled(controller, plant, x_ref, cam, device.Ts, surface,
+                                    device.x_min, device.x_max, _CHUNK)
+        if tr is None:
+            x_c = []
+
+            def hook(k, t, pl):
+                if surface is not None:
+                    pl.oocyte.x_c = float(surface[k])
+                x_c.append(pl.oocyte.x_c if pl.oocyte is not None else np.nan)
+            tr = _run_chunked(controller, plant, x_ref, cam, device, driver, hook)
+            tr["x_c"] = np.array(x_c[:tr["t"].size])
         tr["indentation"] = np.where(tr["in_contact"], tr["x_true"] - tr["x_c"], 0.0)
         return tr
 
@@ -508,14 +525,12 @@ def contact_loss(controller, device, model: str = "elastic", K_Oo: float = 0.02,
     t_w = knots_t[2] + hold
     surf_t = t_w + np.cumsum([0.0, withdraw_time, away, return_time])
     surf_x = x_c0 + np.array([0.0, withdraw_by, withdraw_by, 0.0])
-
-    def on_sample(k, t, plant):
-        plant.oocyte.x_c = float(np.interp(t, surf_t, surf_x))
+    surface = np.interp(np.arange(n) * Ts, surf_t, surf_x)
 
     def make_plant():
         return Indenter(device, make_oocyte(model, K_Oo, x_c0, depth), x0=lo)
 
-    trace, noise = _run(controller, device, make_plant, x_ref, camera, on_sample=on_sample)
+    trace, noise = _run(controller, device, make_plant, x_ref, camera, surface=surface)
     f = {"model": model, "K_Oo": K_Oo, **indentation_figures(trace, device, noise)}
     t = trace["t"] - trace["t"][0]
     err = np.abs(trace["x_true"] - trace["x_ref"])

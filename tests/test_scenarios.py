@@ -66,9 +66,10 @@ def test_load_unload_cli_and_python(firmware, tmp_path):
     r = simulate("--firmware", pid.folder, "--stiffness", "0.05", "--noise", "0")
     assert r.returncode == 0 and "PID" not in r.stdout.splitlines()[0]  # same table format
     assert float(r.stdout.splitlines()[2].split()[1]) > RMS_BOUND * 1e6
+    # load_unload runs the Python closed loop, load_unload_test the compiled one: both exact.
     old = load_unload(virco, device, 0.02, camera=Camera(seed=4)).figures
     new = load_unload_test(virco, device, "elastic", 0.02, Camera(seed=4)).figures
-    assert all(new[k] == v for k, v in old.items())
+    assert all(new[k] == pytest.approx(v, rel=1e-9, abs=1e-18) for k, v in old.items())
 
 
 def test_free_response_cli_and_python(firmware, tmp_path):

@@ -17,9 +17,11 @@
  *     located by bisection on the substep length (the force is continuous there), as
  *     harness/plant.py's 'ivp' integrator does with its terminal contact event.
  *
- * The camera adds Gaussian noise (xoshiro256** seeded per trial, polar method), optional
- * rounding to a quantum, and whole frames of latency, exactly as harness/camera.py's Camera
- * does (its random stream differs: numpy's generator is not reproduced).
+ * The camera adds Gaussian noise, optional rounding to a quantum, and whole frames of latency,
+ * exactly as harness/camera.py's Camera does. The Monte Carlo draws its noise from xoshiro256**
+ * seeded per trial (polar method): its random stream differs from numpy's. A scenario run
+ * (virco_batch_scenario) takes the camera's own numpy draws as an array instead, so that its
+ * readings are those of the Python closed loop, and records the whole trajectory.
  */
 #include <math.h>
 #include <stddef.h>
@@ -39,9 +41,24 @@ typedef struct {
     double k1, tau;                /* viscoelastic: relaxing arm [N/m], relaxation time [s] */
     double x_c;                    /* oocyte surface [m] */
     double noise_rms, quantum;     /* camera noise [m], reading resolution [m] (0: none) */
-    double x0;                     /* initial position [m], at rest */
+    double x0;                     /* initial position [m] */
     uint64_t seed;                 /* camera noise */
+    double v0;                     /* initial velocity [m/s] */
+    double u0;                     /* viscoelastic: initial dashpot extension [m] */
 } virco_trial_t;
+
+/* What a scenario run records, one entry per sample (virco_batch_scenario). */
+typedef struct {
+    const double *noise; /* the camera's standard normal draw of each exposure (NULL: rng_t) */
+    const double *x_c;   /* the oocyte surface during each sample (NULL: the trial's x_c) */
+    double x_min, x_max; /* the run ends after a chunk that leaves the indenter outside them */
+    size_t chunk;
+    double *x_true, *x_meas, *current, *force_true, *force_estimate, *position_estimate,
+        *virtual_input;
+    uint32_t *status;
+    uint8_t *in_contact;
+    double *end; /* the plant after the run: x, v, u */
+} trace_t;
 
 /* Figures of one trial, as harness/scenarios.py's tracking_figures computes them. */
 typedef struct {
@@ -203,7 +220,7 @@ static double region_crossing(const region_t *r, double e1, double e2, double g0
         double ft, step;
         region_flow(r, e1, e2, t, &f1, &f2);
         ft = g0 + f1;
-        if (ft == 0.0) {
+        if (fabs(ft) < 1e-22) { /* converged (exactly 0 included): this t, not the next one */
             return t;
         }
         if ((ft < 0.0) == (fa < 0.0)) {
@@ -214,9 +231,6 @@ static double region_crossing(const region_t *r, double e1, double e2, double g0
         }
         step = f2 != 0.0 ? t - ft / f2 : 0.5 * (a + b);
         t = (step > a && step < b) ? step : 0.5 * (a + b);
-        if (fabs(ft) < 1e-22) {
-            break;
-        }
     }
     return t;
 }
@@ -233,6 +247,7 @@ typedef struct {
     double Ts;
     region_t free, contact;  /* elastic: the two regions in closed form */
     linear_t lin[2];         /* Hertz (free only) and viscoelastic: [free, contact] over Ts */
+    double lin_x_c;          /* the surface lin[1] was made for (the surface may move) */
     double inv_m, ke_m, kv_m, km_m, share, inv_tau, relax; /* constants of the ODE */
     double x, v, u; /* indenter position and velocity, viscoelastic dashpot extension */
     int substeps;
@@ -429,12 +444,29 @@ static void linear_init(linear_t *L, double A[3][3], const double b0[3],
     L->valid = 1;
 }
 
+/* The viscoelastic contact region over Ts, for the surface where it is now. */
+static void ode_contact_init(plant_t *pl)
+{
+    const virco_trial_t *p = pl->p;
+    const double inv_m = pl->inv_m;
+    if (p->model == VISCOELASTIC) { /* in contact P > 0: F = -P, linear too */
+        double A[3][3] = {{0.0, 1.0, 0.0},
+                          {-(p->K_m + p->k + p->k1) * inv_m, -p->K_v * inv_m, p->k1 * inv_m},
+                          {pl->inv_tau, 0.0, -pl->inv_tau}};
+        const double b0[3] = {0.0, (p->K_m * p->x_u + (p->k + p->k1) * p->x_c) * inv_m,
+                              -p->x_c * pl->inv_tau};
+        const double bi[3] = {0.0, p->K_e * inv_m, 0.0};
+        linear_init(&pl->lin[1], A, b0, bi, pl->Ts);
+    }
+    pl->lin_x_c = p->x_c;
+}
+
 static void ode_init(plant_t *pl, double Ts)
 {
     const virco_trial_t *p = pl->p;
     const double inv_m = 1.0 / p->m;
     double A[3][3] = {{0.0, 1.0, 0.0}, {-p->K_m * inv_m, -p->K_v * inv_m, 0.0}, {0.0, 0.0, 0.0}};
-    double b0[3] = {0.0, p->K_m * p->x_u * inv_m, 0.0};
+    const double b0[3] = {0.0, p->K_m * p->x_u * inv_m, 0.0};
     const double bi[3] = {0.0, p->K_e * inv_m, 0.0};
     pl->inv_m = inv_m;
     pl->ke_m = p->K_e * inv_m;
@@ -446,15 +478,7 @@ static void ode_init(plant_t *pl, double Ts)
     pl->lin[0].valid = pl->lin[1].valid = 0;
     A[2][2] = -pl->relax;
     linear_init(&pl->lin[0], A, b0, bi, Ts);
-    if (p->model == VISCOELASTIC) { /* in contact P > 0: F = -P, linear too */
-        A[1][0] = -(p->K_m + p->k + p->k1) * inv_m;
-        A[1][2] = p->k1 * inv_m;
-        A[2][0] = pl->inv_tau;
-        A[2][2] = -pl->inv_tau;
-        b0[1] = (p->K_m * p->x_u + (p->k + p->k1) * p->x_c) * inv_m;
-        b0[2] = -p->x_c * pl->inv_tau;
-        linear_init(&pl->lin[1], A, b0, bi, Ts);
-    }
+    ode_contact_init(pl);
 }
 
 static int ode_side(const plant_t *pl, const double y[3], double i)
@@ -486,7 +510,11 @@ static void ode_step(plant_t *pl, double i, double dt)
     double y[3] = {pl->x, pl->v, pl->u};
     const double h = dt / (double)pl->substeps;
     int s, contact = ode_side(pl, y, i);
-    const linear_t *L = &pl->lin[contact];
+    const linear_t *L;
+    if (pl->lin_x_c != pl->p->x_c) {
+        ode_contact_init(pl);
+    }
+    L = &pl->lin[contact];
     if (L->valid && dt == pl->Ts) {
         double z[3];
         int r;
@@ -543,10 +571,10 @@ static void ode_step(plant_t *pl, double i, double dt)
 
 /* ---- one trial ----------------------------------------------------------------------------- */
 
-static double camera_expose(const virco_trial_t *p, rng_t *r, double x)
+static double camera_expose(const virco_trial_t *p, double normal, double x)
 {
     if (p->noise_rms > 0.0) {
-        x += p->noise_rms * rng_normal(r);
+        x += p->noise_rms * normal;
     }
     if (p->quantum > 0.0) {
         x = p->quantum * floor(x / p->quantum + 0.5);
@@ -554,15 +582,54 @@ static double camera_expose(const virco_trial_t *p, rng_t *r, double x)
     return x;
 }
 
-static void run_trial(const virco_trial_t *p, size_t n, const double *x_ref, double Ts,
-                      int substeps, virco_trial_result_t *out, double *x_true_out,
-                      double *current_out)
+/* F_Oo now (harness/oocyte.py's force) and whether the tip is in contact (gap > 0). */
+static double plant_force(const plant_t *pl, int *contact)
+{
+    const virco_trial_t *p = pl->p;
+    const double d = pl->x - p->x_c;
+    if (p->model == VISCOELASTIC) {
+        const double P = (p->k + p->k1) * d - p->k1 * pl->u;
+        *contact = gap(pl, pl->x, pl->u) > 0.0;
+        return *contact && P > 0.0 ? -P : 0.0;
+    }
+    *contact = d > 0.0;
+    if (!*contact) {
+        return 0.0;
+    }
+    return p->model == HERTZ ? -p->k * d * sqrt(d) : -p->k * d;
+}
+
+/* Sample k into the trace's arrays (each may be NULL: not kept). */
+static void record(const trace_t *tr, size_t k, const plant_t *pl, const virco_t *c,
+                   double x_true, double x_meas, double i, uint32_t st)
+{
+    int contact;
+    const double F = plant_force(pl, &contact);
+    if (tr->x_true != NULL) tr->x_true[k] = x_true;
+    if (tr->x_meas != NULL) tr->x_meas[k] = x_meas;
+    if (tr->current != NULL) tr->current[k] = i;
+    if (tr->force_true != NULL) tr->force_true[k] = F;
+    if (tr->in_contact != NULL) tr->in_contact[k] = (uint8_t)contact;
+    if (tr->force_estimate != NULL) tr->force_estimate[k] = (double)virco_force_estimate(c);
+    if (tr->position_estimate != NULL) {
+        tr->position_estimate[k] = (double)virco_position_estimate(c);
+    }
+    if (tr->virtual_input != NULL) tr->virtual_input[k] = (double)virco_virtual_input(c);
+    if (tr->status != NULL) tr->status[k] = st;
+}
+
+/* Samples run: n, or fewer when a trace's chunk ended with the indenter out of view. */
+static size_t run_trial(const virco_trial_t *trial, size_t n, const double *x_ref, double Ts,
+                        int substeps, virco_trial_result_t *out, const trace_t *tr)
 {
     virco_t c;
+    virco_trial_t q = *trial; /* its surface may move (tr->x_c) */
+    const virco_trial_t *p = &q;
     plant_t pl;
     rng_t r;
     double frames[MAX_LATENCY + 1];
     const int L = p->latency < 0 ? 0 : (p->latency > MAX_LATENCY ? MAX_LATENCY : p->latency);
+    const int noisy = p->noise_rms > 0.0;
     int filled = 0, head = 0;
     double sum2 = 0.0, emax = 0.0, imax = 0.0;
     int64_t sat = 0, rej = 0, flt = 0;
@@ -573,8 +640,8 @@ static void run_trial(const virco_trial_t *p, size_t n, const double *x_ref, dou
     pl.Ts = Ts;
     pl.substeps = substeps < 1 ? 1 : substeps;
     pl.x = p->x0;
-    pl.v = 0.0;
-    pl.u = 0.0;
+    pl.v = p->v0;
+    pl.u = p->model == VISCOELASTIC ? p->u0 : 0.0;
     if (p->model == ELASTIC) {
         region_init(&pl.free, p->K_m / p->m, p->K_v / p->m, Ts);
         region_init(&pl.contact, (p->K_m + p->k) / p->m, p->K_v / p->m, Ts);
@@ -584,15 +651,21 @@ static void run_trial(const virco_trial_t *p, size_t n, const double *x_ref, dou
     rng_seed(&r, p->seed);
 
     for (k = 0; k < n; ++k) {
-        const double x_true = pl.x;
-        double x_meas, i, e;
+        double x_true, x_meas, i, e, normal = 0.0;
         uint32_t st;
+        if (tr != NULL && tr->x_c != NULL) {
+            q.x_c = tr->x_c[k];
+        }
+        x_true = pl.x;
+        if (noisy) {
+            normal = tr != NULL && tr->noise != NULL ? tr->noise[k] : rng_normal(&r);
+        }
         /* The camera: the reading of frame k is the exposure of frame k - L (the first L frames
          * repeat the first exposure), as a deque of maxlen L + 1. */
         if (filled < L + 1) {
-            frames[filled++] = camera_expose(p, &r, x_true);
+            frames[filled++] = camera_expose(p, normal, x_true);
         } else {
-            frames[head] = camera_expose(p, &r, x_true); /* overwrite the oldest */
+            frames[head] = camera_expose(p, normal, x_true); /* overwrite the oldest */
             head = head == L ? 0 : head + 1;
         }
         x_meas = frames[head];
@@ -611,25 +684,37 @@ static void run_trial(const virco_trial_t *p, size_t n, const double *x_ref, dou
         }
         sat += (st & VIRCO_STATUS_SATURATED) != 0;
         rej += (st & VIRCO_STATUS_MEAS_REJECTED) != 0;
+#ifdef VIRCO_STATUS_FAULT /* a law without the fault latch (the PID baseline) has no bit */
         flt += (st & VIRCO_STATUS_FAULT) != 0;
+#endif
         finite &= isfinite(e) != 0;
-        if (x_true_out != NULL) {
-            x_true_out[k] = x_true;
-            current_out[k] = i;
+        if (tr != NULL) {
+            record(tr, k, &pl, &c, x_true, x_meas, i, st);
         }
         if (p->model == ELASTIC) {
             elastic_step(&pl, i, Ts);
         } else {
             ode_step(&pl, i, Ts);
         }
+        if (tr != NULL && tr->chunk > 0 && ((k + 1) % tr->chunk == 0 || k + 1 == n)
+            && !(pl.x >= tr->x_min && pl.x <= tr->x_max)) {
+            ++k;
+            break;
+        }
     }
-    out->rms_error = n ? sqrt(sum2 / (double)n) : 0.0;
+    if (tr != NULL && tr->end != NULL) {
+        tr->end[0] = pl.x;
+        tr->end[1] = pl.v;
+        tr->end[2] = pl.u;
+    }
+    out->rms_error = k ? sqrt(sum2 / (double)k) : 0.0;
     out->max_error = emax;
     out->peak_current = imax;
     out->saturated = sat;
     out->rejected = rej;
     out->faulted = flt;
     out->finite = finite;
+    return k;
 }
 
 /* Run n_trials trials of n samples each on the reference x_ref (figures only). */
@@ -638,7 +723,7 @@ void virco_batch_run(size_t n_trials, const virco_trial_t *trials, size_t n, con
 {
     size_t t;
     for (t = 0; t < n_trials; ++t) {
-        run_trial(&trials[t], n, x_ref, Ts, substeps, &out[t], NULL, NULL);
+        (void)run_trial(&trials[t], n, x_ref, Ts, substeps, &out[t], NULL);
     }
 }
 
@@ -647,5 +732,41 @@ void virco_batch_trace(const virco_trial_t *trial, size_t n, const double *x_ref
                        int substeps, virco_trial_result_t *out, double *x_true,
                        double *current)
 {
-    run_trial(trial, n, x_ref, Ts, substeps, out, x_true, current);
+    trace_t tr = {0};
+    tr.x_true = x_true;
+    tr.current = current;
+    (void)run_trial(trial, n, x_ref, Ts, substeps, out, &tr);
+}
+
+/* A scenario run (harness/scenarios.py): the camera's draws `noise` (NULL without noise) and
+ * the surface of each sample `x_c` (NULL: fixed) in; every record of the closed loop out, one
+ * per sample, as harness/closed_loop.py's run_closed_loop returns them. The run ends early, as
+ * the Python loop run in chunks does, after a chunk of `chunk` samples that leaves the indenter
+ * outside [x_min, x_max]. Returns the number of samples run; `end` receives the plant's final
+ * position, velocity and dashpot extension. */
+size_t virco_batch_scenario(const virco_trial_t *trial, size_t n, const double *x_ref, double Ts,
+                            int substeps, const double *noise, const double *x_c, double x_min,
+                            double x_max, size_t chunk, virco_trial_result_t *out,
+                            double *x_true, double *x_meas, double *current,
+                            double *force_true, double *force_estimate,
+                            double *position_estimate, double *virtual_input, uint32_t *status,
+                            uint8_t *in_contact, double *end)
+{
+    trace_t tr;
+    tr.noise = noise;
+    tr.x_c = x_c;
+    tr.x_min = x_min;
+    tr.x_max = x_max;
+    tr.chunk = chunk;
+    tr.x_true = x_true;
+    tr.x_meas = x_meas;
+    tr.current = current;
+    tr.force_true = force_true;
+    tr.force_estimate = force_estimate;
+    tr.position_estimate = position_estimate;
+    tr.virtual_input = virtual_input;
+    tr.status = status;
+    tr.in_contact = in_contact;
+    tr.end = end;
+    return run_trial(trial, n, x_ref, Ts, substeps, out, &tr);
 }
