@@ -550,15 +550,21 @@ def contact_loss(controller, device, model: str = "elastic", K_Oo: float = 0.02,
 
 
 def stiffness_sweep(controller, device, stiffnesses=(0.006, 0.01, 0.02, 0.035, 0.05),
-                    models=OOCYTE_MODELS, camera: Camera | None = None, **options
-                    ) -> ScenarioResult:
+                    models=OOCYTE_MODELS, camera: Camera | None = None, on_row=None,
+                    **options) -> ScenarioResult:
     """The load-unload test over a grid of stiffnesses and oocyte models, as a table.
 
     ``rows`` holds the figures of each run (with ``model`` and ``K_Oo``); ``figures`` the worst
-    case over the grid. ``options`` go to :func:`load_unload_test`.
+    case over the grid. ``on_row(figures)``, if given, is called as each run finishes.
+    ``options`` go to :func:`load_unload_test`.
     """
-    rows = [load_unload_test(controller, device, model, float(k), camera, **options).figures
-            for model in models for k in stiffnesses]
+    rows = []
+    for model in models:
+        for k in stiffnesses:
+            rows.append(load_unload_test(controller, device, model, float(k), camera,
+                                         **options).figures)
+            if on_row is not None:
+                on_row(rows[-1])
     worst = {"rms_error": max(r["rms_error"] for r in rows),
              "max_error": max(r["max_error"] for r in rows),
              "preload": max(r["preload"] for r in rows),

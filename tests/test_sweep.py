@@ -10,7 +10,9 @@
 
 from __future__ import annotations
 
+import io
 import re
+import sys
 
 import numpy as np
 import pytest
@@ -82,10 +84,17 @@ def test_results_do_not_depend_on_the_number_of_processes(default_device):
     assert one.tobytes() == two.tobytes()
 
 
-def test_sweep_reports_and_replays_its_worst_trial(capsys):
-    assert main(["sweep", "--runs", "16", "--jobs", "2", "--seed", "5"]) == 0
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_sweep_reports_and_replays_its_worst_trial(capsys, monkeypatch):
+    with monkeypatch.context() as m:  # a terminal: the progress bar is drawn on stderr
+        m.setattr(sys, "stderr", _Terminal())
+        assert main(["sweep", "--runs", "16", "--jobs", "2", "--seed", "5"]) == 0
+        assert "16/16" in sys.stderr.getvalue()
     out = capsys.readouterr()
-    assert "16/16 trials" in out.err  # the progress bar
     for label in ("rms error, all (16)", "max error, all (16)", "lost: 0 of 16", "M steps/s"):
         assert label in out.out, label
     worst = re.search(r"worst trial (\d+): max error ([\d.]+) µm", out.out)
@@ -95,7 +104,8 @@ def test_sweep_reports_and_replays_its_worst_trial(capsys):
     assert f"max error {worst.group(2)} µm" in replay
     # The same seed on one process prints the same distribution.
     assert main(["sweep", "--runs", "16", "--jobs", "1", "--seed", "5"]) == 0
-    again = capsys.readouterr().out
+    again, err = capsys.readouterr()
+    assert err == ""  # not a terminal: no bar
     table = [line for line in out.out.splitlines() if "error," in line]
     assert table == [line for line in again.splitlines() if "error," in line]
 

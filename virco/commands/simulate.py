@@ -30,6 +30,7 @@ from ..codegen.numbers import REAL_TYPES
 from ..harness.camera import Camera
 from ..harness.firmware import Firmware
 from ..harness.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
+from ..progress import bar, emit
 from .device_options import add_device_arguments, device_from_args
 
 #: Stiffnesses of the load-unload table when --stiffness is not given [N/m].
@@ -107,18 +108,18 @@ def _check(args) -> None:
         raise ValueError(f"--start-depth does not apply to --scenario {args.scenario}")
 
 
-def _load_unload_table(args, device, fw, label: str, name: str) -> tuple[dict, bool]:
+def _load_unload_table(args, device, fw, label: str, name: str, progress) -> tuple[dict, bool]:
     stiffnesses = args.stiffness or list(DEFAULT_STIFFNESSES)
     model = (args.model or ["elastic"])[0]
     protocol = ("" if args.start_depth is None
                 else f", in contact from {args.start_depth * 1e6:g} µm")
     models = "" if model == "elastic" else f", {model} oocyte"
-    print(f"load-unload on {name} firmware ({fw.real}), device {device.name}, "
-          f"w0 = {device.w0!r} rad/s, camera noise {args.noise * 1e6:g} µm RMS, "
-          f"latency {args.latency} frame(s){models}{protocol}")
-    print(f"{'K_Oo [N/m]':>11} {'RMS err [µm]':>13} {'max err [µm]':>13} "
-          f"{'peak i [A]':>11} {'i noise [mA]':>13} {'max |F| [nN]':>13} "
-          f"{'preload [nN]':>13} {'resid [µm]':>11}  lost")
+    emit(f"load-unload on {name} firmware ({fw.real}), device {device.name}, "
+         f"w0 = {device.w0!r} rad/s, camera noise {args.noise * 1e6:g} µm RMS, "
+         f"latency {args.latency} frame(s){models}{protocol}")
+    emit(f"{'K_Oo [N/m]':>11} {'RMS err [µm]':>13} {'max err [µm]':>13} "
+         f"{'peak i [A]':>11} {'i noise [mA]':>13} {'max |F| [nN]':>13} "
+         f"{'preload [nN]':>13} {'resid [µm]':>11}  lost")
     results, lost = {}, False
     for k in stiffnesses:
         # With the defaults (elastic, no start depth) this is load_unload, the paper's Fig. 5,
@@ -128,33 +129,39 @@ def _load_unload_table(args, device, fw, label: str, name: str) -> tuple[dict, b
         f = res.figures
         results[f"{label}, K_Oo = {k:g} N/m"] = res
         lost |= f["lost"]
-        print(f"{k:>11.4g} {f['rms_error'] * 1e6:>13.4f} {f['max_error'] * 1e6:>13.4f} "
-              f"{f['peak_current']:>11.4f} {f['current_noise'] * 1e3:>13.3f} "
-              f"{f['max_force'] * 1e9:>13.1f} {f['preload'] * 1e9:>13.2f} "
-              f"{f['residual_indentation'] * 1e6:>11.3f}  {'LOST' if f['lost'] else 'no'}")
+        progress.update()
+        emit(f"{k:>11.4g} {f['rms_error'] * 1e6:>13.4f} {f['max_error'] * 1e6:>13.4f} "
+             f"{f['peak_current']:>11.4f} {f['current_noise'] * 1e3:>13.3f} "
+             f"{f['max_force'] * 1e9:>13.1f} {f['preload'] * 1e9:>13.2f} "
+             f"{f['residual_indentation'] * 1e6:>11.3f}  {'LOST' if f['lost'] else 'no'}")
     return results, lost
 
 
-def _sweep_table(args, device, fw, label: str) -> tuple[dict, bool]:
-    stiffnesses = args.stiffness or [0.006, 0.01, 0.02, 0.035, 0.05]
-    models = args.model or list(OOCYTE_MODELS)
+def _sweep_grid(args) -> tuple[list[float], list[str]]:
+    return args.stiffness or [0.006, 0.01, 0.02, 0.035, 0.05], args.model or list(OOCYTE_MODELS)
+
+
+def _sweep_table(args, device, fw, label: str, progress) -> tuple[dict, bool]:
+    stiffnesses, models = _sweep_grid(args)
+    emit(f"stiffness-sweep on {label} firmware ({fw.real}), device {device.name}, camera "
+         f"noise {args.noise * 1e6:g} µm RMS, latency {args.latency} frame(s)")
+    emit(f"{'model':>12} {'K_Oo [N/m]':>11} {'RMS err [µm]':>13} {'max err [µm]':>13} "
+         f"{'preload [nN]':>13} {'resid [µm]':>11} {'peak i [A]':>11} {'i noise [mA]':>13} "
+         f"{'max |F| [nN]':>13}  lost")
+
+    def row(f):  # printed as each run finishes
+        progress.update()
+        emit(f"{f['model']:>12} {f['K_Oo']:>11.4g} {f['rms_error'] * 1e6:>13.4f} "
+             f"{f['max_error'] * 1e6:>13.4f} {f['preload'] * 1e9:>13.2f} "
+             f"{f['residual_indentation'] * 1e6:>11.3f} {f['peak_current']:>11.4f} "
+             f"{f['current_noise'] * 1e3:>13.3f} {f['max_force'] * 1e9:>13.1f}  "
+             f"{'LOST' if f['lost'] else 'no'}")
     res = SCENARIOS["stiffness-sweep"](fw, device, stiffnesses, models, _camera(args, device),
-                                       start_depth=args.start_depth, **_hold(args))
-    print(f"stiffness-sweep on {label} firmware ({fw.real}), device {device.name}, camera "
-          f"noise {args.noise * 1e6:g} µm RMS, latency {args.latency} frame(s)")
-    print(f"{'model':>12} {'K_Oo [N/m]':>11} {'RMS err [µm]':>13} {'max err [µm]':>13} "
-          f"{'preload [nN]':>13} {'resid [µm]':>11} {'peak i [A]':>11} {'i noise [mA]':>13} "
-          f"{'max |F| [nN]':>13}  lost")
-    for f in res.rows:
-        print(f"{f['model']:>12} {f['K_Oo']:>11.4g} {f['rms_error'] * 1e6:>13.4f} "
-              f"{f['max_error'] * 1e6:>13.4f} {f['preload'] * 1e9:>13.2f} "
-              f"{f['residual_indentation'] * 1e6:>11.3f} {f['peak_current']:>11.4f} "
-              f"{f['current_noise'] * 1e3:>13.3f} {f['max_force'] * 1e9:>13.1f}  "
-              f"{'LOST' if f['lost'] else 'no'}")
+                                       on_row=row, start_depth=args.start_depth, **_hold(args))
     return {label: res}, res.figures["lost"]
 
 
-def _single(args, device, fw, label: str) -> tuple[dict, bool]:
+def _single(args, device, fw, label: str, progress) -> tuple[dict, bool]:
     camera = _camera(args, device)
     K = (args.stiffness or [0.02])[0]
     options = {}
@@ -165,9 +172,10 @@ def _single(args, device, fw, label: str) -> tuple[dict, bool]:
         options["start_depth"] = args.start_depth
     options.update(_hold(args))
     res = SCENARIOS[args.scenario](fw, device, camera=camera, **options)
-    print(f"{args.scenario} on {label} firmware ({fw.real}), device {device.name}, camera "
-          f"noise {args.noise * 1e6:g} µm RMS, latency {args.latency} frame(s)")
-    print(res.format())
+    progress.update()
+    emit(f"{args.scenario} on {label} firmware ({fw.real}), device {device.name}, camera "
+         f"noise {args.noise * 1e6:g} µm RMS, latency {args.latency} frame(s)")
+    emit(res.format())
     return {label: res}, bool(res.figures.get("lost", False))
 
 
@@ -201,22 +209,28 @@ def run(args: argparse.Namespace) -> int:
     _check(args)
     controllers = ["virco", "pid"] if args.controller == "both" else [args.controller]
     results, lost = {}, False
-    with tempfile.TemporaryDirectory(prefix="virco-simulate-") as workdir:
+    # The bar counts the firmware of each controller (generated and built) and every run.
+    runs = {"load-unload": len(args.stiffness or DEFAULT_STIFFNESSES),
+            "stiffness-sweep": len(_sweep_grid(args)[0]) * len(_sweep_grid(args)[1])}
+    total = len(controllers) * (1 + runs.get(args.scenario, 1))
+    with tempfile.TemporaryDirectory(prefix="virco-simulate-") as workdir, \
+            bar(total, f"simulate {args.scenario}") as progress:
         for n, controller in enumerate(controllers):
             fw = _firmware(args, device, workdir, controller)
+            progress.update()
             law = fw.design.get("controller", "virco")
             label = _NAMES.get(law, law)
             if n:
-                print()
+                emit()
             if args.scenario == "load-unload":
                 name = fw.folder.name if args.firmware else "generated"
                 if args.controller == "both":
                     name = f"{label} {name}"
-                res, l = _load_unload_table(args, device, fw, label, name)
+                res, l = _load_unload_table(args, device, fw, label, name, progress)
             elif args.scenario == "stiffness-sweep":
-                res, l = _sweep_table(args, device, fw, label)
+                res, l = _sweep_table(args, device, fw, label, progress)
             else:
-                res, l = _single(args, device, fw, label)
+                res, l = _single(args, device, fw, label, progress)
             results.update(res)
             lost |= l
     if args.csv:

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 
@@ -33,6 +32,7 @@ from ..codegen.generate import generate
 from ..codegen.numbers import REAL_TYPES
 from ..harness import batch
 from ..harness.scenarios import LOST_DISTANCE
+from ..progress import bar
 from .device_options import add_device_arguments, device_from_args, override_words
 
 PERCENTILES = (0, 50, 95, 99, 100)
@@ -49,17 +49,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="replay trial K of the seed alone and print it")
     parser.add_argument("--real", choices=REAL_TYPES, default="double",
                         help="real type of the generated firmware (default double)")
-
-
-def _progress(done: int, total: int, start: float) -> None:
-    width = 30
-    filled = int(width * done / total) if total else width
-    rate = done / max(time.perf_counter() - start, 1e-9)
-    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} trials "
-                     f"({rate:.0f}/s)")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
 
 
 def describe(row, device) -> str:
@@ -122,8 +111,9 @@ def run(args: argparse.Namespace) -> int:
         trials = batch.draw_trials(device, args.runs, args.seed)
         jobs = args.jobs or os.cpu_count() or 1
         start = time.perf_counter()
-        results = batch.run_parallel(folder, trials, x_ref, device.Ts, jobs=jobs,
-                                     progress=lambda d, t: _progress(d, t, start))
+        with bar(args.runs, "sweep", unit="trial", leave=True) as progress:
+            results = batch.run_parallel(folder, trials, x_ref, device.Ts, jobs=jobs,
+                                         progress=lambda d, t: progress.update(d - progress.n))
         seconds = time.perf_counter() - start
     steps = args.runs * x_ref.size
     u = device.uncertainty

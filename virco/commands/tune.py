@@ -22,9 +22,11 @@ from ..design.convergence import convergence_time, slowest_mode_time
 from ..design.device import SCHEMA, Device
 from ..design.noise import noise_figures
 from ..design.synthesis import make_design
+from ..progress import bar, emit
 from .device_options import device_from_args
 
-__all__ = ["TuneRow", "parse_values", "sweep", "tracking_rms", "format_table", "plot"]
+__all__ = ["TuneRow", "parse_values", "sweep", "iter_sweep", "tracking_rms", "format_table",
+           "format_header", "format_row", "format_footer", "plot"]
 
 #: Oocyte stiffnesses of the tracking test [N/m]: the paper's measured range (Section II).
 TRACKING_STIFFNESSES = (0.006, 0.02, 0.05)
@@ -118,17 +120,16 @@ def tracking_rms(device: Device, stiffnesses=TRACKING_STIFFNESSES) -> float:
     return worst
 
 
-def sweep(device: Device, w0s, K_is=None, tracking: bool = True,
-          stiffnesses=TRACKING_STIFFNESSES) -> list[TuneRow]:
-    """Evaluate every (w0, K_i) pair; ``K_is=None`` keeps the device's K_i."""
-    rows = []
+def iter_sweep(device: Device, w0s, K_is=None, tracking: bool = True,
+               stiffnesses=TRACKING_STIFFNESSES):
+    """The rows of :func:`sweep`, each as soon as it is computed (K_i outer, w0 inner)."""
     for K_i in (K_is if K_is else [device.K_i]):
         for w0 in w0s:
             dev = device.with_overrides(w0=float(w0), K_i=float(K_i))
             design = make_design(dev)
             cert = certify(design)
             noise = [noise_figures(design, k) for k in (dev.K_Oo_min, dev.K_Oo_max)]
-            rows.append(TuneRow(
+            yield TuneRow(
                 w0=float(w0), K_i=float(K_i), observer_poles=design.observer_poles,
                 convergence_time=convergence_time(design),
                 slowest_mode_time=slowest_mode_time(design),
@@ -136,8 +137,13 @@ def sweep(device: Device, w0s, K_is=None, tracking: bool = True,
                 position_noise=max(n.position for n in noise),
                 worst_rho=cert.worst_rho, bound=cert.bound, refused=not cert.passed,
                 tracking_rms=tracking_rms(dev, stiffnesses) if tracking else None,
-                worst_case=cert.worst_case()))
-    return rows
+                worst_case=cert.worst_case())
+
+
+def sweep(device: Device, w0s, K_is=None, tracking: bool = True,
+          stiffnesses=TRACKING_STIFFNESSES) -> list[TuneRow]:
+    """Evaluate every (w0, K_i) pair; ``K_is=None`` keeps the device's K_i."""
+    return list(iter_sweep(device, w0s, K_is, tracking, stiffnesses))
 
 
 def _poles(p: np.ndarray) -> str:
@@ -150,28 +156,40 @@ def _poles(p: np.ndarray) -> str:
     return " ".join(out)
 
 
-def format_table(rows: list[TuneRow], device: Device) -> str:
-    """The sweep as an aligned text table with a header that says what every column is."""
+def format_header() -> list[str]:
+    """The table's two header lines: what every column is, and its unit."""
     head = (f"{'w0':>6} {'K_i':>8} {'observer poles [rad/s]':>28} {'I_hat 1%':>9} "
             f"{'slowest':>8} {'i noise':>8} {'x noise':>8} {'worst':>9} {'track':>7}  status")
     units = (f"{'rad/s':>6} {'A/(m s)':>8} {'':>28} {'[ms]':>9} {'[ms]':>8} "
              f"{'[mA/um]':>8} {'[um/um]':>8} {'rho':>9} {'[um]':>7}")
-    lines = [head, units]
-    for r in rows:
-        track = "-" if r.tracking_rms is None else f"{r.tracking_rms * 1e6:.4f}"
-        conv = "inf" if math.isinf(r.convergence_time) else f"{r.convergence_time * 1e3:.0f}"
-        status = "REFUSED" if r.refused else "ok"
-        lines.append(f"{r.w0:>6.4g} {r.K_i:>8.3g} {_poles(r.observer_poles):>28} {conv:>9} "
-                     f"{r.slowest_mode_time * 1e3:>8.0f} {r.current_noise * 1e3:>8.1f} "
-                     f"{r.position_noise:>8.3f} {r.worst_rho:>9.6f} {track:>7}  {status}")
+    return [head, units]
+
+
+def format_row(r: TuneRow) -> str:
+    """One row of the table."""
+    track = "-" if r.tracking_rms is None else f"{r.tracking_rms * 1e6:.4f}"
+    conv = "inf" if math.isinf(r.convergence_time) else f"{r.convergence_time * 1e3:.0f}"
+    status = "REFUSED" if r.refused else "ok"
+    return (f"{r.w0:>6.4g} {r.K_i:>8.3g} {_poles(r.observer_poles):>28} {conv:>9} "
+            f"{r.slowest_mode_time * 1e3:>8.0f} {r.current_noise * 1e3:>8.1f} "
+            f"{r.position_noise:>8.3f} {r.worst_rho:>9.6f} {track:>7}  {status}")
+
+
+def format_table(rows: list[TuneRow], device: Device) -> str:
+    """The sweep as an aligned text table with a header that says what every column is."""
+    return "\n".join(format_header() + [format_row(r) for r in rows]
+                     + [format_footer(rows, device)])
+
+
+def format_footer(rows: list[TuneRow], device: Device) -> str:
+    """The line under the table: the certificate's bound and box, the noise's scale."""
     bound = rows[0].bound if rows else math.exp(-device.Ts / device.tau_max)
-    lines.append(
+    return (
         f"certificate: refused when worst rho > {bound:.6f} = exp(-Ts/tau_max), over K_Oo in "
         f"[{device.K_Oo_min:g}, {device.K_Oo_max:g}] N/m ({device.n_K_Oo} points), latency "
         f"0..{device.latency_max}, ±{device.uncertainty * 100:g} % on m, K_v, K_m, K_e. "
         f"Noise per um RMS of camera noise (x0.05 for the paper's tracker), worst of K_Oo_min "
         f"and K_Oo_max.")
-    return "\n".join(lines)
 
 
 def plot(rows: list[TuneRow], path: str) -> None:
@@ -224,10 +242,18 @@ def run(args: argparse.Namespace) -> int:
              else TRACKING_STIFFNESSES)
     if any(w <= 0 for w in w0s):
         raise ValueError(f"--w0 {args.w0!r}: w0 must be > 0")
-    rows = sweep(device, w0s, K_is, tracking=not args.no_tracking, stiffnesses=stiff)
-    print(f"virco tune: device {device.name}, {device.gains} gains, {device.method}, "
-          f"Ts = {device.Ts:g} s")
-    print(format_table(rows, device))
+    emit(f"virco tune: device {device.name}, {device.gains} gains, {device.method}, "
+         f"Ts = {device.Ts:g} s")
+    for line in format_header():
+        emit(line)
+    rows = []
+    with bar(len(w0s) * len(K_is or [device.K_i]), "tune", unit="design") as progress:
+        for row in iter_sweep(device, w0s, K_is, tracking=not args.no_tracking,
+                              stiffnesses=stiff):
+            rows.append(row)
+            progress.update()
+            emit(format_row(row))  # each row as it is computed
+    emit(format_footer(rows, device))
     if args.plot:
         plot(rows, args.plot)
         print(f"wrote {args.plot}")
