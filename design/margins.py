@@ -203,18 +203,22 @@ def margins(design: Design, K_Oo: float = 0.0, factors=None, latency: int = 0) -
                        phase_margin=None, phase_crossover=None, delay_margin=None,
                        delay_crossover=None, **case)
 
-    def L(w):
-        return loop_response(loop, Ts, w)
+    eye, A, B, H = np.eye(loop.n), loop.A_open, loop.B_plant, loop.H_current
+
+    def L1(x: float) -> complex:
+        # loop_response at one frequency, without the batch's broadcasting: the root searches
+        # below evaluate it a few hundred times per loop, inside every virco generate.
+        return complex(-(np.linalg.solve(np.exp(1j * x * Ts) * eye - A, B) @ H))
 
     w_nyq = math.pi / Ts
     w = np.geomspace(w_nyq * _W_MIN_FRACTION, w_nyq, N_FREQUENCIES)
-    Lw = L(w)
+    Lw = loop_response(loop, Ts, w)
 
     # Phase crossovers: L real and negative. Im L also vanishes where L is real positive;
     # those are no threat to a positive coil gain and are dropped.
     critical = []
-    for wc in _crossings(lambda x: L(x)[0].imag, w, Lw.imag):
-        v = L(wc)[0]
+    for wc in _crossings(lambda x: L1(x).imag, w, Lw.imag):
+        v = L1(wc)
         if v.real < 0.0:
             critical.append(1.0 / abs(v))
     # At w = pi/Ts, L is real: a negative value there is a phase crossover too.
@@ -224,8 +228,8 @@ def margins(design: Design, K_Oo: float = 0.0, factors=None, latency: int = 0) -
     low = max((g for g in critical if g < 1.0), default=None)
 
     pm, pm_w, dm, dm_w = None, None, None, None
-    for wc in _crossings(lambda x: abs(L(x)[0]) - 1.0, w, np.abs(Lw) - 1.0):
-        phi = math.degrees(np.angle(L(wc)[0])) + 180.0
+    for wc in _crossings(lambda x: abs(L1(x)) - 1.0, w, np.abs(Lw) - 1.0):
+        phi = math.degrees(np.angle(L1(wc))) + 180.0
         phi = (phi + 180.0) % 360.0 - 180.0            # wrapped to [-180, 180)
         if pm is None or abs(phi) < abs(pm):
             pm, pm_w = phi, wc
