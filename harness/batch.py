@@ -26,17 +26,23 @@ import numpy as np
 from .closed_loop import load_unload_reference
 from .firmware import HOST_FLAGS, WARNING_FLAGS, build_shared
 
-__all__ = ["TRIAL_DTYPE", "RESULT_DTYPE", "MODELS", "SUBSTEPS", "Ranges", "BatchLibrary",
+__all__ = ["TRIAL_DTYPE", "RESULT_DTYPE", "MODELS", "SUBSTEPS", "SWEEP_SUBSTEPS", "Ranges",
+           "BatchLibrary",
            "draw_trials", "run_trials", "run_parallel", "reference", "library_path",
            "run_compiled", "trial_from_plant"]
 
 _C = Path(__file__).with_name("c")
 #: Sources compiled with a generated folder (the trajectory harness and the batch).
 SOURCES = (_C / "virco_harness.c", _C / "virco_batch.c")
-#: RK4 substeps per sample for the Hertz and viscoelastic plants (h = Ts/2 = 0.5 ms: the
-#: stiffest contact, 0.05 N/m on 8 mg, rings at ~80 rad/s, so h*omega = 0.04; against the
-#: plant.py DOP853 integrator, trajectories agree to 1e-15 m).
+#: RK4 substeps per sample for the Hertz and viscoelastic plants of a scenario run (h = Ts/2 =
+#: 0.5 ms: the stiffest contact, 0.05 N/m on 8 mg, rings at ~80 rad/s, so h*omega = 0.04;
+#: against the plant.py DOP853 integrator, trajectories agree to 1e-14 m).
 SUBSTEPS = 2
+#: RK4 substeps per sample of the Monte Carlo (:func:`run_trials`, :func:`run_parallel`,
+#: ``virco sweep``): one, h*omega = 0.08, trajectories within 1e-13 m of DOP853 (the tests'
+#: bound is 1e-12 m, the camera's noise 5e-8 m) at half the cost of the Hertz contact, where a
+#: sweep spends most of its plant time.
+SWEEP_SUBSTEPS = 1
 #: Oocyte models, by the C code's number.
 MODELS = ("elastic", "hertz", "viscoelastic")
 
@@ -163,7 +169,7 @@ def _optional(dtype):
 
 
 def run_trials(folder: str | Path, trials: np.ndarray, x_ref: np.ndarray, Ts: float,
-               substeps: int = SUBSTEPS) -> np.ndarray:
+               substeps: int = SWEEP_SUBSTEPS) -> np.ndarray:
     """Run the trials in this process with the controller of a generated folder."""
     return BatchLibrary(library_path(folder)).run(trials, x_ref, Ts, substeps)
 
@@ -323,7 +329,7 @@ def _work(task):
 
 def run_parallel(folder: str | Path, trials: np.ndarray, x_ref: np.ndarray, Ts: float,
                  jobs: int | None = None, chunk: int = 64, progress=None,
-                 substeps: int = SUBSTEPS) -> np.ndarray:
+                 substeps: int = SWEEP_SUBSTEPS) -> np.ndarray:
     """Run the trials split over ``jobs`` processes (default: every core).
 
     Parameters

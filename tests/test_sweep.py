@@ -2,8 +2,9 @@
 
 * The C plant is the Python plant: on the same controller, reference and ideal camera (with
   latency), the trajectories of all three oocyte models agree to 1e-12 m and the figures to 1e-9
-  relative (elastic: both exact; Hertz and viscoelastic: RK4 with contact location against
-  DOP853 at rtol 1e-10).
+  relative with the scenarios' two RK4 substeps per sample, 1e-8 with the sweep's one
+  (elastic: both exact; Hertz and viscoelastic: RK4 with contact location against DOP853 at
+  rtol 1e-10; measured 5e-15 m and 2e-10, 4e-14 m and 3e-9).
 * A sweep is deterministic for a seed whatever the number of processes, and any trial replays
   alone.
 """
@@ -40,13 +41,14 @@ def trial_row(device, model: str, latency: int, **oocyte) -> np.ndarray:
     return row
 
 
+@pytest.mark.parametrize("substeps, rel", [(batch.SUBSTEPS, 1e-9), (batch.SWEEP_SUBSTEPS, 1e-8)])
 @pytest.mark.parametrize("model, oocyte, params", [
     ("elastic", lambda x_c: ElasticOocyte(0.03, x_c=x_c), {"k": 0.03}),
     ("hertz", lambda x_c: HertzOocyte(6.32, x_c=x_c), {"k": 6.32}),
     ("viscoelastic", lambda x_c: ViscoelasticOocyte(0.02, 0.02, 0.3, x_c=x_c),
      {"k": 0.02, "k1": 0.02, "tau": 0.3}),
 ])
-def test_c_plant_follows_the_python_plant(default_device, model, oocyte, params):
+def test_c_plant_follows_the_python_plant(default_device, model, oocyte, params, substeps, rel):
     dev = default_device
     # A short load/unload: in contact, out of it again (the viscoelastic surface lags behind).
     x_ref = load_unload_reference(dev.x_u, dev.Ts, ramp_time=0.5, hold=0.05)[1]
@@ -54,12 +56,12 @@ def test_c_plant_follows_the_python_plant(default_device, model, oocyte, params)
     py = run_closed_loop(fw, Indenter(dev, oocyte(dev.x_u), x0=x_ref[0]), x_ref,
                          camera=Camera(Ts=dev.Ts, noise_rms=0.0, latency=1))
     row = trial_row(dev, model, 1, x0=x_ref[0], **params)
-    c = batch.BatchLibrary(batch.library_path(FOLDER)).trace(row, x_ref, dev.Ts)
+    c = batch.BatchLibrary(batch.library_path(FOLDER)).trace(row, x_ref, dev.Ts, substeps)
     assert np.max(np.abs(c["x_true"] - py["x_true"])) < 1e-12
     assert np.any(py["in_contact"]) and not py["in_contact"][-1]
     err = py["x_true"] - x_ref
-    assert c["figures"]["rms_error"] == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=1e-9)
-    assert c["figures"]["max_error"] == pytest.approx(np.max(np.abs(err)), rel=1e-9)
+    assert c["figures"]["rms_error"] == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=rel)
+    assert c["figures"]["max_error"] == pytest.approx(np.max(np.abs(err)), rel=rel)
 
 
 def test_trials_are_drawn_per_index_within_their_ranges(default_device):

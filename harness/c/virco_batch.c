@@ -19,7 +19,7 @@
  *
  * The camera adds Gaussian noise, optional rounding to a quantum, and whole frames of latency,
  * exactly as harness/camera.py's Camera does. The Monte Carlo draws its noise from xoshiro256**
- * seeded per trial (polar method): its random stream differs from numpy's. A scenario run
+ * seeded per trial (ziggurat method): its random stream differs from numpy's. A scenario run
  * (virco_batch_scenario) takes the camera's own numpy draws as an array instead, so that its
  * readings are those of the Python closed loop, and records the whole trajectory.
  */
@@ -70,8 +70,6 @@ typedef struct {
 
 typedef struct {
     uint64_t s[4];
-    double spare;
-    int has_spare;
 } rng_t;
 
 static uint64_t splitmix64(uint64_t *x)
@@ -88,7 +86,6 @@ static void rng_seed(rng_t *r, uint64_t seed)
     for (k = 0; k < 4; ++k) {
         r->s[k] = splitmix64(&seed);
     }
-    r->has_spare = 0;
 }
 
 static uint64_t rotl(uint64_t x, int k)
@@ -96,7 +93,7 @@ static uint64_t rotl(uint64_t x, int k)
     return (x << k) | (x >> (64 - k));
 }
 
-static double rng_uniform(rng_t *r) /* (0, 1) */
+static uint64_t rng_next(rng_t *r) /* xoshiro256** */
 {
     uint64_t *s = r->s;
     const uint64_t out = rotl(s[1] * 5u, 7) * 9u;
@@ -107,25 +104,71 @@ static double rng_uniform(rng_t *r) /* (0, 1) */
     s[0] ^= s[3];
     s[2] ^= t;
     s[3] = rotl(s[3], 45);
-    return ((double)(out >> 11) + 0.5) * (1.0 / 9007199254740992.0);
+    return out;
 }
 
-static double rng_normal(rng_t *r) /* Marsaglia's polar method */
+static double to_open_unit(uint64_t bits) /* the top 53 bits as a double in (0, 1) */
 {
-    double u, v, q;
-    if (r->has_spare) {
-        r->has_spare = 0;
-        return r->spare;
+    return ((double)(bits >> 11) + 0.5) * (1.0 / 9007199254740992.0);
+}
+
+static double rng_uniform(rng_t *r) /* (0, 1) */
+{
+    return to_open_unit(rng_next(r));
+}
+
+/* Standard normal draws by the ziggurat method of Marsaglia and Tsang (2000) in Doornik's
+ * formulation (2005): 128 boxes of equal area, the box index from the low 7 bits of a draw and
+ * the abscissa from its top 53 (disjoint bits of one xoshiro256** output, so independent); a
+ * draw inside its box's rectangle (99 % of them) costs one output and a multiplication. */
+enum { ZIG_BOXES = 128 };
+#define ZIG_R 3.442619855899       /* start of the tail */
+#define ZIG_V 9.91256303526217e-3  /* area of each box */
+static double zig_x[ZIG_BOXES + 1], zig_ratio[ZIG_BOXES];
+static int zig_ready;
+
+static void zig_init(void)
+{
+    double f = exp(-0.5 * ZIG_R * ZIG_R);
+    int i;
+    zig_x[0] = ZIG_V / f; /* the base box holds the tail beyond R */
+    zig_x[1] = ZIG_R;
+    zig_x[ZIG_BOXES] = 0.0;
+    for (i = 2; i < ZIG_BOXES; ++i) {
+        zig_x[i] = sqrt(-2.0 * log(ZIG_V / zig_x[i - 1] + f));
+        f = exp(-0.5 * zig_x[i] * zig_x[i]);
     }
-    do {
-        u = 2.0 * rng_uniform(r) - 1.0;
-        v = 2.0 * rng_uniform(r) - 1.0;
-        q = u * u + v * v;
-    } while (q >= 1.0 || q == 0.0);
-    q = sqrt(-2.0 * log(q) / q);
-    r->spare = v * q;
-    r->has_spare = 1;
-    return u * q;
+    for (i = 0; i < ZIG_BOXES; ++i) {
+        zig_ratio[i] = zig_x[i + 1] / zig_x[i];
+    }
+    zig_ready = 1;
+}
+
+static double rng_normal(rng_t *r)
+{
+    for (;;) {
+        const uint64_t bits = rng_next(r);
+        const int i = (int)(bits & 0x7Fu);
+        const double u = 2.0 * to_open_unit(bits) - 1.0;
+        double x, f0, f1;
+        if (fabs(u) < zig_ratio[i]) {
+            return u * zig_x[i];
+        }
+        if (i == 0) { /* the tail beyond R (Marsaglia, 1964) */
+            double t, y;
+            do {
+                t = log(rng_uniform(r)) / ZIG_R;
+                y = log(rng_uniform(r));
+            } while (-2.0 * y < t * t);
+            return u < 0.0 ? t - ZIG_R : ZIG_R - t;
+        }
+        x = u * zig_x[i]; /* in the wedge: accept under the density */
+        f0 = exp(-0.5 * (zig_x[i] * zig_x[i] - x * x));
+        f1 = exp(-0.5 * (zig_x[i + 1] * zig_x[i + 1] - x * x));
+        if (f1 + rng_uniform(r) * (f0 - f1) < 1.0) {
+            return x;
+        }
+    }
 }
 
 /* ---- elastic oocyte: exact piecewise-linear flow (harness/plant.py, LinearRegion) ------------ */
@@ -374,6 +417,43 @@ static void rk4(const plant_t *pl, int contact, double i, const double y[3], dou
     out[2] = y[2] + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]);
 }
 
+/* rk4 for the Hertz oocyte in contact, the same arithmetic with the constant u and the branches
+ * taken out (the Hertz contact is where a sweep spends most of its plant time). */
+static inline double hertz_accel(const plant_t *pl, double i, double x, double v)
+{
+    const virco_trial_t *p = pl->p;
+    const double d = x - p->x_c > 0.0 ? x - p->x_c : 0.0;
+    const double F = -p->k * d * sqrt(d);
+    return pl->ke_m * i - pl->kv_m * v - pl->km_m * (x - p->x_u) + F * pl->inv_m;
+}
+
+static void rk4_hertz_contact(const plant_t *pl, double i, const double y[3], double h,
+                              double out[3])
+{
+    const double hh = 0.5 * h, h6 = h / 6.0;
+    const double x = y[0], v = y[1];
+    const double a1 = hertz_accel(pl, i, x, v);
+    const double x2 = x + hh * v, v2 = v + hh * a1;
+    const double a2 = hertz_accel(pl, i, x2, v2);
+    const double x3 = x + hh * v2, v3 = v + hh * a2;
+    const double a3 = hertz_accel(pl, i, x3, v3);
+    const double x4 = x + h * v3, v4 = v + h * a3;
+    const double a4 = hertz_accel(pl, i, x4, v4);
+    out[0] = x + h6 * (v + 2.0 * (v2 + v3) + v4);
+    out[1] = v + h6 * (a1 + 2.0 * (a2 + a3) + a4);
+    out[2] = y[2] + h6 * (0.0 + 2.0 * (0.0 + 0.0) + 0.0);
+}
+
+static void rk4_step(const plant_t *pl, int contact, double i, const double y[3], double h,
+                     double out[3])
+{
+    if (contact && pl->p->model == HERTZ) {
+        rk4_hertz_contact(pl, i, y, h, out);
+    } else {
+        rk4(pl, contact, i, y, h, out);
+    }
+}
+
 /* expm of a 5x5 matrix: scaling and squaring of a degree-16 Taylor polynomial (|X|/2^s < 1/2,
  * truncation below 1e-20), enough for once per trial. */
 static void expm5(double X[5][5], double E[5][5])
@@ -540,7 +620,7 @@ static void ode_step(plant_t *pl, double i, double dt)
         for (n = 0; n < 100 && remaining > 0.0; ++n) {
             double z[3], a = 0.0, b = remaining;
             int k;
-            rk4(pl, contact, i, y, remaining, z);
+            rk4_step(pl, contact, i, y, remaining, z);
             if ((gap(pl, z[0], z[2]) > 0.0) == contact || gap(pl, z[0], z[2]) == 0.0) {
                 y[0] = z[0];
                 y[1] = z[1];
@@ -549,14 +629,14 @@ static void ode_step(plant_t *pl, double i, double dt)
             }
             for (k = 0; k < 60; ++k) { /* the region is left inside: bisect for the crossing */
                 const double c = 0.5 * (a + b);
-                rk4(pl, contact, i, y, c, z);
+                rk4_step(pl, contact, i, y, c, z);
                 if ((gap(pl, z[0], z[2]) > 0.0) == contact) {
                     a = c;
                 } else {
                     b = c;
                 }
             }
-            rk4(pl, contact, i, y, b, z);
+            rk4_step(pl, contact, i, y, b, z);
             y[0] = z[0];
             y[1] = z[1];
             y[2] = z[2];
@@ -649,6 +729,9 @@ static size_t run_trial(const virco_trial_t *trial, size_t n, const double *x_re
         ode_init(&pl, Ts);
     }
     rng_seed(&r, p->seed);
+    if (!zig_ready) {
+        zig_init();
+    }
 
     for (k = 0; k < n; ++k) {
         double x_true, x_meas, i, e, normal = 0.0;
