@@ -1,6 +1,6 @@
-"""Run the four performance figures of issue 6 and print them as one table.
+"""Run the performance figures and print them as one table.
 
-    python -m benchmarks [--quick] [--skip-suite] [--skip-target] [--json FILE]
+    python -m benchmarks [--quick] [--skip-suite] [--skip-target] [--skip-commands] [--json FILE]
 
 Every figure is a ratio against a baseline measured in the same run, interleaved with it, the
 median of several rounds (the machine may be shared: its speed drifts). Instruction counts
@@ -19,7 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from . import harness_throughput, host_step, target, tool_latency
+from . import commands, harness_throughput, host_step, target, tool_latency
 
 
 def machine() -> str:
@@ -51,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="fewer rounds and 1000 Monte Carlo trials (a smoke run)")
     parser.add_argument("--skip-suite", action="store_true", help="do not time the test suite")
     parser.add_argument("--skip-target", action="store_true", help="skip the QEMU figure")
+    parser.add_argument("--skip-commands", action="store_true",
+                        help="do not time the commands (figure 5)")
     parser.add_argument("--json", metavar="FILE", help="also write every figure as JSON")
     args = parser.parse_args(argv)
     rounds = 61 if args.quick else 301
@@ -98,26 +100,42 @@ def main(argv: list[str] | None = None) -> int:
                                         rounds=3 if args.quick else 5)
         record["throughput"] = dataclasses.asdict(th)
         for name, rate in th.steps_per_s.items():
-            mc = name.startswith("batched")
-            lines.append(_row(f"3 {name}", f"{rate / 1e6:.3f} M steps/s",
-                              f"hand {th.hand_ns:.2f} ns" if mc else "",
-                              f"{th.ratio:.1f}x" if mc else f"{1e9 / rate / th.hand_ns:.0f}x",
-                              "<= 10x" if mc else ""))
+            lines.append(_row(f"3 {name}", f"{rate / 1e6:.3f} M steps/s", "",
+                              f"{1e9 / rate / th.hand_ns:.1f}x", ""))
+        lines.append(_row("3 Monte Carlo, marginal cost per step per core", f"{th.core_ns:.1f} ns",
+                          f"hand {th.hand_ns:.2f} ns", f"{th.ratio:.2f}x", "<= 4x")
+                     + "  [" + ", ".join(f"{k} {v / th.hand_ns:.1f}x"
+                                         for k, v in th.model_ns.items()) + "]")
         lines.append(f"  (figure 3 ratios: ns per closed-loop step / the hand-written C step; "
-                     f"Monte Carlo: {th.trials} trials, {th.mc_ns:.1f} ns per step on {th.jobs} "
-                     f"processes, ratio quartiles {th.ratio_spread[0]:.1f}-"
-                     f"{th.ratio_spread[1]:.1f}x)")
+                     f"Monte Carlo: {th.trials} trials, per core: one process, per-round ratio "
+                     f"quartiles {th.ratio_spread[0]:.2f}-{th.ratio_spread[1]:.2f}x; "
+                     f"{th.mc_ns:.1f} ns per step of wall time on {th.jobs} processes)")
         # 4. Tool latency.
-        lat = tool_latency.measure_generate(work / "latency", rounds=3 if args.quick else 5)
-        record["generate"] = dataclasses.asdict(lat)
-        lines.append(_row("4 virco generate, end to end", f"{lat.generate:.2f} s",
-                          f"python {lat.python:.2f} s", f"{lat.generate / lat.python:.0f}x",
-                          "<= 1.5 s") + f"  [import casadi {lat.casadi_import:.2f} s]")
         cert = tool_latency.measure_certificate(rounds=3 if args.quick else 7)
         record["certificate"] = dataclasses.asdict(cert)
         lines.append(_row("4 certificate inside generate (CPU)", f"{cert.certify * 1e3:.0f} ms",
                           f"eigvals {cert.eigvals * 1e3:.0f} ms", f"{cert.ratio:.2f}x", "")
                      + f"  [{cert.cases} closed loops]")
+        # 5. The commands people wait for.
+        if not args.skip_commands:
+            rows = commands.measure(work / "commands", rounds=3 if args.quick else 5,
+                                    python_loop=not args.quick)
+            record["commands"] = [dataclasses.asdict(r) for r in rows]
+            for r in rows:
+                target_ = f"<= {r.target}" if r.target.endswith("x") else f"<= {r.target} s"
+                extra = f"  [{'met' if r.met else 'NOT MET'}"
+                if r.python_loop is not None:
+                    extra += (f"; Python closed loop {r.python_loop:.1f} s = "
+                              f"{r.python_loop / r.seconds:.0f}x slower")
+                lines.append(_row(f"5 {r.label}", f"{r.seconds:.2f} s",
+                                  f"import {r.bare_import:.2f} s", f"{r.ratio:.2f}x", target_)
+                             + extra + "]")
+            imp = commands.measure_imports()
+            record["generate_imports"] = dataclasses.asdict(imp)
+            top = ", ".join(f"{m} {ms:.0f}" for ms, m in imp.heaviest[:4])
+            lines.append(f"  (virco generate imports {len(imp.extra_modules)} modules beyond "
+                         f"`{commands.BARE_IMPORT}`, {imp.extra_ms:.0f} ms of import: {top} ms; "
+                         f"unused libraries loaded: {', '.join(imp.forbidden) or 'none'})")
     if not args.skip_suite:
         suite = tool_latency.measure_suite()
         record["suite"] = dataclasses.asdict(suite)

@@ -9,8 +9,10 @@
   realistic plant (elastic, Hertz, viscoelastic drawn per trial), every core.
 
 The baseline is the hand-written controller's closed-loop C step on a linear plant
-(:mod:`benchmarks.host_step`), timed between the Monte Carlo rounds; the figure is the median
-over rounds of (Monte Carlo ns per step) / (hand-written ns per step).
+(:mod:`benchmarks.host_step`), timed between the Monte Carlo rounds. The figure is the Monte
+Carlo's marginal cost per simulated step per core: the batch run of one round's trials in this
+process (one core; the library loaded, no process start), over the hand-written step, the median
+over rounds. The same trials split over every core (``run_parallel``) give the throughput.
 """
 
 from __future__ import annotations
@@ -43,11 +45,13 @@ class ThroughputFigures:
 
     steps_per_s: dict[str, float]
     hand_ns: float
-    mc_ns: float
-    ratio: float
+    mc_ns: float          # per step, wall, on `jobs` processes
+    ratio: float          # per core: core_ns / hand_ns, median over rounds
     ratio_spread: tuple[float, float]
     trials: int
     jobs: int
+    core_ns: float = 0.0  # per step on one core (the marginal cost)
+    model_ns: dict = dataclasses.field(default_factory=dict)  # per core, by oocyte model
 
 
 def _naive(device, x_ref: np.ndarray, steps: int) -> float:
@@ -92,17 +96,32 @@ def measure(work: Path, trials: int = 10_000, rounds: int = 5, jobs: int | None 
         "closed-loop trial in one call (C plant, 1 core)": _closed_loop_trial(
             device, x_ref, table[:6]),
     }
-    mc, hand, ratios = [], [], []
+    lib = batch.BatchLibrary(batch.library_path(FOLDER))
+    core_share = max(1, trials // (4 * rounds))  # trials per round timed on one core
+    mc, core, hand, ratios = [], [], [], []
+    models = {name: [] for name in batch.MODELS}
     for chunk in np.array_split(table, rounds):
         hand_ns = statistics.median(host_step.time_rounds(exe, 31, 20_000)["hand"])
         t0 = time.perf_counter()
         batch.run_parallel(FOLDER, chunk, x_ref, device.Ts, jobs=jobs)
-        ns = (time.perf_counter() - t0) / (chunk.size * x_ref.size) * 1e9
-        mc.append(ns)
+        mc.append((time.perf_counter() - t0) / (chunk.size * x_ref.size) * 1e9)
+        one = chunk[:core_share]
+        t0 = time.perf_counter()
+        lib.run(one, x_ref, device.Ts, batch.SWEEP_SUBSTEPS)
+        ns = (time.perf_counter() - t0) / (one.size * x_ref.size) * 1e9
+        for k, name in enumerate(batch.MODELS):  # the same trials, by model (not a figure)
+            sel = one[one["model"] == k]
+            if sel.size:
+                t0 = time.perf_counter()
+                lib.run(sel, x_ref, device.Ts, batch.SWEEP_SUBSTEPS)
+                models[name].append((time.perf_counter() - t0) / (sel.size * x_ref.size) * 1e9)
+        core.append(ns)
         hand.append(hand_ns)
         ratios.append(ns / hand_ns)
     rates[f"batched Monte Carlo ({jobs} processes)"] = 1e9 / statistics.median(mc)
     q = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else [ratios[0]] * 3
     return ThroughputFigures(steps_per_s=rates, hand_ns=statistics.median(hand),
                              mc_ns=statistics.median(mc), ratio=statistics.median(ratios),
-                             ratio_spread=(q[0], q[2]), trials=trials, jobs=jobs)
+                             ratio_spread=(q[0], q[2]), trials=trials, jobs=jobs,
+                             core_ns=statistics.median(core),
+                             model_ns={k: statistics.median(v) for k, v in models.items() if v})

@@ -314,6 +314,26 @@ static void elastic_step(plant_t *pl, double i, double dt)
     double x = pl->x, v = pl->v, remaining = dt;
     const double F = p->K_e * i + p->K_m * p->x_u;
     int n;
+    if (dt == pl->Ts) {
+        /* The usual sample: one chunk in one region, no turning point, no crossing. The same
+         * arithmetic as the first pass of the loop below (which takes every other case). */
+        const int contact = elastic_side(pl, x, v, i);
+        const region_t *reg = contact ? &pl->contact : &pl->free;
+        if (dt < 0.5 * reg->max_step) {
+            const double sigma = contact ? 1.0 : -1.0;
+            const double K = p->K_m + (contact ? p->k : 0.0);
+            const double x_eq = (F + (contact ? p->k * p->x_c : 0.0)) / K;
+            const double e1 = x - x_eq, e2 = v, h = 0.5 * reg->a1;
+            const double f1 = reg->g_Ts * (reg->C_Ts * e1 + reg->S_Ts * (h * e1 + e2));
+            const double f2 = reg->g_Ts * (reg->C_Ts * e2 + reg->S_Ts * (-reg->a0 * e1 - h * e2));
+            if (((e2 > 0.0 && f2 > 0.0) || (e2 < 0.0 && f2 < 0.0))
+                && !(sigma * (x_eq + f1 - p->x_c) < 0.0)) {
+                pl->x = x_eq + f1;
+                pl->v = f2;
+                return;
+            }
+        }
+    }
     for (n = 0; n < 1000 && remaining > 0.0; ++n) {
         const int contact = elastic_side(pl, x, v, i);
         const region_t *reg = contact ? &pl->contact : &pl->free;
