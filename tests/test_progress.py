@@ -4,6 +4,7 @@ stderr is a terminal (virco/progress.py)."""
 from __future__ import annotations
 
 import io
+import os
 import sys
 
 from virco.cli import main
@@ -41,6 +42,7 @@ def test_simulate_prints_each_sweep_row_before_the_next_run(monkeypatch):
 
 
 def test_tune_prints_each_row_before_the_next_design(monkeypatch):
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)  # rows in this process, one after another
     out = io.StringIO()
     monkeypatch.setattr(sys, "stdout", out)
     monkeypatch.setattr(sys, "stderr", io.StringIO())  # not a terminal: no bar

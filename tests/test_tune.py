@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from virco.commands.tune import parse_values, sweep, tracking_rms
+from virco.commands.tune import iter_sweep, parse_values, sweep, tracking_rms
 from virco.design.certificate import certify
 from virco.design.convergence import convergence_time, slowest_mode_time, virtual_input_step
 from virco.design.noise import noise_figures
@@ -52,7 +52,28 @@ def test_convergence_time_is_the_settling_of_the_measured_step(default_device):
 
 
 def test_tracking_rms_of_the_default_design(default_device):
-    assert tracking_rms(default_device, (0.05,)) < 0.5e-6
+    """Below the tracking bound, and the RMS of run_closed_loop's run of the same loop (the
+    reference controller, the simulated indenter, an ideal camera), exactly."""
+    from virco.harness.closed_loop import load_unload_reference, run_closed_loop
+    from virco.harness.oocyte import ElasticOocyte
+    from virco.harness.plant import Indenter
+    from virco.harness.reference import ReferenceController
+
+    dev = default_device
+    rms = tracking_rms(dev, (0.05,))
+    assert rms < 0.5e-6
+    _, x_ref = load_unload_reference(dev.x_u, dev.Ts)
+    out = run_closed_loop(ReferenceController(dev),
+                          Indenter(dev, ElasticOocyte(0.05, dev.x_u), x0=x_ref[0]), x_ref)
+    assert rms == np.sqrt(np.mean((out["x_true"] - x_ref) ** 2))
+
+
+@pytest.mark.slow
+def test_rows_do_not_depend_on_the_number_of_processes(default_device):
+    one = list(iter_sweep(default_device, [120.0, 160.0], stiffnesses=(0.05,), jobs=1))
+    two = list(iter_sweep(default_device, [120.0, 160.0], stiffnesses=(0.05,), jobs=2))
+    assert [r.tracking_rms for r in one] == [r.tracking_rms for r in two]
+    assert [r.worst_rho for r in one] == [r.worst_rho for r in two]
 
 
 def test_cli_prints_the_table_marks_refusals_and_plots(tmp_path, capsys):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 
 import numpy as np
 
@@ -104,40 +105,71 @@ def tracking_rms(device: Device, stiffnesses=TRACKING_STIFFNESSES) -> float:
     float64) closes the loop on the simulated indenter with an ideal camera; the oocyte's
     surface is at ``x_u`` and the test starts 2 µm before it, out of contact.
     """
-    from ..harness.closed_loop import load_unload_reference, run_closed_loop
+    from ..harness.closed_loop import load_unload_reference
     from ..harness.oocyte import ElasticOocyte
     from ..harness.plant import Indenter
     from ..harness.reference import ReferenceController
 
     worst = 0.0
     _, x_ref = load_unload_reference(device.x_u, device.Ts)
+    Ts = float(device.Ts)
     for K_Oo in stiffnesses:
         plant = Indenter(device, ElasticOocyte(K_Oo, device.x_u), x0=x_ref[0])
-        out = run_closed_loop(ReferenceController(device), plant, x_ref)
-        err = out["x_true"] - out["x_ref"]
+        controller = ReferenceController(device)
+        # run_closed_loop with an ideal camera (the reading is the true position), keeping
+        # only the position: the accessors and records it would add are most of its time.
+        x_true = np.empty(x_ref.size)
+        controller.init(plant.x)
+        for k, r in enumerate(x_ref.tolist()):
+            x_true[k] = x = plant.x
+            plant.step(controller.step(x, r), Ts)
+        err = x_true - x_ref
         rms = float(np.sqrt(np.mean(err**2))) if np.all(np.isfinite(err)) else math.inf
         worst = max(worst, rms)
     return worst
 
 
+def _row(device: Device, w0: float, K_i: float, tracking: bool, stiffnesses) -> TuneRow:
+    dev = device.with_overrides(w0=float(w0), K_i=float(K_i))
+    design = make_design(dev)
+    cert = certify(design)
+    noise = [noise_figures(design, k) for k in (dev.K_Oo_min, dev.K_Oo_max)]
+    return TuneRow(
+        w0=float(w0), K_i=float(K_i), observer_poles=design.observer_poles,
+        convergence_time=convergence_time(design),
+        slowest_mode_time=slowest_mode_time(design),
+        current_noise=max(n.current for n in noise),
+        position_noise=max(n.position for n in noise),
+        worst_rho=cert.worst_rho, bound=cert.bound, refused=not cert.passed,
+        tracking_rms=tracking_rms(dev, stiffnesses) if tracking else None,
+        worst_case=cert.worst_case())
+
+
+def _pooled_row(task) -> TuneRow:
+    return _row(*task)
+
+
 def iter_sweep(device: Device, w0s, K_is=None, tracking: bool = True,
-               stiffnesses=TRACKING_STIFFNESSES):
-    """The rows of :func:`sweep`, each as soon as it is computed (K_i outer, w0 inner)."""
-    for K_i in (K_is if K_is else [device.K_i]):
-        for w0 in w0s:
-            dev = device.with_overrides(w0=float(w0), K_i=float(K_i))
-            design = make_design(dev)
-            cert = certify(design)
-            noise = [noise_figures(design, k) for k in (dev.K_Oo_min, dev.K_Oo_max)]
-            yield TuneRow(
-                w0=float(w0), K_i=float(K_i), observer_poles=design.observer_poles,
-                convergence_time=convergence_time(design),
-                slowest_mode_time=slowest_mode_time(design),
-                current_noise=max(n.current for n in noise),
-                position_noise=max(n.position for n in noise),
-                worst_rho=cert.worst_rho, bound=cert.bound, refused=not cert.passed,
-                tracking_rms=tracking_rms(dev, stiffnesses) if tracking else None,
-                worst_case=cert.worst_case())
+               stiffnesses=TRACKING_STIFFNESSES, jobs: int | None = 1):
+    """The rows of :func:`sweep`, in order (K_i outer, w0 inner), each as soon as it and those
+    before it are computed.
+
+    ``jobs``: processes computing rows at once (None: one per core). The tracking simulations
+    are most of a row's time; every row depends on its own design alone, so the rows are the
+    same whatever ``jobs`` is.
+    """
+    tasks = [(device, float(w0), float(K_i), tracking, tuple(stiffnesses))
+             for K_i in (K_is if K_is else [device.K_i]) for w0 in w0s]
+    jobs = min(jobs or os.cpu_count() or 1, len(tasks))
+    if jobs <= 1 or not tracking:
+        for task in tasks:
+            yield _row(*task)
+        return
+    import multiprocessing
+
+    # fork: the workers start at once with everything imported.
+    with multiprocessing.get_context("fork").Pool(jobs) as pool:
+        yield from pool.imap(_pooled_row, tasks)
 
 
 def sweep(device: Device, w0s, K_is=None, tracking: bool = True,
@@ -249,7 +281,7 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     with bar(len(w0s) * len(K_is or [device.K_i]), "tune", unit="design") as progress:
         for row in iter_sweep(device, w0s, K_is, tracking=not args.no_tracking,
-                              stiffnesses=stiff):
+                              stiffnesses=stiff, jobs=None):
             rows.append(row)
             progress.update()
             emit(format_row(row))  # each row as it is computed
