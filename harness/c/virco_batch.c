@@ -718,114 +718,155 @@ static void record(const trace_t *tr, size_t k, const plant_t *pl, const virco_t
     if (tr->status != NULL) tr->status[k] = st;
 }
 
+/* One trial in progress: the controller, the true plant, the camera and the running figures. */
+typedef struct {
+    virco_t c;
+    virco_trial_t q; /* the trial's copy: its surface may move (trace_t's x_c) */
+    plant_t pl;      /* pl.p points at q */
+    rng_t r;
+    double frames[MAX_LATENCY + 1];
+    int L, noisy, filled, head, finite;
+    double sum2, emax, imax;
+    int64_t sat, rej, flt;
+} trial_state_t;
+
+static void trial_begin(trial_state_t *s, const virco_trial_t *trial, double Ts, int substeps)
+{
+    const virco_trial_t *p = &s->q;
+    s->q = *trial;
+    s->L = p->latency < 0 ? 0 : (p->latency > MAX_LATENCY ? MAX_LATENCY : p->latency);
+    s->noisy = p->noise_rms > 0.0;
+    s->filled = s->head = 0;
+    s->sum2 = s->emax = s->imax = 0.0;
+    s->sat = s->rej = s->flt = 0;
+    s->finite = 1;
+    s->pl.p = p;
+    s->pl.Ts = Ts;
+    s->pl.substeps = substeps < 1 ? 1 : substeps;
+    s->pl.x = p->x0;
+    s->pl.v = p->v0;
+    s->pl.u = p->model == VISCOELASTIC ? p->u0 : 0.0;
+    if (p->model == ELASTIC) {
+        region_init(&s->pl.free, p->K_m / p->m, p->K_v / p->m, Ts);
+        region_init(&s->pl.contact, (p->K_m + p->k) / p->m, p->K_v / p->m, Ts);
+    } else {
+        ode_init(&s->pl, Ts);
+    }
+    rng_seed(&s->r, p->seed);
+    if (!zig_ready) {
+        zig_init();
+    }
+}
+
+/* Sample k: the camera reads the plant, the controller steps, the plant advances Ts. */
+static inline void trial_step(trial_state_t *s, size_t k, const double *x_ref, double Ts,
+                              const trace_t *tr)
+{
+    const virco_trial_t *p = &s->q;
+    double x_true, x_meas, i, e, normal = 0.0;
+    uint32_t st;
+    if (tr != NULL && tr->x_c != NULL) {
+        s->q.x_c = tr->x_c[k];
+    }
+    x_true = s->pl.x;
+    if (s->noisy) {
+        normal = tr != NULL && tr->noise != NULL ? tr->noise[k] : rng_normal(&s->r);
+    }
+    /* The camera: the reading of frame k is the exposure of frame k - L (the first L frames
+     * repeat the first exposure), as a deque of maxlen L + 1. */
+    if (s->filled < s->L + 1) {
+        s->frames[s->filled++] = camera_expose(p, normal, x_true);
+    } else {
+        s->frames[s->head] = camera_expose(p, normal, x_true); /* overwrite the oldest */
+        s->head = s->head == s->L ? 0 : s->head + 1;
+    }
+    x_meas = s->frames[s->head];
+    if (k == 0) {
+        virco_init(&s->c, (virco_real_t)x_meas);
+    }
+    i = (double)virco_step(&s->c, (virco_real_t)x_meas, (virco_real_t)x_ref[k]);
+    st = virco_status(&s->c);
+    e = x_true - x_ref[k];
+    s->sum2 += e * e;
+    if (fabs(e) > s->emax || e != e) {
+        s->emax = e != e ? INFINITY : fabs(e);
+    }
+    if (fabs(i) > s->imax) {
+        s->imax = fabs(i);
+    }
+    s->sat += (st & VIRCO_STATUS_SATURATED) != 0;
+    s->rej += (st & VIRCO_STATUS_MEAS_REJECTED) != 0;
+#ifdef VIRCO_STATUS_FAULT /* a law without the fault latch (the PID baseline) has no bit */
+    s->flt += (st & VIRCO_STATUS_FAULT) != 0;
+#endif
+    s->finite &= isfinite(e) != 0;
+    if (tr != NULL) {
+        record(tr, k, &s->pl, &s->c, x_true, x_meas, i, st);
+    }
+    if (p->model == ELASTIC) {
+        elastic_step(&s->pl, i, Ts);
+    } else {
+        ode_step(&s->pl, i, Ts);
+    }
+}
+
+/* The figures after k samples. */
+static void trial_end(const trial_state_t *s, size_t k, virco_trial_result_t *out)
+{
+    out->rms_error = k ? sqrt(s->sum2 / (double)k) : 0.0;
+    out->max_error = s->emax;
+    out->peak_current = s->imax;
+    out->saturated = s->sat;
+    out->rejected = s->rej;
+    out->faulted = s->flt;
+    out->finite = s->finite;
+}
+
 /* Samples run: n, or fewer when a trace's chunk ended with the indenter out of view. */
 static size_t run_trial(const virco_trial_t *trial, size_t n, const double *x_ref, double Ts,
                         int substeps, virco_trial_result_t *out, const trace_t *tr)
 {
-    virco_t c;
-    virco_trial_t q = *trial; /* its surface may move (tr->x_c) */
-    const virco_trial_t *p = &q;
-    plant_t pl;
-    rng_t r;
-    double frames[MAX_LATENCY + 1];
-    const int L = p->latency < 0 ? 0 : (p->latency > MAX_LATENCY ? MAX_LATENCY : p->latency);
-    const int noisy = p->noise_rms > 0.0;
-    int filled = 0, head = 0;
-    double sum2 = 0.0, emax = 0.0, imax = 0.0;
-    int64_t sat = 0, rej = 0, flt = 0;
-    int finite = 1;
+    trial_state_t s;
     size_t k;
-
-    pl.p = p;
-    pl.Ts = Ts;
-    pl.substeps = substeps < 1 ? 1 : substeps;
-    pl.x = p->x0;
-    pl.v = p->v0;
-    pl.u = p->model == VISCOELASTIC ? p->u0 : 0.0;
-    if (p->model == ELASTIC) {
-        region_init(&pl.free, p->K_m / p->m, p->K_v / p->m, Ts);
-        region_init(&pl.contact, (p->K_m + p->k) / p->m, p->K_v / p->m, Ts);
-    } else {
-        ode_init(&pl, Ts);
-    }
-    rng_seed(&r, p->seed);
-    if (!zig_ready) {
-        zig_init();
-    }
-
+    trial_begin(&s, trial, Ts, substeps);
     for (k = 0; k < n; ++k) {
-        double x_true, x_meas, i, e, normal = 0.0;
-        uint32_t st;
-        if (tr != NULL && tr->x_c != NULL) {
-            q.x_c = tr->x_c[k];
-        }
-        x_true = pl.x;
-        if (noisy) {
-            normal = tr != NULL && tr->noise != NULL ? tr->noise[k] : rng_normal(&r);
-        }
-        /* The camera: the reading of frame k is the exposure of frame k - L (the first L frames
-         * repeat the first exposure), as a deque of maxlen L + 1. */
-        if (filled < L + 1) {
-            frames[filled++] = camera_expose(p, normal, x_true);
-        } else {
-            frames[head] = camera_expose(p, normal, x_true); /* overwrite the oldest */
-            head = head == L ? 0 : head + 1;
-        }
-        x_meas = frames[head];
-        if (k == 0) {
-            virco_init(&c, (virco_real_t)x_meas);
-        }
-        i = (double)virco_step(&c, (virco_real_t)x_meas, (virco_real_t)x_ref[k]);
-        st = virco_status(&c);
-        e = x_true - x_ref[k];
-        sum2 += e * e;
-        if (fabs(e) > emax || e != e) {
-            emax = e != e ? INFINITY : fabs(e);
-        }
-        if (fabs(i) > imax) {
-            imax = fabs(i);
-        }
-        sat += (st & VIRCO_STATUS_SATURATED) != 0;
-        rej += (st & VIRCO_STATUS_MEAS_REJECTED) != 0;
-#ifdef VIRCO_STATUS_FAULT /* a law without the fault latch (the PID baseline) has no bit */
-        flt += (st & VIRCO_STATUS_FAULT) != 0;
-#endif
-        finite &= isfinite(e) != 0;
-        if (tr != NULL) {
-            record(tr, k, &pl, &c, x_true, x_meas, i, st);
-        }
-        if (p->model == ELASTIC) {
-            elastic_step(&pl, i, Ts);
-        } else {
-            ode_step(&pl, i, Ts);
-        }
+        trial_step(&s, k, x_ref, Ts, tr);
         if (tr != NULL && tr->chunk > 0 && ((k + 1) % tr->chunk == 0 || k + 1 == n)
-            && !(pl.x >= tr->x_min && pl.x <= tr->x_max)) {
+            && !(s.pl.x >= tr->x_min && s.pl.x <= tr->x_max)) {
             ++k;
             break;
         }
     }
     if (tr != NULL && tr->end != NULL) {
-        tr->end[0] = pl.x;
-        tr->end[1] = pl.v;
-        tr->end[2] = pl.u;
+        tr->end[0] = s.pl.x;
+        tr->end[1] = s.pl.v;
+        tr->end[2] = s.pl.u;
     }
-    out->rms_error = k ? sqrt(sum2 / (double)k) : 0.0;
-    out->max_error = emax;
-    out->peak_current = imax;
-    out->saturated = sat;
-    out->rejected = rej;
-    out->faulted = flt;
-    out->finite = finite;
+    trial_end(&s, k, out);
     return k;
 }
 
-/* Run n_trials trials of n samples each on the reference x_ref (figures only). */
+/* Run n_trials trials of n samples each on the reference x_ref (figures only). Two trials
+ * advance in lockstep, sample by sample: each one's step is a chain of dependent operations
+ * (camera, controller, plant, and round again), and two independent chains keep the processor
+ * busy while either waits. Every trial's arithmetic is its own, so the results are those of one
+ * trial at a time. */
 void virco_batch_run(size_t n_trials, const virco_trial_t *trials, size_t n, const double *x_ref,
                      double Ts, int substeps, virco_trial_result_t *out)
 {
-    size_t t;
-    for (t = 0; t < n_trials; ++t) {
+    size_t t = 0, k;
+    for (; t + 1 < n_trials; t += 2) {
+        trial_state_t a, b;
+        trial_begin(&a, &trials[t], Ts, substeps);
+        trial_begin(&b, &trials[t + 1], Ts, substeps);
+        for (k = 0; k < n; ++k) {
+            trial_step(&a, k, x_ref, Ts, NULL);
+            trial_step(&b, k, x_ref, Ts, NULL);
+        }
+        trial_end(&a, n, &out[t]);
+        trial_end(&b, n, &out[t + 1]);
+    }
+    if (t < n_trials) {
         (void)run_trial(&trials[t], n, x_ref, Ts, substeps, &out[t], NULL);
     }
 }
