@@ -29,7 +29,7 @@ from .firmware import HOST_FLAGS, WARNING_FLAGS, build_shared
 __all__ = ["TRIAL_DTYPE", "RESULT_DTYPE", "MODELS", "SUBSTEPS", "SWEEP_SUBSTEPS", "Ranges",
            "BatchLibrary",
            "draw_trials", "run_trials", "run_parallel", "reference", "library_path",
-           "run_compiled", "trial_from_plant"]
+           "run_scenario", "trial", "MAX_LATENCY"]
 
 _C = Path(__file__).with_name("c")
 #: Sources compiled with a generated folder (the trajectory harness and the batch).
@@ -174,143 +174,50 @@ def run_trials(folder: str | Path, trials: np.ndarray, x_ref: np.ndarray, Ts: fl
     return BatchLibrary(library_path(folder)).run(trials, x_ref, Ts, substeps)
 
 
-# -- scenarios: the Python closed loop, compiled ------------------------------------------------
-#: Camera attributes the compiled loop reproduces; any other attribute must be off (falsy), or
-#: the scenario runs in Python (a camera feature the C does not model is never dropped).
-CAMERA_ATTRIBUTES = frozenset({"Ts", "pixel", "noise_rms", "quantum", "latency", "seed", "rng",
-                               "_frames"})
+# -- scenarios: one closed loop, recorded ------------------------------------------------------
+#: Longest camera latency of the C camera [frames] (virco_batch.c's MAX_LATENCY).
+MAX_LATENCY = 16
 _LIBRARIES: dict = {}
 
 
-def trial_from_plant(plant) -> np.ndarray | None:
-    """The TRIAL_DTYPE row of an :class:`~virco.harness.plant.Indenter` as it is now, or None
-    when the C plant does not model it (no oocyte, another contact law, a viscoelastic oocyte
-    with ``tau = 0``, an elastic contact without a usable equilibrium)."""
-    from .oocyte import ElasticOocyte, HertzOocyte, ViscoelasticOocyte
-    from .plant import Indenter
+def trial(plant: dict) -> np.ndarray | None:
+    """The TRIAL_DTYPE row of a plant given as numbers, or None when the C does not model it.
 
-    oo = getattr(plant, "oocyte", None)
-    if type(plant) is not Indenter or oo is None:
+    ``plant`` holds the fields of :data:`TRIAL_DTYPE` (SI units; ``model`` by its name in
+    :data:`MODELS`); missing ones are 0. The C models the three oocytes of :data:`MODELS`, an
+    elastic contact with a usable equilibrium (``|K_m + k| >= 1e-6`` N/m), a viscoelastic one with
+    ``tau > 0`` and a camera latency below :data:`MAX_LATENCY`.
+    """
+    plant = dict(plant)
+    model = plant.pop("model")
+    if model not in MODELS:
         return None
     row = np.zeros(1, TRIAL_DTYPE)
-    for key in ("m", "K_v", "K_m", "K_e", "x_u"):
-        row[key] = getattr(plant, key)
-    row["x0"], row["v0"], row["x_c"] = plant.x, plant.v, oo.x_c
-    if type(oo) is ElasticOocyte:
-        if abs(plant.K_m + oo.K_Oo) < 1e-6:  # plant.py integrates this one generically
-            return None
-        row["model"], row["k"] = MODELS.index("elastic"), oo.K_Oo
-    elif type(oo) is HertzOocyte:
-        row["model"], row["k"] = MODELS.index("hertz"), oo.k_H
-    elif type(oo) is ViscoelasticOocyte and oo.tau > 0.0:
-        row["model"], row["k"], row["k1"], row["tau"] = (MODELS.index("viscoelastic"), oo.k_inf,
-                                                         oo.k_1, oo.tau)
-        row["u0"] = oo.state[0]
-    else:
+    row["model"] = MODELS.index(model)
+    for key, value in plant.items():
+        row[key] = value
+    if (model == "elastic" and abs(row["K_m"][0] + row["k"][0]) < 1e-6
+            or model == "viscoelastic" and not row["tau"][0] > 0.0
+            or not 0 <= row["latency"][0] < MAX_LATENCY):
         return None
     return row
 
 
-def _plain(camera) -> bool:
-    from .camera import Camera
-
-    if camera is None:
-        return True
-    extra = {k: v for k, v in vars(camera).items() if k not in CAMERA_ATTRIBUTES}
-    return (type(camera) is Camera and not any(extra.values()) and not camera._frames
-            and camera.latency < MAX_LATENCY)
-
-
-#: Longest camera latency of the C camera [frames] (virco_batch.c's MAX_LATENCY).
-MAX_LATENCY = 16
-
-
-def run_compiled(controller, plant, x_ref, camera=None, Ts: float | None = None,
-                 surface=None, x_min: float = -np.inf, x_max: float = np.inf,
-                 chunk: int = 0) -> dict | None:
-    """:func:`~virco.harness.closed_loop.run_closed_loop` (no coil driver) in one C call.
-
-    The controller is the generated firmware of a :class:`~virco.harness.firmware.Firmware`,
-    compiled with ``virco_batch.c``; the plant is the C plant (elastic exact, Hertz and
-    viscoelastic RK4 with contact location, agreeing with :mod:`virco.harness.plant` within
-    ``tests/test_sweep.py``'s tolerance); the camera's readings are its own, from its own numpy
-    draws. Afterwards the plant and the camera are where the Python loop leaves them (the
-    controller object itself is not stepped: the C run has its own state).
-
-    Parameters
-    ----------
-    surface : array_like, optional
-        The oocyte surface ``x_c`` during each sample [m] (the Python loop's ``on_sample``
-        moving it); default fixed.
-    x_min, x_max, chunk
-        End the run after a chunk of ``chunk`` samples (0: never) that leaves the indenter
-        outside [x_min, x_max], as a scenario run in chunks does.
-
-    Returns
-    -------
-    dict or None
-        The records of ``run_closed_loop`` plus ``x_c``, the surface during each sample; None
-        when the controller, plant or camera is one the C does not reproduce (then run the
-        Python loop).
-    """
-    from .camera import Camera
-    from .firmware import Firmware, build_shared
-
-    if type(controller) is not Firmware or not _plain(camera):
-        return None
-    if controller.library != build_shared(controller.folder):  # another build of the folder
-        return None
-    row = trial_from_plant(plant)
+def run_scenario(folder: str | Path, plant: dict, x_ref: np.ndarray, Ts: float,
+                 noise: np.ndarray | None = None, x_c: np.ndarray | None = None,
+                 x_min: float = -np.inf, x_max: float = np.inf, chunk: int = 0) -> dict | None:
+    """One closed loop of a generated folder's controller on the C plant ``plant`` (see
+    :func:`trial`), recorded (:meth:`BatchLibrary.scenario`); None when the C does not model
+    that plant."""
+    row = trial(plant)
     if row is None:
         return None
-    x_ref = np.asarray(x_ref, dtype=float).ravel()
-    n = x_ref.size
-    if camera is None:
-        camera = Camera.ideal(plant.Ts if Ts is None else Ts)
-    Ts = camera.Ts if Ts is None else float(Ts)
-    row["noise_rms"], row["latency"] = camera.noise_rms, camera.latency
-    row["quantum"] = camera.quantum or 0.0
-    noise, state = None, camera.rng.bit_generator.state
-    if camera.noise_rms > 0.0:
-        noise = camera.rng.standard_normal(n)  # the draws expose() would take, in order
-    if surface is not None:
-        surface = np.asarray(surface, dtype=float).ravel()
-    folder = controller.folder
+    folder = Path(folder)
     lib = _LIBRARIES.get(folder)
     if lib is None:
         lib = _LIBRARIES[folder] = BatchLibrary(library_path(folder))
-    rec = lib.scenario(row, x_ref, Ts, noise=noise, x_c=surface, x_min=x_min, x_max=x_max,
-                       chunk=chunk)
-    done = rec["x_true"].size
-    # Leave the camera as the Python loop would: the draws of `done` exposures taken, and the
-    # last latency + 1 exposures in its buffer (taken again by the camera itself).
-    camera.rng.bit_generator.state = state
-    keep = min(done, camera.latency + 1)
-    if camera.noise_rms > 0.0:
-        camera.rng.standard_normal(done - keep)
-    for x in rec["x_true"][done - keep:]:
-        camera.measure(x)
-    # The plant's clock, added up step by step as Indenter.step does; a loop run in chunks
-    # (``chunk``) restarts its sample times k*Ts from the clock at each chunk.
-    t = np.empty(done)
-    step = chunk if chunk > 0 else max(done, 1)
-    for start in range(0, done, step):
-        stop = min(start + step, done)
-        t[start:stop] = plant.t + np.arange(stop - start) * Ts
-        for _ in range(stop - start):
-            plant.t += Ts
-    plant.x, plant.v = float(rec["end"]["x"]), float(rec["end"]["v"])
-    if plant.oocyte.state.size:
-        plant.oocyte.state = np.array([rec["end"]["u"]])
-    x_c = (np.full(done, plant.oocyte.x_c) if surface is None else surface[:done].copy())
-    if surface is not None and done:
-        plant.oocyte.x_c = float(surface[done - 1])
-    return {"t": t, "x_true": rec["x_true"], "x_meas": rec["x_meas"],
-            "x_ref": rec["x_ref"], "i": rec["i"], "i_coil": rec["i"].copy(),
-            "force_true": rec["force_true"], "force_estimate": rec["force_estimate"],
-            "position_estimate": rec["position_estimate"],
-            "virtual_input": rec["virtual_input"], "status": rec["status"],
-            "in_contact": rec["in_contact"], "x_c": x_c}
+    return lib.scenario(row, x_ref, Ts, noise=noise, x_c=x_c, x_min=x_min, x_max=x_max,
+                        chunk=chunk)
 
 
 # -- processes ---------------------------------------------------------------------------------

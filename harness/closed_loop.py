@@ -10,7 +10,7 @@ import numpy as np
 
 from .camera import Camera, CoilDriver
 
-__all__ = ["run_closed_loop", "load_unload_reference"]
+__all__ = ["run_closed_loop", "run_compiled", "load_unload_reference"]
 
 
 def load_unload_reference(x_c: float, Ts: float, approach: float = 2e-6, depth: float = 10e-6,
@@ -130,3 +130,115 @@ def run_closed_loop(controller, plant, x_ref, camera: Camera | None = None,
                 impulse += h * ic
             out["i_coil"][k] = impulse / Ts
     return out
+
+
+#: Camera attributes the compiled loop reproduces; any other attribute must be off (falsy), or
+#: the run stays in Python: a camera feature the C does not model is never dropped.
+CAMERA_ATTRIBUTES = frozenset({"Ts", "pixel", "noise_rms", "quantum", "latency", "seed", "rng",
+                               "_frames"})
+
+
+def _plant_numbers(plant) -> dict | None:
+    """The true indenter and its oocyte as numbers, or None for what the C plant lacks."""
+    from .oocyte import ElasticOocyte, HertzOocyte, ViscoelasticOocyte
+    from .plant import Indenter
+
+    oo = getattr(plant, "oocyte", None)
+    if type(plant) is not Indenter or oo is None:
+        return None
+    out = {k: getattr(plant, k) for k in ("m", "K_v", "K_m", "K_e", "x_u")}
+    out.update(x0=plant.x, v0=plant.v, x_c=oo.x_c)
+    if type(oo) is ElasticOocyte:
+        out.update(model="elastic", k=oo.K_Oo)
+    elif type(oo) is HertzOocyte:
+        out.update(model="hertz", k=oo.k_H)
+    elif type(oo) is ViscoelasticOocyte and oo.state.size:
+        out.update(model="viscoelastic", k=oo.k_inf, k1=oo.k_1, tau=oo.tau, u0=oo.state[0])
+    else:
+        return None
+    return out
+
+
+def _plain(camera) -> bool:
+    extra = [v for k, v in vars(camera).items() if k not in CAMERA_ATTRIBUTES]
+    return type(camera) is Camera and not any(extra) and not camera._frames
+
+
+def run_compiled(controller, plant, x_ref, camera: Camera | None = None,
+                 Ts: float | None = None, surface=None, x_min: float = -np.inf,
+                 x_max: float = np.inf, chunk: int = 0) -> dict | None:
+    """:func:`run_closed_loop` (no coil driver) in one compiled call, or None.
+
+    The controller runs the loop itself when it can (``controller.run_compiled``: the generated
+    firmware of :class:`~virco.harness.firmware.Firmware` against the C plant of
+    ``harness/c/virco_batch.c``, elastic exact, Hertz and viscoelastic by RK4 with contact
+    location, within ``tests/test_compiled_scenarios.py``'s tolerance of
+    :class:`~virco.harness.plant.Indenter`). The camera's readings are its own: the C takes its
+    numpy draws. Afterwards the plant and the camera are where :func:`run_closed_loop` leaves
+    them (the controller object is not stepped: the compiled run has its own state).
+
+    Parameters
+    ----------
+    surface : array_like, optional
+        The oocyte surface ``x_c`` during each sample [m] (``on_sample`` moving it); default
+        fixed.
+    x_min, x_max, chunk
+        End the run after a chunk of ``chunk`` samples (0: never) that leaves the indenter
+        outside [x_min, x_max], as a scenario run in chunks does.
+
+    Returns
+    -------
+    dict or None
+        The records of :func:`run_closed_loop` plus ``x_c``, the surface during each sample;
+        None when the controller, plant or camera is one the compiled loop does not reproduce
+        (then run :func:`run_closed_loop`).
+    """
+    run = getattr(controller, "run_compiled", None)
+    numbers = _plant_numbers(plant)
+    if run is None or numbers is None or (camera is not None and not _plain(camera)):
+        return None
+    x_ref = np.asarray(x_ref, dtype=float).ravel()
+    n = x_ref.size
+    if camera is None:
+        camera = Camera.ideal(plant.Ts if Ts is None else Ts)
+    Ts = camera.Ts if Ts is None else float(Ts)
+    numbers.update(noise_rms=camera.noise_rms, latency=camera.latency,
+                   quantum=camera.quantum or 0.0)
+    state = camera.rng.bit_generator.state
+    noise = camera.rng.standard_normal(n) if camera.noise_rms > 0.0 else None
+    if surface is not None:
+        surface = np.asarray(surface, dtype=float).ravel()
+    rec = run(numbers, x_ref, Ts, noise, surface, x_min, x_max, chunk)
+    if rec is None:
+        camera.rng.bit_generator.state = state
+        return None
+    done = rec["x_true"].size
+    # Leave the camera as the Python loop would: the draws of `done` exposures taken, and the
+    # last latency + 1 exposures in its buffer (taken again by the camera itself).
+    camera.rng.bit_generator.state = state
+    keep = min(done, camera.latency + 1)
+    if camera.noise_rms > 0.0:
+        camera.rng.standard_normal(done - keep)
+    for x in rec["x_true"][done - keep:]:
+        camera.measure(x)
+    # The plant's clock, added up step by step as Indenter.step does; a loop run in chunks
+    # restarts its sample times k*Ts from the clock at each chunk.
+    t = np.empty(done)
+    step = chunk if chunk > 0 else max(done, 1)
+    for start in range(0, done, step):
+        stop = min(start + step, done)
+        t[start:stop] = plant.t + np.arange(stop - start) * Ts
+        for _ in range(stop - start):
+            plant.t += Ts
+    plant.x, plant.v = float(rec["end"]["x"]), float(rec["end"]["v"])
+    if plant.oocyte.state.size:
+        plant.oocyte.state = np.array([rec["end"]["u"]])
+    x_c = np.full(done, plant.oocyte.x_c) if surface is None else surface[:done].copy()
+    if surface is not None and done:
+        plant.oocyte.x_c = float(surface[done - 1])
+    return {"t": t, "x_true": rec["x_true"], "x_meas": rec["x_meas"], "x_ref": rec["x_ref"],
+            "i": rec["i"], "i_coil": rec["i"].copy(), "force_true": rec["force_true"],
+            "force_estimate": rec["force_estimate"],
+            "position_estimate": rec["position_estimate"],
+            "virtual_input": rec["virtual_input"], "status": rec["status"],
+            "in_contact": rec["in_contact"], "x_c": x_c}

@@ -141,6 +141,23 @@ class Firmware:
     def status(self) -> int:
         return int(self._lib.virco_status(self._ptr))
 
+    def run_compiled(self, plant: dict, x_ref, Ts: float, noise=None, x_c=None,
+                     x_min: float = -np.inf, x_max: float = np.inf, chunk: int = 0):
+        """This controller's closed loop on the C plant, in one call (``harness/batch.py``).
+
+        ``plant``: the true indenter, oocyte and camera as numbers (:func:`batch.trial`);
+        ``noise``, ``x_c``, ``x_min``, ``x_max``, ``chunk`` as for
+        :meth:`batch.BatchLibrary.scenario`. The run has its own controller state: this object's
+        is not stepped. Returns None when the C does not model the plant, or when this object
+        loads another build of its folder than the default one (a sanitizer build, say): the
+        compiled loop would not run the code this object runs.
+        """
+        from . import batch  # batch builds on this module
+
+        if self.library != build_shared(self.folder):
+            return None
+        return batch.run_scenario(self.folder, plant, x_ref, Ts, noise, x_c, x_min, x_max, chunk)
+
     def run(self, x_meas, x_ref) -> dict[str, np.ndarray]:
         """Step a whole open-loop trajectory in one C call (after the caller's :meth:`init`).
 

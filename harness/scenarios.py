@@ -11,9 +11,8 @@ import dataclasses
 
 import numpy as np
 
-from . import batch
 from .camera import Camera
-from .closed_loop import load_unload_reference, run_closed_loop
+from .closed_loop import load_unload_reference, run_closed_loop, run_compiled
 from .identify import fit_free_response
 from .oocyte import ElasticOocyte, HertzOocyte, Oocyte, ViscoelasticOocyte
 from .plant import Indenter
@@ -224,7 +223,7 @@ def _ideal_like(camera: Camera) -> Camera:
 
 
 #: Run scenarios in C where the controller, plant and camera allow it
-#: (:func:`~virco.harness.batch.run_compiled`); False: always the Python closed loop.
+#: (:func:`~virco.harness.closed_loop.run_compiled`); False: always the Python closed loop.
 COMPILED = True
 
 
@@ -248,8 +247,8 @@ def _run(controller, device, make_plant, x_ref, camera, driver_factory=None, sur
         driver = driver_factory() if driver_factory is not None else None
         tr = None
         if compiled and driver is None:
-            tr = batch.run_compiled(controller, plant, x_ref, cam, device.Ts, surface,
-                                    device.x_min, device.x_max, _CHUNK)
+            tr = run_compiled(controller, plant, x_ref, cam, device.Ts, surface,
+                              device.x_min, device.x_max, _CHUNK)
         if tr is None:
             x_c = []
 

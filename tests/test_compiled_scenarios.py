@@ -1,7 +1,8 @@
 """The compiled scenario path against the Python closed loop it replaces.
 
-:func:`virco.harness.batch.run_compiled` runs a scenario's closed loop in one C call
-(``harness/c/virco_batch.c``: the generated firmware, the C plant, the camera's own numpy draws).
+:func:`virco.harness.closed_loop.run_compiled` runs a scenario's closed loop in one C call
+(``Firmware.run_compiled``, ``harness/c/virco_batch.c``: the generated firmware, the C plant, the
+camera's own numpy draws).
 Every check here runs the same scenario twice, compiled and with the Python closed loop
 (``harness/closed_loop.py`` on ``harness/plant.py``), independently, and compares:
 
@@ -25,7 +26,7 @@ import pytest
 
 from virco.harness import batch, scenarios
 from virco.harness.camera import Camera, CoilDriver
-from virco.harness.closed_loop import load_unload_reference, run_closed_loop
+from virco.harness.closed_loop import load_unload_reference, run_closed_loop, run_compiled
 from virco.harness.firmware import Firmware
 from virco.harness.oocyte import ViscoelasticOocyte
 from virco.harness.plant import Indenter
@@ -139,7 +140,7 @@ def test_plant_and_camera_are_left_as_the_python_loop_leaves_them(firmware):
         return (Indenter(device, oo, x0=x_ref[0]),
                 Camera(Ts=device.Ts, noise_rms=0.1e-6, latency=2, seed=7))
     plant_c, cam_c = setup()
-    rec = batch.run_compiled(fws["virco"], plant_c, x_ref, cam_c, device.Ts)
+    rec = run_compiled(fws["virco"], plant_c, x_ref, cam_c, device.Ts)
     plant_p, cam_p = setup()
     py = run_closed_loop(Firmware(fws["virco"].folder), plant_p, x_ref, cam_p, Ts=device.Ts)
     assert rec is not None
@@ -163,16 +164,24 @@ def test_what_the_c_does_not_model_runs_in_python(firmware, default_device, monk
     def fresh():
         return Indenter(device, scenarios.make_oocyte("elastic", 0.02, device.x_u),
                         x0=x_ref[0])
-    assert batch.run_compiled(fws["virco"], fresh(), x_ref[:10], None) is not None
-    assert batch.run_compiled(ReferenceController(device), fresh(), x_ref, None) is None
+    assert run_compiled(fws["virco"], fresh(), x_ref[:10], None) is not None
+    assert run_compiled(ReferenceController(device), fresh(), x_ref, None) is None
     odd = Camera(Ts=device.Ts)
     odd.freeze_after = 100  # a feature the compiled camera does not have
-    assert batch.run_compiled(fws["virco"], fresh(), x_ref, odd) is None
+    assert run_compiled(fws["virco"], fresh(), x_ref, odd) is None
     odd.freeze_after = None  # switched off: the compiled camera is that camera
-    assert batch.run_compiled(fws["virco"], fresh(), x_ref[:10], odd) is not None
+    assert run_compiled(fws["virco"], fresh(), x_ref[:10], odd) is not None
     other = Firmware(fws["virco"].folder, library=batch.library_path(fws["virco"].folder))
-    assert batch.run_compiled(other, fresh(), x_ref, None) is None
-    assert batch.run_compiled(fws["virco"], Indenter(device, None), x_ref, None) is None
+    assert run_compiled(other, fresh(), x_ref, None) is None
+    assert run_compiled(fws["virco"], Indenter(device, None), x_ref, None) is None
+    # What the C plant and camera refuse, given as numbers.
+    plant_numbers = {"m": device.m, "K_v": device.K_v, "K_m": device.K_m, "K_e": device.K_e,
+                     "x_c": device.x_u, "x0": x_ref[0], "model": "elastic", "k": 0.02}
+    assert batch.trial(plant_numbers) is not None
+    assert batch.trial({**plant_numbers, "k": -device.K_m}) is None  # no equilibrium
+    assert batch.trial({**plant_numbers, "latency": batch.MAX_LATENCY}) is None
+    assert batch.trial({**plant_numbers, "model": "viscoelastic", "tau": 0.0}) is None
+    assert batch.trial({**plant_numbers, "model": "plastic"}) is None
     assert plant.x_c == device.x_u
     # A coil driver with a lag: the scenario runs in Python (the coil current lags the command).
     lagging = scenarios.load_unload_test(fws["virco"], device, "elastic", 0.02, None,
