@@ -7,8 +7,8 @@ before it does anything. The figure is the median over rounds of each round's ra
 machine may be shared: its speed drifts, the ratio much less), with the median seconds beside.
 
 * ``virco simulate --scenario stiffness-sweep`` and ``--scenario force-indentation --controller
-  both``: once more with the scenarios' Python closed loop (``harness/closed_loop.py`` on
-  ``harness/plant.py``, ``scenarios.COMPILED = False``), the "before";
+  both``: once more with the scenarios' Python closed loop (``harness/experiments/closed_loop.py``
+  on ``harness/world/plant.py``, ``scenarios.COMPILED = False``), the "before";
 * ``virco tune --w0 100:300:20``;
 * ``virco generate``, and its imports (``python -X importtime``): the modules it loads beyond the
   bare import and the heaviest of them.
@@ -47,7 +47,7 @@ COMMANDS = [
 #: Rows also timed with the Python closed loop (once: it is the slow "before").
 PYTHON_LOOP = ("stiffness-sweep", "force-indentation")
 
-_PYTHON_LOOP = ("import sys; import virco.harness.scenarios as s; s.COMPILED = False; "
+_PYTHON_LOOP = ("import sys; import virco.harness.experiments.scenarios as s; s.COMPILED = False; "
                 "from virco.cli import main; sys.exit(main(sys.argv[1:]))")
 
 

@@ -22,16 +22,17 @@ import jinja2
 
 from .. import __version__
 from ..design.control_law import ControlLaw, make_control_law
-from ..design.device import Device
+from ..design.device import Device, device_from_mapping
 from ..design.pid import make_pid_law
 from ..design.assurance import Assurance, assess
 from ..design.synthesis import Design, make_design
+from .c_text import UserText, install_filters
 from .casadi_core import generate_core
 from .config import CoreConfig, FirmwareConfig
 from .numbers import c_literal, round_to
 
 __all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "move_into_place", "generate",
-           "MARKER"]
+           "device_of", "MARKER"]
 
 #: Control laws that can be generated: name -> (title for the file banners, law builder,
 #: certified). Every law has the same C ABI, so the harness runs any of them. Only a certified
@@ -55,7 +56,9 @@ def _environment() -> jinja2.Environment:
     # The bytecode cache (Jinja's own, a private per-user folder in the temporary directory,
     # keyed by each template's checksum) spares every generate compiling the templates again:
     # a fifth of its work.
-    return jinja2.Environment(
+    # install_filters: text a user controls comes as UserText, which only the c_comment and
+    # c_string filters print (codegen/c_text.py); unfiltered, rendering fails.
+    env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(_TEMPLATES)),
         bytecode_cache=jinja2.FileSystemBytecodeCache(),
         undefined=jinja2.StrictUndefined,
@@ -64,6 +67,8 @@ def _environment() -> jinja2.Environment:
         lstrip_blocks=True,
         autoescape=False,
     )
+    install_filters(env)
+    return env
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,6 +84,13 @@ class GeneratedFolder:
     @property
     def design_json(self) -> dict:
         return json.loads(self.files["design.json"])
+
+    def __repr__(self) -> str:
+        proof = ("certified, holds" if self.assurance is not None
+                 else "baseline, not certified")
+        return (f"GeneratedFolder({', '.join(sorted(self.files))}: {self.config.controller}, "
+                f"{self.config.real}, device {self.design.device.name!r}, "
+                f"w0 = {self.design.device.w0:g} rad/s, {proof})")
 
 
 def _design_json(design: Design, law: ControlLaw, config: FirmwareConfig,
@@ -113,9 +125,19 @@ _BASELINE = ("NOT FOR FLASHING: a baseline controller for simulation and compari
 
 
 def _sections(device: Device, controller: str) -> dict:
-    # A section named after another law belongs to that law alone (see LAWS).
-    return {s: keys for s, keys in device.sections().items()
-            if s == controller or s not in LAWS}
+    # A section named after another law belongs to that law alone (see LAWS). An optional key
+    # without a default (device.serial) that is not set is left out, and so is its section.
+    sections = {s: {k: v for k, v in keys.items() if v is not None}
+                for s, keys in device.sections().items() if s == controller or s not in LAWS}
+    return {s: keys for s, keys in sections.items() if keys}
+
+
+def device_of(design_json: dict, source: str = "design.json") -> Device:
+    """The :class:`Device` a firmware folder was generated for, from its ``design.json``
+    (parsed): every key of the device file, validated again (``source`` names it in errors)."""
+    sections = dict(design_json["device"])
+    name = sections.pop("name")
+    return device_from_mapping(sections, name=name, source=source)
 
 
 def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
@@ -134,9 +156,9 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         raise ValueError(f"controller {config.controller!r}: must be one of {', '.join(LAWS)}")
     title, make_law, certified = LAWS[config.controller]
     design = make_design(device)
-    # Refuses (CertificateError, a ValueError) before anything is rendered or written.
-    assurance = assess(design) if certified else None
     law = make_law(design)
+    # Refuses (CertificateError or HoldError, ValueErrors) before anything is rendered or written.
+    assurance = assess(design, law) if certified else None
     core = generate_core(law, config.core)
     design_json = _design_json(design, law, config, assurance)
     sha = hashlib.sha256(design_json.encode()).hexdigest()
@@ -147,11 +169,14 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         "baseline": None if certified else _BASELINE,
         "tool_version": __version__,
         "casadi_version": ca.__version__,
-        "command": command,
-        "device_name": device.name,
+        # Text a user controls (paths in the command, the device's name, its serial): UserText.
+        "command": UserText(command),
+        "device_name": UserText(device.name),
+        "serial": None if device.serial is None else UserText(device.serial),
         "design_sha256": sha,
         "real": config.real,
-        "parameters": {s: {k: (repr(v) if isinstance(v, float) else v) for k, v in keys.items()}
+        "parameters": {s: {k: (UserText(v) if isinstance(v, str) else repr(v))
+                           for k, v in keys.items()}
                        for s, keys in _sections(device, config.controller).items()},
         "Ts_literal": c_literal(device.Ts, config.real),
         "i_max_literal": c_literal(device.i_max, config.real),

@@ -1,10 +1,10 @@
 """The compiled scenario path against the Python closed loop it replaces.
 
-:func:`virco.harness.closed_loop.run_compiled` runs a scenario's closed loop in one C call
-(``Firmware.run_compiled``, ``harness/c/virco_batch.c``: the generated firmware, the C plant, the
+:func:`virco.harness.experiments.closed_loop.run_compiled` runs a scenario's closed loop in one C call
+(``Firmware.run_compiled``, ``harness/runners/c/virco_batch.c``: the generated firmware, the C plant, the
 camera's own numpy draws).
 Every check here runs the same scenario twice, compiled and with the Python closed loop
-(``harness/closed_loop.py`` on ``harness/plant.py``), independently, and compares:
+(``harness/experiments/closed_loop.py`` on ``harness/world/plant.py``), independently, and compares:
 
 * trajectories: positions within 1e-12 m, currents within 1e-8 A (elastic: both exact, measured
   1e-19 m; Hertz and viscoelastic: RK4 with contact location against DOP853 at rtol 1e-10,
@@ -24,14 +24,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from virco.harness import batch, scenarios
-from virco.harness.camera import Camera, CoilDriver
-from virco.harness.closed_loop import load_unload_reference, run_closed_loop, run_compiled
-from virco.harness.firmware import Firmware
-from virco.harness.oocyte import ViscoelasticOocyte
-from virco.harness.plant import Indenter
+from virco.harness.experiments import scenarios
+from virco.harness.runners import batch
+from virco.harness.world.camera import Camera, CoilDriver
+from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop, run_compiled
+from virco.harness.runners.firmware import Firmware
+from virco.harness.world.oocyte import ViscoelasticOocyte
+from virco.harness.world.plant import Indenter
 from virco.harness.reference import ReferenceController
-from virco.harness.scenarios import SCENARIOS, _UNITS
+from virco.harness.experiments.scenarios import SCENARIOS, _UNITS
 
 X_TOL = 1e-12     # m
 I_TOL = 1e-8      # A

@@ -9,7 +9,7 @@ import sys
 
 from virco.cli import main
 from virco.commands import tune
-from virco.harness import scenarios
+from virco.harness.experiments import scenarios
 
 
 class _Terminal(io.StringIO):

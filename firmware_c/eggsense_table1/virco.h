@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 0db21d211f2c9e8c1dd44dc5782d40fbe859135e82b21e118522251c12c49408
+ * design.json SHA-256: e304f636df26df46087a311e35ea1c760b5fca1e53cc8b124d4173d804c34c1b
  * Real type: double
  *
  * Parameters (SI units):

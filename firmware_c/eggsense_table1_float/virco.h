@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 50146a16a128d35f2f2a473769f58a3c6fe25f34d1d61c9515759451bd329cdc
+ * design.json SHA-256: a5f051ae298fbed5c0b3346a04ab4d96e261a38d1f206939c693b4b9ea366eb7
  * Real type: float
  *
  * Parameters (SI units):

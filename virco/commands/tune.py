@@ -7,6 +7,7 @@ of camera noise (discrete Lyapunov equation, worst of K_Oo_min and K_Oo_max); th
 certificate's worst spectral radius; and the RMS tracking error of the paper's load-unload test
 (reference controller on the simulated indenter, ideal camera, worst over the stiffnesses).
 Designs the certificate refuses are marked REFUSED: `virco generate` would not build them.
+--json FILE writes every row (SI units; keys in docs/results.md).
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip the load-unload simulations (the other columns are fast)")
     parser.add_argument("--plot", metavar="FILE.png",
                         help="also draw the trade-off curves into this PNG (needs matplotlib)")
+    parser.add_argument("--json", metavar="FILE",
+                        help="write every row as JSON (SI units; keys in docs/results.md)")
 
 
 def parse_values(text: str, name: str) -> list[float]:
@@ -97,6 +100,18 @@ class TuneRow:
     tracking_rms: float | None
     worst_case: dict
 
+    def to_json(self) -> dict:
+        """The row in SI units: noise gains per metre of camera noise (A/m, m/m)."""
+        return {"w0": self.w0, "K_i": self.K_i,
+                "observer_poles": [[p.real, p.imag] for p in self.observer_poles],
+                "convergence_time": self.convergence_time,
+                "slowest_mode_time": self.slowest_mode_time,
+                "current_noise_A_per_m": self.current_noise * 1e6,
+                "position_noise_m_per_m": self.position_noise,
+                "worst_spectral_radius": self.worst_rho, "bound": self.bound,
+                "refused": self.refused, "tracking_rms": self.tracking_rms,
+                "worst_case": self.worst_case}
+
 
 def tracking_rms(device: Device, stiffnesses=TRACKING_STIFFNESSES) -> float:
     """Worst RMS of ``x - x_ref`` [m] over the load-unload test at the given stiffnesses.
@@ -105,9 +120,9 @@ def tracking_rms(device: Device, stiffnesses=TRACKING_STIFFNESSES) -> float:
     float64) closes the loop on the simulated indenter with an ideal camera; the oocyte's
     surface is at ``x_u`` and the test starts 2 µm before it, out of contact.
     """
-    from ..harness.closed_loop import load_unload_reference
-    from ..harness.oocyte import ElasticOocyte
-    from ..harness.plant import Indenter
+    from ..harness.experiments.closed_loop import load_unload_reference
+    from ..harness.world.oocyte import ElasticOocyte
+    from ..harness.world.plant import Indenter
     from ..harness.reference import ReferenceController
 
     worst = 0.0
@@ -274,6 +289,9 @@ def run(args: argparse.Namespace) -> int:
              else TRACKING_STIFFNESSES)
     if any(w <= 0 for w in w0s):
         raise ValueError(f"--w0 {args.w0!r}: w0 must be > 0")
+    if args.json:
+        from ..results import check_json_path
+        check_json_path(args.json)
     emit(f"virco tune: device {device.name}, {device.gains} gains, {device.method}, "
          f"Ts = {device.Ts:g} s")
     for line in format_header():
@@ -289,4 +307,15 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         plot(rows, args.plot)
         print(f"wrote {args.plot}")
+    if args.json:
+        from ..results import document
+        _write_json(args.json, document(
+            "tune", device={"name": device.name, **device.sections()},
+            tracking_stiffnesses=list(stiff), rows=[r.to_json() for r in rows]))
     return 0
+
+
+def _write_json(path, doc: dict) -> None:
+    """The one place where tune writes its --json file."""
+    from ..results import write_json
+    write_json(path, doc)

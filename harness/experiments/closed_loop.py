@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import Camera, CoilDriver
+from ..world.camera import Camera, CoilDriver
 
 __all__ = ["run_closed_loop", "run_compiled", "load_unload_reference"]
 
@@ -140,8 +140,8 @@ CAMERA_ATTRIBUTES = frozenset({"Ts", "pixel", "noise_rms", "quantum", "latency",
 
 def _plant_numbers(plant) -> dict | None:
     """The true indenter and its oocyte as numbers, or None for what the C plant lacks."""
-    from .oocyte import ElasticOocyte, HertzOocyte, ViscoelasticOocyte
-    from .plant import Indenter
+    from ..world.oocyte import ElasticOocyte, HertzOocyte, ViscoelasticOocyte
+    from ..world.plant import Indenter
 
     oo = getattr(plant, "oocyte", None)
     if type(plant) is not Indenter or oo is None:
@@ -170,10 +170,10 @@ def run_compiled(controller, plant, x_ref, camera: Camera | None = None,
     """:func:`run_closed_loop` (no coil driver) in one compiled call, or None.
 
     The controller runs the loop itself when it can (``controller.run_compiled``: the generated
-    firmware of :class:`~virco.harness.firmware.Firmware` against the C plant of
-    ``harness/c/virco_batch.c``, elastic exact, Hertz and viscoelastic by RK4 with contact
+    firmware of :class:`~virco.harness.runners.firmware.Firmware` against the C plant of
+    ``harness/runners/c/virco_batch.c``, elastic exact, Hertz and viscoelastic by RK4 with contact
     location, within ``tests/test_compiled_scenarios.py``'s tolerance of
-    :class:`~virco.harness.plant.Indenter`). The camera's readings are its own: the C takes its
+    :class:`~virco.harness.world.plant.Indenter`). The camera's readings are its own: the C takes its
     numpy draws. Afterwards the plant and the camera are where :func:`run_closed_loop` leaves
     them (the controller object is not stepped: the compiled run has its own state).
 

@@ -20,7 +20,7 @@ __all__ = ["BuildError", "build_shared", "Firmware", "HOST_FLAGS", "WARNING_FLAG
 
 _HARNESS_C = Path(__file__).with_name("c") / "virco_harness.c"
 
-#: The build the issue promises works: ``cc -std=c99 -O2 -shared -fPIC DIR/*.c -lm``.
+#: The build docs/firmware.md promises works: ``cc -std=c99 -O2 -shared -fPIC DIR/*.c -lm``.
 HOST_FLAGS = ("-std=c99", "-O2", "-shared", "-fPIC")
 #: Warnings the generated code must be clean under, as errors.
 WARNING_FLAGS = ("-Wall", "-Wextra", "-Werror", "-pedantic")
@@ -109,6 +109,12 @@ class Firmware:
         self._ptr = ctypes.cast(self._state, ctypes.c_void_p)
         # struct virco { virco_real_t xs[n]; uint32_t status; } (plus padding for double).
         self._n_xs = len(self.design["state"])
+
+    def __repr__(self) -> str:
+        dev = self.design.get("device", {})
+        w0 = dev.get("observer", {}).get("w0")
+        return (f"Firmware({str(self.folder)!r}: {self.design.get('controller', 'virco')}, "
+                f"{self.real}, device {dev.get('name')!r}, w0 = {w0!r} rad/s)")
 
     def state(self) -> np.ndarray:
         """The internal (scaled) state vector ``xs``: for white-box tests only."""
