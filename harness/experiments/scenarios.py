@@ -225,7 +225,7 @@ def _ideal_like(camera: Camera) -> Camera:
 
 
 #: Run scenarios in C where the controller, plant and camera allow it
-#: (:func:`~virco.harness.closed_loop.run_compiled`); False: always the Python closed loop.
+#: (:func:`~virco.harness.experiments.closed_loop.run_compiled`); False: the Python closed loop.
 COMPILED = True
 
 

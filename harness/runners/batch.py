@@ -114,7 +114,7 @@ class BatchLibrary:
                  noise: np.ndarray | None = None, x_c: np.ndarray | None = None,
                  x_min: float = -np.inf, x_max: float = np.inf, chunk: int = 0,
                  substeps: int = SUBSTEPS) -> dict:
-        """One trial recorded as :func:`~virco.harness.closed_loop.run_closed_loop` records it.
+        """One trial recorded as :func:`~virco.harness.experiments.closed_loop.run_closed_loop` records it.
 
         Parameters
         ----------
