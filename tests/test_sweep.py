@@ -2,15 +2,18 @@
 
 * The C plant is the Python plant: on the same controller, reference and ideal camera (with
   latency), the trajectories of all three oocyte models agree to 1e-12 m and the figures to 1e-9
-  relative (elastic: both exact; Hertz and viscoelastic: RK4 with contact location against
-  DOP853 at rtol 1e-10).
+  relative with the scenarios' two RK4 substeps per sample, 1e-8 with the sweep's one
+  (elastic: both exact; Hertz and viscoelastic: RK4 with contact location against DOP853 at
+  rtol 1e-10; measured 5e-15 m and 2e-10, 4e-14 m and 3e-9).
 * A sweep is deterministic for a seed whatever the number of processes, and any trial replays
   alone.
 """
 
 from __future__ import annotations
 
+import io
 import re
+import sys
 
 import numpy as np
 import pytest
@@ -38,13 +41,14 @@ def trial_row(device, model: str, latency: int, **oocyte) -> np.ndarray:
     return row
 
 
+@pytest.mark.parametrize("substeps, rel", [(batch.SUBSTEPS, 1e-9), (batch.SWEEP_SUBSTEPS, 1e-8)])
 @pytest.mark.parametrize("model, oocyte, params", [
     ("elastic", lambda x_c: ElasticOocyte(0.03, x_c=x_c), {"k": 0.03}),
     ("hertz", lambda x_c: HertzOocyte(6.32, x_c=x_c), {"k": 6.32}),
     ("viscoelastic", lambda x_c: ViscoelasticOocyte(0.02, 0.02, 0.3, x_c=x_c),
      {"k": 0.02, "k1": 0.02, "tau": 0.3}),
 ])
-def test_c_plant_follows_the_python_plant(default_device, model, oocyte, params):
+def test_c_plant_follows_the_python_plant(default_device, model, oocyte, params, substeps, rel):
     dev = default_device
     # A short load/unload: in contact, out of it again (the viscoelastic surface lags behind).
     x_ref = load_unload_reference(dev.x_u, dev.Ts, ramp_time=0.5, hold=0.05)[1]
@@ -52,12 +56,12 @@ def test_c_plant_follows_the_python_plant(default_device, model, oocyte, params)
     py = run_closed_loop(fw, Indenter(dev, oocyte(dev.x_u), x0=x_ref[0]), x_ref,
                          camera=Camera(Ts=dev.Ts, noise_rms=0.0, latency=1))
     row = trial_row(dev, model, 1, x0=x_ref[0], **params)
-    c = batch.BatchLibrary(batch.library_path(FOLDER)).trace(row, x_ref, dev.Ts)
+    c = batch.BatchLibrary(batch.library_path(FOLDER)).trace(row, x_ref, dev.Ts, substeps)
     assert np.max(np.abs(c["x_true"] - py["x_true"])) < 1e-12
     assert np.any(py["in_contact"]) and not py["in_contact"][-1]
     err = py["x_true"] - x_ref
-    assert c["figures"]["rms_error"] == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=1e-9)
-    assert c["figures"]["max_error"] == pytest.approx(np.max(np.abs(err)), rel=1e-9)
+    assert c["figures"]["rms_error"] == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=rel)
+    assert c["figures"]["max_error"] == pytest.approx(np.max(np.abs(err)), rel=rel)
 
 
 def test_trials_are_drawn_per_index_within_their_ranges(default_device):
@@ -82,10 +86,17 @@ def test_results_do_not_depend_on_the_number_of_processes(default_device):
     assert one.tobytes() == two.tobytes()
 
 
-def test_sweep_reports_and_replays_its_worst_trial(capsys):
-    assert main(["sweep", "--runs", "16", "--jobs", "2", "--seed", "5"]) == 0
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_sweep_reports_and_replays_its_worst_trial(capsys, monkeypatch):
+    with monkeypatch.context() as m:  # a terminal: the progress bar is drawn on stderr
+        m.setattr(sys, "stderr", _Terminal())
+        assert main(["sweep", "--runs", "16", "--jobs", "2", "--seed", "5"]) == 0
+        assert "16/16" in sys.stderr.getvalue()
     out = capsys.readouterr()
-    assert "16/16 trials" in out.err  # the progress bar
     for label in ("rms error, all (16)", "max error, all (16)", "lost: 0 of 16", "M steps/s"):
         assert label in out.out, label
     worst = re.search(r"worst trial (\d+): max error ([\d.]+) µm", out.out)
@@ -95,7 +106,8 @@ def test_sweep_reports_and_replays_its_worst_trial(capsys):
     assert f"max error {worst.group(2)} µm" in replay
     # The same seed on one process prints the same distribution.
     assert main(["sweep", "--runs", "16", "--jobs", "1", "--seed", "5"]) == 0
-    again = capsys.readouterr().out
+    again, err = capsys.readouterr()
+    assert err == ""  # not a terminal: no bar
     table = [line for line in out.out.splitlines() if "error," in line]
     assert table == [line for line in again.splitlines() if "error," in line]
 

@@ -26,16 +26,23 @@ import numpy as np
 from ..experiments.closed_loop import load_unload_reference
 from .firmware import HOST_FLAGS, WARNING_FLAGS, build_shared
 
-__all__ = ["TRIAL_DTYPE", "RESULT_DTYPE", "MODELS", "SUBSTEPS", "Ranges", "BatchLibrary",
-           "draw_trials", "run_trials", "run_parallel", "reference", "library_path"]
+__all__ = ["TRIAL_DTYPE", "RESULT_DTYPE", "MODELS", "SUBSTEPS", "SWEEP_SUBSTEPS", "Ranges",
+           "BatchLibrary",
+           "draw_trials", "run_trials", "run_parallel", "reference", "library_path",
+           "run_scenario", "trial", "MAX_LATENCY"]
 
 _C = Path(__file__).with_name("c")
 #: Sources compiled with a generated folder (the trajectory harness and the batch).
 SOURCES = (_C / "virco_harness.c", _C / "virco_batch.c")
-#: RK4 substeps per sample for the Hertz and viscoelastic plants (h = Ts/2 = 0.5 ms: the
-#: stiffest contact, 0.05 N/m on 8 mg, rings at ~80 rad/s, so h*omega = 0.04; against the
-#: plant.py DOP853 integrator, trajectories agree to 1e-15 m).
+#: RK4 substeps per sample for the Hertz and viscoelastic plants of a scenario run (h = Ts/2 =
+#: 0.5 ms: the stiffest contact, 0.05 N/m on 8 mg, rings at ~80 rad/s, so h*omega = 0.04;
+#: against the plant.py DOP853 integrator, trajectories agree to 1e-14 m).
 SUBSTEPS = 2
+#: RK4 substeps per sample of the Monte Carlo (:func:`run_trials`, :func:`run_parallel`,
+#: ``virco sweep``): one, h*omega = 0.08, trajectories within 1e-13 m of DOP853 (the tests'
+#: bound is 1e-12 m, the camera's noise 5e-8 m) at half the cost of the Hertz contact, where a
+#: sweep spends most of its plant time.
+SWEEP_SUBSTEPS = 1
 #: Oocyte models, by the C code's number.
 MODELS = ("elastic", "hertz", "viscoelastic")
 
@@ -45,6 +52,7 @@ TRIAL_DTYPE = np.dtype([
     ("model", "i4"), ("latency", "i4"),
     ("k", "f8"), ("k1", "f8"), ("tau", "f8"), ("x_c", "f8"),
     ("noise_rms", "f8"), ("quantum", "f8"), ("x0", "f8"), ("seed", "u8"),
+    ("v0", "f8"), ("u0", "f8"),
 ], align=True)
 #: One row per trial; the layout of ``virco_trial_result_t``.
 RESULT_DTYPE = np.dtype([
@@ -72,6 +80,14 @@ class BatchLibrary:
         lib.virco_batch_trace.argtypes = [trials, ctypes.c_size_t, f8, ctypes.c_double,
                                           ctypes.c_int, results, f8, f8]
         lib.virco_batch_trace.restype = None
+        opt = _optional(np.float64)
+        lib.virco_batch_scenario.argtypes = [
+            trials, ctypes.c_size_t, f8, ctypes.c_double, ctypes.c_int, opt, opt,
+            ctypes.c_double, ctypes.c_double, ctypes.c_size_t, results,
+            f8, f8, f8, f8, f8, f8, f8,
+            np.ctypeslib.ndpointer(np.uint32, flags="C_CONTIGUOUS"),
+            np.ctypeslib.ndpointer(np.uint8, flags="C_CONTIGUOUS"), f8]
+        lib.virco_batch_scenario.restype = ctypes.c_size_t
 
     def run(self, trials: np.ndarray, x_ref: np.ndarray, Ts: float,
             substeps: int = SUBSTEPS) -> np.ndarray:
@@ -94,10 +110,114 @@ class BatchLibrary:
         return {"x_true": x_true, "i": current, "figures": out[0]}
 
 
+    def scenario(self, trial: np.ndarray, x_ref: np.ndarray, Ts: float,
+                 noise: np.ndarray | None = None, x_c: np.ndarray | None = None,
+                 x_min: float = -np.inf, x_max: float = np.inf, chunk: int = 0,
+                 substeps: int = SUBSTEPS) -> dict:
+        """One trial recorded as :func:`~virco.harness.experiments.closed_loop.run_closed_loop` records it.
+
+        Parameters
+        ----------
+        noise : ndarray, optional
+            The camera's standard normal draw of each exposure (its reading adds
+            ``noise_rms * noise[k]``); default the trial's own generator.
+        x_c : ndarray, optional
+            The oocyte surface during each sample [m] (default fixed at the trial's ``x_c``).
+        x_min, x_max, chunk : float, float, int
+            The run ends after a chunk of ``chunk`` samples (0: never) that leaves the indenter
+            outside [x_min, x_max]; the arrays then hold the samples run.
+
+        Returns
+        -------
+        dict
+            ``x_true``, ``x_meas``, ``x_ref``, ``i``, ``force_true``, ``force_estimate``,
+            ``position_estimate``, ``virtual_input``, ``status``, ``in_contact``, ``figures``
+            (:data:`RESULT_DTYPE`) and ``end``, the plant's final ``x``, ``v`` and ``u``.
+        """
+        trial = np.ascontiguousarray(np.atleast_1d(trial)[:1], dtype=TRIAL_DTYPE)
+        x_ref = np.ascontiguousarray(x_ref, dtype=np.float64)
+        n = x_ref.size
+        for name, a in (("noise", noise), ("x_c", x_c)):
+            if a is not None and np.shape(a) != (n,):
+                raise ValueError(f"{name} must have one entry per sample ({n})")
+        noise = None if noise is None else np.ascontiguousarray(noise, dtype=np.float64)
+        x_c = None if x_c is None else np.ascontiguousarray(x_c, dtype=np.float64)
+        out = np.zeros(1, RESULT_DTYPE)
+        rec = {k: np.empty(n) for k in ("x_true", "x_meas", "i", "force_true", "force_estimate",
+                                        "position_estimate", "virtual_input")}
+        status, contact, end = np.empty(n, np.uint32), np.empty(n, np.uint8), np.empty(3)
+        done = self._lib.virco_batch_scenario(
+            trial, n, x_ref, Ts, substeps, noise, x_c, x_min, x_max, chunk, out,
+            rec["x_true"], rec["x_meas"], rec["i"], rec["force_true"], rec["force_estimate"],
+            rec["position_estimate"], rec["virtual_input"], status, contact, end)
+        rec = {k: v[:done] for k, v in rec.items()}
+        rec.update(x_ref=x_ref[:done].copy(), status=status[:done],
+                   in_contact=contact[:done].astype(bool), figures=out[0],
+                   end={"x": end[0], "v": end[1], "u": end[2]})
+        return rec
+
+
+def _optional(dtype):
+    """A ctypes argument type for an array of ``dtype`` or None (NULL)."""
+    base = np.ctypeslib.ndpointer(dtype, flags="C_CONTIGUOUS")
+
+    class Optional(base):
+        @classmethod
+        def from_param(cls, obj):
+            return None if obj is None else base.from_param(obj)
+    return Optional
+
+
 def run_trials(folder: str | Path, trials: np.ndarray, x_ref: np.ndarray, Ts: float,
-               substeps: int = SUBSTEPS) -> np.ndarray:
+               substeps: int = SWEEP_SUBSTEPS) -> np.ndarray:
     """Run the trials in this process with the controller of a generated folder."""
     return BatchLibrary(library_path(folder)).run(trials, x_ref, Ts, substeps)
+
+
+# -- scenarios: one closed loop, recorded ------------------------------------------------------
+#: Longest camera latency of the C camera [frames] (virco_batch.c's MAX_LATENCY).
+MAX_LATENCY = 16
+_LIBRARIES: dict = {}
+
+
+def trial(plant: dict) -> np.ndarray | None:
+    """The TRIAL_DTYPE row of a plant given as numbers, or None when the C does not model it.
+
+    ``plant`` holds the fields of :data:`TRIAL_DTYPE` (SI units; ``model`` by its name in
+    :data:`MODELS`); missing ones are 0. The C models the three oocytes of :data:`MODELS`, an
+    elastic contact with a usable equilibrium (``|K_m + k| >= 1e-6`` N/m), a viscoelastic one with
+    ``tau > 0`` and a camera latency below :data:`MAX_LATENCY`.
+    """
+    plant = dict(plant)
+    model = plant.pop("model")
+    if model not in MODELS:
+        return None
+    row = np.zeros(1, TRIAL_DTYPE)
+    row["model"] = MODELS.index(model)
+    for key, value in plant.items():
+        row[key] = value
+    if (model == "elastic" and abs(row["K_m"][0] + row["k"][0]) < 1e-6
+            or model == "viscoelastic" and not row["tau"][0] > 0.0
+            or not 0 <= row["latency"][0] < MAX_LATENCY):
+        return None
+    return row
+
+
+def run_scenario(folder: str | Path, plant: dict, x_ref: np.ndarray, Ts: float,
+                 noise: np.ndarray | None = None, x_c: np.ndarray | None = None,
+                 x_min: float = -np.inf, x_max: float = np.inf, chunk: int = 0) -> dict | None:
+    """One closed loop of a generated folder's controller on the C plant ``plant`` (see
+    :func:`trial`), recorded (:meth:`BatchLibrary.scenario`); None when the C does not model
+    that plant."""
+    row = trial(plant)
+    if row is None:
+        return None
+    folder = Path(folder)
+    lib = _LIBRARIES.get(folder)
+    if lib is None:
+        lib = _LIBRARIES[folder] = BatchLibrary(library_path(folder))
+    return lib.scenario(row, x_ref, Ts, noise=noise, x_c=x_c, x_min=x_min, x_max=x_max,
+                        chunk=chunk)
 
 
 # -- processes ---------------------------------------------------------------------------------
@@ -116,7 +236,7 @@ def _work(task):
 
 def run_parallel(folder: str | Path, trials: np.ndarray, x_ref: np.ndarray, Ts: float,
                  jobs: int | None = None, chunk: int = 64, progress=None,
-                 substeps: int = SUBSTEPS) -> np.ndarray:
+                 substeps: int = SWEEP_SUBSTEPS) -> np.ndarray:
     """Run the trials split over ``jobs`` processes (default: every core).
 
     Parameters

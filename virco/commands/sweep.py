@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 
@@ -34,6 +33,7 @@ from ..codegen.generate import generate
 from ..codegen.numbers import REAL_TYPES
 from ..harness.runners import batch
 from ..harness.experiments.scenarios import LOST_DISTANCE
+from ..progress import bar
 from .device_options import add_device_arguments, device_from_args, override_words
 from .output_options import add_force_argument
 
@@ -54,17 +54,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="FILE",
                         help="write the results as JSON (SI units; keys in docs/results.md)")
     add_force_argument(parser)
-
-
-def _progress(done: int, total: int, start: float) -> None:
-    width = 30
-    filled = int(width * done / total) if total else width
-    rate = done / max(time.perf_counter() - start, 1e-9)
-    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} trials "
-                     f"({rate:.0f}/s)")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
 
 
 def describe(row, device) -> str:
@@ -143,8 +132,9 @@ def run(args: argparse.Namespace) -> int:
         trials = batch.draw_trials(device, args.runs, args.seed)
         jobs = args.jobs or os.cpu_count() or 1
         start = time.perf_counter()
-        results = batch.run_parallel(folder, trials, x_ref, device.Ts, jobs=jobs,
-                                     progress=lambda d, t: _progress(d, t, start))
+        with bar(args.runs, "sweep", unit="trial", leave=True) as progress:
+            results = batch.run_parallel(folder, trials, x_ref, device.Ts, jobs=jobs,
+                                         progress=lambda d, t: progress.update(d - progress.n))
         seconds = time.perf_counter() - start
     steps = args.runs * x_ref.size
     u = device.uncertainty

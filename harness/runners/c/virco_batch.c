@@ -17,9 +17,11 @@
  *     located by bisection on the substep length (the force is continuous there), as
  *     harness/world/plant.py's 'ivp' integrator does with its terminal contact event.
  *
- * The camera adds Gaussian noise (xoshiro256** seeded per trial, polar method), optional
- * rounding to a quantum, and whole frames of latency, exactly as harness/world/camera.py's Camera
- * does (its random stream differs: numpy's generator is not reproduced).
+ * The camera adds Gaussian noise, optional rounding to a quantum, and whole frames of latency,
+ * exactly as harness/world/camera.py's Camera does. The Monte Carlo draws its noise from xoshiro256**
+ * seeded per trial (ziggurat method): its random stream differs from numpy's. A scenario run
+ * (virco_batch_scenario) takes the camera's own numpy draws as an array instead, so that its
+ * readings are those of the Python closed loop, and records the whole trajectory.
  */
 #include <math.h>
 #include <stddef.h>
@@ -39,9 +41,24 @@ typedef struct {
     double k1, tau;                /* viscoelastic: relaxing arm [N/m], relaxation time [s] */
     double x_c;                    /* oocyte surface [m] */
     double noise_rms, quantum;     /* camera noise [m], reading resolution [m] (0: none) */
-    double x0;                     /* initial position [m], at rest */
+    double x0;                     /* initial position [m] */
     uint64_t seed;                 /* camera noise */
+    double v0;                     /* initial velocity [m/s] */
+    double u0;                     /* viscoelastic: initial dashpot extension [m] */
 } virco_trial_t;
+
+/* What a scenario run records, one entry per sample (virco_batch_scenario). */
+typedef struct {
+    const double *noise; /* the camera's standard normal draw of each exposure (NULL: rng_t) */
+    const double *x_c;   /* the oocyte surface during each sample (NULL: the trial's x_c) */
+    double x_min, x_max; /* the run ends after a chunk that leaves the indenter outside them */
+    size_t chunk;
+    double *x_true, *x_meas, *current, *force_true, *force_estimate, *position_estimate,
+        *virtual_input;
+    uint32_t *status;
+    uint8_t *in_contact;
+    double *end; /* the plant after the run: x, v, u */
+} trace_t;
 
 /* Figures of one trial, as harness/experiments/scenarios.py's tracking_figures computes them. */
 typedef struct {
@@ -53,8 +70,6 @@ typedef struct {
 
 typedef struct {
     uint64_t s[4];
-    double spare;
-    int has_spare;
 } rng_t;
 
 static uint64_t splitmix64(uint64_t *x)
@@ -71,7 +86,6 @@ static void rng_seed(rng_t *r, uint64_t seed)
     for (k = 0; k < 4; ++k) {
         r->s[k] = splitmix64(&seed);
     }
-    r->has_spare = 0;
 }
 
 static uint64_t rotl(uint64_t x, int k)
@@ -79,7 +93,7 @@ static uint64_t rotl(uint64_t x, int k)
     return (x << k) | (x >> (64 - k));
 }
 
-static double rng_uniform(rng_t *r) /* (0, 1) */
+static uint64_t rng_next(rng_t *r) /* xoshiro256** */
 {
     uint64_t *s = r->s;
     const uint64_t out = rotl(s[1] * 5u, 7) * 9u;
@@ -90,25 +104,71 @@ static double rng_uniform(rng_t *r) /* (0, 1) */
     s[0] ^= s[3];
     s[2] ^= t;
     s[3] = rotl(s[3], 45);
-    return ((double)(out >> 11) + 0.5) * (1.0 / 9007199254740992.0);
+    return out;
 }
 
-static double rng_normal(rng_t *r) /* Marsaglia's polar method */
+static double to_open_unit(uint64_t bits) /* the top 53 bits as a double in (0, 1) */
 {
-    double u, v, q;
-    if (r->has_spare) {
-        r->has_spare = 0;
-        return r->spare;
+    return ((double)(bits >> 11) + 0.5) * (1.0 / 9007199254740992.0);
+}
+
+static double rng_uniform(rng_t *r) /* (0, 1) */
+{
+    return to_open_unit(rng_next(r));
+}
+
+/* Standard normal draws by the ziggurat method of Marsaglia and Tsang (2000) in Doornik's
+ * formulation (2005): 128 boxes of equal area, the box index from the low 7 bits of a draw and
+ * the abscissa from its top 53 (disjoint bits of one xoshiro256** output, so independent); a
+ * draw inside its box's rectangle (99 % of them) costs one output and a multiplication. */
+enum { ZIG_BOXES = 128 };
+#define ZIG_R 3.442619855899       /* start of the tail */
+#define ZIG_V 9.91256303526217e-3  /* area of each box */
+static double zig_x[ZIG_BOXES + 1], zig_ratio[ZIG_BOXES];
+static int zig_ready;
+
+static void zig_init(void)
+{
+    double f = exp(-0.5 * ZIG_R * ZIG_R);
+    int i;
+    zig_x[0] = ZIG_V / f; /* the base box holds the tail beyond R */
+    zig_x[1] = ZIG_R;
+    zig_x[ZIG_BOXES] = 0.0;
+    for (i = 2; i < ZIG_BOXES; ++i) {
+        zig_x[i] = sqrt(-2.0 * log(ZIG_V / zig_x[i - 1] + f));
+        f = exp(-0.5 * zig_x[i] * zig_x[i]);
     }
-    do {
-        u = 2.0 * rng_uniform(r) - 1.0;
-        v = 2.0 * rng_uniform(r) - 1.0;
-        q = u * u + v * v;
-    } while (q >= 1.0 || q == 0.0);
-    q = sqrt(-2.0 * log(q) / q);
-    r->spare = v * q;
-    r->has_spare = 1;
-    return u * q;
+    for (i = 0; i < ZIG_BOXES; ++i) {
+        zig_ratio[i] = zig_x[i + 1] / zig_x[i];
+    }
+    zig_ready = 1;
+}
+
+static double rng_normal(rng_t *r)
+{
+    for (;;) {
+        const uint64_t bits = rng_next(r);
+        const int i = (int)(bits & 0x7Fu);
+        const double u = 2.0 * to_open_unit(bits) - 1.0;
+        double x, f0, f1;
+        if (fabs(u) < zig_ratio[i]) {
+            return u * zig_x[i];
+        }
+        if (i == 0) { /* the tail beyond R (Marsaglia, 1964) */
+            double t, y;
+            do {
+                t = log(rng_uniform(r)) / ZIG_R;
+                y = log(rng_uniform(r));
+            } while (-2.0 * y < t * t);
+            return u < 0.0 ? t - ZIG_R : ZIG_R - t;
+        }
+        x = u * zig_x[i]; /* in the wedge: accept under the density */
+        f0 = exp(-0.5 * (zig_x[i] * zig_x[i] - x * x));
+        f1 = exp(-0.5 * (zig_x[i + 1] * zig_x[i + 1] - x * x));
+        if (f1 + rng_uniform(r) * (f0 - f1) < 1.0) {
+            return x;
+        }
+    }
 }
 
 /* ---- elastic oocyte: exact piecewise-linear flow (harness/world/plant.py, LinearRegion) ------------ */
@@ -203,7 +263,7 @@ static double region_crossing(const region_t *r, double e1, double e2, double g0
         double ft, step;
         region_flow(r, e1, e2, t, &f1, &f2);
         ft = g0 + f1;
-        if (ft == 0.0) {
+        if (fabs(ft) < 1e-22) { /* converged (exactly 0 included): this t, not the next one */
             return t;
         }
         if ((ft < 0.0) == (fa < 0.0)) {
@@ -214,9 +274,6 @@ static double region_crossing(const region_t *r, double e1, double e2, double g0
         }
         step = f2 != 0.0 ? t - ft / f2 : 0.5 * (a + b);
         t = (step > a && step < b) ? step : 0.5 * (a + b);
-        if (fabs(ft) < 1e-22) {
-            break;
-        }
     }
     return t;
 }
@@ -233,6 +290,7 @@ typedef struct {
     double Ts;
     region_t free, contact;  /* elastic: the two regions in closed form */
     linear_t lin[2];         /* Hertz (free only) and viscoelastic: [free, contact] over Ts */
+    double lin_x_c;          /* the surface lin[1] was made for (the surface may move) */
     double inv_m, ke_m, kv_m, km_m, share, inv_tau, relax; /* constants of the ODE */
     double x, v, u; /* indenter position and velocity, viscoelastic dashpot extension */
     int substeps;
@@ -256,6 +314,26 @@ static void elastic_step(plant_t *pl, double i, double dt)
     double x = pl->x, v = pl->v, remaining = dt;
     const double F = p->K_e * i + p->K_m * p->x_u;
     int n;
+    if (dt == pl->Ts) {
+        /* The usual sample: one chunk in one region, no turning point, no crossing. The same
+         * arithmetic as the first pass of the loop below (which takes every other case). */
+        const int contact = elastic_side(pl, x, v, i);
+        const region_t *reg = contact ? &pl->contact : &pl->free;
+        if (dt < 0.5 * reg->max_step) {
+            const double sigma = contact ? 1.0 : -1.0;
+            const double K = p->K_m + (contact ? p->k : 0.0);
+            const double x_eq = (F + (contact ? p->k * p->x_c : 0.0)) / K;
+            const double e1 = x - x_eq, e2 = v, h = 0.5 * reg->a1;
+            const double f1 = reg->g_Ts * (reg->C_Ts * e1 + reg->S_Ts * (h * e1 + e2));
+            const double f2 = reg->g_Ts * (reg->C_Ts * e2 + reg->S_Ts * (-reg->a0 * e1 - h * e2));
+            if (((e2 > 0.0 && f2 > 0.0) || (e2 < 0.0 && f2 < 0.0))
+                && !(sigma * (x_eq + f1 - p->x_c) < 0.0)) {
+                pl->x = x_eq + f1;
+                pl->v = f2;
+                return;
+            }
+        }
+    }
     for (n = 0; n < 1000 && remaining > 0.0; ++n) {
         const int contact = elastic_side(pl, x, v, i);
         const region_t *reg = contact ? &pl->contact : &pl->free;
@@ -359,6 +437,43 @@ static void rk4(const plant_t *pl, int contact, double i, const double y[3], dou
     out[2] = y[2] + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]);
 }
 
+/* rk4 for the Hertz oocyte in contact, the same arithmetic with the constant u and the branches
+ * taken out (the Hertz contact is where a sweep spends most of its plant time). */
+static inline double hertz_accel(const plant_t *pl, double i, double x, double v)
+{
+    const virco_trial_t *p = pl->p;
+    const double d = x - p->x_c > 0.0 ? x - p->x_c : 0.0;
+    const double F = -p->k * d * sqrt(d);
+    return pl->ke_m * i - pl->kv_m * v - pl->km_m * (x - p->x_u) + F * pl->inv_m;
+}
+
+static void rk4_hertz_contact(const plant_t *pl, double i, const double y[3], double h,
+                              double out[3])
+{
+    const double hh = 0.5 * h, h6 = h / 6.0;
+    const double x = y[0], v = y[1];
+    const double a1 = hertz_accel(pl, i, x, v);
+    const double x2 = x + hh * v, v2 = v + hh * a1;
+    const double a2 = hertz_accel(pl, i, x2, v2);
+    const double x3 = x + hh * v2, v3 = v + hh * a2;
+    const double a3 = hertz_accel(pl, i, x3, v3);
+    const double x4 = x + h * v3, v4 = v + h * a3;
+    const double a4 = hertz_accel(pl, i, x4, v4);
+    out[0] = x + h6 * (v + 2.0 * (v2 + v3) + v4);
+    out[1] = v + h6 * (a1 + 2.0 * (a2 + a3) + a4);
+    out[2] = y[2] + h6 * (0.0 + 2.0 * (0.0 + 0.0) + 0.0);
+}
+
+static void rk4_step(const plant_t *pl, int contact, double i, const double y[3], double h,
+                     double out[3])
+{
+    if (contact && pl->p->model == HERTZ) {
+        rk4_hertz_contact(pl, i, y, h, out);
+    } else {
+        rk4(pl, contact, i, y, h, out);
+    }
+}
+
 /* expm of a 5x5 matrix: scaling and squaring of a degree-16 Taylor polynomial (|X|/2^s < 1/2,
  * truncation below 1e-20), enough for once per trial. */
 static void expm5(double X[5][5], double E[5][5])
@@ -429,12 +544,29 @@ static void linear_init(linear_t *L, double A[3][3], const double b0[3],
     L->valid = 1;
 }
 
+/* The viscoelastic contact region over Ts, for the surface where it is now. */
+static void ode_contact_init(plant_t *pl)
+{
+    const virco_trial_t *p = pl->p;
+    const double inv_m = pl->inv_m;
+    if (p->model == VISCOELASTIC) { /* in contact P > 0: F = -P, linear too */
+        double A[3][3] = {{0.0, 1.0, 0.0},
+                          {-(p->K_m + p->k + p->k1) * inv_m, -p->K_v * inv_m, p->k1 * inv_m},
+                          {pl->inv_tau, 0.0, -pl->inv_tau}};
+        const double b0[3] = {0.0, (p->K_m * p->x_u + (p->k + p->k1) * p->x_c) * inv_m,
+                              -p->x_c * pl->inv_tau};
+        const double bi[3] = {0.0, p->K_e * inv_m, 0.0};
+        linear_init(&pl->lin[1], A, b0, bi, pl->Ts);
+    }
+    pl->lin_x_c = p->x_c;
+}
+
 static void ode_init(plant_t *pl, double Ts)
 {
     const virco_trial_t *p = pl->p;
     const double inv_m = 1.0 / p->m;
     double A[3][3] = {{0.0, 1.0, 0.0}, {-p->K_m * inv_m, -p->K_v * inv_m, 0.0}, {0.0, 0.0, 0.0}};
-    double b0[3] = {0.0, p->K_m * p->x_u * inv_m, 0.0};
+    const double b0[3] = {0.0, p->K_m * p->x_u * inv_m, 0.0};
     const double bi[3] = {0.0, p->K_e * inv_m, 0.0};
     pl->inv_m = inv_m;
     pl->ke_m = p->K_e * inv_m;
@@ -446,15 +578,7 @@ static void ode_init(plant_t *pl, double Ts)
     pl->lin[0].valid = pl->lin[1].valid = 0;
     A[2][2] = -pl->relax;
     linear_init(&pl->lin[0], A, b0, bi, Ts);
-    if (p->model == VISCOELASTIC) { /* in contact P > 0: F = -P, linear too */
-        A[1][0] = -(p->K_m + p->k + p->k1) * inv_m;
-        A[1][2] = p->k1 * inv_m;
-        A[2][0] = pl->inv_tau;
-        A[2][2] = -pl->inv_tau;
-        b0[1] = (p->K_m * p->x_u + (p->k + p->k1) * p->x_c) * inv_m;
-        b0[2] = -p->x_c * pl->inv_tau;
-        linear_init(&pl->lin[1], A, b0, bi, Ts);
-    }
+    ode_contact_init(pl);
 }
 
 static int ode_side(const plant_t *pl, const double y[3], double i)
@@ -486,7 +610,11 @@ static void ode_step(plant_t *pl, double i, double dt)
     double y[3] = {pl->x, pl->v, pl->u};
     const double h = dt / (double)pl->substeps;
     int s, contact = ode_side(pl, y, i);
-    const linear_t *L = &pl->lin[contact];
+    const linear_t *L;
+    if (pl->lin_x_c != pl->p->x_c) {
+        ode_contact_init(pl);
+    }
+    L = &pl->lin[contact];
     if (L->valid && dt == pl->Ts) {
         double z[3];
         int r;
@@ -512,7 +640,7 @@ static void ode_step(plant_t *pl, double i, double dt)
         for (n = 0; n < 100 && remaining > 0.0; ++n) {
             double z[3], a = 0.0, b = remaining;
             int k;
-            rk4(pl, contact, i, y, remaining, z);
+            rk4_step(pl, contact, i, y, remaining, z);
             if ((gap(pl, z[0], z[2]) > 0.0) == contact || gap(pl, z[0], z[2]) == 0.0) {
                 y[0] = z[0];
                 y[1] = z[1];
@@ -521,14 +649,14 @@ static void ode_step(plant_t *pl, double i, double dt)
             }
             for (k = 0; k < 60; ++k) { /* the region is left inside: bisect for the crossing */
                 const double c = 0.5 * (a + b);
-                rk4(pl, contact, i, y, c, z);
+                rk4_step(pl, contact, i, y, c, z);
                 if ((gap(pl, z[0], z[2]) > 0.0) == contact) {
                     a = c;
                 } else {
                     b = c;
                 }
             }
-            rk4(pl, contact, i, y, b, z);
+            rk4_step(pl, contact, i, y, b, z);
             y[0] = z[0];
             y[1] = z[1];
             y[2] = z[2];
@@ -543,10 +671,10 @@ static void ode_step(plant_t *pl, double i, double dt)
 
 /* ---- one trial ----------------------------------------------------------------------------- */
 
-static double camera_expose(const virco_trial_t *p, rng_t *r, double x)
+static double camera_expose(const virco_trial_t *p, double normal, double x)
 {
     if (p->noise_rms > 0.0) {
-        x += p->noise_rms * rng_normal(r);
+        x += p->noise_rms * normal;
     }
     if (p->quantum > 0.0) {
         x = p->quantum * floor(x / p->quantum + 0.5);
@@ -554,91 +682,192 @@ static double camera_expose(const virco_trial_t *p, rng_t *r, double x)
     return x;
 }
 
-static void run_trial(const virco_trial_t *p, size_t n, const double *x_ref, double Ts,
-                      int substeps, virco_trial_result_t *out, double *x_true_out,
-                      double *current_out)
+/* F_Oo now (harness/oocyte.py's force) and whether the tip is in contact (gap > 0). */
+static double plant_force(const plant_t *pl, int *contact)
 {
-    virco_t c;
-    plant_t pl;
-    rng_t r;
-    double frames[MAX_LATENCY + 1];
-    const int L = p->latency < 0 ? 0 : (p->latency > MAX_LATENCY ? MAX_LATENCY : p->latency);
-    int filled = 0, head = 0;
-    double sum2 = 0.0, emax = 0.0, imax = 0.0;
-    int64_t sat = 0, rej = 0, flt = 0;
-    int finite = 1;
-    size_t k;
-
-    pl.p = p;
-    pl.Ts = Ts;
-    pl.substeps = substeps < 1 ? 1 : substeps;
-    pl.x = p->x0;
-    pl.v = 0.0;
-    pl.u = 0.0;
-    if (p->model == ELASTIC) {
-        region_init(&pl.free, p->K_m / p->m, p->K_v / p->m, Ts);
-        region_init(&pl.contact, (p->K_m + p->k) / p->m, p->K_v / p->m, Ts);
-    } else {
-        ode_init(&pl, Ts);
+    const virco_trial_t *p = pl->p;
+    const double d = pl->x - p->x_c;
+    if (p->model == VISCOELASTIC) {
+        const double P = (p->k + p->k1) * d - p->k1 * pl->u;
+        *contact = gap(pl, pl->x, pl->u) > 0.0;
+        return *contact && P > 0.0 ? -P : 0.0;
     }
-    rng_seed(&r, p->seed);
-
-    for (k = 0; k < n; ++k) {
-        const double x_true = pl.x;
-        double x_meas, i, e;
-        uint32_t st;
-        /* The camera: the reading of frame k is the exposure of frame k - L (the first L frames
-         * repeat the first exposure), as a deque of maxlen L + 1. */
-        if (filled < L + 1) {
-            frames[filled++] = camera_expose(p, &r, x_true);
-        } else {
-            frames[head] = camera_expose(p, &r, x_true); /* overwrite the oldest */
-            head = head == L ? 0 : head + 1;
-        }
-        x_meas = frames[head];
-        if (k == 0) {
-            virco_init(&c, (virco_real_t)x_meas);
-        }
-        i = (double)virco_step(&c, (virco_real_t)x_meas, (virco_real_t)x_ref[k]);
-        st = virco_status(&c);
-        e = x_true - x_ref[k];
-        sum2 += e * e;
-        if (fabs(e) > emax || e != e) {
-            emax = e != e ? INFINITY : fabs(e);
-        }
-        if (fabs(i) > imax) {
-            imax = fabs(i);
-        }
-        sat += (st & VIRCO_STATUS_SATURATED) != 0;
-        rej += (st & VIRCO_STATUS_MEAS_REJECTED) != 0;
-        flt += (st & VIRCO_STATUS_FAULT) != 0;
-        finite &= isfinite(e) != 0;
-        if (x_true_out != NULL) {
-            x_true_out[k] = x_true;
-            current_out[k] = i;
-        }
-        if (p->model == ELASTIC) {
-            elastic_step(&pl, i, Ts);
-        } else {
-            ode_step(&pl, i, Ts);
-        }
+    *contact = d > 0.0;
+    if (!*contact) {
+        return 0.0;
     }
-    out->rms_error = n ? sqrt(sum2 / (double)n) : 0.0;
-    out->max_error = emax;
-    out->peak_current = imax;
-    out->saturated = sat;
-    out->rejected = rej;
-    out->faulted = flt;
-    out->finite = finite;
+    return p->model == HERTZ ? -p->k * d * sqrt(d) : -p->k * d;
 }
 
-/* Run n_trials trials of n samples each on the reference x_ref (figures only). */
+/* Sample k into the trace's arrays (each may be NULL: not kept). */
+static void record(const trace_t *tr, size_t k, const plant_t *pl, const virco_t *c,
+                   double x_true, double x_meas, double i, uint32_t st)
+{
+    int contact;
+    const double F = plant_force(pl, &contact);
+    if (tr->x_true != NULL) tr->x_true[k] = x_true;
+    if (tr->x_meas != NULL) tr->x_meas[k] = x_meas;
+    if (tr->current != NULL) tr->current[k] = i;
+    if (tr->force_true != NULL) tr->force_true[k] = F;
+    if (tr->in_contact != NULL) tr->in_contact[k] = (uint8_t)contact;
+    if (tr->force_estimate != NULL) tr->force_estimate[k] = (double)virco_force_estimate(c);
+    if (tr->position_estimate != NULL) {
+        tr->position_estimate[k] = (double)virco_position_estimate(c);
+    }
+    if (tr->virtual_input != NULL) tr->virtual_input[k] = (double)virco_virtual_input(c);
+    if (tr->status != NULL) tr->status[k] = st;
+}
+
+/* One trial in progress: the controller, the true plant, the camera and the running figures. */
+typedef struct {
+    virco_t c;
+    virco_trial_t q; /* the trial's copy: its surface may move (trace_t's x_c) */
+    plant_t pl;      /* pl.p points at q */
+    rng_t r;
+    double frames[MAX_LATENCY + 1];
+    int L, noisy, filled, head, finite;
+    double sum2, emax, imax;
+    int64_t sat, rej, flt;
+} trial_state_t;
+
+static void trial_begin(trial_state_t *s, const virco_trial_t *trial, double Ts, int substeps)
+{
+    const virco_trial_t *p = &s->q;
+    s->q = *trial;
+    s->L = p->latency < 0 ? 0 : (p->latency > MAX_LATENCY ? MAX_LATENCY : p->latency);
+    s->noisy = p->noise_rms > 0.0;
+    s->filled = s->head = 0;
+    s->sum2 = s->emax = s->imax = 0.0;
+    s->sat = s->rej = s->flt = 0;
+    s->finite = 1;
+    s->pl.p = p;
+    s->pl.Ts = Ts;
+    s->pl.substeps = substeps < 1 ? 1 : substeps;
+    s->pl.x = p->x0;
+    s->pl.v = p->v0;
+    s->pl.u = p->model == VISCOELASTIC ? p->u0 : 0.0;
+    if (p->model == ELASTIC) {
+        region_init(&s->pl.free, p->K_m / p->m, p->K_v / p->m, Ts);
+        region_init(&s->pl.contact, (p->K_m + p->k) / p->m, p->K_v / p->m, Ts);
+    } else {
+        ode_init(&s->pl, Ts);
+    }
+    rng_seed(&s->r, p->seed);
+    if (!zig_ready) {
+        zig_init();
+    }
+}
+
+/* Sample k: the camera reads the plant, the controller steps, the plant advances Ts. */
+static inline void trial_step(trial_state_t *s, size_t k, const double *x_ref, double Ts,
+                              const trace_t *tr)
+{
+    const virco_trial_t *p = &s->q;
+    double x_true, x_meas, i, e, normal = 0.0;
+    uint32_t st;
+    if (tr != NULL && tr->x_c != NULL) {
+        s->q.x_c = tr->x_c[k];
+    }
+    x_true = s->pl.x;
+    if (s->noisy) {
+        normal = tr != NULL && tr->noise != NULL ? tr->noise[k] : rng_normal(&s->r);
+    }
+    /* The camera: the reading of frame k is the exposure of frame k - L (the first L frames
+     * repeat the first exposure), as a deque of maxlen L + 1. */
+    if (s->filled < s->L + 1) {
+        s->frames[s->filled++] = camera_expose(p, normal, x_true);
+    } else {
+        s->frames[s->head] = camera_expose(p, normal, x_true); /* overwrite the oldest */
+        s->head = s->head == s->L ? 0 : s->head + 1;
+    }
+    x_meas = s->frames[s->head];
+    if (k == 0) {
+        virco_init(&s->c, (virco_real_t)x_meas);
+    }
+    i = (double)virco_step(&s->c, (virco_real_t)x_meas, (virco_real_t)x_ref[k]);
+    st = virco_status(&s->c);
+    e = x_true - x_ref[k];
+    s->sum2 += e * e;
+    if (fabs(e) > s->emax || e != e) {
+        s->emax = e != e ? INFINITY : fabs(e);
+    }
+    if (fabs(i) > s->imax) {
+        s->imax = fabs(i);
+    }
+    s->sat += (st & VIRCO_STATUS_SATURATED) != 0;
+    s->rej += (st & VIRCO_STATUS_MEAS_REJECTED) != 0;
+#ifdef VIRCO_STATUS_FAULT /* a law without the fault latch (the PID baseline) has no bit */
+    s->flt += (st & VIRCO_STATUS_FAULT) != 0;
+#endif
+    s->finite &= isfinite(e) != 0;
+    if (tr != NULL) {
+        record(tr, k, &s->pl, &s->c, x_true, x_meas, i, st);
+    }
+    if (p->model == ELASTIC) {
+        elastic_step(&s->pl, i, Ts);
+    } else {
+        ode_step(&s->pl, i, Ts);
+    }
+}
+
+/* The figures after k samples. */
+static void trial_end(const trial_state_t *s, size_t k, virco_trial_result_t *out)
+{
+    out->rms_error = k ? sqrt(s->sum2 / (double)k) : 0.0;
+    out->max_error = s->emax;
+    out->peak_current = s->imax;
+    out->saturated = s->sat;
+    out->rejected = s->rej;
+    out->faulted = s->flt;
+    out->finite = s->finite;
+}
+
+/* Samples run: n, or fewer when a trace's chunk ended with the indenter out of view. */
+static size_t run_trial(const virco_trial_t *trial, size_t n, const double *x_ref, double Ts,
+                        int substeps, virco_trial_result_t *out, const trace_t *tr)
+{
+    trial_state_t s;
+    size_t k;
+    trial_begin(&s, trial, Ts, substeps);
+    for (k = 0; k < n; ++k) {
+        trial_step(&s, k, x_ref, Ts, tr);
+        if (tr != NULL && tr->chunk > 0 && ((k + 1) % tr->chunk == 0 || k + 1 == n)
+            && !(s.pl.x >= tr->x_min && s.pl.x <= tr->x_max)) {
+            ++k;
+            break;
+        }
+    }
+    if (tr != NULL && tr->end != NULL) {
+        tr->end[0] = s.pl.x;
+        tr->end[1] = s.pl.v;
+        tr->end[2] = s.pl.u;
+    }
+    trial_end(&s, k, out);
+    return k;
+}
+
+/* Run n_trials trials of n samples each on the reference x_ref (figures only). Two trials
+ * advance in lockstep, sample by sample: each one's step is a chain of dependent operations
+ * (camera, controller, plant, and round again), and two independent chains keep the processor
+ * busy while either waits. Every trial's arithmetic is its own, so the results are those of one
+ * trial at a time. */
 void virco_batch_run(size_t n_trials, const virco_trial_t *trials, size_t n, const double *x_ref,
                      double Ts, int substeps, virco_trial_result_t *out)
 {
-    size_t t;
-    for (t = 0; t < n_trials; ++t) {
-        run_trial(&trials[t], n, x_ref, Ts, substeps, &out[t], NULL, NULL);
+    size_t t = 0, k;
+    for (; t + 1 < n_trials; t += 2) {
+        trial_state_t a, b;
+        trial_begin(&a, &trials[t], Ts, substeps);
+        trial_begin(&b, &trials[t + 1], Ts, substeps);
+        for (k = 0; k < n; ++k) {
+            trial_step(&a, k, x_ref, Ts, NULL);
+            trial_step(&b, k, x_ref, Ts, NULL);
+        }
+        trial_end(&a, n, &out[t]);
+        trial_end(&b, n, &out[t + 1]);
+    }
+    if (t < n_trials) {
+        (void)run_trial(&trials[t], n, x_ref, Ts, substeps, &out[t], NULL);
     }
 }
 
@@ -647,5 +876,41 @@ void virco_batch_trace(const virco_trial_t *trial, size_t n, const double *x_ref
                        int substeps, virco_trial_result_t *out, double *x_true,
                        double *current)
 {
-    run_trial(trial, n, x_ref, Ts, substeps, out, x_true, current);
+    trace_t tr = {0};
+    tr.x_true = x_true;
+    tr.current = current;
+    (void)run_trial(trial, n, x_ref, Ts, substeps, out, &tr);
+}
+
+/* A scenario run (harness/scenarios.py): the camera's draws `noise` (NULL without noise) and
+ * the surface of each sample `x_c` (NULL: fixed) in; every record of the closed loop out, one
+ * per sample, as harness/closed_loop.py's run_closed_loop returns them. The run ends early, as
+ * the Python loop run in chunks does, after a chunk of `chunk` samples that leaves the indenter
+ * outside [x_min, x_max]. Returns the number of samples run; `end` receives the plant's final
+ * position, velocity and dashpot extension. */
+size_t virco_batch_scenario(const virco_trial_t *trial, size_t n, const double *x_ref, double Ts,
+                            int substeps, const double *noise, const double *x_c, double x_min,
+                            double x_max, size_t chunk, virco_trial_result_t *out,
+                            double *x_true, double *x_meas, double *current,
+                            double *force_true, double *force_estimate,
+                            double *position_estimate, double *virtual_input, uint32_t *status,
+                            uint8_t *in_contact, double *end)
+{
+    trace_t tr;
+    tr.noise = noise;
+    tr.x_c = x_c;
+    tr.x_min = x_min;
+    tr.x_max = x_max;
+    tr.chunk = chunk;
+    tr.x_true = x_true;
+    tr.x_meas = x_meas;
+    tr.current = current;
+    tr.force_true = force_true;
+    tr.force_estimate = force_estimate;
+    tr.position_estimate = position_estimate;
+    tr.virtual_input = virtual_input;
+    tr.status = status;
+    tr.in_contact = in_contact;
+    tr.end = end;
+    return run_trial(trial, n, x_ref, Ts, substeps, out, &tr);
 }
