@@ -27,6 +27,7 @@ import numpy as np
 
 from virco.codegen.golden import FIRMWARE_DIR
 from virco.design.device import default_device_path, load_device
+from virco.harness.experiments import monte_carlo
 from virco.harness.runners import batch
 from virco.harness.runners.firmware import Firmware
 from virco.harness.world.oocyte import ElasticOocyte
@@ -85,10 +86,10 @@ def measure(work: Path, trials: int = 10_000, rounds: int = 5, jobs: int | None 
             naive_steps: int = 2000) -> ThroughputFigures:
     """Time the four paths; the Monte Carlo runs ``trials`` trials in ``rounds`` rounds."""
     device = load_device(default_device_path())
-    x_ref = batch.reference(device)
+    x_ref = monte_carlo.reference(device)
     jobs = jobs or os.cpu_count() or 1
     exe = host_step.build(work, "double")
-    table = batch.draw_trials(device, trials, seed=0)
+    table = monte_carlo.draw_trials(device, trials, seed=0)
     batch.run_parallel(FOLDER, table[:jobs * 4], x_ref, device.Ts, jobs=jobs)  # warm up
     rates = {
         "naive: ctypes call per step, plant in Python": _naive(device, x_ref, naive_steps),

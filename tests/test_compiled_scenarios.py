@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 from virco.harness.experiments import scenarios
+from virco.harness.experiments import monte_carlo
 from virco.harness.runners import batch
 from virco.harness.world.camera import Camera, CoilDriver
 from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop, run_compiled
@@ -199,7 +200,7 @@ def test_the_monte_carlo_camera_stream_is_normal_and_drives_the_same_noise(firmw
     from scipy import stats
 
     device, fws = firmware
-    x_ref = batch.reference(device)
+    x_ref = monte_carlo.reference(device)
     lib = batch.BatchLibrary(batch.library_path(fws["virco"].folder))
     row = np.zeros(1, batch.TRIAL_DTYPE)
     for key in ("m", "K_v", "K_m", "K_e", "x_u"):

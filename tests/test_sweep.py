@@ -20,6 +20,7 @@ import pytest
 
 from virco.cli import main
 from virco.codegen.golden import GOLDEN
+from virco.harness.experiments import monte_carlo
 from virco.harness.runners import batch
 from virco.harness.world.camera import Camera
 from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop
@@ -66,21 +67,21 @@ def test_c_plant_follows_the_python_plant(default_device, model, oocyte, params,
 
 def test_trials_are_drawn_per_index_within_their_ranges(default_device):
     dev = default_device
-    ten = batch.draw_trials(dev, 10, seed=3)
-    assert np.array_equal(batch.draw_trials(dev, 4, seed=3, first=6), ten[6:])
+    ten = monte_carlo.draw_trials(dev, 10, seed=3)
+    assert np.array_equal(monte_carlo.draw_trials(dev, 4, seed=3, first=6), ten[6:])
     u = dev.uncertainty
     for key in ("m", "K_v", "K_m", "K_e"):
         ratio = ten[key] / getattr(dev, key)
         assert np.all((ratio >= 1 - u) & (ratio <= 1 + u)), key
     assert np.all((ten["noise_rms"] >= 0) & (ten["noise_rms"] <= 0.1e-6))
     assert set(ten["latency"]) <= set(range(int(dev.latency_max) + 1))
-    assert not np.array_equal(ten, batch.draw_trials(dev, 10, seed=4))
+    assert not np.array_equal(ten, monte_carlo.draw_trials(dev, 10, seed=4))
 
 
 def test_results_do_not_depend_on_the_number_of_processes(default_device):
     dev = default_device
-    x_ref = batch.reference(dev)[:1500]
-    trials = batch.draw_trials(dev, 24, seed=11)
+    x_ref = monte_carlo.reference(dev)[:1500]
+    trials = monte_carlo.draw_trials(dev, 24, seed=11)
     one = batch.run_parallel(FOLDER, trials, x_ref, dev.Ts, jobs=1, chunk=24)
     two = batch.run_parallel(FOLDER, trials, x_ref, dev.Ts, jobs=2, chunk=5)
     assert one.tobytes() == two.tobytes()

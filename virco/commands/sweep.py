@@ -31,6 +31,7 @@ import numpy as np
 from ..codegen.config import CoreConfig, FirmwareConfig
 from ..codegen.generate import generate
 from ..codegen.numbers import REAL_TYPES
+from ..harness.experiments import monte_carlo
 from ..harness.runners import batch
 from ..harness.experiments.scenarios import LOST_DISTANCE
 from ..progress import bar
@@ -113,12 +114,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:  # checked before the sweep; written by the claim-checking writer after it
         from ..results import check_json_path
         check_json_path(args.json, force=args.force)
-    x_ref = batch.reference(device)
+    x_ref = monte_carlo.reference(device)
     with tempfile.TemporaryDirectory(prefix="virco-sweep-") as work:
         folder = f"{work}/firmware"
         generate(device, folder, FirmwareConfig(CoreConfig(real=args.real)))
         if args.trial is not None:
-            row = batch.draw_trials(device, 1, args.seed, first=args.trial)
+            row = monte_carlo.draw_trials(device, 1, args.seed, first=args.trial)
             f = batch.run_trials(folder, row, x_ref, device.Ts)[0]
             print(f"trial {args.trial} of seed {args.seed}: {describe(row[0], device)}")
             print(f"  RMS error {f['rms_error'] * 1e6:.4f} µm, max error "
@@ -129,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
                 _write_json(args.json, _document(args, device, row, np.array([f]),
                                                  first=args.trial), force=args.force)
             return 1 if lost(np.array([f]))[0] else 0
-        trials = batch.draw_trials(device, args.runs, args.seed)
+        trials = monte_carlo.draw_trials(device, args.runs, args.seed)
         jobs = args.jobs or os.cpu_count() or 1
         start = time.perf_counter()
         with bar(args.runs, "sweep", unit="trial", leave=True) as progress:
