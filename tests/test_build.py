@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import in_ci
+from conftest import in_ci, require_tool
 from virco import build as vbuild
 from virco import cli
 from virco.design.device import load_device
@@ -164,14 +164,23 @@ def test_manifest_records_the_toolchain(manifest):
     cc = subprocess.run([os.environ.get("CC", "cc"), "--version"], capture_output=True,
                         text=True).stdout
     assert tools["cc"] == cc.splitlines()[0].strip()
-    if shutil.which("arm-none-eabi-gcc"):
-        assert tools["arm-none-eabi-gcc"].startswith("arm-none-eabi-gcc")
-    git = tools["git"]
-    assert len(git["source_sha256"]) == 64
-    if shutil.which("git") and (ROOT / ".git").exists():
-        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"],
-                              capture_output=True, text=True).stdout.strip()
-        assert git["commit"] == head and isinstance(git["dirty"], bool)
+    assert len(tools["git"]["source_sha256"]) == 64
+
+
+def test_manifest_records_the_cross_compiler(manifest):
+    gcc = require_tool("arm-none-eabi-gcc")
+    version = subprocess.run([gcc, "--version"], capture_output=True, text=True).stdout
+    assert manifest["toolchain"]["arm-none-eabi-gcc"] == version.splitlines()[0].strip()
+
+
+def test_manifest_records_the_git_commit(manifest):
+    git = require_tool("git")
+    if not (ROOT / ".git").exists():
+        pytest.skip("not run from a git checkout: the manifest records no commit")
+    head = subprocess.run([git, "-C", str(ROOT), "rev-parse", "HEAD"],
+                          capture_output=True, text=True).stdout.strip()
+    recorded = manifest["toolchain"]["git"]
+    assert recorded["commit"] == head and isinstance(recorded["dirty"], bool)
 
 
 def _tool_checks_must_run(name: str) -> bool:
@@ -310,6 +319,8 @@ def test_failed_check_fails_the_build_naming_it(tmp_path, monkeypatch, serial_de
         # Every finding of the generated code, none deviated (the MISRA suite itself counts).
         assert re.search(r"check misra failed: [1-9]\d* finding\(s\) not recorded as "
                          r"deviations: (double|float): misra-c2012-", msg), msg
+    else:  # stated, not silent: this machine cannot run the MISRA part of the test
+        assert status["misra"] == "skipped" and "cppcheck" in msg
     assert list(tmp_path.iterdir()) == []
 
 
