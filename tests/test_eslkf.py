@@ -1,4 +1,4 @@
-"""The ES-LKF force estimate (design/eslkf.py; reference harness/force_reference.py).
+"""The ES-LKF force estimate (design/eslkf.py; reference harness/reference.py).
 
 The design (CasADi, Taylor expm, scipy's DARE) is checked against the independent reference
 (scipy's expm, doubling iteration of the Riccati equation), against the Riccati equation itself
@@ -14,7 +14,7 @@ import scipy.linalg
 from virco.design.eslkf import make_eslkf
 from virco.harness.world.camera import Camera
 from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop
-from virco.harness.force_reference import ForceLimitedReference, ReferenceESLKF
+from virco.harness.reference import ForceLimitedReference, ReferenceESLKF
 from virco.harness.world.plant import Indenter
 from virco.harness.experiments.scenarios import make_oocyte
 from virco.harness.experiments.stiffness import branches, fit_contact, force_estimate_error

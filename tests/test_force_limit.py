@@ -18,7 +18,7 @@ from virco.design.force_limit import check_limited_loop, limited_loop
 from virco.design.synthesis import make_design
 from virco.harness.world.camera import Camera
 from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop
-from virco.harness.force_reference import LIMITED, ForceLimitedReference
+from virco.harness.reference import LIMITED, ForceLimitedReference
 from virco.harness.world.oocyte import ElasticOocyte
 from virco.harness.world.plant import Indenter
 from virco.harness.reference import ReferenceController

@@ -193,7 +193,7 @@ def test_force_indentation_reports_both_force_estimates(firmware, tmp_path):
     0.6 against 3.6 nN), and its raw force fits the plant's stiffness within 1 %. The ES-LKF a
     scenario replays over the firmware's run is the one run beside the reference controller on
     the same plant and camera, to 1e-18 N (the controllers agree to rounding)."""
-    from virco.harness.force_reference import ForceLimitedReference
+    from virco.harness.reference import ForceLimitedReference
 
     device, virco, _ = firmware
     plot = tmp_path / "fig6.png"

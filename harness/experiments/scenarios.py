@@ -469,14 +469,14 @@ def eslkf_force(trace: dict, device) -> np.ndarray:
     """The ES-LKF's force estimate along a run [N], as the accessor returns it after step k.
 
     The controller's own (``trace["force_eslkf"]``) when it has an ES-LKF; otherwise the
-    reference ES-LKF (:class:`~virco.harness.force_reference.ReferenceESLKF`) replayed over the
+    reference ES-LKF (:class:`~virco.harness.reference.ReferenceESLKF`) replayed over the
     run's readings and currents, as the firmware runs it: a rejected reading (status bit
     MEAS_REJECTED) coasts, a fault freezes. The filter only observes, so the replay is the
     estimate the firmware's ES-LKF makes on the same run.
     """
     if "force_eslkf" in trace:
         return np.asarray(trace["force_eslkf"], float)
-    from ..force_reference import ReferenceESLKF
+    from ..reference import ReferenceESLKF
     from ..reference import FAULT, MEAS_REJECTED
 
     kf = ReferenceESLKF(device)
