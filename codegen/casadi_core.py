@@ -6,28 +6,28 @@ import dataclasses
 
 import casadi as ca
 
-from ..design.control_law import ControlLaw
+from ..design.control_law import INT_INPUTS, INT_OUTPUTS, ControlLaw
 from .config import CoreConfig
 from .sx_printer import print_function
 
-__all__ = ["CoreSource", "generate_core", "INT_OUTPUTS"]
-
-#: Outputs the typed printer computes as integers and stores to the body's ``iw[0]``: the status
-#: word, a sum of VIRCO_STATUS_* bits (the wrapper then needs no real-to-integer conversion).
-INT_OUTPUTS = ("status",)
+__all__ = ["CoreSource", "generate_core", "INT_INPUTS", "INT_OUTPUTS"]
 
 
 @dataclasses.dataclass(frozen=True)
 class CoreSource:
     """The core's C text and the static body names the wrapper calls.
 
-    Every body has CasADi's signature ``(arg, res, iw, w, mem)``. With the ``'casadi'`` printer,
+    With the ``'casadi'`` printer every body has CasADi's signature ``(arg, res, iw, w, mem)``
+    and every input and output is real (the wrapper converts the integer state and table); with
+    the ``'typed'`` printer the bodies are ``(arg, res, iarg, ires)``, the integer inputs and
+    outputs (:data:`INT_INPUTS`, :data:`INT_OUTPUTS`) in int32 arrays of their own. With the
+    ``'casadi'`` printer,
     CasADi names the bodies of the functions added to one generator ``casadi_f0, casadi_f1, ...``
     in order of addition (its own public entry points are one-line calls to them); calling the
     static bodies lets the compiler inline the core into the wrapper. With the ``'typed'``
     printer the bodies are ``virco_core_<key>``, store their outputs only after reading every
     input (an output may be the very array an input is read from: the wrapper updates the state
-    in place), and store the :data:`INT_OUTPUTS` as integers to ``iw[0]`` instead of ``res``.
+    in place).
     """
 
     text: str
@@ -52,9 +52,8 @@ def generate_core(law: ControlLaw, config: CoreConfig) -> CoreSource:
         for f in functions.values():
             _check_straight_line(f)
         body = {key: f"virco_core_{key}" for key in functions}
-        text = "\n".join(print_function(f, body[key], config.real,
-                                        int_outputs=tuple(o for o in f.name_out()
-                                                          if o in INT_OUTPUTS))
+        text = "\n".join(print_function(f, body[key], config.real, int_outputs=INT_OUTPUTS,
+                                        int_inputs=INT_INPUTS)
                          for key, f in functions.items())
         return CoreSource(text=text, body=body, printer="typed")
     gen = ca.CodeGenerator("virco_core", config.casadi_options())

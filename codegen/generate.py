@@ -93,6 +93,9 @@ def _design_json(design: Design, law: ControlLaw, config: FirmwareConfig,
             for c in law.constants
         ],
         "state": list(law.state_names),
+        "int_state": list(law.int_state_names),
+        "int_table": [{"name": c.name, "value": c.value, "meaning": c.meaning}
+                      for c in law.int_constants],
         "status_bits": {name: {"bit": bit, "meaning": meaning}
                         for name, (bit, meaning) in law.status_bits.items()},
     }
@@ -155,6 +158,10 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         "constants": [{"name": c.name, "meaning": c.meaning,
                        "literal": c_literal(c.value, config.real)} for c in law.constants],
         "state_names": law.state_names,
+        "int_state_names": law.int_state_names,
+        "int_constants": [{"name": c.name, "meaning": c.meaning, "value": c.value,
+                           "literal": c_literal(float(c.value), config.real)}
+                          for c in law.int_constants],
         "core": core.text,
         "core_printer": core.printer,
         "body": core.body,

@@ -28,15 +28,20 @@ order -- and prints it with
 * selects printed before the arithmetic that does not feed them: a select the compiler turns
   into a branch then does not split the observer's rows, which stay in one basic block where
   the compiler vectorises them;
-* outputs declared integer (the status word, a sum of bits) computed in ``int`` and stored to
-  ``iw``, so the caller needs no conversion from the real type.
+* inputs declared integer (the counts of the integer state, the integer table) read as
+  ``int32_t`` from ``iarg``, compared as integers with each other and with literals, converted
+  explicitly where real arithmetic needs them;
+* outputs declared integer (the integer state, the status word) computed in ``int`` and stored
+  to ``ires`` as ``int32_t``, so the caller needs no conversion from the real type and a count
+  is exact in either real type.
 
 No arithmetic is reordered or re-associated: every addition and multiplication is CasADi's, in
 its order, so the printed code rounds exactly as CasADi's own output does (only ``x + 0.0`` is
 dropped where x is provably not -0.0, which leaves every value unchanged).
 
-The function keeps CasADi's body signature ``(arg, res, iw, w, mem)``, so the wrapper calls a
-body the same way whichever printer made it; inlined into its only caller, the argument arrays
+The function's signature is ``(arg, res, iarg, ires)``: the real inputs and outputs, in their
+order among the real ones (as CasADi numbers them when every input is real), and the integer
+ones in their order among the integer ones. Inlined into its only caller, the argument arrays
 are scalarised away by the compiler.
 """
 
@@ -49,11 +54,16 @@ import casadi as ca
 
 from .numbers import c_literal
 
-__all__ = ["print_function", "UnsupportedOperation", "BRANCH_MIN_SELECTS"]
+__all__ = ["print_function", "UnsupportedOperation", "BRANCH_MIN_SELECTS", "INT_INPUT_MAX"]
+
+#: The largest magnitude an integer input may hold (the law saturates its counts below it), so
+#: that a count plus a small increment stays within int32.
 
 #: Branch on a condition when at least this many selects of the outputs' expressions test it;
 #: fewer are cheaper as branch-free selects (the compiler's choice).
 BRANCH_MIN_SELECTS = 4
+
+INT_INPUT_MAX = 2 ** 30
 
 
 class UnsupportedOperation(ValueError):
@@ -225,12 +235,20 @@ class _Printer:
     """Prints the DAG as blocks of definitions, stores and ``if``s (see :meth:`emit`)."""
 
     def __init__(self, f: ca.Function, g: _Graph, real: str, ctype: str,
-                 int_outputs: dict[int, int] | None = None):
+                 int_outputs: dict[int, int] | None = None,
+                 int_inputs: dict[int, int] | None = None,
+                 real_index: tuple[dict[int, int], dict[int, int]] = ({}, {})):
         self.f, self.g, self.real, self.ctype = f, g, real, ctype
         self.zero = c_literal(0.0, real)
         self.inline: set[int] = set()
-        self.int_outputs = int_outputs or {}  # output index -> iw slot
+        self.int_outputs = int_outputs or {}  # output index -> ires slot
+        self.int_inputs = int_inputs or {}    # input index -> iarg slot
+        self.real_in, self.real_out = real_index  # index -> arg / res slot
         self._bounds: dict[int, float | None] = {}
+
+    def int_input(self, n: int) -> bool:
+        node = self.g.nodes[n]
+        return node.op == "input" and node.source[0] in self.int_inputs
 
     # -- integer outputs ---------------------------------------------------------------------
     def bound(self, n: int) -> float | None:
@@ -240,6 +258,8 @@ class _Printer:
             if node.op in ("const", "bool"):
                 v = float(node.value)
                 b = abs(v) if v == int(v) and abs(v) <= 2 ** 20 else None
+            elif self.int_input(n):
+                b = float(INT_INPUT_MAX)
             elif self.g.boolean(n) and node.op != "select":
                 b = 1.0
             elif node.op == "select":
@@ -249,7 +269,7 @@ class _Printer:
                 x, y = (self.bound(a) for a in node.args)
                 if x is not None and y is not None:
                     b = x * y if node.op == "*" else x + y
-            self._bounds[n] = b if b is None or b < 2 ** 24 else None
+            self._bounds[n] = b if b is None or b < 2 ** 31 else None
         return self._bounds[n]
 
     def _compound(self, n: int) -> bool:
@@ -303,7 +323,8 @@ class _Printer:
     def stores(self, r: int, nz: int, n: int) -> list:
         if r not in self.int_outputs:
             return [("store", r, nz, n)]
-        return [("idef", m) for m in self.int_nodes(n)] + [("istore", self.int_outputs[r], n)]
+        return ([("idef", m) for m in self.int_nodes(n)]
+                + [("istore", self.int_outputs[r], n, nz)])
 
     # -- text of a value ---------------------------------------------------------------------
     def name(self, n: int) -> str:
@@ -326,6 +347,8 @@ class _Printer:
         node = self.g.nodes[n]
         if node.op == "bool":
             return c_literal(node.value, self.real)
+        if self.int_input(n):
+            return f"(({self.ctype}){self.name(n)})"
         return f"(({self.ctype}){self.name(n)})" if self.g.boolean(n) else self.name(n)
 
     def expression(self, n: int) -> str:
@@ -341,13 +364,19 @@ class _Printer:
             return f"-{self.as_real(a[0])}"
         if node.op in _LOGIC:
             return f"{self.as_bool(a[0])} {node.op} {self.as_bool(a[1])}"
+        if node.op in _COMPARE and any(self.int_input(m) for m in a) and all(
+                self.int_input(m) or self.bound(m) is not None and self.g.nodes[m].op == "const"
+                for m in a):
+            return f"{self.iname(a[0])} {node.op} {self.iname(a[1])}"  # exact, in int
         return f"{self.as_real(a[0])} {node.op} {self.as_real(a[1])}"
 
     def definition(self, n: int) -> str:
         node = self.g.nodes[n]
         if node.op == "input":
             i, nz = node.source
-            return f"const {self.ctype} {self.name(n)} = arg[{i}][{nz}];"
+            if i in self.int_inputs:
+                return f"const int32_t {self.name(n)} = iarg[{self.int_inputs[i]}][{nz}];"
+            return f"const {self.ctype} {self.name(n)} = arg[{self.real_in[i]}][{nz}];"
         kind = "int" if self.g.boolean(n) else self.ctype
         return f"const {kind} t{n} = {self.expression(n)};"
 
@@ -519,11 +548,12 @@ class _Printer:
                 if item[1] not in self.inline:
                     out.append(pad + self.definition(item[1]))
             elif item[0] == "store":
-                out.append(f"{pad}res[{item[1]}][{item[2]}] = {self.as_real(item[3])};")
+                out.append(f"{pad}res[{self.real_out[item[1]]}][{item[2]}] = "
+                           f"{self.as_real(item[3])};")
             elif item[0] == "idef":
                 out.append(f"{pad}const int i{item[1]} = {self.int_expression(item[1])};")
             elif item[0] == "istore":
-                out.append(f"{pad}iw[{item[1]}] = {self.iname(item[2])};")
+                out.append(f"{pad}ires[{item[1]}][{item[3]}] = (int32_t)({self.iname(item[2])});")
             else:
                 out.append(f"{pad}if ({self.as_bool(item[1])}) {{")
                 out.extend(self.lines(item[2], depth + 1))
@@ -534,8 +564,8 @@ class _Printer:
 
 
 def print_function(f: ca.Function, name: str, real: str, ctype: str = "virco_real_t",
-                   int_outputs: tuple[str, ...] = ()) -> str:
-    """C definition of ``static int name(arg, res, iw, w, mem)`` computing SX function ``f``.
+                   int_outputs: tuple[str, ...] = (), int_inputs: tuple[str, ...] = ()) -> str:
+    """C definition of ``static int name(arg, res, iarg, ires)`` computing SX function ``f``.
 
     Parameters
     ----------
@@ -548,39 +578,49 @@ def print_function(f: ca.Function, name: str, real: str, ctype: str = "virco_rea
     ctype : str
         C name of the real type.
     int_outputs : tuple of str
-        Scalar outputs that are exact small integers (a sum of status bits): computed in
-        ``int`` and stored to ``iw[j]`` (j in the order given) instead of ``res``, so the caller
-        gets the integer without a round trip through the real type.
+        Outputs that are exact integers (counts, a sum of status bits): computed in ``int``
+        and stored as ``int32_t`` to ``ires[j]`` (j: the order among the integer outputs of f)
+        instead of ``res``, so the caller gets the integers without a round trip through the
+        real type. Names f does not have are ignored.
+    int_inputs : tuple of str
+        Inputs that are integers (at most :data:`INT_INPUT_MAX` in magnitude), read as
+        ``int32_t`` from ``iarg[j]``. Names f does not have are ignored.
 
     Raises
     ------
     UnsupportedOperation
         If f is not an SX function, uses an operation the printer does not know, or an
-        integer output is not provably an integer below 2**24.
+        integer output is not provably an integer within int32.
     """
     if not f.is_a("SXFunction"):
         raise UnsupportedOperation(f"{f.name()}: only SX functions can be printed")
     g, outputs = _graph_of(f)
-    slots = {}
-    for j, out in enumerate(int_outputs):
-        k = f.index_out(out)
-        if f.nnz_out(k) != 1:
-            raise UnsupportedOperation(f"{f.name()}: integer output {out!r} is not a scalar")
-        slots[k] = j
-    p = _Printer(f, g, real, ctype, slots)
+    ints_out = [k for k in range(f.n_out()) if f.name_out(k) in int_outputs]
+    ints_in = [k for k in range(f.n_in()) if f.name_in(k) in int_inputs]
+    slots = {k: j for j, k in enumerate(ints_out)}
+    islots = {k: j for j, k in enumerate(ints_in)}
+    real_in = {k: j for j, k in enumerate(k for k in range(f.n_in()) if k not in islots)}
+    real_out = {k: j for j, k in enumerate(k for k in range(f.n_out()) if k not in slots)}
+    p = _Printer(f, g, real, ctype, slots, islots, (real_in, real_out))
     for r, _, n in outputs:
         if r in slots and p.bound(n) is None:
             raise UnsupportedOperation(f"{f.name()}: output {f.name_out(r)!r} is not provably "
-                                       f"an integer below 2**24")
+                                       f"an integer within int32")
     block = p.emit(outputs, {}, set())
     p.choose_inline(block)
-    signature = ", ".join(f"{f.name_in(i)}[{f.nnz_in(i)}]" for i in range(f.n_in()))
-    results = ", ".join(f"{f.name_out(i)}[{f.nnz_out(i)}]"
-                        + (f" (integer, to iw[{slots[i]}])" if i in slots else "")
+
+    def kind(i, table, prefix):
+        return f" (integer, {prefix}[{table[i]}])" if i in table else ""
+
+    signature = ", ".join(f"{f.name_in(i)}[{f.nnz_in(i)}]{kind(i, islots, 'iarg')}"
+                          for i in range(f.n_in()))
+    results = ", ".join(f"{f.name_out(i)}[{f.nnz_out(i)}]{kind(i, slots, 'ires')}"
                         for i in range(f.n_out()))
-    unused = ("" if slots else "  (void)iw;\n") + "  (void)w;\n  (void)mem;\n"
+    text = "\n".join(p.lines(block))
+    unused = "".join(f"  (void){v};\n" for v in ("arg", "res", "iarg", "ires")
+                     if f"{v}[" not in text)
     return (f"/* {f.name()}: ({signature}) -> ({results}): the {f.n_instructions()} SX "
             f"instructions\n * of CasADi {ca.__version__}, printed by codegen/sx_printer.py. */\n"
-            f"static int {name}(const {ctype} **arg, {ctype} **res, int *iw, {ctype} *w, "
-            f"int mem)\n{{\n{unused}"
-            + "\n".join(p.lines(block)) + "\n  return 0;\n}\n")
+            f"static int {name}(const {ctype} **arg, {ctype} **res, const int32_t **iarg, "
+            f"int32_t **ires)\n{{\n{unused}"
+            + text + "\n  return 0;\n}\n")

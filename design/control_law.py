@@ -1,32 +1,43 @@
 """The firmware's arithmetic at one sample, as CasADi functions ready for code generation.
 
 Semantics at sample k (the reference :mod:`virco.harness.reference` implements the same, and
-``docs/firmware.md`` states them for users):
+``docs/firmware.md`` states them for users, with the state diagram):
 
-0. Validation. The reading ``x^m_k`` is rejected when it is not finite, outside the field of view
-   ``[x_min, x_max]``, or further than ``max_jump`` from the prediction ``x_hat_k``; ``x_ref_k`` is
-   rejected when not finite or outside the field of view, and the last valid reference is used
-   instead. ``max_rejected`` consecutive rejected readings latch a fault: from that sample on the
-   current is 0 and the state is frozen until init.
-1. ``I_hat_k`` and ``x_hat_k`` come from the observer state ``z_k`` held *before* the sample; the
-   measurement ``x^m_k`` does not affect the current of sample k, only the next state (and the
-   fault latch).
-2. ``u_k = Kff (x_ref_k - x_u) + K_i q_k - I_hat_k`` with ``Kff = K_m_c / K_e``;
+0. Validation. A reading is *valid* when finite and inside the field of view ``[x_min, x_max]``
+   (narrowed to ``x_u +- VIEW_RADIUS`` so the scaled state cannot overflow). It is *frozen* when
+   it equals the previous valid reading and the run of identical readings has reached
+   ``freeze_min_run + freeze_factor * min(mean interval, freeze_mean_max)`` (the mean interval
+   between changing readings is a running average with weight ``1/freeze_memory``); it stays
+   frozen until it changes. A valid reading that is not frozen is *fresh*; a fresh reading within
+   ``max_jump`` of the prediction ``x_hat_k`` is *used* to correct the observer. While coasting,
+   ``reseed_frames`` consecutive fresh readings, each within ``max_jump`` of the one before,
+   re-seed the observer even when far from the prediction. Every other sample coasts.
+   ``x_ref_k`` is rejected when not finite or outside the field of view, and is held at its last
+   value while the observer coasted in the previous sample.
+1. Fault latch: more than ``max_dropout`` samples in a row without a used reading, or
+   ``max_rejected`` valid readings in a row that each jump further than ``max_jump`` from the one
+   before. From that sample on the current is 0 and the state frozen until init.
+2. ``I_hat_k`` and ``x_hat_k`` come from the observer state ``z_k`` held *before* the sample;
+   ``u_k = Kff (x_ref_k - x_u) + K_i q_k - I_hat_k`` with ``Kff = K_m_c / K_e``;
    ``i_k = clamp(u_k, -i_max, i_max)``; saturated when ``|u_k| > i_max``.
 3. ``e_k = x_ref_k - x_hat_k``; ``q_{k+1} = clamp(q_k + Ts e_k, +-i_max/K_i)``, except that ``q``
    holds when the step saturated and ``e_k u_k > 0`` (conditional-integration anti-windup).
-4. ``z_{k+1} = Ad z_k + Bd [i_k, x^m_k - x_u]``, with ``x^m_k`` replaced by the prediction
-   ``x_hat_k`` when the reading was rejected (the observer coasts).
+4. ``z_{k+1} = Ad z_k + Bd [i_k, x^m_k - x_u]`` with a used reading; coasting, the reading is
+   replaced by the prediction ``x_hat_k`` and the virtual input's rate ``z4`` by 0; re-seeding,
+   ``z1`` is set to the reading and ``z3`` moved so that ``I_hat`` (eq. (11)) is unchanged:
+   the current does not jump.
 
-Init: ``z = [x^m - x_u, 0, 0, 0]``, ``q = 0``, so at rest with ``x_ref = x^m`` the first current
-is exactly 0 (bumpless). A reading outside the field of view at init starts the controller
-faulted.
+Init: ``z = [x^m - x_u, 0, 0, 0]``, ``q = 0``, every count 0, so at rest with ``x_ref = x^m``
+the first current is exactly 0 (bumpless). A reading outside the field of view at init starts
+the controller faulted.
 
-The functions work on the scaled state of :mod:`virco.design.synthesis`. No numeric literal is
-put into the expressions: every constant is a symbol of a *parameter table* whose values the code
-generator prints in the precision of the target type (a literal in CasADi's output would be a
-double constant, which in single precision means software double arithmetic on a Cortex-M4F).
-Coefficients that are exactly zero are left out of the expressions altogether.
+The functions work on the scaled state of :mod:`virco.design.synthesis`, plus an integer state
+(the counts and flags, exact in either real type). No numeric literal is put into the real
+expressions: every constant is a symbol of a *parameter table* whose values the code generator
+prints in the precision of the target type (a literal in CasADi's output would be a double
+constant, which in single precision means software double arithmetic on a Cortex-M4F); the
+counts' limits are an integer table. Coefficients that are exactly zero are left out of the
+expressions altogether.
 """
 
 from __future__ import annotations
@@ -40,7 +51,9 @@ from . import model
 from .synthesis import X_SCALE, Design
 
 __all__ = ["Constant", "ControlLaw", "make_control_law", "STATUS_BITS", "STATE_NAMES",
-           "STATUS_SATURATED", "STATUS_MEAS_REJECTED", "STATUS_REF_REJECTED", "STATUS_FAULT"]
+           "STATUS_SATURATED", "STATUS_MEAS_REJECTED", "STATUS_REF_REJECTED", "STATUS_FAULT",
+           "STATUS_FROZEN", "STATUS_RESEEDED", "INT_STATE_NAMES", "VIEW_RADIUS", "COUNT_MAX",
+           "RUN_MAX", "INT_INPUTS", "INT_OUTPUTS"]
 
 #: The last step's command exceeded ``i_max`` and was clamped.
 STATUS_SATURATED = 1 << 0
@@ -50,26 +63,51 @@ STATUS_MEAS_REJECTED = 1 << 1
 #: The last reference was rejected (non-finite or outside the field of view); the previous valid
 #: reference was held.
 STATUS_REF_REJECTED = 1 << 2
-#: Latched after ``max_rejected`` consecutive rejected readings (or an impossible reading at
-#: init): the current is 0 until ``virco_init``.
+#: Latched after more than ``max_dropout`` without a used reading, after ``max_rejected``
+#: valid readings in a row that jump from the one before, or at an impossible first reading:
+#: the current is 0 until ``virco_init``.
 STATUS_FAULT = 1 << 3
+#: The reading is judged frozen: identical for far longer than the camera's recent readings.
+STATUS_FROZEN = 1 << 4
+#: The coasting observer re-seeded itself from consistent returning readings this sample.
+STATUS_RESEEDED = 1 << 5
+
+#: Readings further than this from x_u [m] lie outside any field of view the firmware accepts.
+VIEW_RADIUS = 1.0
+#: Largest count of the integer state (int32, with room for the increment).
+COUNT_MAX = 2 ** 30
+#: The run of identical readings is counted up to this (exact in a float comparison).
+RUN_MAX = 2 ** 24
 
 #: Name -> (bit, meaning), for virco.h and design.json.
 STATUS_BITS = {
     "SATURATED": (STATUS_SATURATED, "the last step's command was clamped to +-VIRCO_I_MAX"),
-    "MEAS_REJECTED": (STATUS_MEAS_REJECTED, "the last camera reading was rejected (non-finite, "
-                      "outside the field of view or an impossible jump); the observer coasted"),
+    "MEAS_REJECTED": (STATUS_MEAS_REJECTED, "the last camera reading was not used (missing, "
+                      "non-finite, outside the field of view, frozen, an impossible jump or a "
+                      "returning reading not yet confirmed); the observer coasted"),
     "REF_REJECTED": (STATUS_REF_REJECTED, "the last x_ref was rejected (non-finite or outside "
                      "the field of view); the previous valid reference was held"),
-    "FAULT": (STATUS_FAULT, "latched after max_rejected consecutive rejected readings: the "
-              "current is 0 until virco_init"),
+    "FAULT": (STATUS_FAULT, "latched beyond max_dropout without a used reading or after "
+              "max_rejected self-inconsistent readings: the current is 0 until virco_init"),
+    "FROZEN": (STATUS_FROZEN, "the camera reading is judged frozen (identical far longer than "
+               "its recent intervals between changes); the observer coasts"),
+    "RESEEDED": (STATUS_RESEEDED, "the coasting observer re-seeded itself from consistent "
+                 "returning readings (bumpless)"),
 }
 
 #: The controller state vector of VIRCO, scaled.
 STATE_NAMES = ("zs1: (x_hat - x_u)/x_scale", "zs2: v_hat/(w0 x_scale)",
                "zs3: z3/(w0^2 x_scale)", "zs4: z4/(w0^3 x_scale)", "qs: q/x_scale [um s]",
-               "dref: last valid (x_ref - x_u)/x_scale", "count of consecutive rejected readings",
-               "fault latch: 1 when faulted")
+               "dref: last valid (x_ref - x_u)/x_scale",
+               "ys: last valid (x^m - x_u)/x_scale",
+               "run_mean: running mean interval between changing readings [samples]")
+
+#: The integer state of VIRCO (int32).
+INT_STATE_NAMES = ("n_same: consecutive valid readings equal to the one before",
+                   "n_coast: consecutive samples without a used reading",
+                   "n_agree: consecutive fresh readings within max_jump of the one before",
+                   "n_bad: consecutive valid readings further than max_jump from the one before",
+                   "faulted: 1 when the fault is latched")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +123,8 @@ class _Table:
     def __init__(self):
         self.constants: list[Constant] = []
         self.symbols: list[ca.SX] = []
+        self.int_constants: list[Constant] = []
+        self.int_symbols: list[ca.SX] = []
 
     def scalar(self, name: str, value: float, meaning: str) -> ca.SX:
         s = ca.SX.sym(name)
@@ -106,21 +146,33 @@ class _Table:
     def vector(self) -> ca.SX:
         return ca.vertcat(*self.symbols)
 
+    def integer(self, name: str, value: int, meaning: str) -> ca.SX:
+        """An entry of the integer table (a count's limit)."""
+        s = ca.SX.sym(name)
+        self.int_constants.append(Constant(name, int(value), meaning))
+        self.int_symbols.append(s)
+        return s
+
+    def int_vector(self) -> ca.SX:
+        return ca.vertcat(*self.int_symbols) if self.int_symbols else ca.SX(0, 1)
+
 
 @dataclasses.dataclass(frozen=True)
 class ControlLaw:
     """The CasADi functions of the firmware and their parameter table.
 
-    Every function takes the parameter vector ``p`` as its last input; ``constants`` gives its
-    values in order.
+    The functions take the parameter vector ``p`` (values: ``constants``) and the integer table
+    ``ip`` (values: ``int_constants``):
 
-    * ``step(xs[n], x_meas, x_ref, p) -> (i, xs_next[n], status)``
-    * ``init(x_meas, p) -> (xs[n], status)``
+    * ``step(xs[n], ns[m], x_meas, x_ref, p, ip) -> (i, xs_next[n], ns_next[m], status)``
+    * ``init(x_meas, p, ip) -> (xs[n], ns[m], status)``
     * ``estimates(xs[n], p) -> (I_hat, x_hat, F_hat)``
 
-    ``xs`` is the controller's whole (internally scaled) state; ``state_names`` names its
-    entries for the C struct's documentation. ``status`` is a sum of the bits of
-    ``status_bits`` (name -> (bit, meaning)).
+    ``xs`` is the controller's real (internally scaled) state and ``ns`` its integer state
+    (counts and flags, int32 in C); ``state_names`` and ``int_state_names`` name their entries
+    for the C struct's documentation. ``status`` is a sum of the bits of ``status_bits``
+    (name -> (bit, meaning)). :data:`INT_INPUTS` and :data:`INT_OUTPUTS` name the integer
+    inputs and outputs.
     """
 
     step: ca.Function
@@ -129,6 +181,8 @@ class ControlLaw:
     constants: tuple[Constant, ...]
     state_names: tuple[str, ...]
     status_bits: dict
+    int_constants: tuple[Constant, ...] = ()
+    int_state_names: tuple[str, ...] = ()
 
     @property
     def n_state(self) -> int:
@@ -137,6 +191,15 @@ class ControlLaw:
     @property
     def p(self) -> np.ndarray:
         return np.array([c.value for c in self.constants])
+
+    @property
+    def ip(self) -> np.ndarray:
+        return np.array([c.value for c in self.int_constants], dtype=np.int64)
+
+
+#: Inputs and outputs of the law's functions that are integers (int32 arrays in C).
+INT_INPUTS = ("ns", "ip")
+INT_OUTPUTS = ("ns", "ns_next", "status")
 
 
 def make_control_law(design: Design) -> ControlLaw:
@@ -169,33 +232,90 @@ def make_control_law(design: Design) -> ControlLaw:
     cI[0, 0] = kff
     cF = t.matrix("cF", dF, "force estimate per scaled state [N]")
 
-    x_min = t.scalar("x_min", dev.x_min, "lower edge of the field of view [m]")
-    x_max = t.scalar("x_max", dev.x_max, "upper edge of the field of view [m]")
-    jump = t.scalar("max_jump_s", dev.max_jump / X_SCALE,
-                    "largest plausible |reading - prediction| [µm]")
-    n_fault = t.scalar("max_rejected", float(dev.max_rejected),
-                       "consecutive rejected readings that latch the fault")
+    # The field of view, narrowed to what the scaled state holds: (x - x_u)/x_scale stays
+    # within 1e6 (and max_jump within the view's width), whatever the device file says.
+    x_lo = max(dev.x_min, dev.x_u - VIEW_RADIUS)
+    x_hi = min(dev.x_max, dev.x_u + VIEW_RADIUS)
+    x_min = t.scalar("x_min", x_lo, "lower edge of the field of view [m]")
+    x_max = t.scalar("x_max", x_hi, "upper edge of the field of view [m]")
+    jump = t.scalar("max_jump_s", min(dev.max_jump, x_hi - x_lo) / X_SCALE,
+                    "largest plausible |reading - prediction| and |reading - previous| [µm]")
     # |K_i q| <= i_max: the integrator alone never asks for more than the full current. With
     # K_i = 0 the integrator has no effect and is pinned at 0.
     qs_max = t.scalar("qs_max", dev.i_max / (dev.K_i * X_SCALE) if dev.K_i > 0 else 0.0,
                       "integrator bound i_max/(K_i x_scale) [µm s]")
+    run_min = t.scalar("freeze_min_n", dev.freeze_min_run / dev.Ts,
+                       "shortest frozen run of identical readings [samples]")
+    run_factor = t.scalar("freeze_factor", dev.freeze_factor,
+                          "frozen run per mean interval between changes")
+    mean_max = t.scalar("freeze_mean_max_n", dev.freeze_mean_max / dev.Ts,
+                        "largest mean interval counted [samples]")
+    alpha = t.scalar("freeze_alpha", 1.0 / dev.freeze_memory,
+                     "weight of the newest interval in the running mean")
+    z3_per_z1 = t.scalar("reseed_z3", -design.Kff * X_SCALE / dI[0, 2] if dI[0, 2] else 0.0,
+                         "change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed)")
+
+    def count(value):
+        return int(min(max(int(value), 1), COUNT_MAX))
+
+    n_dropout = t.integer("max_dropout_n", count(round(dev.max_dropout / dev.Ts)),
+                          "samples without a used reading coasted through")
+    n_reseed = t.integer("reseed_frames", count(dev.reseed_frames),
+                         "consistent returning readings that re-seed the observer")
+    n_reseed_1 = t.integer("reseed_frames_1", count(dev.reseed_frames) - 1,
+                           "reseed_frames minus 1")
+    n_bad_max = t.integer("max_rejected_1", count(dev.max_rejected) - 1,
+                          "self-inconsistent readings in a row that latch the fault, minus 1")
+    run_max = t.integer("run_max", RUN_MAX, "largest run of identical readings counted")
 
     xs = ca.SX.sym("xs", len(STATE_NAMES))
-    zs, qs, dref_last, n_rejected, faulted = xs[:4], xs[4], xs[5], xs[6], xs[7]
+    zs, qs, dref_last, ys_last, run_mean = xs[:4], xs[4], xs[5], xs[6], xs[7]
+    ns = ca.SX.sym("ns", len(INT_STATE_NAMES))
+    n_same, n_coast, n_agree, n_bad, faulted = (ns[k] for k in range(5))
     x_meas = ca.SX.sym("x_meas")
     x_ref = ca.SX.sym("x_ref")
     p = t.vector()
+    ip = t.int_vector()
 
     # Validation first. Every comparison with NaN is false, so NaN and +-inf fail the range
     # tests, and if_else selects (it never multiplies by 0), so a rejected value cannot leak.
+    valid = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     dmeas = (x_meas - x_u) * inv_x_scale
+    coasting = n_coast > 0
+    # Frozen camera: identical readings for far longer than the recent intervals between
+    # changes (a live camera's noise or the indenter's motion changes the reading).
+    same = ca.logic_and(valid, dmeas == ys_last)
+    threshold = run_min + run_factor * ca.if_else(run_mean < mean_max, run_mean, mean_max)
+    # (The run keeps growing while the reading is frozen and the mean changes only with the
+    # reading, so a frozen reading stays frozen until it changes.)
+    frozen = ca.logic_and(same, n_same + 1 >= threshold)
+    fresh = ca.logic_and(valid, ca.logic_not(frozen))
+    step_from_last = dmeas - ys_last
+    consistent = _all(valid, step_from_last <= jump, -step_from_last <= jump)
     innovation = dmeas - zs[0]
-    meas_ok = _all(x_meas >= x_min, x_meas <= x_max, innovation <= jump, -innovation <= jump)
-    ref_ok = ca.logic_and(x_ref >= x_min, x_ref <= x_max)
-    n_next = ca.if_else(meas_ok, 0, ca.if_else(n_rejected >= n_fault, n_fault, n_rejected + 1))
-    fault = ca.logic_or(faulted > 0.5, n_next >= n_fault)
+    near = _all(fresh, innovation <= jump, -innovation <= jump)
+    # Counted up to reseed_frames (all the re-seed needs), compared in integers.
+    n_agree_next = ca.if_else(fresh, ca.if_else(consistent, ca.if_else(
+        n_agree >= n_reseed, n_reseed, n_agree + 1), 1), 0)
+    confirmed = ca.if_else(consistent, n_agree >= n_reseed_1, n_reseed_1 <= 0)
+    reseed = _all(coasting, fresh, ca.logic_not(near), confirmed)
+    use = ca.logic_or(near, reseed)
+    fault = ca.logic_or(
+        faulted > 0, ca.logic_or(ca.logic_and(ca.logic_not(use), n_coast >= n_dropout),
+                                 _all(valid, ca.logic_not(consistent), n_bad >= n_bad_max)))
+    n_same_next = ca.if_else(valid, ca.if_else(same, ca.if_else(n_same >= run_max, run_max,
+                                                                n_same + 1), 0), n_same)
+    n_coast_next = ca.if_else(use, 0, ca.if_else(n_coast > n_dropout, n_coast, n_coast + 1))
+    n_bad_next = ca.if_else(valid, ca.if_else(consistent, 0, ca.if_else(
+        n_bad >= n_bad_max, n_bad, n_bad + 1)), n_bad)
+    changed = ca.logic_and(valid, ca.logic_not(same))
+    run_mean_next = ca.if_else(changed, run_mean + alpha * ((n_same + 1) - run_mean), run_mean)
+    ys_next = ca.if_else(valid, dmeas, ys_last)
 
-    dref = ca.if_else(ref_ok, (x_ref - x_u) * inv_x_scale, dref_last)
+    ref_ok = ca.logic_and(x_ref >= x_min, x_ref <= x_max)
+    # Blind in the previous sample (or an impossible reference): hold the reference.
+    dref = ca.if_else(ca.logic_and(ref_ok, ca.logic_not(coasting)),
+                      (x_ref - x_u) * inv_x_scale, dref_last)
     I_hat = (cI @ zs)[0]
     u = kff * dref + ki * qs - I_hat
     high = u > i_max
@@ -208,31 +328,43 @@ def make_control_law(design: Design) -> ControlLaw:
     q_int = qs + Ts * e
     qs_next = ca.if_else(hold, qs, ca.if_else(q_int > qs_max, qs_max,
                                               ca.if_else(q_int < -qs_max, -qs_max, q_int)))
-    # A rejected reading is replaced by the prediction itself: the observer coasts.
-    zs_next = Ad @ zs + Bd @ ca.vertcat(i, ca.if_else(meas_ok, dmeas, zs[0]))
-    running = ca.vertcat(zs_next, qs_next, dref, n_next, 0)
-    frozen = ca.vertcat(zs, qs, dref_last, n_next, 1)
-    xs_next = ca.if_else(fault, frozen, running)
+    # Without a near reading the observer coasts on its prediction, and its virtual input's
+    # rate z4 is set to 0 (no reading, no evidence that the disturbance changes).
+    zs_pred = Ad @ zs + Bd @ ca.vertcat(i, ca.if_else(near, dmeas, zs[0]))
+    # Re-seed at the returning reading, keeping I_hat of eq. (11): the current does not jump.
+    zs_next = ca.vertcat(ca.if_else(reseed, dmeas, zs_pred[0]), zs_pred[1],
+                         ca.if_else(reseed, zs_pred[2] + z3_per_z1 * (dmeas - zs_pred[0]),
+                                    zs_pred[2]), ca.if_else(near, zs_pred[3], 0))
+    running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next)
+    xs_next = running
+    ns_next = ca.vertcat(n_same_next, n_coast_next, n_agree_next, n_bad_next,
+                         ca.if_else(fault, 1, 0))
     status = (ca.if_else(saturated, STATUS_SATURATED, 0)
-              + ca.if_else(meas_ok, 0, STATUS_MEAS_REJECTED)
+              + ca.if_else(use, 0, STATUS_MEAS_REJECTED)
               + ca.if_else(ref_ok, 0, STATUS_REF_REJECTED)
-              + ca.if_else(fault, STATUS_FAULT, 0))
+              + ca.if_else(fault, STATUS_FAULT, 0)
+              + ca.if_else(frozen, STATUS_FROZEN, 0)
+              + ca.if_else(reseed, STATUS_RESEEDED, 0))
 
-    step = ca.Function("virco_core_step", [xs, x_meas, x_ref, p], [i, xs_next, status],
-                       ["xs", "x_meas", "x_ref", "p"], ["i", "xs_next", "status"])
+    step = ca.Function("virco_core_step", [xs, ns, x_meas, x_ref, p, ip],
+                       [i, xs_next, ns_next, status],
+                       ["xs", "ns", "x_meas", "x_ref", "p", "ip"],
+                       ["i", "xs_next", "ns_next", "status"])
     # An impossible first reading starts the controller faulted: zero current until a new init.
     init_ok = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     start = ca.if_else(init_ok, dmeas, 0)
-    xs_init = ca.vertcat(start, 0, 0, 0, 0, start, ca.if_else(init_ok, 0, n_fault),
-                         ca.if_else(init_ok, 0, 1))
-    init = ca.Function("virco_core_init", [x_meas, p],
-                       [xs_init, ca.if_else(init_ok, 0, STATUS_MEAS_REJECTED + STATUS_FAULT)],
-                       ["x_meas", "p"], ["xs", "status"])
+    xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_max)
+    ns_init = ca.vertcat(0, 0, 0, 0, ca.if_else(init_ok, 0, 1))
+    init = ca.Function("virco_core_init", [x_meas, p, ip],
+                       [xs_init, ns_init,
+                        ca.if_else(init_ok, 0, STATUS_MEAS_REJECTED + STATUS_FAULT)],
+                       ["x_meas", "p", "ip"], ["xs", "ns", "status"])
     estimates = ca.Function("virco_core_estimates", [xs, p],
                             [I_hat, x_scale * zs[0] + x_u, (cF @ zs)[0]],
                             ["xs", "p"], ["I_hat", "x_hat", "F_hat"])
     return ControlLaw(step=step, init=init, estimates=estimates, constants=tuple(t.constants),
-                      state_names=STATE_NAMES, status_bits=STATUS_BITS)
+                      state_names=STATE_NAMES, status_bits=STATUS_BITS,
+                      int_constants=tuple(t.int_constants), int_state_names=INT_STATE_NAMES)
 
 
 def _all(*conditions: ca.SX) -> ca.SX:

@@ -146,8 +146,33 @@ SCHEMA: tuple[Field, ...] = (
          "a reading further away is rejected and the observer coasts on its prediction",
          POSITIVE, _positive, 5.0e-6),
     _count("faults", "max_rejected",
-           "consecutive rejected readings after which the controller latches a fault and "
+           "consecutive returning readings that are not self-consistent (each further than "
+           "max_jump from the one before) after which the controller latches a fault and "
            "commands zero current until virco_init", "a whole number >= 1", _positive_int, 10),
+    # Camera dropouts, frozen readings and re-acquisition (docs/firmware.md, "Safety envelope").
+    _num("faults", "max_dropout", "s",
+         "longest time without a usable reading (missing, rejected or frozen) that the "
+         "controller coasts through on its prediction, holding the reference; beyond it the "
+         "fault latches", POSITIVE, _positive, 0.2),
+    _count("faults", "reseed_frames",
+           "consecutive self-consistent returning readings (each within max_jump of the one "
+           "before) from which a coasting observer re-seeds itself when they are far from its "
+           "prediction", "a whole number >= 1", _positive_int, 5),
+    _num("faults", "freeze_min_run", "s",
+         "frozen-camera detector: the shortest run of identical readings ever judged frozen",
+         POSITIVE, _positive, 0.03),
+    _num("faults", "freeze_factor", "-",
+         "frozen-camera detector: a run of identical readings longer than freeze_min_run plus "
+         "freeze_factor times the recent mean interval between changing readings is frozen",
+         NONNEGATIVE, _nonnegative, 4.0),
+    _num("faults", "freeze_mean_max", "s",
+         "frozen-camera detector: the recent mean interval between changing readings is "
+         "counted at most this long (bounds the detection time of a quiet camera)",
+         POSITIVE, _positive, 0.025),
+    _num("faults", "freeze_memory", "-",
+         "frozen-camera detector: the mean interval is a running average over about this many "
+         "changes of the reading", "finite and >= 1", lambda v: math.isfinite(v) and v >= 1.0,
+         8.0),
     # Robust-stability certificate (design/certificate.py): the range it must hold over.
     _num("certificate", "K_Oo_min", "N/m",
          "softest elastic oocyte of the certified stiffness range (0: no oocyte, the free "

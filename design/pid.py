@@ -271,16 +271,20 @@ def make_pid_law(design) -> ControlLaw:
     status = (ca.if_else(saturated, STATUS_SATURATED, 0)
               + ca.if_else(meas_ok, 0, STATUS_MEAS_REJECTED)
               + ca.if_else(ref_ok, 0, STATUS_REF_REJECTED))
-    step = ca.Function("pid_core_step", [xs, x_meas, x_ref, p], [i, xs_next, status],
-                       ["xs", "x_meas", "x_ref", "p"], ["i", "xs_next", "status"])
+    # No integer state and no integer table: the baseline has no counts.
+    ns, ip = ca.SX.sym("ns", 0), ca.SX.sym("ip", 0)
+    step = ca.Function("pid_core_step", [xs, ns, x_meas, x_ref, p, ip],
+                       [i, xs_next, ca.SX(0, 1), status],
+                       ["xs", "ns", "x_meas", "x_ref", "p", "ip"],
+                       ["i", "xs_next", "ns_next", "status"])
 
     # Bumpless: e_{-1} := 0 (dref = dx), so at rest with x_ref = x^m the first current is 0.
     init_ok = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     start = ca.if_else(init_ok, (x_meas - x_u) * inv_x_scale, 0)
-    init = ca.Function("pid_core_init", [x_meas, p],
-                       [ca.vertcat(0, 0, start, start, 0),
+    init = ca.Function("pid_core_init", [x_meas, p, ip],
+                       [ca.vertcat(0, 0, start, start, 0), ca.SX(0, 1),
                         ca.if_else(init_ok, 0, STATUS_MEAS_REJECTED)],
-                       ["x_meas", "p"], ["xs", "status"])
+                       ["x_meas", "p", "ip"], ["xs", "ns", "status"])
     # Quasi-static eq. (3): 0 = K_e i + F_Oo - K_m (x - x_u).
     estimates = ca.Function("pid_core_estimates", [xs, p],
                             [ca.SX(0), x_scale * dx_last + x_u, K_m_s * dx_last - K_e * i_last],

@@ -11,7 +11,10 @@ import math
 
 import numpy as np
 
-__all__ = ["Camera", "CoilDriver"]
+__all__ = ["Camera", "CoilDriver", "FAULT_KINDS"]
+
+#: Camera link failures :class:`Camera` can inject.
+FAULT_KINDS = ("freeze", "dropout")
 
 
 class Camera:
@@ -34,6 +37,11 @@ class Camera:
         Whole frames between exposure and the reading being available (default 0).
     seed : int or None
         Seed of the numpy Generator of the noise.
+    faults : sequence of (kind, start, duration), optional
+        Failures of the camera link, by frame time ``k*Ts`` [s]: ``'freeze'`` repeats the last
+        reading delivered before ``start`` (a hung driver resending its last frame) and
+        ``'dropout'`` delivers no reading (NaN, what the host passes to ``virco_step`` when no
+        frame arrived), for frames with ``start <= k*Ts < start + duration``.
 
     Notes
     -----
@@ -42,7 +50,7 @@ class Camera:
     """
 
     def __init__(self, Ts: float = 1e-3, pixel: float = 0.5e-6, noise_rms: float = 0.05e-6,
-                 quantum=None, latency: int = 0, seed: int | None = 0):
+                 quantum=None, latency: int = 0, seed: int | None = 0, faults=()):
         if Ts <= 0.0 or pixel <= 0.0 or noise_rms < 0.0:
             raise ValueError("Ts and pixel must be > 0 and noise_rms >= 0")
         if int(latency) != latency or latency < 0:
@@ -55,6 +63,12 @@ class Camera:
         self.quantum = None if quantum is None else float(quantum)
         self.latency = int(latency)
         self.seed = seed
+        self.faults = tuple((str(kind), float(start), float(duration))
+                            for kind, start, duration in faults)
+        for kind, _, duration in self.faults:
+            if kind not in FAULT_KINDS or not duration > 0.0:
+                raise ValueError(f"camera fault ({kind!r}, ..., {duration!r}): kind must be one "
+                                 f"of {', '.join(FAULT_KINDS)} and duration > 0")
         self.reset()
 
     @classmethod
@@ -68,6 +82,8 @@ class Camera:
             self.seed = seed
         self.rng = np.random.default_rng(self.seed)
         self._frames: collections.deque = collections.deque(maxlen=self.latency + 1)
+        self._k = 0
+        self._last = math.nan
 
     def expose(self, x_true: float) -> float:
         """The tracked position of one exposure, without latency [m]."""
@@ -81,7 +97,15 @@ class Camera:
     def measure(self, x_true: float) -> float:
         """Take frame k of the true position x_true [m]; return the reading available now."""
         self._frames.append(self.expose(x_true))
-        return self._frames[0]
+        reading = self._frames[0]
+        t = self._k * self.Ts
+        self._k += 1
+        for kind, start, duration in self.faults:
+            if start <= t < start + duration:
+                reading = self._last if kind == "freeze" else math.nan
+                break
+        self._last = reading
+        return reading
 
 
 class CoilDriver:

@@ -107,8 +107,11 @@ class Firmware:
 
         self._state = ctypes.create_string_buffer(lib.virco_size())
         self._ptr = ctypes.cast(self._state, ctypes.c_void_p)
-        # struct virco { virco_real_t xs[n]; uint32_t status; } (plus padding for double).
+        # struct virco { virco_real_t xs[n]; int32_t ns[m]; uint32_t status; } (ns only when
+        # the law has an integer state; plus padding for double).
         self._n_xs = len(self.design["state"])
+        self._n_ns = len(self.design.get("int_state", []))
+        self._ns_offset = self._n_xs * np.dtype(self._np_real).itemsize
 
     def state(self) -> np.ndarray:
         """The internal (scaled) state vector ``xs``: for white-box tests only."""
@@ -119,6 +122,17 @@ class Firmware:
         """Overwrite the internal state vector (white-box tests: start from any state)."""
         view = np.frombuffer(self._state, dtype=self._np_real, count=self._n_xs)
         view[:] = np.asarray(xs, dtype=self._np_real)
+
+    def int_state(self) -> np.ndarray:
+        """The integer state vector ``ns`` (counts and flags): for white-box tests only."""
+        return np.frombuffer(self._state, dtype=np.int32, count=self._n_ns,
+                             offset=self._ns_offset).astype(np.int64)
+
+    def set_int_state(self, ns) -> None:
+        """Overwrite the integer state vector (white-box tests)."""
+        view = np.frombuffer(self._state, dtype=np.int32, count=self._n_ns,
+                             offset=self._ns_offset)
+        view[:] = np.asarray(ns, dtype=np.int32)
 
     def size(self) -> int:
         return int(self._lib.virco_size())

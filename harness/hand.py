@@ -24,7 +24,11 @@ EXPECTED = frozenset(
     [f"Ad_{r}{c}" for r in range(4) for c in range(4)]
     + [f"Bd_{r}{c}" for r in range(4) for c in range(2)]
     + ["x_u", "inv_x_scale", "x_scale", "Kff_s", "K_i_s", "i_max", "Ts", "cI_02", "cF_00",
-       "cF_01", "cF_02", "x_min", "x_max", "max_jump_s", "max_rejected", "qs_max"])
+       "cF_01", "cF_02", "x_min", "x_max", "max_jump_s", "qs_max", "freeze_min_n",
+       "freeze_factor", "freeze_mean_max_n", "freeze_alpha", "reseed_z3"])
+#: Integer-table entries the hand code uses.
+EXPECTED_INT = frozenset(["max_dropout_n", "reseed_frames", "reseed_frames_1", "max_rejected_1",
+                          "run_max"])
 
 
 class HandMismatch(ValueError):
@@ -48,6 +52,11 @@ def constants_header(design: dict) -> str:
     # repr is the shortest decimal of the double; R() rounds it once to virco_real_t, which is
     # exactly the value the generated table holds in float too (codegen/numbers.py).
     lines += [f"#define H_{name.upper()} R({value!r})" for name, value in table.items()]
+    ints = {c["name"]: int(c["value"]) for c in design.get("int_table", [])}
+    if set(ints) != EXPECTED_INT:
+        raise HandMismatch(f"integer table {sorted(ints)} differs from the one "
+                           f"firmware_c/hand/virco_hand.c was written for")
+    lines += [f"#define H_{name.upper()} ((int32_t){value})" for name, value in ints.items()]
     return "\n".join(lines) + "\n"
 
 

@@ -42,10 +42,22 @@ import numpy as np
 import scipy.linalg
 
 #: Status bits of the ABI (virco.h's VIRCO_STATUS_*; a test compares them with the header).
-SATURATED, MEAS_REJECTED, REF_REJECTED, FAULT = 1, 2, 4, 8
+SATURATED, MEAS_REJECTED, REF_REJECTED, FAULT, FROZEN, RESEEDED = 1, 2, 4, 8, 16, 32
+
+#: Readings further than this from x_u [m] are outside any field of view the firmware accepts.
+VIEW_RADIUS = 1.0
+#: Largest count the firmware holds (int32, with room for one increment).
+COUNT_MAX = 2 ** 30
+#: The run of identical readings is counted up to this.
+RUN_MAX = 2 ** 24
+
+
+def _count(n) -> int:
+    return int(min(max(int(n), 1), COUNT_MAX))
 
 __all__ = [
-    "SATURATED", "MEAS_REJECTED", "REF_REJECTED", "FAULT",
+    "SATURATED", "MEAS_REJECTED", "REF_REJECTED", "FAULT", "FROZEN", "RESEEDED",
+    "VIEW_RADIUS", "COUNT_MAX",
     "geleso_gains",
     "geleso_matrices",
     "discretise",
@@ -186,7 +198,14 @@ class ReferenceDesign:
     x_min, x_max, max_jump : float
         Field of view and largest plausible reading-to-prediction distance [m].
     max_rejected : int
-        Consecutive rejected readings that latch the fault.
+        Consecutive returning readings that are not self-consistent that latch the fault.
+    max_dropout_n, reseed_frames : int
+        Samples without a usable reading that are coasted through, and consistent returning
+        readings that re-seed the observer.
+    freeze_min_n, freeze_factor, freeze_mean_max_n, freeze_alpha : float
+        Frozen-camera detector: a run of identical readings of at least
+        ``freeze_min_n + freeze_factor * min(mean, freeze_mean_max_n)`` samples is frozen, with
+        ``mean`` the running mean (weight ``freeze_alpha``) of the intervals between changes.
     gains, method : str
         Gain formula ('paper'|'exact') and discretisation ('zoh'|'tustin'|'euler').
     L : ndarray (4,)
@@ -216,6 +235,12 @@ class ReferenceDesign:
     x_max: float
     max_jump: float
     max_rejected: int
+    max_dropout_n: int
+    reseed_frames: int
+    freeze_min_n: float
+    freeze_factor: float
+    freeze_mean_max_n: float
+    freeze_alpha: float
     gains: str
     method: str
     L: np.ndarray
@@ -241,7 +266,18 @@ def reference_design(device) -> ReferenceDesign:
     p = {k: float(getattr(device, k)) for k in
          ("m", "K_v", "K_m", "K_e", "x_u", "K_m_c", "K_v_c", "w0", "K_i", "i_max", "Ts",
           "x_min", "x_max", "max_jump")}
-    p["max_rejected"] = int(device.max_rejected)
+    # The scaled state can hold any reading within VIEW_RADIUS of x_u: a wider field of view
+    # is narrowed to it (and max_jump to the view's width), so (x - x_u)/1 µm never overflows.
+    p["x_min"] = max(p["x_min"], p["x_u"] - VIEW_RADIUS)
+    p["x_max"] = min(p["x_max"], p["x_u"] + VIEW_RADIUS)
+    p["max_jump"] = min(p["max_jump"], p["x_max"] - p["x_min"])
+    p["max_rejected"] = _count(device.max_rejected)
+    p["max_dropout_n"] = _count(round(float(device.max_dropout) / p["Ts"]))
+    p["reseed_frames"] = min(_count(device.reseed_frames), RUN_MAX)
+    p["freeze_min_n"] = float(device.freeze_min_run) / p["Ts"]
+    p["freeze_factor"] = float(device.freeze_factor)
+    p["freeze_mean_max_n"] = float(device.freeze_mean_max) / p["Ts"]
+    p["freeze_alpha"] = 1.0 / float(device.freeze_memory)
     gains = str(device.gains)
     method = str(device.method)
     L = geleso_gains(p["w0"], p["m"], p["K_v_c"], p["K_m_c"], gains)
@@ -287,7 +323,12 @@ class ReferenceController:
         self.q = 0.0
         self._status = 0
         self._x_ref_last = d.x_u
-        self._rejected = 0
+        self._y_last = 0.0       # last valid reading - x_u [m]
+        self._mean_run = d.freeze_mean_max_n  # running mean interval between changes [samples]
+        self._n_same = 0         # consecutive valid readings equal to the one before
+        self._n_coast = 0        # consecutive samples without a usable reading
+        self._n_agree = 0        # consecutive fresh readings, each consistent with the last
+        self._n_bad = 0          # consecutive valid readings inconsistent with the last
         self._faulted = False
 
     @property
@@ -308,14 +349,18 @@ class ReferenceController:
         d = self.design
         x_meas = float(x_meas)
         self.q = 0.0
+        self._mean_run = d.freeze_mean_max_n
+        self._n_same = self._n_coast = self._n_agree = self._n_bad = 0
         if self._in_view(x_meas):
             self._z = np.array([x_meas - d.x_u, 0.0, 0.0, 0.0])
             self._x_ref_last = x_meas
-            self._rejected, self._faulted, self._status = 0, False, 0
+            self._y_last = x_meas - d.x_u
+            self._faulted, self._status = False, 0
         else:
             self._z = np.zeros(4)
             self._x_ref_last = d.x_u
-            self._rejected, self._faulted = d.max_rejected, True
+            self._y_last = 0.0
+            self._faulted = True
             self._status = MEAS_REJECTED | FAULT
 
     def step(self, x_meas: float, x_ref: float) -> float:
@@ -337,30 +382,66 @@ class ReferenceController:
         x_meas, x_ref = float(x_meas), float(x_ref)
         z = self._z
         x_hat = z[0] + d.x_u
-        meas_ok = self._in_view(x_meas) and abs(x_meas - x_hat) <= d.max_jump
+        coasting = self._n_coast > 0
+        valid = self._in_view(x_meas)
+        y = x_meas - d.x_u if valid else math.nan
+        # Frozen camera: a run of identical readings far longer than the recent intervals
+        # between changes (a live camera's noise or motion changes the reading).
+        same = valid and y == self._y_last
+        threshold = d.freeze_min_n + d.freeze_factor * min(self._mean_run, d.freeze_mean_max_n)
+        frozen = same and self._n_same + 1 >= threshold  # stays so until the reading changes
+        n_same = (min(self._n_same + 1, RUN_MAX) if same else 0) if valid else self._n_same
+        if valid and not same:
+            self._mean_run += d.freeze_alpha * ((self._n_same + 1) - self._mean_run)
+        fresh = valid and not frozen
+        consistent = valid and abs(y - self._y_last) <= d.max_jump
+        near = fresh and abs(x_meas - x_hat) <= d.max_jump
+        n_agree = (min(self._n_agree + 1, d.reseed_frames) if consistent else 1) if fresh else 0
+        reseed = coasting and fresh and not near and n_agree >= d.reseed_frames
+        use = near or reseed
+        n_coast = 0 if use else min(self._n_coast + 1, d.max_dropout_n + 1)
+        # Readings in a row that jump from the one before; the max_rejected-th latches.
+        jumped = valid and not consistent
+        bad_limit = jumped and self._n_bad >= d.max_rejected - 1
+        n_bad = (0 if consistent else self._n_bad + (0 if bad_limit else 1)) if valid \
+            else self._n_bad
+        self._n_same, self._n_agree, self._n_coast, self._n_bad = n_same, n_agree, n_coast, n_bad
+        if valid:
+            self._y_last = y
         ref_ok = self._in_view(x_ref)
-        if not ref_ok:
-            x_ref = self._x_ref_last
-        self._rejected = 0 if meas_ok else min(self._rejected + 1, d.max_rejected)
-        fault = self._faulted or self._rejected >= d.max_rejected
-        status = (0 if meas_ok else MEAS_REJECTED) | (0 if ref_ok else REF_REJECTED)
-        if fault:
-            # Latched: zero current, state frozen until init.
-            self._faulted = True
-            self._status = status | FAULT
-            return 0.0
+        if not ref_ok or coasting:
+            x_ref = self._x_ref_last  # blind (or an impossible reference): hold the reference
+        fault = self._faulted or n_coast > d.max_dropout_n or bad_limit
+        self._faulted = fault
+        status = ((0 if use else MEAS_REJECTED) | (0 if ref_ok else REF_REJECTED)
+                  | (FROZEN if frozen else 0) | (FAULT if fault else 0)
+                  | (RESEEDED if reseed else 0))
         I_hat = self._I_hat(z)
         u = d.Kff * (x_ref - d.x_u) + d.K_i * self.q - I_hat
-        saturated = abs(u) > d.i_max
-        i = -d.i_max if u < -d.i_max else (d.i_max if u > d.i_max else u)
+        # Faulted (latched until init): zero current; the observer keeps estimating with it.
+        saturated = not fault and abs(u) > d.i_max
+        if fault:
+            i = 0.0
+        else:
+            i = -d.i_max if u < -d.i_max else (d.i_max if u > d.i_max else u)
         e = x_ref - x_hat
         # Conditional integration: freeze q only while it would push further into the limit;
         # otherwise integrate within |K_i q| <= i_max (q pinned at 0 when K_i = 0).
         if not (saturated and e * u > 0.0):
             q_max = d.i_max / d.K_i if d.K_i > 0.0 else 0.0
             self.q = min(max(self.q + d.Ts * e, -q_max), q_max)
-        y = x_meas if meas_ok else x_hat  # a rejected reading: the observer coasts
-        self._z = d.Ad @ z + d.Bd @ np.array([i, y - d.x_u])
+        # Not a near reading: the observer coasts on its prediction and sets the virtual
+        # input's rate z4 to 0 (no reading, no evidence that the disturbance is changing).
+        y_obs = x_meas if near else x_hat
+        z_next = d.Ad @ z + d.Bd @ np.array([i, y_obs - d.x_u])
+        if not near:
+            z_next[3] = 0.0
+        if reseed:
+            # Re-seed at the returning reading; the estimate of eq. (11) is kept, so the
+            # current does not jump (bumpless).
+            z_next[2] += (d.K_m_c / d.m) * (z_next[0] - y)
+            z_next[0] = y
+        self._z = z_next
         self._x_ref_last = x_ref
         self._status = status | (SATURATED if saturated else 0)
         return float(i)

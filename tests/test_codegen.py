@@ -98,8 +98,11 @@ def test_parameter_table_in_c_equals_the_design_to_the_bit(default_device, tmp_p
     """Every constant printed in virco.c reads back to the exact design value."""
     for config in (FirmwareConfig(), FLOAT):
         folder = gen.render(default_device, config)
-        literals = re.findall(r"^    (\S+?),? /\* \[(\d+)\] (\w+):", folder.files["virco.c"],
-                              flags=re.M)
+        table = folder.files["virco.c"].split("virco_p[", 1)[1].split("};", 1)[0]
+        literals = re.findall(r"^    (\S+?),? /\* \[(\d+)\] (\w+):", table, flags=re.M)
+        ints = folder.files["virco.c"].split("virco_ip[", 1)[1].split("};", 1)[0]
+        assert re.findall(r"^    (-?\d+),? /\* \[\d+\] (\w+):", ints, flags=re.M) == [
+            (str(c.value), c.name) for c in folder.law.int_constants]
         assert len(literals) == len(folder.law.constants)
         for (lit, index, name), const in zip(literals, folder.law.constants):
             assert name == const.name

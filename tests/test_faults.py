@@ -2,7 +2,9 @@
 
 Each behaviour is checked against an equivalent run built independently (a rejected reading must
 act exactly as the observer's own prediction fed in its place; a rejected reference as the last
-valid one), so the expectations are exact (bit-for-bit on the same library).
+valid one), so the expectations are exact (bit-for-bit on the same library). The readings of a
+settled indenter dither by a nanometre, as a live camera's do: identical readings for long are a
+frozen camera (tests/test_safety_envelope.py).
 """
 
 from __future__ import annotations
@@ -15,13 +17,18 @@ import pytest
 from virco.design.control_law import (STATUS_FAULT, STATUS_MEAS_REJECTED, STATUS_REF_REJECTED,
                                       STATUS_SATURATED)
 
+
+def live(x: float, k: int) -> float:
+    """A live camera's reading of a still indenter at x: it changes every frame."""
+    return x + 1e-9 * (k % 2)
+
 BAD_READINGS = [math.nan, math.inf, -math.inf, 2e-3, -2e-3, 1e300, -1e-300 * 0 + 1e-3 + 1e-9]
 
 
 def settle(fw, n=200, x=0.0):
     fw.init(x)
-    for _ in range(n):
-        fw.step(x, x)
+    for k in range(n):
+        fw.step(live(x, k), x)
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
@@ -46,31 +53,31 @@ def test_rejected_reading_coasts_on_the_prediction(make_firmware, real, bad):
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
-def test_consecutive_rejections_latch_a_fault_until_init(make_firmware, real):
+def test_a_dropout_beyond_max_dropout_latches_a_fault_until_init(make_firmware, real):
     device, fw = make_firmware(real=real)
     settle(fw, x=1e-6)
-    n = device.max_rejected
-    for k in range(n - 1):
-        i = fw.step(math.nan, 3e-6)
+    n = round(device.max_dropout / device.Ts)
+    for k in range(n):
+        i = fw.step(math.nan, 1e-6)
         assert fw.status() & STATUS_MEAS_REJECTED and not fw.status() & STATUS_FAULT, k
-        assert i != 0.0  # still controlling, on the prediction
+        assert math.isfinite(i) and abs(i) <= device.i_max  # coasting on the prediction
     assert fw.step(math.nan, 3e-6) == 0.0
     assert fw.status() & STATUS_FAULT
-    held = (fw.position_estimate(), fw.virtual_input())
-    for x in (1e-6, 1e-6, 0.0):  # good readings do not clear the latch
-        assert fw.step(x, 3e-6) == 0.0 and fw.status() & STATUS_FAULT
-    assert (fw.position_estimate(), fw.virtual_input()) == held  # state frozen
+    for k in range(5):  # good readings do not clear the latch
+        assert fw.step(live(1e-6, k), 3e-6) == 0.0 and fw.status() & STATUS_FAULT
+    for f in (fw.position_estimate, fw.virtual_input, fw.force_estimate):
+        assert math.isfinite(f())
     fw.init(1e-6)
     assert fw.status() == 0 and fw.step(1e-6, 1e-6) == 0.0 and fw.status() == 0
-    assert fw.step(1e-6, 3e-6) != 0.0
+    assert fw.step(live(1e-6, 1), 3e-6) != 0.0
 
 
 def test_rejections_that_do_not_follow_each_other_do_not_latch(make_firmware):
     device, fw = make_firmware()
     settle(fw)
-    for _ in range(5 * device.max_rejected):
+    for k in range(5 * round(device.max_dropout / device.Ts)):
         fw.step(math.nan, 0.0)
-        fw.step(0.0, 0.0)
+        fw.step(live(0.0, k), 0.0)
     assert not fw.status() & STATUS_FAULT
 
 
@@ -122,8 +129,8 @@ def test_integrator_is_bounded(make_firmware, real):
 def test_saturation_flag_is_cleared_by_a_fault(make_firmware):
     device, fw = make_firmware()
     settle(fw)
-    fw.step(0.0, 9e-4)
+    fw.step(live(0.0, 1), 9e-4)
     assert fw.status() & STATUS_SATURATED
-    for _ in range(device.max_rejected):
+    for _ in range(round(device.max_dropout / device.Ts) + 1):
         fw.step(math.nan, 9e-4)
     assert fw.status() == STATUS_MEAS_REJECTED | STATUS_FAULT

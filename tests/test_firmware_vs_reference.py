@@ -38,34 +38,37 @@ def rel_dev(got: np.ndarray, ref: np.ndarray) -> float:
     return float(np.max(np.abs(got - ref)) / scale) if scale > 0 else float(np.max(np.abs(got)))
 
 
-def open_loop_inputs(x_u: float, n: int = 2000, seed: int = 7):
+def open_loop_inputs(x_u: float, n: int = 3000, seed: int = 7):
     """Inputs that visit every path of the firmware while it is running.
 
-    Readings wander over +-20 µm; short bursts (fewer than max_rejected = 10 samples) of
-    impossible readings (a 30 µm jump, NaN, +-inf) make the observer coast; references step,
-    saturate the current (400 µm away: Kff * 400 µm = 5.4 A) and are rejected for a few samples
-    (NaN, out of view); the last 40 samples latch the fault.
+    Readings wander over +-20 µm; short bursts of impossible readings (NaN, +-inf) make the
+    observer coast; a reading that jumps 30 µm and stays there is rejected, then re-seeds the
+    observer; a stretch of identical readings is judged frozen, and the readings that follow
+    re-acquire; references step, saturate the current (400 µm away: Kff * 400 µm = 5.4 A) and
+    are rejected for a few samples (NaN, out of view); the last 300 samples are a dropout longer
+    than max_dropout (200 samples), which latches the fault.
     """
     rng = np.random.default_rng(seed)
     x_meas = x_u + np.cumsum(rng.normal(0.0, 0.4e-6, n)) + 5e-6 * np.sin(np.arange(n) / 50)
-    x_meas[600:605] += 30e-6
+    x_meas[600:640] += 30e-6
     x_meas[700:703] = np.nan
     x_meas[800] = np.inf
     x_meas[801] = -np.inf
+    x_meas[1000:1100] = x_meas[1000]
     x_ref = x_u + np.repeat(rng.uniform(-15e-6, 15e-6, n // 100), 100)
     x_ref[1200:1300] = x_u + 400e-6
     x_ref[1400:1403] = np.nan
     x_ref[1500:1505] = x_u + 5e-3
-    x_meas[n - 40:n - 25] = np.nan
+    x_meas[n - 300:] = np.nan
     return x_meas, x_ref
 
 
-def assert_every_path_visited(status: np.ndarray, n_fault: int = 40) -> None:
+def assert_every_path_visited(status: np.ndarray, n_fault: int = 100) -> None:
     n = len(status)
-    for bit in (1, 2, 4):
-        assert np.count_nonzero(status[: n - n_fault] & bit) >= 3, bit
+    for bit in (1, 2, 4, 16, 32):  # saturated, rejected, reference rejected, frozen, re-seeded
+        assert np.count_nonzero(status[: n - n_fault] & bit) >= 1, bit
     assert not np.any(status[: n - n_fault] & 8), "the fault must latch only at the end"
-    assert np.all(status[-20:] & 8)
+    assert np.all(status[-90:] & 8)
 
 
 @pytest.mark.parametrize("variant", VARIANTS, ids=list(VARIANTS))
@@ -118,7 +121,7 @@ def test_anti_windup_holds_the_integrator_only_when_it_would_wind_up(make_firmwa
     device, fw = make_firmware()
     ref = ReferenceController(device)
     n = 400
-    x_meas = np.zeros(n)
+    x_meas = 1e-9 * (np.arange(n) % 2)  # a live camera: the reading changes every frame
     x_ref = np.where(np.arange(n) < 200, 1e-3, 0.0)
     fw.init(0.0)
     ref.init(0.0)

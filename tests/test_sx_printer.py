@@ -60,13 +60,14 @@ def _build(source: str, name: str, real: str, tmp_path) -> ctypes.CDLL:
 
 _RUN = ("void run(const virco_real_t *x, virco_real_t *y)\n{\n"
         "    const virco_real_t *arg[1];\n    virco_real_t *res[1];\n"
-        "    arg[0] = x;\n    res[0] = y;\n    (void)%s(arg, res, 0, 0, 0);\n}\n")
+        "    arg[0] = x;\n    res[0] = y;\n    (void)%s(arg, res, 0, 0);\n}\n")
 
 
 def compile_function(f: ca.Function, real: str, tmp_path) -> ctypes.CDLL:
     """The printed function with a ``run(x, y)`` entry point."""
     ctype = "double" if real == "double" else "float"
-    return _build(f"typedef {ctype} virco_real_t;\n" + print_function(f, "core", real)
+    return _build(f"#include <stdint.h>\ntypedef {ctype} virco_real_t;\n"
+                  + print_function(f, "core", real)
                   + _RUN % "core", f"{f.name()}_{real}", real, tmp_path)
 
 
@@ -78,7 +79,8 @@ def compile_with_casadi(f: ca.Function, real: str, tmp_path) -> ctypes.CDLL:
                                       "with_header": False, "main": False})
     gen.add(f)
     src = tmp_path / f"oracle_{f.name()}_{real}.c"
-    src.write_text(gen.dump() + f"typedef {ctype} virco_real_t;\n" + _RUN % f.name())
+    src.write_text(gen.dump() + f"typedef {ctype} virco_real_t;\n"
+                   + _RUN.replace("(arg, res, 0, 0)", "(arg, res, 0, 0, 0)") % f.name())
     lib = tmp_path / f"oracle_{f.name()}_{real}.so"
     subprocess.run(["cc", "-std=c99", "-O2", "-shared", "-fPIC", str(src), "-o", str(lib),
                     "-lm"], check=True, capture_output=True, text=True)
@@ -139,11 +141,12 @@ def test_integer_outputs_are_computed_as_integers(tmp_path):
             + ca.if_else(ca.logic_and(x[1] < 1, x[0] != x[0]), 8, 0))
     f = ca.Function("bits", [x], [x[0] * x[1], bits], ["x"], ["y", "status"])
     text = print_function(f, "core", "double", int_outputs=("status",))
-    assert "iw[0] = " in text and "res[1]" not in text
+    assert "ires[0][0] = " in text and "res[1]" not in text
     lib = _build("#include <stdint.h>\ntypedef double virco_real_t;\n" + text
                  + "int run(const double *x, double *y)\n{\n    const double *arg[1];\n"
-                   "    double *res[2];\n    int s = -1;\n    arg[0] = x;\n    res[0] = y;\n"
-                   "    res[1] = 0;\n    (void)core(arg, res, &s, 0, 0);\n    return s;\n}\n",
+                   "    double *res[1];\n    int32_t s = -1;\n    int32_t *ires[1];\n"
+                   "    arg[0] = x;\n    res[0] = y;\n    ires[0] = &s;\n"
+                   "    (void)core(arg, res, 0, ires);\n    return s;\n}\n",
                  "bits", "double", tmp_path)
     for v in inputs(np.random.default_rng(1), 200):
         xv = np.ascontiguousarray(v[:2])
@@ -153,6 +156,40 @@ def test_integer_outputs_are_computed_as_integers(tmp_path):
         assert s == float(want[1]) and equal(y, np.array(want[0]).ravel())
     with pytest.raises(UnsupportedOperation, match="not provably an integer"):
         print_function(f, "core", "double", int_outputs=("y",))
+
+
+def test_integer_inputs_and_outputs_have_arrays_of_their_own(tmp_path):
+    """Integer state in, counts and a status word out, each through its own int32 array: a
+    second integer output cannot write past the first, and counts beyond 2**24 stay exact."""
+    x = ca.SX.sym("x")
+    n = ca.SX.sym("n", 2)
+    lim = ca.SX.sym("lim")
+    counts = ca.vertcat(ca.if_else(n[0] >= lim, lim, n[0] + 1), ca.if_else(x > 0, 0, n[1] + 1))
+    status = ca.if_else(n[0] >= lim, 4, 0) + ca.if_else(x > 0, 1, 0)
+    f = ca.Function("counts", [x, n, lim], [x * 2, counts, status],
+                    ["x", "n", "lim"], ["y", "n_next", "status"])
+    text = print_function(f, "core", "float", int_outputs=("n_next", "status"),
+                          int_inputs=("n", "lim"))
+    assert "iarg[0][1]" in text and "ires[1][0] = " in text and "ires[0][1] = " in text
+    lib = _build("#include <stdint.h>\ntypedef float virco_real_t;\n" + text
+                 + "void run(float x, int32_t *n, int32_t lim, float *y, int32_t *out)\n{\n"
+                   "    const float *arg[1];\n    float *res[1];\n    const int32_t *iarg[2];\n"
+                   "    int32_t *ires[2];\n    arg[0] = &x;\n    res[0] = y;\n"
+                   "    iarg[0] = n;\n    iarg[1] = &lim;\n    ires[0] = n;\n"
+                   "    ires[1] = &out[0];\n    (void)core(arg, res, iarg, ires);\n}\n",
+                 "counts", "float", tmp_path)
+    lib.run.argtypes = [ctypes.c_float, ctypes.c_void_p, ctypes.c_int32, ctypes.c_void_p,
+                        ctypes.c_void_p]
+    for n0, n1, lim_v, xv in [(2 ** 24 + 1, 7, 2 ** 30, -1.0), (2 ** 30, 0, 2 ** 30, 1.0),
+                              (5, 2 ** 29, 3, -2.0)]:
+        state = np.array([n0, n1], dtype=np.int32)
+        out = np.array([-1, 12345], dtype=np.int32)  # out[1]: a guard after the status word
+        y = np.zeros(1, dtype=np.float32)
+        lib.run(xv, state.ctypes.data, lim_v, y.ctypes.data, out.ctypes.data)
+        want_n0 = lim_v if n0 >= lim_v else n0 + 1
+        want_n1 = 0 if xv > 0 else n1 + 1
+        assert state.tolist() == [want_n0, want_n1]
+        assert out.tolist() == [(4 if n0 >= lim_v else 0) + (1 if xv > 0 else 0), 12345]
 
 
 def test_unknown_operations_are_refused():

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 0db21d211f2c9e8c1dd44dc5782d40fbe859135e82b21e118522251c12c49408
+ * design.json SHA-256: 39a2f88fe061c3a674beaa5a272fa673ba5310fabc2742d42bf5922558a9dfbb
  * Real type: double
  *
  * Parameters (SI units):
@@ -33,6 +33,12 @@
  *     x_max    = 0.001
  *     max_jump = 5e-06
  *     max_rejected = 10
+ *     max_dropout = 0.2
+ *     reseed_frames = 5
+ *     freeze_min_run = 0.03
+ *     freeze_factor = 4.0
+ *     freeze_mean_max = 0.025
+ *     freeze_memory = 8.0
  *   [certificate]
  *     K_Oo_min = 0.0
  *     K_Oo_max = 0.05
@@ -62,12 +68,16 @@ typedef double virco_real_t;
 /* Status bits of virco_status(). */
 /* the last step's command was clamped to +-VIRCO_I_MAX */
 #define VIRCO_STATUS_SATURATED 0x01u
-/* the last camera reading was rejected (non-finite, outside the field of view or an impossible jump); the observer coasted */
+/* the last camera reading was not used (missing, non-finite, outside the field of view, frozen, an impossible jump or a returning reading not yet confirmed); the observer coasted */
 #define VIRCO_STATUS_MEAS_REJECTED 0x02u
 /* the last x_ref was rejected (non-finite or outside the field of view); the previous valid reference was held */
 #define VIRCO_STATUS_REF_REJECTED 0x04u
-/* latched after max_rejected consecutive rejected readings: the current is 0 until virco_init */
+/* latched beyond max_dropout without a used reading or after max_rejected self-inconsistent readings: the current is 0 until virco_init */
 #define VIRCO_STATUS_FAULT 0x08u
+/* the camera reading is judged frozen (identical far longer than its recent intervals between changes); the observer coasts */
+#define VIRCO_STATUS_FROZEN 0x10u
+/* the coasting observer re-seeded itself from consistent returning readings (bumpless) */
+#define VIRCO_STATUS_RESEEDED 0x20u
 
 /*
  * Controller state. Defined here so firmware can allocate it statically; treat the members as
@@ -82,10 +92,18 @@ struct virco {
      *   xs[3] zs4: z4/(w0^3 x_scale)
      *   xs[4] qs: q/x_scale [um s]
      *   xs[5] dref: last valid (x_ref - x_u)/x_scale
-     *   xs[6] count of consecutive rejected readings
-     *   xs[7] fault latch: 1 when faulted
+     *   xs[6] ys: last valid (x^m - x_u)/x_scale
+     *   xs[7] run_mean: running mean interval between changing readings [samples]
      */
     virco_real_t xs[8];
+    /* Integer state, exact in either real type:
+     *   ns[0] n_same: consecutive valid readings equal to the one before
+     *   ns[1] n_coast: consecutive samples without a used reading
+     *   ns[2] n_agree: consecutive fresh readings within max_jump of the one before
+     *   ns[3] n_bad: consecutive valid readings further than max_jump from the one before
+     *   ns[4] faulted: 1 when the fault is latched
+     */
+    int32_t ns[5];
     uint32_t status; /* VIRCO_STATUS_* bits of the last step */
 };
 typedef struct virco virco_t;

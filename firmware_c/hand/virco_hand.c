@@ -1,9 +1,10 @@
 /*
  * virco_hand.c: the VIRCO controller written by hand, as short as the semantics allow.
  *
- * The yardstick of benchmarks/ (issue 6): what the generated firmware is measured against. It
- * implements exactly the semantics of design/control_law.py (validation, fault latch, clamp,
- * conditional integration, integrator bound, coasting observer) behind the same ABI and the same
+ * The yardstick of benchmarks/: what the generated firmware is measured against. It
+ * implements exactly the semantics of design/control_law.py (validation, frozen-camera detector,
+ * dropout coasting, re-seeding, fault latch, clamp, conditional integration, integrator bound)
+ * behind the same ABI and the same
  * struct virco (the generated virco.h is included; harness/hand.py assembles a buildable folder
  * from a generated one, double or float), for devices shaped like the default one:
  *
@@ -44,39 +45,52 @@ void virco_init(virco_t *c, virco_real_t x_meas)
     c->xs[3] = R(0.0);
     c->xs[4] = R(0.0);
     c->xs[5] = start;
-    c->xs[6] = ok ? R(0.0) : H_MAX_REJECTED;
-    c->xs[7] = ok ? R(0.0) : R(1.0);
+    c->xs[6] = start;
+    c->xs[7] = H_FREEZE_MEAN_MAX_N;
+    c->ns[0] = 0;
+    c->ns[1] = 0;
+    c->ns[2] = 0;
+    c->ns[3] = 0;
+    c->ns[4] = ok ? 0 : 1;
     c->status = ok ? 0u : (VIRCO_STATUS_MEAS_REJECTED | VIRCO_STATUS_FAULT);
 }
 
 virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
 {
     virco_real_t *s = c->xs;
+    int32_t *n = c->ns;
     const virco_real_t z0 = s[0], z1 = s[1], z2 = s[2], z3 = s[3], q = s[4];
-    const virco_real_t dmeas = x_meas * H_INV_X_SCALE;
-    const virco_real_t innov = dmeas - z0;
+    const virco_real_t ys = s[6], mean = s[7];
     /* Every comparison with NaN is false: NaN and +-inf fail these range tests. */
-    const int meas_ok = x_meas >= H_X_MIN && x_meas <= H_X_MAX
-                        && innov <= H_MAX_JUMP_S && -innov <= H_MAX_JUMP_S;
+    const int valid = x_meas >= H_X_MIN && x_meas <= H_X_MAX;
+    const virco_real_t dmeas = x_meas * H_INV_X_SCALE;
+    const int coasting = n[1] > 0;
+    const int same = valid && dmeas == ys;
+    const virco_real_t run = (virco_real_t)n[0] + R(1.0);
+    /* Frozen: a run of identical readings far longer than the recent intervals. */
+    const int frozen = same
+        && H_FREEZE_MIN_N + H_FREEZE_FACTOR * (mean < H_FREEZE_MEAN_MAX_N
+                                               ? mean : H_FREEZE_MEAN_MAX_N) <= run;
+    const int fresh = valid && !frozen;
+    const virco_real_t dy = dmeas - ys;
+    const int consistent = valid && dy <= H_MAX_JUMP_S && -dy <= H_MAX_JUMP_S;
+    const virco_real_t innov = dmeas - z0;
+    const int near = fresh && innov <= H_MAX_JUMP_S && -innov <= H_MAX_JUMP_S;
+    const int confirmed = consistent ? n[2] >= H_RESEED_FRAMES_1 : H_RESEED_FRAMES_1 <= 0;
+    const int reseed = coasting && fresh && !near && confirmed;
+    const int use = near || reseed;
+    const int bad_limit = valid && !consistent && n[3] >= H_MAX_REJECTED_1;
+    const int fault = n[4] > 0 || (!use && n[1] >= H_MAX_DROPOUT_N) || bad_limit;
     const int ref_ok = x_ref >= H_X_MIN && x_ref <= H_X_MAX;
-    const virco_real_t n = meas_ok ? R(0.0)
-                           : (s[6] >= H_MAX_REJECTED ? H_MAX_REJECTED : s[6] + R(1.0));
-    uint32_t status = (meas_ok ? 0u : VIRCO_STATUS_MEAS_REJECTED)
-                      | (ref_ok ? 0u : VIRCO_STATUS_REF_REJECTED);
-    virco_real_t dref, u, i, e, qn, y;
+    virco_real_t dref, u, i, e, qn, y, p0, p2;
     int saturated;
 
-    s[6] = n;
-    if (s[7] > R(0.5) || n >= H_MAX_REJECTED) {
-        /* Latched: zero current, observer, integrator and reference frozen until init. */
-        s[7] = R(1.0);
-        c->status = status | VIRCO_STATUS_FAULT;
-        return R(0.0);
-    }
-    dref = ref_ok ? x_ref * H_INV_X_SCALE : s[5];
+    dref = (ref_ok && !coasting) ? x_ref * H_INV_X_SCALE : s[5];
     u = (H_KFF_S * dref + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
-    saturated = 1;
-    if (u > H_I_MAX) {
+    saturated = !fault;
+    if (fault) {
+        i = R(0.0); /* latched until init; the observer keeps estimating */
+    } else if (u > H_I_MAX) {
         i = H_I_MAX;
     } else if (u < -H_I_MAX) {
         i = -H_I_MAX;
@@ -91,19 +105,38 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
         qn = q + H_TS * e;
         qn = qn > H_QS_MAX ? H_QS_MAX : (qn < -H_QS_MAX ? -H_QS_MAX : qn);
     }
-    y = meas_ok ? dmeas : z0; /* a rejected reading: the observer coasts on its prediction */
-    s[0] = (((H_AD_00 * z0 + H_AD_01 * z1) + H_AD_02 * z2) + H_AD_03 * z3)
-           + (H_BD_00 * i + H_BD_01 * y);
+    /* Not a near reading: the observer coasts on its prediction, z4 set to 0. */
+    y = near ? dmeas : z0;
+    p0 = (((H_AD_00 * z0 + H_AD_01 * z1) + H_AD_02 * z2) + H_AD_03 * z3)
+         + (H_BD_00 * i + H_BD_01 * y);
     s[1] = (((H_AD_10 * z0 + H_AD_11 * z1) + H_AD_12 * z2) + H_AD_13 * z3)
            + (H_BD_10 * i + H_BD_11 * y);
-    s[2] = (((H_AD_20 * z0 + H_AD_21 * z1) + H_AD_22 * z2) + H_AD_23 * z3)
-           + (H_BD_20 * i + H_BD_21 * y);
-    s[3] = (((H_AD_30 * z0 + H_AD_31 * z1) + H_AD_32 * z2) + H_AD_33 * z3)
-           + (H_BD_30 * i + H_BD_31 * y);
+    p2 = (((H_AD_20 * z0 + H_AD_21 * z1) + H_AD_22 * z2) + H_AD_23 * z3)
+         + (H_BD_20 * i + H_BD_21 * y);
+    s[3] = near ? (((H_AD_30 * z0 + H_AD_31 * z1) + H_AD_32 * z2) + H_AD_33 * z3)
+                  + (H_BD_30 * i + H_BD_31 * y)
+                : R(0.0);
+    /* Re-seed at the returning reading, keeping I_hat: the current does not jump. */
+    s[0] = reseed ? dmeas : p0;
+    s[2] = reseed ? p2 + H_RESEED_Z3 * (dmeas - p0) : p2;
     s[4] = qn;
     s[5] = dref;
-    s[7] = R(0.0);
-    c->status = status | (saturated ? VIRCO_STATUS_SATURATED : 0u);
+    if (valid) {
+        s[6] = dmeas;
+        s[7] = same ? mean : mean + H_FREEZE_ALPHA * (run - mean);
+        n[0] = same ? (n[0] >= H_RUN_MAX ? H_RUN_MAX : n[0] + 1) : 0;
+        n[3] = consistent ? 0 : (n[3] >= H_MAX_REJECTED_1 ? n[3] : n[3] + 1);
+    }
+    n[1] = use ? 0 : (n[1] > H_MAX_DROPOUT_N ? n[1] : n[1] + 1);
+    n[2] = fresh ? (consistent ? (n[2] >= H_RESEED_FRAMES ? H_RESEED_FRAMES : n[2] + 1) : 1)
+                 : 0;
+    n[4] = fault ? 1 : 0;
+    c->status = (saturated ? VIRCO_STATUS_SATURATED : 0u)
+                | (use ? 0u : VIRCO_STATUS_MEAS_REJECTED)
+                | (ref_ok ? 0u : VIRCO_STATUS_REF_REJECTED)
+                | (fault ? VIRCO_STATUS_FAULT : 0u)
+                | (frozen ? VIRCO_STATUS_FROZEN : 0u)
+                | (reseed ? VIRCO_STATUS_RESEEDED : 0u);
     return i;
 }
 
