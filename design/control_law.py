@@ -321,8 +321,13 @@ def make_control_law(design: Design) -> ControlLaw:
     high = u > i_max
     low = u < -i_max
     clamped = ca.if_else(high, i_max, ca.if_else(low, -i_max, u))
-    i = ca.if_else(fault, 0, clamped)
-    saturated = ca.logic_and(ca.logic_not(fault), ca.logic_or(high, low))
+    # A frozen camera has misled the observer for a whole run of readings before it was
+    # detected, so its prediction cannot be coasted on as after a dropout: while the readings
+    # were frozen in the previous sample (the run still reaches the threshold), and until they
+    # change, the current is 0 (the oocyte pushes the indenter back out of contact).
+    off = ca.logic_or(fault, n_same >= threshold)
+    i = ca.if_else(off, 0, clamped)
+    saturated = ca.logic_and(ca.logic_not(off), ca.logic_or(high, low))
     e = dref - zs[0]
     hold = ca.logic_and(saturated, e * u > 0)
     q_int = qs + Ts * e

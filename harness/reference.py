@@ -390,6 +390,7 @@ class ReferenceController:
         same = valid and y == self._y_last
         threshold = d.freeze_min_n + d.freeze_factor * min(self._mean_run, d.freeze_mean_max_n)
         frozen = same and self._n_same + 1 >= threshold  # stays so until the reading changes
+        was_frozen = self._n_same >= threshold  # frozen in the previous sample
         n_same = (min(self._n_same + 1, RUN_MAX) if same else 0) if valid else self._n_same
         if valid and not same:
             self._mean_run += d.freeze_alpha * ((self._n_same + 1) - self._mean_run)
@@ -418,9 +419,12 @@ class ReferenceController:
                   | (RESEEDED if reseed else 0))
         I_hat = self._I_hat(z)
         u = d.Kff * (x_ref - d.x_u) + d.K_i * self.q - I_hat
-        # Faulted (latched until init): zero current; the observer keeps estimating with it.
-        saturated = not fault and abs(u) > d.i_max
-        if fault:
+        # Faulted (latched until init), or frozen in the previous sample (an observer misled by
+        # a whole run of frozen readings is not coasted on): zero current; the observer keeps
+        # estimating with it.
+        off = fault or was_frozen
+        saturated = not off and abs(u) > d.i_max
+        if off:
             i = 0.0
         else:
             i = -d.i_max if u < -d.i_max else (d.i_max if u > d.i_max else u)

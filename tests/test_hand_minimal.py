@@ -6,7 +6,8 @@ generated one in the same order, so every output (current, status, estimates, th
 must be equal as a value, on the same inputs, in double and in float; only the sign of a zero may
 differ. The inputs visit every path: tracking, saturation both ways, the anti-windup hold, the
 integrator bound, rejected readings (NaN, +-inf, out of view, impossible jumps), rejected
-references, the fault latch and init, faulted init.
+references, a frozen camera and its re-acquisition, a re-seed after a jump, the fault latch after
+a long dropout and after self-inconsistent readings, init, faulted init.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ import numpy as np
 import pytest
 
 from virco.codegen.golden import GOLDEN
-from virco.design.control_law import (STATUS_FAULT, STATUS_MEAS_REJECTED, STATUS_REF_REJECTED,
-                                      STATUS_SATURATED)
+from virco.design.control_law import (STATUS_FAULT, STATUS_FROZEN, STATUS_MEAS_REJECTED,
+                                      STATUS_REF_REJECTED, STATUS_RESEEDED, STATUS_SATURATED)
 from virco.harness.firmware import HOST_FLAGS, WARNING_FLAGS, Firmware, build_shared
 from virco.harness.hand import HandMismatch, constants_header, hand_folder
 
@@ -48,9 +49,10 @@ def inputs(n: int = 3000, seed: int = 3):
     x_meas[700:704] = [math.nan, math.inf, -math.inf, 5e-3]
     x_meas[800:803] += 40e-6     # impossible jumps: coasting
     x_ref[900:905] = [math.nan, math.inf, -math.inf, 2e-3, -2e-3]
-    x_meas[1000:1015] = math.nan  # latches the fault (max_rejected = 10) ...
+    x_meas[1000:1015] = math.nan  # a short dropout: coasting
+    x_meas[1030:1240] = math.nan  # longer than max_dropout: latches the fault ...
     events = [""] * n
-    events[1100] = "init"        # ... until init
+    events[1250] = "init"        # ... until init
     events[1300] = "q"
     events[1600] = "init"
     x_meas[1600] = math.nan      # faulted init
@@ -58,6 +60,10 @@ def inputs(n: int = 3000, seed: int = 3):
     x_meas[1900:1905] = -1e300
     x_ref[2000:2100] = -600e-6
     events[2200] = "q"
+    x_meas[2300:2450] = x_meas[2300]  # frozen, then re-acquired
+    x_meas[2500:2560] += 30e-6        # a jump that stays: re-seeded there and back
+    x_meas[2700:2720] += 20e-6 * (-1.0) ** np.arange(20)  # self-inconsistent: latches
+    events[2800] = "init"
     return x_meas, x_ref, events
 
 
@@ -88,12 +94,14 @@ def test_hand_code_equals_the_generated_code_on_every_path(pair):
         assert same(i_gen, i_hand), k
         assert gen.status() == hand.status(), k
         assert np.array_equal(gen.state(), hand.state()), k
+        assert np.array_equal(gen.int_state(), hand.int_state()), k
         for name in ("virtual_input", "position_estimate", "force_estimate"):
             assert getattr(gen, name)() == getattr(hand, name)(), (k, name)
         statuses.append(gen.status())
         qs.append(gen.state()[4])
     statuses, qs = np.array(statuses), np.abs(np.array(qs))
-    for bit in (STATUS_SATURATED, STATUS_MEAS_REJECTED, STATUS_REF_REJECTED, STATUS_FAULT):
+    for bit in (STATUS_SATURATED, STATUS_MEAS_REJECTED, STATUS_REF_REJECTED, STATUS_FAULT,
+                STATUS_FROZEN, STATUS_RESEEDED):
         assert np.count_nonzero(statuses & bit) >= 3, f"status bit {bit} never set"
     held = np.flatnonzero((statuses[1:] & STATUS_SATURATED) & (np.diff(qs) == 0))
     assert held.size > 10, "the anti-windup hold was not exercised"

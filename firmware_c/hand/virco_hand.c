@@ -68,9 +68,11 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const int same = valid && dmeas == ys;
     const virco_real_t run = (virco_real_t)n[0] + R(1.0);
     /* Frozen: a run of identical readings far longer than the recent intervals. */
-    const int frozen = same
-        && H_FREEZE_MIN_N + H_FREEZE_FACTOR * (mean < H_FREEZE_MEAN_MAX_N
-                                               ? mean : H_FREEZE_MEAN_MAX_N) <= run;
+    const virco_real_t threshold = H_FREEZE_MIN_N + H_FREEZE_FACTOR
+                                   * (mean < H_FREEZE_MEAN_MAX_N ? mean : H_FREEZE_MEAN_MAX_N);
+    const int frozen = same && threshold <= run;
+    /* Frozen in the previous sample: zero current (the observer was misled by the run). */
+    const int off_frozen = threshold <= (virco_real_t)n[0];
     const int fresh = valid && !frozen;
     const virco_real_t dy = dmeas - ys;
     const int consistent = valid && dy <= H_MAX_JUMP_S && -dy <= H_MAX_JUMP_S;
@@ -87,8 +89,8 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
 
     dref = (ref_ok && !coasting) ? x_ref * H_INV_X_SCALE : s[5];
     u = (H_KFF_S * dref + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
-    saturated = !fault;
-    if (fault) {
+    saturated = !(fault || off_frozen);
+    if (fault || off_frozen) {
         i = R(0.0); /* latched until init; the observer keeps estimating */
     } else if (u > H_I_MAX) {
         i = H_I_MAX;

@@ -1,0 +1,178 @@
+"""The firmware's safety envelope, path by path: frozen readings, dropouts, re-seed, the latch.
+
+Each path is checked on the generated C against an expectation computed here from the device
+values (the sample a detector must fire at, the reading a re-seed must land on, the count a
+counter must hold), and the C is run back to back with the independent reference
+(harness/reference.py) over the same inputs at the relative bound of
+tests/test_firmware_vs_reference.py. docs/firmware.md, "Safety envelope", states the rules.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from virco.design.control_law import (STATUS_FAULT, STATUS_FROZEN, STATUS_MEAS_REJECTED,
+                                      STATUS_RESEEDED)
+from virco.harness.reference import ReferenceController
+
+REL_TOL = 1e-9
+
+
+def live(x: float, k: int) -> float:
+    """A live camera's reading of a still indenter at x: it changes every frame."""
+    return x + 1e-9 * (k % 2)
+
+
+def settle(fw, n: int = 300, x: float = 1e-6) -> None:
+    fw.init(x)
+    for k in range(n):
+        fw.step(live(x, k), x)
+
+
+def freeze_threshold(device, mean: float) -> float:
+    """The run of identical readings judged frozen, for a mean interval ``mean`` [samples]."""
+    return (device.freeze_min_run / device.Ts
+            + device.freeze_factor * min(mean, device.freeze_mean_max / device.Ts))
+
+
+def expected_mean(device, intervals) -> float:
+    """The detector's running mean after readings changing at these intervals [samples]."""
+    mean = device.freeze_mean_max / device.Ts
+    for n in intervals:
+        mean += (n - mean) / device.freeze_memory
+    return mean
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_frozen_reading_is_flagged_at_the_detectors_threshold(make_firmware, real):
+    device, fw = make_firmware(real=real)
+    n_live = 300
+    settle(fw, n_live)  # readings changing every frame: intervals of 1 sample
+    # The frozen reading itself is one more change (interval 1).
+    threshold = freeze_threshold(device, expected_mean(device, [1] * (n_live + 1)))
+    frozen_at = None
+    for k in range(400):
+        fw.step(live(1e-6, n_live), 1e-6)  # the same reading from now on
+        if fw.status() & STATUS_FROZEN and frozen_at is None:
+            frozen_at = k
+        if frozen_at is not None:
+            assert fw.status() & STATUS_FROZEN and fw.status() & STATUS_MEAS_REJECTED, k
+    # At sample k the run is k + 1 identical readings: frozen once k >= threshold.
+    assert frozen_at == math.ceil(threshold)
+    # Frozen readings are coasted on: the fault latches max_dropout after the detection.
+    assert fw.status() & STATUS_FAULT
+    # A fresh, consistent reading clears the frozen flag (re-acquisition) on a new init.
+    fw.init(1e-6)
+    fw.step(live(1e-6, 1), 1e-6)
+    assert fw.status() == 0
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_quiet_readings_that_change_slowly_are_not_frozen(make_firmware, real):
+    """A reading that changes every 20 samples (a quiet camera tracking a slow ramp) is never
+    judged frozen: the threshold grows with the intervals seen."""
+    device, fw = make_firmware(real=real)
+    fw.init(0.0)
+    for k in range(3000):
+        fw.step((k // 20) * 0.05e-6, (k // 20) * 0.05e-6)
+        assert not fw.status() & (STATUS_FROZEN | STATUS_FAULT), k
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_consistent_returning_readings_re_seed_the_observer_bumplessly(make_firmware, real):
+    device, fw = make_firmware(real=real)
+    twin = type(fw)(fw.folder, fw.library)
+    for c in (fw, twin):
+        settle(c)
+    for c in (fw, twin):
+        for _ in range(20):  # a 20 ms dropout
+            c.step(math.nan, 1e-6)
+    far = 1e-6 + 3 * device.max_jump  # the camera returns far from the prediction
+    for j in range(device.reseed_frames):
+        before = fw.virtual_input()
+        fw.step(live(far, j), 1e-6)
+        twin.step(math.nan, 1e-6)  # what coasting on would have given
+        if j < device.reseed_frames - 1:
+            assert fw.status() & STATUS_MEAS_REJECTED and not fw.status() & STATUS_RESEEDED, j
+    assert fw.status() & STATUS_RESEEDED and not fw.status() & (STATUS_MEAS_REJECTED
+                                                                 | STATUS_FAULT)
+    x = live(far, device.reseed_frames - 1)
+    tol = 1e-6 if real == "float" else 1e-12
+    assert fw.position_estimate() == pytest.approx(x, rel=tol)
+    # Bumpless: the estimate of eq. (11), hence the next current, is the coasting one.
+    assert fw.virtual_input() == pytest.approx(twin.virtual_input(), rel=tol, abs=1e-9)
+    assert before != 0.0
+    fw.step(live(far, 0), 1e-6)
+    assert not fw.status() & (STATUS_MEAS_REJECTED | STATUS_RESEEDED)
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_self_inconsistent_readings_latch_the_fault(make_firmware, real):
+    device, fw = make_firmware(real=real)
+    settle(fw)
+    jump = 2 * device.max_jump
+    for k in range(device.max_rejected):
+        i = fw.step(1e-6 + jump * ((k + 1) % 2), 1e-6)  # each jumps from the one before
+        latched = bool(fw.status() & STATUS_FAULT)
+        assert latched == (k == device.max_rejected - 1), k
+        assert (i == 0.0) == latched
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_counts_are_exact_integers_beyond_float_precision(make_firmware, real):
+    """Counts beyond 2**24 (where a float count would stall) still count by one."""
+    big = 2 ** 24
+    device, fw = make_firmware(real=real, max_dropout=(big + 10) * 1e-3, max_rejected=big + 5)
+    settle(fw)
+    ns = fw.int_state()
+    ns[1] = big + 3  # n_coast
+    fw.set_int_state(ns)
+    fw.step(math.nan, 1e-6)
+    assert fw.int_state()[1] == big + 4 and not fw.status() & STATUS_FAULT
+    settle(fw)
+    ns = fw.int_state()
+    ns[3] = big + 3  # n_bad: self-inconsistent readings in a row
+    fw.set_int_state(ns)
+    fw.step(1e-6 + 2 * device.max_jump, 1e-6)
+    assert fw.int_state()[3] == big + 4 and not fw.status() & STATUS_FAULT
+    fw.step(1e-6, 1e-6)
+    assert fw.status() & STATUS_FAULT
+
+
+def camera_fault_inputs(x_u: float, n: int = 2500, seed: int = 11):
+    """Readings of a live camera (0.02 µm noise on 0.05 µm pixels) with a frozen stretch, a
+    50 ms dropout, a return far from the prediction and a dropout beyond max_dropout."""
+    rng = np.random.default_rng(seed)
+    x = x_u + 4e-6 * np.sin(np.arange(n) / 300)
+    x_meas = 0.05e-6 * np.floor((x + rng.normal(0.0, 0.02e-6, n)) / 0.05e-6 + 0.5)
+    x_meas[400:600] = x_meas[399]        # frozen for 200 ms
+    x_meas[900:950] = np.nan             # a 50 ms dropout
+    x_meas[1200:1230] = np.nan           # a dropout after which the camera reads 20 µm away
+    x_meas[1230:1600] += 20e-6
+    x_meas[2200:] = np.nan               # beyond max_dropout: latches
+    x_ref = x_u + 4e-6 * np.sin(np.arange(n) / 300)
+    return x_meas, x_ref
+
+
+@pytest.mark.parametrize("variant", [{}, {"x_u": 3.3e-4}, {"reseed_frames": 1},
+                                     {"freeze_factor": 0.0}],
+                         ids=["default", "x_u!=0", "reseed_frames=1", "freeze_factor=0"])
+def test_envelope_matches_the_reference(make_firmware, variant):
+    device, fw = make_firmware(**variant)
+    ref = ReferenceController(device)
+    x_meas, x_ref = camera_fault_inputs(device.x_u)
+    x_meas = x_meas + device.x_u
+    fw.init(x_meas[0])
+    ref.init(x_meas[0])
+    got, want = fw.run(x_meas, x_ref), ref.run(x_meas, x_ref)
+    st = want["status"]
+    for bit in (STATUS_FROZEN, STATUS_RESEEDED, STATUS_MEAS_REJECTED):
+        assert np.any(st[:2400] & bit), bit
+    assert not np.any(st[:2400] & STATUS_FAULT) and np.all(st[-50:] & STATUS_FAULT)
+    np.testing.assert_array_equal(got["status"], st)
+    for key in ("i", "virtual_input", "position_estimate", "force_estimate"):
+        scale = np.max(np.abs(want[key]))
+        assert np.max(np.abs(got[key] - want[key])) <= REL_TOL * scale, key
