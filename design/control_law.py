@@ -244,11 +244,13 @@ def make_control_law(design: Design) -> ControlLaw:
     # K_i = 0 the integrator has no effect and is pinned at 0.
     qs_max = t.scalar("qs_max", dev.i_max / (dev.K_i * X_SCALE) if dev.K_i > 0 else 0.0,
                       "integrator bound i_max/(K_i x_scale) [µm s]")
-    run_min = t.scalar("freeze_min_n", dev.freeze_min_run / dev.Ts,
+    # Bounded so that the threshold stays finite in float (a run is counted up to RUN_MAX, so
+    # a longer threshold means "never frozen" either way).
+    run_min = t.scalar("freeze_min_n", min(dev.freeze_min_run / dev.Ts, 2.0 * RUN_MAX),
                        "shortest frozen run of identical readings [samples]")
-    run_factor = t.scalar("freeze_factor", dev.freeze_factor,
+    run_factor = t.scalar("freeze_factor", min(dev.freeze_factor, float(RUN_MAX)),
                           "frozen run per mean interval between changes")
-    mean_max = t.scalar("freeze_mean_max_n", dev.freeze_mean_max / dev.Ts,
+    mean_max = t.scalar("freeze_mean_max_n", min(dev.freeze_mean_max / dev.Ts, float(RUN_MAX)),
                         "largest mean interval counted [samples]")
     alpha = t.scalar("freeze_alpha", 1.0 / dev.freeze_memory,
                      "weight of the newest interval in the running mean")

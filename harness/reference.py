@@ -274,9 +274,10 @@ def reference_design(device) -> ReferenceDesign:
     p["max_rejected"] = _count(device.max_rejected)
     p["max_dropout_n"] = _count(round(float(device.max_dropout) / p["Ts"]))
     p["reseed_frames"] = min(_count(device.reseed_frames), RUN_MAX)
-    p["freeze_min_n"] = float(device.freeze_min_run) / p["Ts"]
-    p["freeze_factor"] = float(device.freeze_factor)
-    p["freeze_mean_max_n"] = float(device.freeze_mean_max) / p["Ts"]
+    # Bounded so the detector's threshold stays finite (runs are counted up to RUN_MAX).
+    p["freeze_min_n"] = min(float(device.freeze_min_run) / p["Ts"], 2.0 * RUN_MAX)
+    p["freeze_factor"] = min(float(device.freeze_factor), float(RUN_MAX))
+    p["freeze_mean_max_n"] = min(float(device.freeze_mean_max) / p["Ts"], float(RUN_MAX))
     p["freeze_alpha"] = 1.0 / float(device.freeze_memory)
     gains = str(device.gains)
     method = str(device.method)

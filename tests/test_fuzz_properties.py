@@ -101,3 +101,41 @@ def test_reinit_recovers_from_any_history(controller, second, pairs, x0, tail):
     fw.init(x0)
     got = [fw.step(a, b) for a, b in tail]
     assert got == want
+
+
+#: Devices at the widest bounds the schema accepts for the [faults] section (the field of view
+#: +-1e308, limits far beyond any run), and at its narrowest (every count 1, every time one
+#: sample).
+WIDE = {"x_min": -1e308, "x_max": 1e308, "max_jump": 1e308, "max_rejected": 10 ** 15,
+        "max_dropout": 1e300, "reseed_frames": 10 ** 15, "freeze_min_run": 1e300,
+        "freeze_factor": 1e308, "freeze_mean_max": 1e300, "freeze_memory": 1e308}
+NARROW = {"x_min": -1e308, "x_max": 1e308, "max_jump": 5e-324, "max_rejected": 1,
+          "max_dropout": 1e-3, "reseed_frames": 1, "freeze_min_run": 5e-324,
+          "freeze_factor": 0.0, "freeze_mean_max": 5e-324, "freeze_memory": 1.0}
+
+
+@pytest.fixture(scope="module", params=[(r, b) for r in ("double", "float")
+                                        for b in ("wide", "narrow")],
+                ids=lambda p: f"{p[0]}-{p[1]}")
+def extreme(request, make_firmware):
+    real, bounds = request.param
+    device, fw = make_firmware(real=real, **(WIDE if bounds == "wide" else NARROW))
+    mask, i_max = _documented_bits(fw.folder)
+    return fw, mask, i_max
+
+
+@SETTINGS
+@given(x0=MIXED, pairs=st.lists(st.tuples(MIXED, MIXED), min_size=1, max_size=60))
+def test_extreme_devices_keep_state_estimates_and_current_finite(extreme, x0, pairs):
+    """For a device at the schema's extremes no input makes a state, an estimate or the current
+    non-finite: e.g. a reading of 1e308 in a +-1e308 field of view must not overflow
+    (x - x_u)/1 µm."""
+    fw, mask, i_max = extreme
+    fw.init(x0)
+    for x_meas, x_ref in pairs:
+        i = fw.step(x_meas, x_ref)
+        assert math.isfinite(i) and abs(i) <= i_max, (x0, x_meas, x_ref, i)
+        assert fw.status() & ~mask == 0
+        assert all(math.isfinite(v) for v in fw.state()), (x0, x_meas, x_ref, fw.state())
+        for f in (fw.virtual_input, fw.position_estimate, fw.force_estimate):
+            assert math.isfinite(f()), (f.__name__, x0, x_meas, x_ref)
