@@ -164,7 +164,7 @@ SCHEMA: tuple[Field, ...] = (
     _num("faults", "freeze_factor", "-",
          "frozen-camera detector: a run of identical readings longer than freeze_min_run plus "
          "freeze_factor times the recent mean interval between changing readings is frozen",
-         NONNEGATIVE, _nonnegative, 4.0),
+         NONNEGATIVE, _nonnegative, 5.0),
     _num("faults", "freeze_mean_max", "s",
          "frozen-camera detector: the recent mean interval between changing readings is "
          "counted at most this long (bounds the detection time of a quiet camera)",

@@ -225,7 +225,51 @@ def plot_stiffness_sweep(results: dict, device, path) -> None:
 
 
 #: Scenario name -> plotting function ``(results, device, path)``.
+def plot_camera_faults(results: dict, device, path) -> None:
+    """Position and reference with the camera's failures shaded; the tracking error; the
+    firmware's status bits (frozen, reading not used, re-seeded, fault) against time."""
+    plt = _pyplot()
+    fig, (ax, ax_e, ax_s) = plt.subplots(3, 1, figsize=(10, 8), sharex=True,
+                                         gridspec_kw={"height_ratios": [3, 2, 1.4]})
+    first = True
+    for row, (label, res) in enumerate(results.items()):
+        tr = res.trace
+        t = tr["t"] - tr["t"][0]
+        if first:
+            ax.plot(t, tr["x_ref"] * 1e6, "k--", lw=1.0, label="reference $x_{ref}$")
+            ax.plot(t, tr["x_c"] * 1e6, color="0.6", lw=1.0, label="oocyte surface $x_c$")
+            faulty = tr["faults"] > 0
+            for a in (ax, ax_e):
+                a.fill_between(t, 0, 1, where=faulty, color="tab:red", alpha=0.12,
+                               transform=a.get_xaxis_transform(), label="camera failing")
+            first = False
+        name = _controller(label)
+        ax.plot(t, tr["x_true"] * 1e6, color=_color(label), lw=1.2, label=f"{name} $x_{{id}}$")
+        ax_e.plot(t, (tr["x_true"] - tr["x_ref"]) * 1e6, color=_color(label), lw=0.8,
+                  label=name)
+        for k, (bit, what) in enumerate(((16, "frozen"), (2, "not used"), (32, "re-seeded"),
+                                         (8, "fault"))):
+            on = (tr["status"] & bit) != 0
+            y = k + 0.3 * row
+            ax_s.plot(t[on], np.full(on.sum(), y), "|", color=_color(label), ms=6,
+                      label=name if k == 0 else None)
+    ax_s.set_yticks(range(4), ["FROZEN", "MEAS_REJECTED", "RESEEDED", "FAULT"], fontsize=8)
+    ax_s.set_ylim(-0.5, 4.0)
+    ax.set_ylabel("position [µm]")
+    ax.set_title("camera faults during the load-unload test", fontsize=10)
+    ax.legend(fontsize=8, loc="lower center")
+    ax_e.set_ylabel("$x_{id} - x_{ref}$ [µm]")
+    ax_e.axhline(0.0, color="k", lw=0.5)
+    ax_e.legend(fontsize=8)
+    ax_s.legend(fontsize=8, loc="upper right")
+    ax_s.set_xlabel("time [s]")
+    for a in (ax, ax_e, ax_s):
+        a.grid(alpha=0.3)
+    _save(fig, path)
+
+
 PLOTS = {
+    "camera-faults": plot_camera_faults,
     "load-unload": plot_load_unload,
     "free-response": plot_free_response,
     "force-indentation": plot_force_indentation,

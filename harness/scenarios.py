@@ -21,7 +21,7 @@ from .stiffness import branches, fit_contact, force_estimate_error
 __all__ = ["ScenarioResult", "tracking_figures", "load_unload", "LOST_DISTANCE",
            "SCENARIOS", "OOCYTE_MODELS", "make_oocyte", "indentation_figures", "load_unload_test",
            "free_response", "force_indentation", "contact_loss", "stiffness_sweep",
-           "minimum_contact_depth"]
+           "minimum_contact_depth", "camera_faults", "CAMERA_FAULTS"]
 
 #: A tracking error beyond this means the indenter was lost: on the unstable magnetic spring it
 #: then runs away to the dish edge (Fig. 2), which the controller cannot recover from.
@@ -73,6 +73,9 @@ _UNITS = {
     "away_rms_error": ("µm", 1e6), "away_max_error": ("µm", 1e6),
     "regain_max_error": ("µm", 1e6), "samples_out_of_contact": ("", 1.0),
     "start_depth": ("µm", 1e6),
+    **{f"{kind}_{n}_{what}": ("µm", 1e6) for kind in ("freeze", "dropout") for n in (1, 2, 3)
+       for what in ("peak_error", "error_after_0.5s")},
+    **{f"freeze_{n}_detected_after": ("ms", 1e3) for n in (1, 2, 3)},
 }
 
 
@@ -554,6 +557,53 @@ def stiffness_sweep(controller, device, stiffnesses=(0.006, 0.01, 0.02, 0.035, 0
     return ScenarioResult("stiffness-sweep", {}, worst, rows)
 
 
+#: Camera failures of :func:`camera_faults`: (kind, start [s], duration [s]).
+CAMERA_FAULTS = (("dropout", 0.15, 0.05), ("freeze", 1.0, 0.12), ("dropout", 2.8, 0.05))
+
+
+def camera_faults(controller, device, model: str = "elastic", K_Oo: float = 0.02,
+                  camera: Camera | None = None, faults=CAMERA_FAULTS,
+                  **options) -> ScenarioResult:
+    """The load/unload test with the camera link failing (docs/firmware.md, "Safety envelope").
+
+    By default: a 50 ms dropout out of contact, the camera frozen for 120 ms on the loading
+    ramp (a hung driver resending its last frame) and a 50 ms dropout at full depth. The
+    camera's noise, pixels and latency are those of ``camera`` (default 0.05 µm RMS, 0.05 µm
+    pixels, one frame). ``options`` go to :func:`load_unload_test`.
+
+    Figures: per failure the peak tracking error from its start to 0.5 s after its end and the
+    error left then, the delay of the FROZEN flag after the freeze, whether the observer
+    re-seeded, and whether the fault latched or the indenter was lost.
+    """
+    base = camera or Camera(Ts=device.Ts, pixel=0.05e-6, noise_rms=0.05e-6, quantum="pixel",
+                            latency=1)
+    cam = Camera(Ts=base.Ts, pixel=base.pixel, noise_rms=base.noise_rms, quantum=base.quantum,
+                 latency=base.latency, seed=base.seed, faults=faults)
+    res = load_unload_test(controller, device, model, K_Oo, cam, **options)
+    tr = res.trace
+    err = np.abs(tr["x_true"] - tr["x_ref"])
+    status = tr["status"]
+    figures = {"model": model, "K_Oo": K_Oo}
+    for n, (kind, start, duration) in enumerate(faults, 1):
+        k0 = int(round(start / device.Ts))
+        k1 = min(int(round((start + duration) / device.Ts)), err.size)
+        k2 = min(k1 + int(round(0.5 / device.Ts)), err.size)
+        figures[f"{kind}_{n}_peak_error"] = float(np.max(err[k0:k2])) if k2 > k0 else np.nan
+        figures[f"{kind}_{n}_error_after_0.5s"] = float(err[k2 - 1]) if k2 > k1 else np.nan
+        if kind == "freeze":
+            hit = np.flatnonzero(status[k0:k1] & 16)
+            figures[f"freeze_{n}_detected_after"] = (float(hit[0] * device.Ts) if hit.size
+                                                     else np.nan)
+    figures["reseeded"] = bool(np.any(status & 32))
+    figures["fault_latched"] = bool(np.any(status & 8))
+    figures["lost"] = res.figures["lost"] or figures["fault_latched"]
+    figures["rms_error"] = res.figures["rms_error"]
+    figures["max_error"] = res.figures["max_error"]
+    tr["faults"] = np.array([next((n for n, (_, s0, d) in enumerate(faults, 1)
+                                   if s0 <= t - tr["t"][0] < s0 + d), 0) for t in tr["t"]])
+    return ScenarioResult("camera-faults", tr, figures)
+
+
 #: Scenario name -> function ``(controller, device, camera=None, **options) -> ScenarioResult``.
 SCENARIOS = {
     "free-response": free_response,
@@ -561,4 +611,5 @@ SCENARIOS = {
     "force-indentation": force_indentation,
     "contact-loss": contact_loss,
     "stiffness-sweep": stiffness_sweep,
+    "camera-faults": camera_faults,
 }

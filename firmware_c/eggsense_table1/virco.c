@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 39a2f88fe061c3a674beaa5a272fa673ba5310fabc2742d42bf5922558a9dfbb
+ * design.json SHA-256: 048e63955ce56f16010f8f72f02f0ee6dc6dd53540d7de80ce5a1508936e4317
  * Real type: double
  *
  * Parameters (SI units):
@@ -36,7 +36,7 @@
  *     max_dropout = 0.2
  *     reseed_frames = 5
  *     freeze_min_run = 0.03
- *     freeze_factor = 4.0
+ *     freeze_factor = 5.0
  *     freeze_mean_max = 0.025
  *     freeze_memory = 8.0
  *   [certificate]
@@ -91,7 +91,7 @@ static const virco_real_t virco_p[44] = {
     5.000000000000001, /* [37] max_jump_s: largest plausible |reading - prediction| and |reading - previous| [µm] */
     28.571428571428573, /* [38] qs_max: integrator bound i_max/(K_i x_scale) [µm s] */
     30.0, /* [39] freeze_min_n: shortest frozen run of identical readings [samples] */
-    4.0, /* [40] freeze_factor: frozen run per mean interval between changes */
+    5.0, /* [40] freeze_factor: frozen run per mean interval between changes */
     25.0, /* [41] freeze_mean_max_n: largest mean interval counted [samples] */
     0.125, /* [42] freeze_alpha: weight of the newest interval in the running mean */
     -0.03188775510204082 /* [43] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */

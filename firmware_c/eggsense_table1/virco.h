@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 39a2f88fe061c3a674beaa5a272fa673ba5310fabc2742d42bf5922558a9dfbb
+ * design.json SHA-256: 048e63955ce56f16010f8f72f02f0ee6dc6dd53540d7de80ce5a1508936e4317
  * Real type: double
  *
  * Parameters (SI units):
@@ -36,7 +36,7 @@
  *     max_dropout = 0.2
  *     reseed_frames = 5
  *     freeze_min_run = 0.03
- *     freeze_factor = 4.0
+ *     freeze_factor = 5.0
  *     freeze_mean_max = 0.025
  *     freeze_memory = 8.0
  *   [certificate]

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: e8fe359fed23c28b3ffce164c5d11e0cb6d0ccc255e39bb15956d97395012e4b
+ * design.json SHA-256: 5ac2a761f50eb91cffe7cf80712cc1f7e964894fbd75c74df4730c63d5e9867f
  * Real type: float
  *
  * Parameters (SI units):
@@ -36,7 +36,7 @@
  *     max_dropout = 0.2
  *     reseed_frames = 5
  *     freeze_min_run = 0.03
- *     freeze_factor = 4.0
+ *     freeze_factor = 5.0
  *     freeze_mean_max = 0.025
  *     freeze_memory = 8.0
  *   [certificate]
@@ -91,7 +91,7 @@ static const virco_real_t virco_p[44] = {
     5.0f, /* [37] max_jump_s: largest plausible |reading - prediction| and |reading - previous| [µm] */
     28.5714283f, /* [38] qs_max: integrator bound i_max/(K_i x_scale) [µm s] */
     30.0f, /* [39] freeze_min_n: shortest frozen run of identical readings [samples] */
-    4.0f, /* [40] freeze_factor: frozen run per mean interval between changes */
+    5.0f, /* [40] freeze_factor: frozen run per mean interval between changes */
     25.0f, /* [41] freeze_mean_max_n: largest mean interval counted [samples] */
     0.125f, /* [42] freeze_alpha: weight of the newest interval in the running mean */
     -0.0318877548f /* [43] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */

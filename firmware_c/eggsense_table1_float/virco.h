@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: e8fe359fed23c28b3ffce164c5d11e0cb6d0ccc255e39bb15956d97395012e4b
+ * design.json SHA-256: 5ac2a761f50eb91cffe7cf80712cc1f7e964894fbd75c74df4730c63d5e9867f
  * Real type: float
  *
  * Parameters (SI units):
@@ -36,7 +36,7 @@
  *     max_dropout = 0.2
  *     reseed_frames = 5
  *     freeze_min_run = 0.03
- *     freeze_factor = 4.0
+ *     freeze_factor = 5.0
  *     freeze_mean_max = 0.025
  *     freeze_memory = 8.0
  *   [certificate]

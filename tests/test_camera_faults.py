@@ -1,0 +1,148 @@
+"""Outcomes of a failing camera on the simulated instrument: frozen, dropping out, returning.
+
+The generated firmware (double, checked in) runs the load/unload test (harness/scenarios.py) on
+the project's plant with the three oocyte models, soft (0.006 N/m) and stiff (0.05 N/m), and a
+camera of 0.05 µm pixels, one frame of latency and 0.02 µm (or no) noise, whose link fails as
+harness/camera.py injects it. docs/firmware.md, "Safety envelope", gives the rules and the
+measured margins these bounds sit near.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from virco.codegen.golden import GOLDEN
+from virco.design.control_law import (STATUS_FAULT, STATUS_FROZEN, STATUS_MEAS_REJECTED,
+                                      STATUS_SATURATED)
+from virco.harness.camera import Camera
+from virco.harness.firmware import Firmware
+from virco.harness.scenarios import OOCYTE_MODELS, load_unload_test
+
+pytestmark = pytest.mark.slow
+
+SOFT, STIFF = 0.006, 0.05
+PIXEL = 0.05e-6
+#: Moments of the load/unload test (5.7 s) at which the camera freezes [s].
+MOMENTS = np.arange(0.1, 5.6, 0.5)
+
+
+@pytest.fixture(scope="module")
+def fw():
+    return Firmware(next(g.path for g in GOLDEN if g.config.controller == "virco"
+                         and g.config.real == "double"))
+
+
+def camera(noise: float = 0.02e-6, faults=()) -> Camera:
+    return Camera(pixel=PIXEL, noise_rms=noise, quantum="pixel", latency=1, faults=faults)
+
+
+def run(fw, device, model, K, cam):
+    return load_unload_test(fw, device, model, K, cam).trace
+
+
+@pytest.mark.parametrize("K", [SOFT, STIFF])
+@pytest.mark.parametrize("model", OOCYTE_MODELS)
+def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_current_is_cut(
+        fw, default_device, model, K):
+    """Measured: detection 27-50 ms after the freeze (threshold 34 samples for a camera whose
+    reading changes every ~1.3 frames)."""
+    for t0 in MOMENTS:
+        tr = run(fw, default_device, model, K, camera(faults=[("freeze", t0, 1.0)]))
+        k0 = int(round(t0 / default_device.Ts))
+        st = tr["status"][k0:k0 + 1000]
+        detected = int(np.flatnonzero(st & STATUS_FROZEN)[0])
+        assert detected <= 60, (t0, detected)
+        assert not np.any(st[:detected] & STATUS_FAULT)
+        # From the detection on: frozen (or latched), not used, no current.
+        assert np.all(st[detected:] & (STATUS_FROZEN | STATUS_FAULT)), t0
+        assert np.all(st[detected:] & STATUS_MEAS_REJECTED), t0
+        assert np.all(tr["i"][k0 + detected + 1:k0 + 1000] == 0.0), t0
+
+
+def _harm(fw, device, model, K, noise):
+    worst = -np.inf
+    for t0 in MOMENTS:
+        tr = run(fw, device, model, K, camera(noise, faults=[("freeze", t0, 1.0)]))
+        k0 = int(round(t0 / device.Ts))
+        worst = max(worst, float(np.max((tr["x_true"] - tr["x_ref"])[k0:k0 + 1000])))
+    return worst
+
+
+_VISCO_AT_REST = pytest.mark.xfail(strict=True, reason=(
+    "after the fault latches (0 A) the unstable spring rests the indenter on the crept "
+    "viscoelastic oocyte, 2.5-2.7 um past the retreating reference"))
+
+
+@pytest.mark.parametrize("K", [SOFT, STIFF])
+@pytest.mark.parametrize("model", ["elastic", "hertz",
+                                   pytest.param("viscoelastic", marks=_VISCO_AT_REST)])
+def test_a_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
+        fw, default_device, model, K):
+    """Noisy camera (0.02 µm RMS), frozen for 1 s at any moment of the test. Measured worst:
+    elastic 1.16 / 0.65 µm, Hertz 1.69 / 0.96 µm (soft / stiff)."""
+    assert _harm(fw, default_device, model, K, 0.02e-6) <= 2e-6
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "a quiet camera is detected only 52-117 ms after it froze (its readings repeat for up "
+    "to 77 frames in normal use); on the loading ramp the indenter goes up to 4.9 um past"))
+@pytest.mark.parametrize("model", OOCYTE_MODELS)
+def test_a_quiet_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
+        fw, default_device, model):
+    assert _harm(fw, default_device, model, SOFT, 0.0) <= 2e-6
+
+
+@pytest.mark.parametrize("K", [SOFT, STIFF])
+@pytest.mark.parametrize("model", OOCYTE_MODELS)
+@pytest.mark.parametrize("t0", [0.1, 1.0, 2.8], ids=["out-of-contact", "loading", "at-depth"])
+def test_a_50_ms_dropout_is_ridden_through(fw, default_device, model, K, t0):
+    """Measured: peak 1.28 µm out of contact, 0.15-0.45 µm in contact; below 0.2 µm 0.5 s
+    after the camera returns."""
+    tr = run(fw, default_device, model, K, camera(faults=[("dropout", t0, 0.05)]))
+    k0, k1 = int(round(t0 / default_device.Ts)), int(round((t0 + 0.05) / default_device.Ts))
+    assert bool(tr["in_contact"][k0]) == (t0 > 0.5)
+    err = np.abs(tr["x_true"] - tr["x_ref"])
+    st = tr["status"]
+    assert np.all(st[k0:k1] & STATUS_MEAS_REJECTED) and not np.any(st & STATUS_FAULT)
+    assert np.max(err[k0:k1 + 500]) <= 1.5e-6
+    assert np.max(err[k1 + 500:]) <= 0.5e-6
+
+
+@pytest.mark.parametrize("K", [SOFT, STIFF])
+@pytest.mark.parametrize("model", OOCYTE_MODELS)
+@pytest.mark.parametrize("noise", [0.0, 0.05e-6], ids=["quiet", "noisy"])
+def test_no_false_alarm_on_the_normal_load_unload_test(fw, default_device, model, K, noise):
+    """Only saturation may ever be flagged (it is not: the bound is the contract)."""
+    tr = run(fw, default_device, model, K, camera(noise))
+    assert np.all(tr["status"] & ~STATUS_SATURATED == 0)
+    if noise == 0.0:  # the quiet camera does repeat its readings pixel for pixel
+        xm = tr["x_meas"]
+        runs = np.diff(np.flatnonzero(np.r_[True, np.diff(xm) != 0, True]))
+        assert runs.max() >= 40
+
+
+def test_camera_faults_scenario_shows_detection_ride_through_and_re_acquisition(
+        fw, make_firmware, default_device, tmp_path):
+    """The `virco simulate --scenario camera-faults` run: VIRCO flags the freeze, rides through
+    both dropouts and re-acquires without a fault; the PID baseline has no detector."""
+    from virco.harness.scenarios import camera_faults
+
+    res = camera_faults(fw, default_device)
+    f = res.figures
+    assert f["freeze_2_detected_after"] <= 0.06
+    assert not f["fault_latched"] and not f["lost"]
+    for key in ("dropout_1_peak_error", "dropout_3_peak_error"):
+        assert f[key] <= 1.5e-6, key
+    for key in ("dropout_1_error_after_0.5s", "freeze_2_error_after_0.5s",
+                "dropout_3_error_after_0.5s"):
+        assert f[key] <= 0.5e-6, key
+    _, pid = make_firmware(controller="pid")
+    base = camera_faults(pid, default_device)
+    assert np.isnan(base.figures["freeze_2_detected_after"])
+    assert not np.any(base.trace["status"] & STATUS_FROZEN)
+    pytest.importorskip("matplotlib")
+    from virco.harness.plots import PLOTS
+    path = tmp_path / "camera-faults.png"
+    PLOTS["camera-faults"]({"VIRCO": res, "PID": base}, default_device, path)
+    assert path.stat().st_size > 10_000
