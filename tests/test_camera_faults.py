@@ -45,8 +45,8 @@ def run(fw, device, model, K, cam):
 @pytest.mark.parametrize("model", OOCYTE_MODELS)
 def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_current_is_cut(
         fw, default_device, model, K):
-    """Measured: detection 27-50 ms after the freeze (threshold 34 samples for a camera whose
-    reading changes every ~1.3 frames)."""
+    """Measured: detection 27-52 ms after the freeze (threshold about 36 samples for a camera
+    whose reading changes every ~1.3 frames)."""
     for t0 in MOMENTS:
         tr = run(fw, default_device, model, K, camera(faults=[("freeze", t0, 1.0)]))
         k0 = int(round(t0 / default_device.Ts))
@@ -85,8 +85,8 @@ def test_a_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "a quiet camera is detected only 52-117 ms after it froze (its readings repeat for up "
-    "to 77 frames in normal use); on the loading ramp the indenter goes up to 4.9 um past"))
+    "a quiet camera is detected only 39-151 ms after it froze (its readings repeat for up "
+    "to 77 frames in normal use); on the loading ramp the indenter goes up to 5.1 um past"))
 @pytest.mark.parametrize("model", OOCYTE_MODELS)
 def test_a_quiet_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
         fw, default_device, model):
