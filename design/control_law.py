@@ -16,7 +16,9 @@ Semantics at sample k (the reference :mod:`virco.harness.reference` implements t
    value while the observer coasted in the previous sample.
 1. Fault latch: more than ``max_dropout`` samples in a row without a used reading, or
    ``max_rejected`` valid readings in a row that each jump further than ``max_jump`` from the one
-   before. From that sample on the current is 0 and the state frozen until init.
+   before. From that sample on the current is 0 until init (the observer keeps estimating
+   with it). The current is 0 too while the readings were frozen in the previous sample: an
+   observer misled by a run of frozen readings is not coasted on.
 2. ``I_hat_k`` and ``x_hat_k`` come from the observer state ``z_k`` held *before* the sample;
    ``u_k = Kff (x_ref_k - x_u) + K_i q_k - I_hat_k`` with ``Kff = K_m_c / K_e``;
    ``i_k = clamp(u_k, -i_max, i_max)``; saturated when ``|u_k| > i_max``.

@@ -6,28 +6,42 @@ and derives the GeLESO, its discretisation and the control law itself.
 
 Firmware semantics (one sample k, period ``Ts``)
 ------------------------------------------------
-With the observer state ``z_k``, integrator ``q_k`` and last valid reference held *before* the
-sample::
+With the observer state ``z_k``, integrator ``q_k``, last valid reference, last valid reading
+``y_last``, the mean interval ``mean`` between changing readings and the counts ``n_same``,
+``n_coast``, ``n_agree``, ``n_bad`` held *before* the sample::
 
-    x_hat_k = z1 + x_u
-    meas_ok = x_meas_k finite, in [x_min, x_max] and |x_meas_k - x_hat_k| <= max_jump
-    ref_ok  = x_ref_k finite and in [x_min, x_max]; if not, x_ref_k := last valid reference
-    n_k+1   = 0 if meas_ok else min(n_k + 1, max_rejected)     consecutive rejections
-    fault   = fault latched before, or n_k+1 >= max_rejected    (latched until init)
+    x_hat_k = z1 + x_u;  [x_min, x_max] narrowed to x_u +- VIEW_RADIUS, max_jump to its width
+    valid   = x_meas_k finite and in [x_min, x_max]
+    same    = valid and x_meas_k - x_u == y_last
+    thr     = freeze_min_n + freeze_factor * min(mean, freeze_mean_max_n)      [samples]
+    frozen  = same and n_same + 1 >= thr;   was_frozen = n_same >= thr
+    fresh   = valid and not frozen
+    consistent = valid and |x_meas_k - x_u - y_last| <= max_jump
+    near    = fresh and |x_meas_k - x_hat_k| <= max_jump
+    n_agree = (min(n_agree + 1, reseed_frames) if consistent else 1) if fresh else 0
+    reseed  = n_coast > 0 and fresh and not near and n_agree >= reseed_frames
+    use     = near or reseed;   n_coast = 0 if use else min(n_coast + 1, max_dropout_n + 1)
+    n_bad   = consecutive valid, inconsistent readings (counted up to max_rejected - 1)
+    fault   = latched before, or n_coast > max_dropout_n, or the max_rejected-th inconsistent
+    ref_ok  = x_ref_k finite and in [x_min, x_max]; x_ref_k := last valid reference unless
+              ref_ok and the previous sample used its reading (held while coasting)
     I_hat_k = (K_m_c*z1 + m*z3) / K_e                       eq. (11)
     u_k     = Kff*(x_ref_k - x_u) + K_i*q_k - I_hat_k       Kff = K_m_c / K_e
-    i_k     = 0 if fault else clamp(u_k, -i_max, i_max)
-    sat_k   = not fault and |u_k| > i_max
+    i_k     = 0 if fault or was_frozen else clamp(u_k, -i_max, i_max)
+    sat_k   = not (fault or was_frozen) and |u_k| > i_max
     e_k     = x_ref_k - x_hat_k
     q_{k+1} = clamp(q_k + Ts*e_k, -i_max/K_i, i_max/K_i)   unless sat_k and e_k*u_k > 0
-    z_{k+1} = Ad z_k + Bd [i_k, y_k - x_u],  y_k = x_meas_k if meas_ok else x_hat_k (coasting)
-    (when fault: z, q and the last valid reference are frozen)
-    status  = 1*sat_k + 2*(not meas_ok) + 4*(not ref_ok) + 8*fault
+    z_{k+1} = Ad z_k + Bd [i_k, y_k - x_u],  y_k = x_meas_k if near else x_hat_k (coasting),
+              then z4 := 0 unless near; on reseed z1 := x_meas_k - x_u and z3 moved so that
+              I_hat is unchanged (bumpless)
+    mean    += (n_same + 1 - mean) / freeze_memory when the reading changed
+    status  = 1*sat + 2*(not use) + 4*(not ref_ok) + 8*fault + 16*frozen + 32*reseed
 
-The measurement of sample k therefore reaches the current only at sample k+1 (design-notes
-trap 3): the current is computed from the prediction, then the prediction is corrected.
+Faulted, the observer keeps running with the zero current (its estimates stay meaningful).
+The measurement of sample k therefore reaches the current only at sample k+1: the current is computed from the prediction, then the prediction is corrected.
 
-Init(x_meas): ``z = [x_meas - x_u, 0, 0, 0]``, ``q = 0``, last reference ``x_meas``, status 0,
+Init(x_meas): ``z = [x_meas - x_u, 0, 0, 0]``, ``q = 0``, last reference and reading
+``x_meas``, every count 0, ``mean = freeze_mean_max_n``, status 0,
 so that at rest with ``x_ref = x_meas`` the first current is exactly 0 (bumpless start). A
 reading that is not finite or outside the field of view starts faulted: ``z = 0``, ``q = 0``,
 last reference ``x_u``, status 2 + 8.
