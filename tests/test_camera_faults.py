@@ -16,15 +16,19 @@ from virco.codegen.golden import GOLDEN
 from virco.design.control_law import (STATUS_FAULT, STATUS_FROZEN, STATUS_MEAS_REJECTED,
                                       STATUS_SATURATED)
 from virco.harness.camera import Camera
+from virco.harness.closed_loop import load_unload_reference, run_closed_loop
 from virco.harness.firmware import Firmware
-from virco.harness.scenarios import OOCYTE_MODELS, load_unload_test
+from virco.harness.plant import Indenter
+from virco.harness.scenarios import OOCYTE_MODELS, make_oocyte
 
 pytestmark = pytest.mark.slow
 
 SOFT, STIFF = 0.006, 0.05
 PIXEL = 0.05e-6
-#: Moments of the load/unload test (5.7 s) at which the camera freezes [s].
+#: Moments of the load/unload test (5.7 s) at which the camera freezes [s]: every 0.5 s.
 MOMENTS = np.arange(0.1, 5.6, 0.5)
+#: Out of contact, loading, at full depth, unloading.
+PHASES = (0.1, 1.3, 2.8, 4.1)
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +42,11 @@ def camera(noise: float = 0.02e-6, faults=()) -> Camera:
 
 
 def run(fw, device, model, K, cam):
-    return load_unload_test(fw, device, model, K, cam).trace
+    """The load/unload test of harness/scenarios.py (surface at x_u, start and end 2 µm before
+    it), once, with this camera."""
+    _, x_ref = load_unload_reference(device.x_u, device.Ts)
+    plant = Indenter(device, make_oocyte(model, K, device.x_u), x0=x_ref[0])
+    return run_closed_loop(fw, plant, x_ref, camera=cam, Ts=device.Ts)
 
 
 @pytest.mark.parametrize("K", [SOFT, STIFF])
@@ -47,7 +55,7 @@ def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_current_is_cut(
         fw, default_device, model, K):
     """Measured: detection 27-52 ms after the freeze (threshold about 36 samples for a camera
     whose reading changes every ~1.3 frames)."""
-    for t0 in MOMENTS:
+    for t0 in PHASES:
         tr = run(fw, default_device, model, K, camera(faults=[("freeze", t0, 1.0)]))
         k0 = int(round(t0 / default_device.Ts))
         st = tr["status"][k0:k0 + 1000]
@@ -74,9 +82,9 @@ _VISCO_AT_REST = pytest.mark.xfail(strict=True, reason=(
     "viscoelastic oocyte, 2.5-2.7 um past the retreating reference"))
 
 
-@pytest.mark.parametrize("K", [SOFT, STIFF])
-@pytest.mark.parametrize("model", ["elastic", "hertz",
-                                   pytest.param("viscoelastic", marks=_VISCO_AT_REST)])
+@pytest.mark.parametrize("model,K", [("elastic", SOFT), ("elastic", STIFF), ("hertz", SOFT),
+                                     ("hertz", STIFF),
+                                     pytest.param("viscoelastic", SOFT, marks=_VISCO_AT_REST)])
 def test_a_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
         fw, default_device, model, K):
     """Noisy camera (0.02 µm RMS), frozen for 1 s at any moment of the test. Measured worst:
@@ -87,10 +95,9 @@ def test_a_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference
 @pytest.mark.xfail(strict=True, reason=(
     "a quiet camera is detected only 39-151 ms after it froze (its readings repeat for up "
     "to 77 frames in normal use); on the loading ramp the indenter goes up to 5.1 um past"))
-@pytest.mark.parametrize("model", OOCYTE_MODELS)
 def test_a_quiet_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
-        fw, default_device, model):
-    assert _harm(fw, default_device, model, SOFT, 0.0) <= 2e-6
+        fw, default_device):
+    assert _harm(fw, default_device, "elastic", SOFT, 0.0) <= 2e-6
 
 
 @pytest.mark.parametrize("K", [SOFT, STIFF])

@@ -44,7 +44,7 @@ def _figure(stdout: str, name: str) -> float:
 
 def test_registry_names_the_five_experiments():
     assert list(SCENARIOS) == ["free-response", "load-unload", "force-indentation",
-                               "contact-loss", "stiffness-sweep"]
+                               "contact-loss", "stiffness-sweep", "camera-faults"]
 
 
 def test_load_unload_cli_and_python(firmware, tmp_path):
