@@ -122,7 +122,7 @@ def test_a_50_ms_dropout_is_ridden_through(fw, default_device, model, K, t0):
 def test_no_false_alarm_on_the_normal_load_unload_test(fw, default_device, model, K, noise):
     """Only saturation may ever be flagged (it is not: the bound is the contract)."""
     tr = run(fw, default_device, model, K, camera(noise))
-    assert np.all(tr["status"] & ~STATUS_SATURATED == 0)
+    assert np.all((tr["status"] | STATUS_SATURATED) == STATUS_SATURATED)
     if noise == 0.0:  # the quiet camera does repeat its readings pixel for pixel
         xm = tr["x_meas"]
         runs = np.diff(np.flatnonzero(np.r_[True, np.diff(xm) != 0, True]))
