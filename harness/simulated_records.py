@@ -30,6 +30,17 @@ def pixel_camera(seed: int, Ts: float = 1e-3) -> Camera:
     return Camera(Ts=Ts, quantum="pixel", seed=seed)
 
 
+#: Shortest run of identical readings the holding controller judges frozen [s]. A tracker that
+#: rounds to 0.5 µm pixels shows a still indenter on one pixel for seconds, so its device file
+#: sets the frozen-camera detector this long (docs/firmware.md, "Safety envelope").
+PIXEL_FREEZE_MIN_RUN = 10.0
+
+
+def _holding_controller(device) -> ReferenceController:
+    return ReferenceController(device.with_overrides(
+        freeze_min_run=max(device.freeze_min_run, PIXEL_FREEZE_MIN_RUN)))
+
+
 def free_response_record(device, camera: Camera, offset: float = 200e-6, edge: float = 2e-3,
                          hold: float = 0.3, current: float = 0.0, max_time: float = 5.0):
     """A free response: ``(t, x, i)`` arrays [s, m, A] from the frame the controller lets go.
@@ -51,7 +62,7 @@ def free_response_record(device, camera: Camera, offset: float = 200e-6, edge: f
         Longest free response [s].
     """
     Ts = device.Ts
-    ctl = ReferenceController(device)
+    ctl = _holding_controller(device)
     x_hold = device.x_u + offset
     plant = Indenter(device, None, x0=x_hold)
     for k in range(int(round(hold / Ts))):
@@ -75,7 +86,7 @@ def steps_record(device, camera: Camera, currents=(0.05, -0.05, 0.1, -0.1), held
     holds, the step's current while it is off.
     """
     Ts = device.Ts
-    ctl = ReferenceController(device)
+    ctl = _holding_controller(device)
     plant = Indenter(device, None, x0=device.x_u)
     x, i = [], []
     n_hold, n_held, n_back = (int(round(v / Ts)) for v in (hold, held, back))
