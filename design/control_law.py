@@ -29,8 +29,9 @@ Semantics at sample k (the reference :mod:`virco.harness.reference` implements t
    ``z1`` is set to the reading and ``z3`` moved so that ``I_hat`` (eq. (11)) is unchanged:
    the current does not jump.
 
-Init: ``z = [x^m - x_u, 0, 0, 0]``, ``q = 0``, every count 0, so at rest with ``x_ref = x^m``
-the first current is exactly 0 (bumpless). A reading outside the field of view at init starts
+Init: ``z = [x^m - x_u, 0, 0, 0]``, ``q = 0``, every count 0 but the run of identical readings,
+which starts at ``-RUN_MAX`` (no reading is judged frozen before the reading first changed), so at
+rest with ``x_ref = x^m`` the first current is exactly 0 (bumpless). A reading outside the field of view at init starts
 the controller faulted.
 
 The functions work on the scaled state of :mod:`virco.design.synthesis`, plus an integer state
@@ -271,6 +272,9 @@ def make_control_law(design: Design) -> ControlLaw:
     n_bad_max = t.integer("max_rejected_1", count(dev.max_rejected) - 1,
                           "self-inconsistent readings in a row that latch the fault, minus 1")
     run_max = t.integer("run_max", RUN_MAX, "largest run of identical readings counted")
+    # Until the reading first changes after init the run starts this far below 0: an indenter
+    # held exactly still from the start, seen by a noise-free camera, is not judged frozen.
+    run_start = t.integer("run_start", -RUN_MAX, "run of identical readings at init")
 
     xs = ca.SX.sym("xs", len(STATE_NAMES))
     zs, qs, dref_last, ys_last, run_mean = xs[:4], xs[4], xs[5], xs[6], xs[7]
@@ -313,7 +317,8 @@ def make_control_law(design: Design) -> ControlLaw:
     n_bad_next = ca.if_else(valid, ca.if_else(consistent, 0, ca.if_else(
         n_bad >= n_bad_max, n_bad, n_bad + 1)), n_bad)
     changed = ca.logic_and(valid, ca.logic_not(same))
-    run_mean_next = ca.if_else(changed, run_mean + alpha * ((n_same + 1) - run_mean), run_mean)
+    run_mean_next = ca.if_else(ca.logic_and(changed, n_same >= 0),
+                               run_mean + alpha * ((n_same + 1) - run_mean), run_mean)
     ys_next = ca.if_else(valid, dmeas, ys_last)
 
     ref_ok = ca.logic_and(x_ref >= x_min, x_ref <= x_max)
@@ -363,7 +368,7 @@ def make_control_law(design: Design) -> ControlLaw:
     init_ok = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     start = ca.if_else(init_ok, dmeas, 0)
     xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_max)
-    ns_init = ca.vertcat(0, 0, 0, 0, ca.if_else(init_ok, 0, 1))
+    ns_init = ca.vertcat(run_start, 0, 0, 0, ca.if_else(init_ok, 0, 1))
     init = ca.Function("virco_core_init", [x_meas, p, ip],
                        [xs_init, ns_init,
                         ca.if_else(init_ok, 0, STATUS_MEAS_REJECTED + STATUS_FAULT)],

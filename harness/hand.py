@@ -28,7 +28,7 @@ EXPECTED = frozenset(
        "freeze_factor", "freeze_mean_max_n", "freeze_alpha", "reseed_z3"])
 #: Integer-table entries the hand code uses.
 EXPECTED_INT = frozenset(["max_dropout_n", "reseed_frames", "reseed_frames_1", "max_rejected_1",
-                          "run_max"])
+                          "run_max", "run_start"])
 
 
 class HandMismatch(ValueError):

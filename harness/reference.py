@@ -34,14 +34,15 @@ With the observer state ``z_k``, integrator ``q_k``, last valid reference, last 
     z_{k+1} = Ad z_k + Bd [i_k, y_k - x_u],  y_k = x_meas_k if near else x_hat_k (coasting),
               then z4 := 0 unless near; on reseed z1 := x_meas_k - x_u and z3 moved so that
               I_hat is unchanged (bumpless)
-    mean    += (n_same + 1 - mean) / freeze_memory when the reading changed
+    mean    += (n_same + 1 - mean) / freeze_memory when the reading changed and n_same >= 0
     status  = 1*sat + 2*(not use) + 4*(not ref_ok) + 8*fault + 16*frozen + 32*reseed
 
 Faulted, the observer keeps running with the zero current (its estimates stay meaningful).
 The measurement of sample k therefore reaches the current only at sample k+1: the current is computed from the prediction, then the prediction is corrected.
 
 Init(x_meas): ``z = [x_meas - x_u, 0, 0, 0]``, ``q = 0``, last reference and reading
-``x_meas``, every count 0, ``mean = freeze_mean_max_n``, status 0,
+``x_meas``, every count 0 but ``n_same = -RUN_MAX`` (nothing is judged frozen before the reading
+first changed), ``mean = freeze_mean_max_n``, status 0,
 so that at rest with ``x_ref = x_meas`` the first current is exactly 0 (bumpless start). A
 reading that is not finite or outside the field of view starts faulted: ``z = 0``, ``q = 0``,
 last reference ``x_u``, status 2 + 8.
@@ -366,6 +367,9 @@ class ReferenceController:
         self.q = 0.0
         self._mean_run = d.freeze_mean_max_n
         self._n_same = self._n_coast = self._n_agree = self._n_bad = 0
+        # No reading is judged frozen before the reading first changed after init (an indenter
+        # held exactly still from the start, seen by a noise-free camera).
+        self._n_same = -RUN_MAX
         if self._in_view(x_meas):
             self._z = np.array([x_meas - d.x_u, 0.0, 0.0, 0.0])
             self._x_ref_last = x_meas
@@ -407,7 +411,7 @@ class ReferenceController:
         frozen = same and self._n_same + 1 >= threshold  # stays so until the reading changes
         was_frozen = self._n_same >= threshold  # frozen in the previous sample
         n_same = (min(self._n_same + 1, RUN_MAX) if same else 0) if valid else self._n_same
-        if valid and not same:
+        if valid and not same and self._n_same >= 0:
             self._mean_run += d.freeze_alpha * ((self._n_same + 1) - self._mean_run)
         fresh = valid and not frozen
         consistent = valid and abs(y - self._y_last) <= d.max_jump

@@ -151,9 +151,13 @@ def test_one_tuning_vs_one_stiffness(controllers):
         if K == 0.05:
             assert p["rms_error"] > RMS_BOUND
     # A soft oocyte (0.002 N/m, inside Table I's range): the PID's loop is unstable even in
-    # contact and the indenter is lost; VIRCO tracks the same test within 0.5 µm.
-    p = load_unload_test(pid, device, "elastic", 0.002, start_depth=1e-6, hold=1.0).figures
-    v = load_unload_test(virco, device, "elastic", 0.002, start_depth=1e-6, hold=1.0).figures
+    # contact and the indenter is lost; VIRCO tracks the same test within 0.5 µm. (With a
+    # camera that shows noise: an ideal one's readings of the settled indenter become
+    # bit-identical, which the frozen-camera detector cannot tell from a hung camera.)
+    p = load_unload_test(pid, device, "elastic", 0.002, Camera(seed=0), start_depth=1e-6,
+                         hold=1.0).figures
+    v = load_unload_test(virco, device, "elastic", 0.002, Camera(seed=0), start_depth=1e-6,
+                         hold=1.0).figures
     assert p["lost"] and p["max_error"] > 20e-6
     assert not v["lost"] and v["rms_error"] <= RMS_BOUND
 

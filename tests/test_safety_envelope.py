@@ -71,6 +71,20 @@ def test_frozen_reading_is_flagged_at_the_detectors_threshold(make_firmware, rea
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
+def test_a_reading_that_never_changed_since_init_is_not_frozen(make_firmware, real):
+    """An indenter held exactly still from the start, seen by a noise-free camera: nothing to
+    compare the run with, so it is not judged frozen; the first change arms the detector."""
+    device, fw = make_firmware(real=real)
+    fw.init(2e-6)
+    for k in range(2000):
+        assert abs(fw.step(2e-6, 2e-6)) < 1e-9 and fw.status() == 0, k
+    fw.step(2.05e-6, 2e-6)
+    frozen = [bool(fw.step(2.05e-6, 2e-6) is not None and fw.status() & STATUS_FROZEN)
+              for _ in range(400)]
+    assert any(frozen) and not frozen[0]
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
 def test_quiet_readings_that_change_slowly_are_not_frozen(make_firmware, real):
     """A reading that changes every 20 samples (a quiet camera tracking a slow ramp) is never
     judged frozen: the threshold grows with the intervals seen."""

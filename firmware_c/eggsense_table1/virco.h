@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 048e63955ce56f16010f8f72f02f0ee6dc6dd53540d7de80ce5a1508936e4317
+ * design.json SHA-256: 3be342723bc9f3039f21985bdf35396429fc02da6dfa520e5d386b286d1c6841
  * Real type: double
  *
  * Parameters (SI units):

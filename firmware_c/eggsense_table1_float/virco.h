@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 5ac2a761f50eb91cffe7cf80712cc1f7e964894fbd75c74df4730c63d5e9867f
+ * design.json SHA-256: ae050a424f5eb1e775d267a9cd092a239f99cc9f36fbc4b3a382bc23dffd558a
  * Real type: float
  *
  * Parameters (SI units):

@@ -47,7 +47,7 @@ void virco_init(virco_t *c, virco_real_t x_meas)
     c->xs[5] = start;
     c->xs[6] = start;
     c->xs[7] = H_FREEZE_MEAN_MAX_N;
-    c->ns[0] = 0;
+    c->ns[0] = H_RUN_START; /* not frozen before the reading first changed */
     c->ns[1] = 0;
     c->ns[2] = 0;
     c->ns[3] = 0;
@@ -125,7 +125,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     s[5] = dref;
     if (valid) {
         s[6] = dmeas;
-        s[7] = same ? mean : mean + H_FREEZE_ALPHA * (run - mean);
+        s[7] = (same || n[0] < 0) ? mean : mean + H_FREEZE_ALPHA * (run - mean);
         n[0] = same ? (n[0] >= H_RUN_MAX ? H_RUN_MAX : n[0] + 1) : 0;
         n[3] = consistent ? 0 : (n[3] >= H_MAX_REJECTED_1 ? n[3] : n[3] + 1);
     }
