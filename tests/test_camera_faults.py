@@ -53,7 +53,7 @@ def run(fw, device, model, K, cam):
 @pytest.mark.parametrize("model", OOCYTE_MODELS)
 def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_current_is_cut(
         fw, default_device, model, K):
-    """Measured: detection 27-52 ms after the freeze (threshold about 36 samples for a camera
+    """Measured: detection 32-47 ms after the freeze (threshold about 36 samples for a camera
     whose reading changes every ~1.3 frames)."""
     for t0 in PHASES:
         tr = run(fw, default_device, model, K, camera(faults=[("freeze", t0, 1.0)]))
@@ -88,7 +88,7 @@ _VISCO_AT_REST = pytest.mark.xfail(strict=True, reason=(
 def test_a_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
         fw, default_device, model, K):
     """Noisy camera (0.02 µm RMS), frozen for 1 s at any moment of the test. Measured worst:
-    elastic 1.16 / 0.65 µm, Hertz 1.69 / 0.96 µm (soft / stiff)."""
+    elastic 1.27 / 0.69 µm, Hertz 1.84 / 1.03 µm (soft / stiff)."""
     assert _harm(fw, default_device, model, K, 0.02e-6) <= 2e-6
 
 
