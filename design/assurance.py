@@ -3,7 +3,7 @@
 :func:`assess` refuses a design the certificate does not pass (:class:`CertificateError`, a
 ``ValueError``, so the command line prints one line and exits 2 before writing anything), or one
 that passes it but cannot hold the indenter in the nonlinear closed loop with the saturated
-current and the pixel camera (:class:`~virco.design.hold.HoldError`, also a ``ValueError``;
+current and the noisy camera (:class:`~virco.design.hold.HoldError`, also a ``ValueError``;
 :mod:`virco.design.hold`), and otherwise returns the evidence that goes into ``design.json``.
 
 "Nominal" means one thing throughout: the device's own plant parameters ``m, K_v, K_m, K_e``
