@@ -189,10 +189,36 @@ SCHEMA: tuple[Field, ...] = (
          "finer than two camera pixels)", POSITIVE, _positive, 5.0e-6,
          span=(2 * CAMERA_PIXEL, 1e-3)),
     _count("faults", "max_rejected",
-           "consecutive rejected readings after which the controller latches a fault and "
+           "consecutive returning readings that are not self-consistent (each further than "
+           "max_jump from the one before) after which the controller latches a fault and "
            "commands zero current until virco_init",
            f"a whole number in [1, {MAX_COUNT}] (a float counts exactly up to 2^24)",
            lambda v: 1 <= v <= MAX_COUNT, 10, span=(1, MAX_COUNT)),
+    # Camera dropouts, frozen readings and re-acquisition (docs/firmware.md, "Safety envelope").
+    _num("faults", "max_dropout", "s",
+         "longest time without a usable reading (missing, rejected or frozen) that the "
+         "controller coasts through on its prediction, holding the reference; beyond it the "
+         "fault latches", POSITIVE, _positive, 0.2, span=(1e-3, 10.0)),
+    _count("faults", "reseed_frames",
+           "consecutive self-consistent returning readings (each within max_jump of the one "
+           "before) from which a coasting observer re-seeds itself when they are far from its "
+           "prediction", "a whole number in [1, 1000]", lambda v: 1 <= v <= 1000, 5,
+           span=(1, 1000)),
+    _num("faults", "freeze_min_run", "s",
+         "frozen-camera detector: the shortest run of identical readings ever judged frozen",
+         POSITIVE, _positive, 0.03, span=(1e-3, 60.0)),
+    _num("faults", "freeze_factor", "-",
+         "frozen-camera detector: a run of identical readings longer than freeze_min_run plus "
+         "freeze_factor times the recent mean interval between changing readings is frozen",
+         NONNEGATIVE, _nonnegative, 5.0, span=(0.0, 100.0)),
+    _num("faults", "freeze_mean_max", "s",
+         "frozen-camera detector: the recent mean interval between changing readings is "
+         "counted at most this long (bounds the detection time of a quiet camera)",
+         POSITIVE, _positive, 0.025, span=(1e-3, 10.0)),
+    _num("faults", "freeze_memory", "-",
+         "frozen-camera detector: the mean interval is a running average over about this many "
+         "changes of the reading", "finite and >= 1", lambda v: math.isfinite(v) and v >= 1.0,
+         8.0, span=(1.0, 1e4)),
     # Robust-stability certificate (design/certificate.py): the range it must hold over.
     _num("certificate", "K_Oo_min", "N/m",
          "softest elastic oocyte of the certified stiffness range (0: no oocyte, the free "

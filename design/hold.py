@@ -11,8 +11,11 @@ code that is generated) in a short nonlinear closed loop on the nominal plant:
   exactly (zero-order hold of the saturated current); an elastic oocyte of the stiffest certified
   stiffness ``K_Oo_max`` has its surface at ``x_u`` and acts while the indenter is past it (the
   mode is chosen at the start of each sample);
-* the camera rounds the true position to its :data:`~virco.design.device.CAMERA_PIXEL` grid (no
-  noise: the check is deterministic);
+* the camera is the paper's sub-pixel tracker: the true position plus white noise of
+  :data:`CAMERA_NOISE` RMS (a tenth of the camera's 0.5 µm pixel),
+  drawn from a fixed seed so that the check is deterministic. (Readings rounded to whole pixels
+  would repeat pixel for pixel while the indenter is held, which the firmware's frozen-camera
+  detector rightly cannot tell from a hung camera: docs/firmware.md, "Safety envelope".)
 * the reference is the paper's loading test: held :data:`APPROACH` before the surface, ramped
   to :data:`DEPTH` into the oocyte in :data:`RAMP` seconds (5 µm/s), held, ramped back and held
   (:data:`HOLD` each).
@@ -38,11 +41,11 @@ import casadi as ca
 import numpy as np
 
 from .control_law import STATUS_FAULT, STATUS_MEAS_REJECTED, STATUS_SATURATED, ControlLaw
-from .device import CAMERA_PIXEL
 from .loop import plant_zoh
 from .synthesis import Design
 
-__all__ = ["HoldError", "HoldResult", "hold_check", "APPROACH", "DEPTH", "RAMP", "TOLERANCE"]
+__all__ = ["HoldError", "HoldResult", "hold_check", "camera_noise", "APPROACH", "DEPTH", "RAMP",
+           "TOLERANCE", "CAMERA_NOISE"]
 
 #: Clearance before the oocyte's surface at the start and end of the run [m] (the paper's test).
 APPROACH = 2e-6
@@ -54,6 +57,9 @@ RAMP = 2.0 * (APPROACH + DEPTH) / DEPTH
 HOLD = 0.3
 #: Largest distance between the indenter and the reference [m] for the indenter to count as held.
 TOLERANCE = 2e-6
+#: RMS noise of the check's camera [m] (the paper's tracker) and the seed of its draws.
+CAMERA_NOISE = 0.05e-6
+CAMERA_SEED = 0
 
 
 class HoldError(ValueError):
@@ -97,15 +103,15 @@ class HoldResult:
                            f"controller.i_max or lower certificate.K_Oo_max)")
         if self.rejected:
             reasons.append(f"{self.rejected} ordinary readings rejected (faults.max_jump finer "
-                           f"than the prediction error with the camera's "
-                           f"{CAMERA_PIXEL * 1e6:g} µm pixels)")
+                           f"than the prediction error with {CAMERA_NOISE * 1e6:g} µm RMS of "
+                           f"camera noise)")
         if self.faulted:
             reasons.append("the fault latched")
         if self.max_error > TOLERANCE:
             reasons.append(f"the indenter strays {self.max_error * 1e6:.3g} µm from the "
                            f"reference (held means within {TOLERANCE * 1e6:g} µm)")
         return ("the design passes the linear certificate but cannot hold the indenter in the "
-                "nonlinear closed loop on the nominal plant (saturated current, pixel camera): "
+                "nonlinear closed loop on the nominal plant (saturated current, noisy camera): "
                 + "; ".join(reasons))
 
     def summary(self) -> str:
@@ -117,7 +123,7 @@ class HoldResult:
 
     def to_json(self) -> dict:
         return {"K_Oo": self.K_Oo, "depth": self.depth, "approach": APPROACH, "ramp": RAMP,
-                "hold": HOLD, "tolerance": TOLERANCE, "camera_pixel": CAMERA_PIXEL,
+                "hold": HOLD, "tolerance": TOLERANCE, "camera_noise": CAMERA_NOISE,
                 "i_needed": self.i_needed, "i_max": self.i_max, "hold_range": self.hold_range,
                 "max_error": self.max_error, "peak_current": self.peak_current,
                 "saturated_samples": self.saturated, "rejected_samples": self.rejected,
@@ -132,32 +138,43 @@ def reference(x_u: float, Ts: float) -> np.ndarray:
                            np.linspace(hi, lo, n_ramp), np.full(n_hold, lo)])
 
 
+def camera_noise(n: int) -> np.ndarray:
+    """The check's camera noise of samples ``0 .. n-1`` [m]: white, :data:`CAMERA_NOISE` RMS,
+    seeded."""
+    return CAMERA_NOISE * np.random.default_rng(CAMERA_SEED).standard_normal(n)
+
+
 def hold_check(design: Design, law: ControlLaw) -> HoldResult:
     """Run the hold check (module notes) on a design and the law generated from it."""
     dev = design.device
     K_Oo = float(dev.K_Oo_max)
     x_ref = reference(dev.x_u, dev.Ts)
-    p = law.p
-    n = law.n_state
+    p, ip = ca.DM(law.p), ca.DM(law.ip.astype(float))
+    n, n_int = law.n_state, len(law.int_state_names)
 
+    # The integer state (counts) runs in the same mapaccum as reals: it holds small whole
+    # numbers, exact in double.
     xs = ca.SX.sym("xs", n)
+    ns = ca.SX.sym("ns", n_int)
     plant = ca.SX.sym("plant", 2)  # [x - x_u, v]
     ref = ca.SX.sym("ref")
-    x_meas = CAMERA_PIXEL * ca.floor((plant[0] + dev.x_u) / CAMERA_PIXEL + 0.5)
-    i, xs_next, status = law.step(xs, x_meas, ref, ca.DM(p))
+    noise = ca.SX.sym("noise")
+    x_meas = plant[0] + dev.x_u + noise
+    i, xs_next, ns_next, status = law.step(xs, ns, x_meas, ref, p, ip)
     (A0, B0), (A1, B1) = (plant_zoh(dev.m, dev.K_v, dev.K_m, dev.K_e, k, dev.Ts)
                           for k in (0.0, K_Oo))
     free = ca.DM(A0) @ plant + ca.DM(B0) * i
     contact = ca.DM(A1) @ plant + ca.DM(B1) * i
     plant_next = ca.if_else(plant[0] > 0, contact, free)
-    step = ca.Function("hold_step", [ca.vertcat(xs, plant), ref],
-                       [ca.vertcat(xs_next, plant_next), ca.vertcat(i, status, plant[0])])
+    step = ca.Function("hold_step", [ca.vertcat(xs, ns, plant), ca.vertcat(ref, noise)],
+                       [ca.vertcat(xs_next, ns_next, plant_next), ca.vertcat(i, status, plant[0])])
     run = step.mapaccum("hold_run", x_ref.size)
 
     x0 = x_ref[0]
-    xs0, _ = law.init(CAMERA_PIXEL * math.floor(x0 / CAMERA_PIXEL + 0.5), ca.DM(p))
-    start = ca.vertcat(xs0, x0 - dev.x_u, 0.0)
-    _, out = run(start, ca.DM(x_ref).T)
+    draws = camera_noise(x_ref.size)
+    xs0, ns0, _ = law.init(x0 + draws[0], p, ip)  # the first reading serves init and step 0
+    start = ca.vertcat(xs0, ns0, x0 - dev.x_u, 0.0)
+    _, out = run(start, ca.DM(np.vstack([x_ref, draws])))
     out = np.array(out)
     current, bits, e = out[0], out[1].astype(np.int64), out[2]
     err = e + dev.x_u - x_ref

@@ -6,28 +6,44 @@ and derives the GeLESO, its discretisation and the control law itself.
 
 Firmware semantics (one sample k, period ``Ts``)
 ------------------------------------------------
-With the observer state ``z_k``, integrator ``q_k`` and last valid reference held *before* the
-sample::
+With the observer state ``z_k``, integrator ``q_k``, last valid reference, last valid reading
+``y_last``, the mean interval ``mean`` between changing readings and the counts ``n_same``,
+``n_coast``, ``n_agree``, ``n_bad`` held *before* the sample::
 
-    x_hat_k = z1 + x_u
-    meas_ok = x_meas_k finite, in [x_min, x_max] and |x_meas_k - x_hat_k| <= max_jump
-    ref_ok  = x_ref_k finite and in [x_min, x_max]; if not, x_ref_k := last valid reference
-    n_k+1   = 0 if meas_ok else min(n_k + 1, max_rejected)     consecutive rejections
-    fault   = fault latched before, or n_k+1 >= max_rejected    (latched until init)
+    x_hat_k = z1 + x_u;  [x_min, x_max] narrowed to x_u +- VIEW_RADIUS, max_jump to its width
+    valid   = x_meas_k finite and in [x_min, x_max]
+    same    = valid and x_meas_k - x_u == y_last
+    thr     = freeze_min_n + freeze_factor * min(mean, freeze_mean_max_n)      [samples]
+    frozen  = same and n_same + 1 >= thr;   was_frozen = n_same >= thr
+    fresh   = valid and not frozen
+    consistent = valid and |x_meas_k - x_u - y_last| <= max_jump
+    near    = fresh and |x_meas_k - x_hat_k| <= max_jump
+    n_agree = (min(n_agree + 1, reseed_frames) if consistent else 1) if fresh else 0
+    reseed  = n_coast > 0 and fresh and not near and n_agree >= reseed_frames
+    use     = near or reseed;   n_coast = 0 if use else min(n_coast + 1, max_dropout_n + 1)
+    n_bad   = consecutive valid, inconsistent readings (counted up to max_rejected - 1)
+    fault   = latched before, or n_coast > max_dropout_n, or the max_rejected-th inconsistent
+    ref_ok  = x_ref_k finite and in [x_min, x_max]; x_ref_k := last valid reference unless
+              ref_ok and the previous sample used its reading (held while coasting)
     I_hat_k = (K_m_c*z1 + m*z3) / K_e                       eq. (11)
     u_k     = Kff*(x_ref_k - x_u) + K_i*q_k - I_hat_k       Kff = K_m_c / K_e
-    i_k     = 0 if fault else clamp(u_k, -i_max, i_max)
-    sat_k   = not fault and |u_k| > i_max
+    i_k     = 0 if fault or was_frozen else clamp(u_k, -i_max, i_max)
+    sat_k   = not (fault or was_frozen) and |u_k| > i_max
     e_k     = x_ref_k - x_hat_k
     q_{k+1} = clamp(q_k + Ts*e_k, -i_max/K_i, i_max/K_i)   unless sat_k and e_k*u_k > 0
-    z_{k+1} = Ad z_k + Bd [i_k, y_k - x_u],  y_k = x_meas_k if meas_ok else x_hat_k (coasting)
-    (when fault: z, q and the last valid reference are frozen)
-    status  = 1*sat_k + 2*(not meas_ok) + 4*(not ref_ok) + 8*fault
+    z_{k+1} = Ad z_k + Bd [i_k, y_k - x_u],  y_k = x_meas_k if near else x_hat_k (coasting),
+              then z4 := 0 unless near; on reseed z1 := x_meas_k - x_u and z3 moved so that
+              I_hat is unchanged (bumpless)
+    mean    += (n_same + 1 - mean) / freeze_memory when the reading changed and n_same >= 0
+    status  = 1*sat + 2*(not use) + 4*(not ref_ok) + 8*fault + 16*frozen + 32*reseed
 
+Faulted, the observer keeps running with the zero current (its estimates stay meaningful).
 The measurement of sample k therefore reaches the current only at sample k+1 (docs/firmware.md,
 "Timing"): the current is computed from the prediction, then the prediction is corrected.
 
-Init(x_meas): ``z = [x_meas - x_u, 0, 0, 0]``, ``q = 0``, last reference ``x_meas``, status 0,
+Init(x_meas): ``z = [x_meas - x_u, 0, 0, 0]``, ``q = 0``, last reference and reading
+``x_meas``, every count 0 but ``n_same = -RUN_MAX`` (nothing is judged frozen before the reading
+first changed), ``mean = freeze_mean_max_n``, status 0,
 so that at rest with ``x_ref = x_meas`` the first current is exactly 0 (bumpless start). A
 reading that is not finite or outside the field of view starts faulted: ``z = 0``, ``q = 0``,
 last reference ``x_u``, status 2 + 8.
@@ -42,10 +58,22 @@ import numpy as np
 import scipy.linalg
 
 #: Status bits of the ABI (virco.h's VIRCO_STATUS_*; a test compares them with the header).
-SATURATED, MEAS_REJECTED, REF_REJECTED, FAULT = 1, 2, 4, 8
+SATURATED, MEAS_REJECTED, REF_REJECTED, FAULT, FROZEN, RESEEDED = 1, 2, 4, 8, 16, 32
+
+#: Readings further than this from x_u [m] are outside any field of view the firmware accepts.
+VIEW_RADIUS = 1.0
+#: Largest count the firmware holds (int32, with room for one increment).
+COUNT_MAX = 2 ** 30
+#: The run of identical readings is counted up to this.
+RUN_MAX = 2 ** 24
+
+
+def _count(n) -> int:
+    return int(min(max(int(n), 1), COUNT_MAX))
 
 __all__ = [
-    "SATURATED", "MEAS_REJECTED", "REF_REJECTED", "FAULT",
+    "SATURATED", "MEAS_REJECTED", "REF_REJECTED", "FAULT", "FROZEN", "RESEEDED",
+    "VIEW_RADIUS", "COUNT_MAX",
     "geleso_gains",
     "geleso_matrices",
     "discretise",
@@ -187,7 +215,14 @@ class ReferenceDesign:
     x_min, x_max, max_jump : float
         Field of view and largest plausible reading-to-prediction distance [m].
     max_rejected : int
-        Consecutive rejected readings that latch the fault.
+        Consecutive returning readings that are not self-consistent that latch the fault.
+    max_dropout_n, reseed_frames : int
+        Samples without a usable reading that are coasted through, and consistent returning
+        readings that re-seed the observer.
+    freeze_min_n, freeze_factor, freeze_mean_max_n, freeze_alpha : float
+        Frozen-camera detector: a run of identical readings of at least
+        ``freeze_min_n + freeze_factor * min(mean, freeze_mean_max_n)`` samples is frozen, with
+        ``mean`` the running mean (weight ``freeze_alpha``) of the intervals between changes.
     gains, method : str
         Gain formula ('paper'|'exact') and discretisation ('zoh'|'tustin'|'euler').
     L : ndarray (4,)
@@ -217,6 +252,12 @@ class ReferenceDesign:
     x_max: float
     max_jump: float
     max_rejected: int
+    max_dropout_n: int
+    reseed_frames: int
+    freeze_min_n: float
+    freeze_factor: float
+    freeze_mean_max_n: float
+    freeze_alpha: float
     gains: str
     method: str
     L: np.ndarray
@@ -242,7 +283,19 @@ def reference_design(device) -> ReferenceDesign:
     p = {k: float(getattr(device, k)) for k in
          ("m", "K_v", "K_m", "K_e", "x_u", "K_m_c", "K_v_c", "w0", "K_i", "i_max", "Ts",
           "x_min", "x_max", "max_jump")}
-    p["max_rejected"] = int(device.max_rejected)
+    # The scaled state can hold any reading within VIEW_RADIUS of x_u: a wider field of view
+    # is narrowed to it (and max_jump to the view's width), so (x - x_u)/1 µm never overflows.
+    p["x_min"] = max(p["x_min"], p["x_u"] - VIEW_RADIUS)
+    p["x_max"] = min(p["x_max"], p["x_u"] + VIEW_RADIUS)
+    p["max_jump"] = min(p["max_jump"], p["x_max"] - p["x_min"])
+    p["max_rejected"] = _count(device.max_rejected)
+    p["max_dropout_n"] = _count(round(float(device.max_dropout) / p["Ts"]))
+    p["reseed_frames"] = min(_count(device.reseed_frames), RUN_MAX)
+    # Bounded so the detector's threshold stays finite (runs are counted up to RUN_MAX).
+    p["freeze_min_n"] = min(float(device.freeze_min_run) / p["Ts"], 2.0 * RUN_MAX)
+    p["freeze_factor"] = min(float(device.freeze_factor), float(RUN_MAX))
+    p["freeze_mean_max_n"] = min(float(device.freeze_mean_max) / p["Ts"], float(RUN_MAX))
+    p["freeze_alpha"] = 1.0 / float(device.freeze_memory)
     gains = str(device.gains)
     method = str(device.method)
     L = geleso_gains(p["w0"], p["m"], p["K_v_c"], p["K_m_c"], gains)
@@ -288,7 +341,12 @@ class ReferenceController:
         self.q = 0.0
         self._status = 0
         self._x_ref_last = d.x_u
-        self._rejected = 0
+        self._y_last = 0.0       # last valid reading - x_u [m]
+        self._mean_run = d.freeze_mean_max_n  # running mean interval between changes [samples]
+        self._n_same = 0         # consecutive valid readings equal to the one before
+        self._n_coast = 0        # consecutive samples without a usable reading
+        self._n_agree = 0        # consecutive fresh readings, each consistent with the last
+        self._n_bad = 0          # consecutive valid readings inconsistent with the last
         self._faulted = False
 
     @property
@@ -309,14 +367,21 @@ class ReferenceController:
         d = self.design
         x_meas = float(x_meas)
         self.q = 0.0
+        self._mean_run = d.freeze_mean_max_n
+        self._n_same = self._n_coast = self._n_agree = self._n_bad = 0
+        # No reading is judged frozen before the reading first changed after init (an indenter
+        # held exactly still from the start, seen by a noise-free camera).
+        self._n_same = -RUN_MAX
         if self._in_view(x_meas):
             self._z = np.array([x_meas - d.x_u, 0.0, 0.0, 0.0])
             self._x_ref_last = x_meas
-            self._rejected, self._faulted, self._status = 0, False, 0
+            self._y_last = x_meas - d.x_u
+            self._faulted, self._status = False, 0
         else:
             self._z = np.zeros(4)
             self._x_ref_last = d.x_u
-            self._rejected, self._faulted = d.max_rejected, True
+            self._y_last = 0.0
+            self._faulted = True
             self._status = MEAS_REJECTED | FAULT
 
     def step(self, x_meas: float, x_ref: float) -> float:
@@ -338,30 +403,70 @@ class ReferenceController:
         x_meas, x_ref = float(x_meas), float(x_ref)
         z = self._z
         x_hat = z[0] + d.x_u
-        meas_ok = self._in_view(x_meas) and abs(x_meas - x_hat) <= d.max_jump
+        coasting = self._n_coast > 0
+        valid = self._in_view(x_meas)
+        y = x_meas - d.x_u if valid else math.nan
+        # Frozen camera: a run of identical readings far longer than the recent intervals
+        # between changes (a live camera's noise or motion changes the reading).
+        same = valid and y == self._y_last
+        threshold = d.freeze_min_n + d.freeze_factor * min(self._mean_run, d.freeze_mean_max_n)
+        frozen = same and self._n_same + 1 >= threshold  # stays so until the reading changes
+        was_frozen = self._n_same >= threshold  # frozen in the previous sample
+        n_same = (min(self._n_same + 1, RUN_MAX) if same else 0) if valid else self._n_same
+        if valid and not same and self._n_same >= 0:
+            self._mean_run += d.freeze_alpha * ((self._n_same + 1) - self._mean_run)
+        fresh = valid and not frozen
+        consistent = valid and abs(y - self._y_last) <= d.max_jump
+        near = fresh and abs(x_meas - x_hat) <= d.max_jump
+        n_agree = (min(self._n_agree + 1, d.reseed_frames) if consistent else 1) if fresh else 0
+        reseed = coasting and fresh and not near and n_agree >= d.reseed_frames
+        use = near or reseed
+        n_coast = 0 if use else min(self._n_coast + 1, d.max_dropout_n + 1)
+        # Readings in a row that jump from the one before; the max_rejected-th latches.
+        jumped = valid and not consistent
+        bad_limit = jumped and self._n_bad >= d.max_rejected - 1
+        n_bad = (0 if consistent else self._n_bad + (0 if bad_limit else 1)) if valid \
+            else self._n_bad
+        self._n_same, self._n_agree, self._n_coast, self._n_bad = n_same, n_agree, n_coast, n_bad
+        if valid:
+            self._y_last = y
         ref_ok = self._in_view(x_ref)
-        if not ref_ok:
-            x_ref = self._x_ref_last
-        self._rejected = 0 if meas_ok else min(self._rejected + 1, d.max_rejected)
-        fault = self._faulted or self._rejected >= d.max_rejected
-        status = (0 if meas_ok else MEAS_REJECTED) | (0 if ref_ok else REF_REJECTED)
-        if fault:
-            # Latched: zero current, state frozen until init.
-            self._faulted = True
-            self._status = status | FAULT
-            return 0.0
+        if not ref_ok or coasting:
+            x_ref = self._x_ref_last  # blind (or an impossible reference): hold the reference
+        fault = self._faulted or n_coast > d.max_dropout_n or bad_limit
+        self._faulted = fault
+        status = ((0 if use else MEAS_REJECTED) | (0 if ref_ok else REF_REJECTED)
+                  | (FROZEN if frozen else 0) | (FAULT if fault else 0)
+                  | (RESEEDED if reseed else 0))
         I_hat = self._I_hat(z)
         u = d.Kff * (x_ref - d.x_u) + d.K_i * self.q - I_hat
-        saturated = abs(u) > d.i_max
-        i = -d.i_max if u < -d.i_max else (d.i_max if u > d.i_max else u)
+        # Faulted (latched until init), or frozen in the previous sample (an observer misled by
+        # a whole run of frozen readings is not coasted on): zero current; the observer keeps
+        # estimating with it.
+        off = fault or was_frozen
+        saturated = not off and abs(u) > d.i_max
+        if off:
+            i = 0.0
+        else:
+            i = -d.i_max if u < -d.i_max else (d.i_max if u > d.i_max else u)
         e = x_ref - x_hat
         # Conditional integration: freeze q only while it would push further into the limit;
         # otherwise integrate within |K_i q| <= i_max (q pinned at 0 when K_i = 0).
         if not (saturated and e * u > 0.0):
             q_max = d.i_max / d.K_i if d.K_i > 0.0 else 0.0
             self.q = min(max(self.q + d.Ts * e, -q_max), q_max)
-        y = x_meas if meas_ok else x_hat  # a rejected reading: the observer coasts
-        self._z = d.Ad @ z + d.Bd @ np.array([i, y - d.x_u])
+        # Not a near reading: the observer coasts on its prediction and sets the virtual
+        # input's rate z4 to 0 (no reading, no evidence that the disturbance is changing).
+        y_obs = x_meas if near else x_hat
+        z_next = d.Ad @ z + d.Bd @ np.array([i, y_obs - d.x_u])
+        if not near:
+            z_next[3] = 0.0
+        if reseed:
+            # Re-seed at the returning reading; the estimate of eq. (11) is kept, so the
+            # current does not jump (bumpless).
+            z_next[2] += (d.K_m_c / d.m) * (z_next[0] - y)
+            z_next[0] = y
+        self._z = z_next
         self._x_ref_last = x_ref
         self._status = status | (SATURATED if saturated else 0)
         return float(i)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import subprocess
 import sys
@@ -11,7 +10,7 @@ import numpy as np
 import pytest
 
 from virco.design.device import (SCHEMA, CAMERA_PIXEL, DeviceError, Device, default_device_path,
-                                 field, load_device)
+                                 load_device)
 
 
 def virco(*args):
@@ -119,9 +118,8 @@ def _hold(device):
 
 def test_hold_check_agrees_with_the_independent_reference(default_device):
     """The same protocol run by the numpy reference controller on the exact piecewise plant,
-    through the pixel camera: the maximum tracking error agrees within a tenth of a pixel."""
+    reading the same camera noise: the maximum tracking error agrees within 0.05 µm."""
     from virco.design import hold
-    from virco.harness.world.camera import Camera
     from virco.harness.experiments.closed_loop import run_closed_loop
     from virco.harness.world.oocyte import ElasticOocyte
     from virco.harness.world.plant import Indenter
@@ -131,12 +129,18 @@ def test_hold_check_agrees_with_the_independent_reference(default_device):
     x_ref = hold.reference(default_device.x_u, default_device.Ts)
     plant = Indenter(default_device, ElasticOocyte(default_device.K_Oo_max, default_device.x_u),
                      x0=x_ref[0])
-    cam = Camera(Ts=default_device.Ts, noise_rms=0.0, quantum="pixel", seed=0)
-    out = run_closed_loop(ReferenceController(default_device), plant, x_ref, camera=cam)
+    class SameNoise:  # the hold check's camera: true position plus its seeded draws
+        Ts = default_device.Ts
+        draws = iter(hold.camera_noise(x_ref.size))
+
+        def measure(self, x_true):
+            return x_true + next(self.draws)
+
+    out = run_closed_loop(ReferenceController(default_device), plant, x_ref, camera=SameNoise())
     ref_error = float(np.max(np.abs(out["x_true"] - out["x_ref"])))
     assert res.passed and res.samples == x_ref.size
-    assert res.max_error == pytest.approx(ref_error, abs=0.1 * CAMERA_PIXEL)
-    assert 0.3e-6 < res.max_error < 0.5e-6  # measured 0.40 µm
+    assert res.max_error == pytest.approx(ref_error, abs=0.05e-6)
+    assert 0.25e-6 < res.max_error < 0.45e-6
     assert res.peak_current == pytest.approx(np.max(np.abs(out["i"])), rel=0.02)
     # Static force balance at the deepest point: (K_m + K_Oo_max) * 10 µm = K_e * i.
     d = default_device
@@ -166,7 +170,7 @@ def test_generate_refuses_a_certified_design_that_cannot_hold(tmp_path, default_
 
 
 def test_hold_check_passes_just_above_the_static_need(default_device):
-    res = _hold(default_device.with_overrides(i_max=1.4))
+    res = _hold(default_device.with_overrides(i_max=1.35))   # 1.314 A needed
     assert res.passed and res.saturated > 0  # saturates on the way in, still holds
 
 

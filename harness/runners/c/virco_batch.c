@@ -682,7 +682,7 @@ static double camera_expose(const virco_trial_t *p, double normal, double x)
     return x;
 }
 
-/* F_Oo now (harness/oocyte.py's force) and whether the tip is in contact (gap > 0). */
+/* F_Oo now (harness/world/oocyte.py's force) and whether the tip is in contact (gap > 0). */
 static double plant_force(const plant_t *pl, int *contact)
 {
     const virco_trial_t *p = pl->p;
@@ -882,9 +882,9 @@ void virco_batch_trace(const virco_trial_t *trial, size_t n, const double *x_ref
     (void)run_trial(trial, n, x_ref, Ts, substeps, out, &tr);
 }
 
-/* A scenario run (harness/scenarios.py): the camera's draws `noise` (NULL without noise) and
+/* A scenario run (harness/experiments/scenarios.py): the camera's draws `noise` (NULL without noise) and
  * the surface of each sample `x_c` (NULL: fixed) in; every record of the closed loop out, one
- * per sample, as harness/closed_loop.py's run_closed_loop returns them. The run ends early, as
+ * per sample, as harness/experiments/closed_loop.py's run_closed_loop returns them. The run ends early, as
  * the Python loop run in chunks does, after a chunk of `chunk` samples that leaves the indenter
  * outside [x_min, x_max]. Returns the number of samples run; `end` receives the plant's final
  * position, velocity and dashpot extension. */
