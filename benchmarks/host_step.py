@@ -46,7 +46,7 @@ K_OO = 0.02
 AMPLITUDE, PERIOD = 10e-6, 4000
 
 _ABI = ("virco_size", "virco_init", "virco_step", "virco_virtual_input",
-        "virco_position_estimate", "virco_force_estimate", "virco_status")
+        "virco_position_estimate", "virco_force_estimate", "virco_force_eslkf", "virco_status")
 _C = Path(__file__).resolve().parent / "c" / "step_bench.c"
 
 

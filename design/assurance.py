@@ -1,4 +1,5 @@
-"""Design assurance run by ``virco generate``: certificate, hold check, margins, noise figures.
+"""Design assurance run by ``virco generate``: certificate, hold check, margins, noise figures,
+the ES-LKF and the stability of the force-limited loop (:mod:`virco.design.force_limit`).
 
 :func:`assess` refuses a design the certificate does not pass (:class:`CertificateError`, a
 ``ValueError``, so the command line prints one line and exits 2 before writing anything), or one
@@ -25,6 +26,8 @@ import math
 
 from .certificate import Certificate, CertificateError, certify
 from .control_law import ControlLaw, make_control_law
+from .eslkf import ESLKF, make_eslkf
+from .force_limit import LimitCheck, LimitError, check_limited_loop
 from .hold import HoldError, HoldResult, hold_check
 from .loop import PLANT_PARAMETERS
 from .margins import Margins, margins
@@ -41,12 +44,15 @@ SIGNIFICANT_DIGITS = 7
 
 @dataclasses.dataclass(frozen=True)
 class Assurance:
-    """The certificate and, for a certified design, its margins, noise figures and hold check."""
+    """The certificate and, for a certified design, its margins, noise figures and hold check,
+    the ES-LKF and the stability check of the force-limited loop."""
 
     certificate: Certificate
     margins: dict[str, Margins]
     noise: dict[str, NoiseFigures]
     hold: HoldResult | None = None
+    eslkf: ESLKF | None = None
+    force_limit: LimitCheck | None = None
 
     def to_json(self) -> dict:
         """``{"certificate": ..., "margins": ..., "noise": ..., "hold": ...}`` for
@@ -57,6 +63,8 @@ class Assurance:
             "noise": {"unit": "RMS per 1 um RMS of white camera noise",
                       **{k: n.to_json() for k, n in self.noise.items()}},
             **({} if self.hold is None else {"hold": self.hold.to_json()}),
+            **({} if self.eslkf is None else {"eslkf": self.eslkf.to_json()}),
+            **({} if self.force_limit is None else {"force_limit": self.force_limit.to_json()}),
         })
 
     def summary(self) -> list[str]:
@@ -77,6 +85,14 @@ class Assurance:
                          f"{n.position * 0.05:.4f} um)")
         if self.hold is not None:
             lines.append(self.hold.summary())
+        if self.eslkf is not None:
+            e = self.eslkf
+            lines.append(f"ES-LKF: camera noise {e.sigma * 1e6:g} um, force-rate intensity "
+                         f"{e.q:g} N^2/s^3, latency {e.latency}: bandwidth {e.w_f:.1f} rad/s, "
+                         f"poles |z| <= {max(abs(e.poles)):.4f}, force error "
+                         f"{e.force_std * 1e9:.2f} nN RMS (model)")
+        if self.force_limit is not None:
+            lines.append(self.force_limit.message())
         return lines
 
 
@@ -95,6 +111,8 @@ def assess(design: Design, law: ControlLaw | None = None) -> Assurance:
         When the certificate refuses the design; the message names the worst case.
     HoldError
         When the design cannot hold the indenter (:mod:`virco.design.hold`).
+    LimitError
+        When the force-limited loop is not stable somewhere on the grid.
     """
     cert = certify(design)
     if not cert.passed:
@@ -103,6 +121,11 @@ def assess(design: Design, law: ControlLaw | None = None) -> Assurance:
     if not hold.passed:
         raise HoldError(hold)
     dev = design.device
+    eslkf = make_eslkf(dev)
+    limit = check_limited_loop(design, eslkf)
+    if not limit.passed:
+        raise LimitError(limit.message() + "; raise safety.K_limit (the stiffness the limit "
+                         "assumes) to at least the stiffest oocyte")
     w = cert.worst_case()
     worst_factors = [w["factors"][p] for p in PLANT_PARAMETERS]
     return Assurance(
@@ -116,6 +139,8 @@ def assess(design: Design, law: ControlLaw | None = None) -> Assurance:
             "K_Oo_max": noise_figures(design, dev.K_Oo_max),
         },
         hold=hold,
+        eslkf=eslkf,
+        force_limit=limit,
     )
 
 

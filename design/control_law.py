@@ -51,11 +51,13 @@ import casadi as ca
 import numpy as np
 
 from . import model
+from .eslkf import make_eslkf
+from .force_law import eslkf_force, eslkf_state_names, eslkf_update, force_limit
 from .synthesis import X_SCALE, Design
 
 __all__ = ["Constant", "ControlLaw", "make_control_law", "STATUS_BITS", "STATE_NAMES",
            "STATUS_SATURATED", "STATUS_MEAS_REJECTED", "STATUS_REF_REJECTED", "STATUS_FAULT",
-           "STATUS_FROZEN", "STATUS_RESEEDED", "INT_STATE_NAMES", "VIEW_RADIUS", "COUNT_MAX",
+           "STATUS_FROZEN", "STATUS_RESEEDED", "STATUS_LIMITED", "INT_STATE_NAMES", "VIEW_RADIUS", "COUNT_MAX",
            "RUN_MAX", "INT_INPUTS", "INT_OUTPUTS"]
 
 #: The last step's command exceeded ``i_max`` and was clamped.
@@ -74,6 +76,8 @@ STATUS_FAULT = 1 << 3
 STATUS_FROZEN = 1 << 4
 #: The coasting observer re-seeded itself from consistent returning readings this sample.
 STATUS_RESEEDED = 1 << 5
+#: The force limit capped the reference: the ES-LKF's force on the oocyte approaches F_max.
+STATUS_LIMITED = 1 << 6
 
 #: Readings further than this from x_u [m] lie outside any field of view the firmware accepts.
 VIEW_RADIUS = 1.0
@@ -96,6 +100,8 @@ STATUS_BITS = {
                "its recent intervals between changes); the observer coasts"),
     "RESEEDED": (STATUS_RESEEDED, "the coasting observer re-seeded itself from consistent "
                  "returning readings (bumpless)"),
+    "LIMITED": (STATUS_LIMITED, "the reference was capped so that the force on the oocyte "
+                "(-F_Oo, ES-LKF) stays within F_max"),
 }
 
 #: The controller state vector of VIRCO, scaled.
@@ -276,14 +282,17 @@ def make_control_law(design: Design) -> ControlLaw:
     # held exactly still from the start, seen by a noise-free camera, is not judged frozen.
     run_start = t.integer("run_start", -RUN_MAX, "run of identical readings at init")
 
-    xs = ca.SX.sym("xs", len(STATE_NAMES))
+    # The ES-LKF (design/eslkf.py) runs beside the GeLESO; its scaled state follows VIRCO's.
+    eslkf = make_eslkf(dev)
+    state_names = STATE_NAMES + eslkf_state_names(eslkf)
+    n_v = len(STATE_NAMES)
+    xs = ca.SX.sym("xs", len(state_names))
     zs, qs, dref_last, ys_last, run_mean = xs[:4], xs[4], xs[5], xs[6], xs[7]
+    es = xs[n_v:]
     ns = ca.SX.sym("ns", len(INT_STATE_NAMES))
     n_same, n_coast, n_agree, n_bad, faulted = (ns[k] for k in range(5))
     x_meas = ca.SX.sym("x_meas")
     x_ref = ca.SX.sym("x_ref")
-    p = t.vector()
-    ip = t.int_vector()
 
     # Validation first. Every comparison with NaN is false, so NaN and +-inf fail the range
     # tests, and if_else selects (it never multiplies by 0), so a rejected value cannot leak.
@@ -325,8 +334,11 @@ def make_control_law(design: Design) -> ControlLaw:
     # Blind in the previous sample (or an impossible reference): hold the reference.
     dref = ca.if_else(ca.logic_and(ref_ok, ca.logic_not(coasting)),
                       (x_ref - x_u) * inv_x_scale, dref_last)
+    # Force limit: the reference capped so that the ES-LKF's force on the oocyte stays below
+    # F_max (design/force_limit.py); dref_last keeps the reference asked for.
+    dref_eff, limited = force_limit(t, dev, eslkf, zs[0], es, dref, x_lo)
     I_hat = (cI @ zs)[0]
-    u = kff * dref + ki * qs - I_hat
+    u = kff * dref_eff + ki * qs - I_hat
     high = u > i_max
     low = u < -i_max
     clamped = ca.if_else(high, i_max, ca.if_else(low, -i_max, u))
@@ -337,7 +349,7 @@ def make_control_law(design: Design) -> ControlLaw:
     off = ca.logic_or(fault, n_same >= threshold)
     i = ca.if_else(off, 0, clamped)
     saturated = ca.logic_and(ca.logic_not(off), ca.logic_or(high, low))
-    e = dref - zs[0]
+    e = dref_eff - zs[0]
     hold = ca.logic_and(saturated, e * u > 0)
     q_int = qs + Ts * e
     qs_next = ca.if_else(hold, qs, ca.if_else(q_int > qs_max, qs_max,
@@ -349,7 +361,14 @@ def make_control_law(design: Design) -> ControlLaw:
     zs_next = ca.vertcat(ca.if_else(reseed, dmeas, zs_pred[0]), zs_pred[1],
                          ca.if_else(reseed, zs_pred[2] + z3_per_z1 * (dmeas - zs_pred[0]),
                                     zs_pred[2]), ca.if_else(near, zs_pred[3], 0))
-    running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next)
+    # The ES-LKF with the current applied: corrected by a used reading, coasting otherwise;
+    # at a re-seed its positions (and delayed positions) move to the reading, its velocity and
+    # force stay (bumpless, like the GeLESO's).
+    es_pred = eslkf_update(t, eslkf, es, i, dmeas, near)
+    es_next = ca.vertcat(ca.if_else(reseed, dmeas, es_pred[0]), es_pred[1:4],
+                         *[ca.if_else(reseed, dmeas, es_pred[4 + j])
+                           for j in range(eslkf.latency)])
+    running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next, es_next)
     xs_next = running
     ns_next = ca.vertcat(n_same_next, n_coast_next, n_agree_next, n_bad_next,
                          ca.if_else(fault, 1, 0))
@@ -358,8 +377,13 @@ def make_control_law(design: Design) -> ControlLaw:
               + ca.if_else(ref_ok, 0, STATUS_REF_REJECTED)
               + ca.if_else(fault, STATUS_FAULT, 0)
               + ca.if_else(frozen, STATUS_FROZEN, 0)
-              + ca.if_else(reseed, STATUS_RESEEDED, 0))
+              + ca.if_else(reseed, STATUS_RESEEDED, 0)
+              + ca.if_else(ca.logic_and(limited, ca.logic_not(off)), STATUS_LIMITED, 0))
 
+    F_eslkf = eslkf_force(t, eslkf, es)
+    # The tables are complete only now: the force measurement adds its entries as it is built.
+    p = t.vector()
+    ip = t.int_vector()
     step = ca.Function("virco_core_step", [xs, ns, x_meas, x_ref, p, ip],
                        [i, xs_next, ns_next, status],
                        ["xs", "ns", "x_meas", "x_ref", "p", "ip"],
@@ -367,17 +391,19 @@ def make_control_law(design: Design) -> ControlLaw:
     # An impossible first reading starts the controller faulted: zero current until a new init.
     init_ok = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     start = ca.if_else(init_ok, dmeas, 0)
-    xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_max)
+    xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_max,
+                         start, 0, 0, 0, *([start] * eslkf.latency))
     ns_init = ca.vertcat(run_start, 0, 0, 0, ca.if_else(init_ok, 0, 1))
     init = ca.Function("virco_core_init", [x_meas, p, ip],
                        [xs_init, ns_init,
                         ca.if_else(init_ok, 0, STATUS_MEAS_REJECTED + STATUS_FAULT)],
                        ["x_meas", "p", "ip"], ["xs", "ns", "status"])
     estimates = ca.Function("virco_core_estimates", [xs, p],
-                            [I_hat, x_scale * zs[0] + x_u, (cF @ zs)[0]],
-                            ["xs", "p"], ["I_hat", "x_hat", "F_hat"])
+                            [I_hat, x_scale * zs[0] + x_u, (cF @ zs)[0],
+                             F_eslkf],
+                            ["xs", "p"], ["I_hat", "x_hat", "F_hat", "F_eslkf"])
     return ControlLaw(step=step, init=init, estimates=estimates, constants=tuple(t.constants),
-                      state_names=STATE_NAMES, status_bits=STATUS_BITS,
+                      state_names=state_names, status_bits=STATUS_BITS,
                       int_constants=tuple(t.int_constants), int_state_names=INT_STATE_NAMES)
 
 

@@ -41,7 +41,12 @@ from .device import Device
 from .discretize import discretize, expm
 from .synthesis import X_SCALE
 
-__all__ = ["ESLKF", "continuous_model", "make_eslkf"]
+__all__ = ["ESLKF", "continuous_model", "make_eslkf", "GAIN_DIGITS"]
+
+#: Significant digits of the Kalman gain. The Riccati solution comes from LAPACK, whose last
+#: bits may differ between builds; the rounded gain (far more digits than optimality needs)
+#: keeps the firmware's constants, and so its bytes, the same everywhere.
+GAIN_DIGITS = 12
 
 
 def continuous_model(sym: dict[str, ca.SX]) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -174,8 +179,11 @@ def make_eslkf(device: Device) -> ESLKF:
     R_s = (sigma / X_SCALE) ** 2
     P_s = scipy.linalg.solve_discrete_are(A_s.T, C_s[:, None], Q_s, np.array([[R_s]]))
     K_s = P_s @ C_s / (C_s @ P_s @ C_s + R_s)
-    Ad_s = A_s - np.outer(A_s @ K_s, C_s)
-    Bd_s = np.column_stack([B_s, A_s @ K_s])
+    K_s = np.array([float(f"{k:.{GAIN_DIGITS}g}") for k in K_s])
+    # A K in CasADi (plain loops, no BLAS): the constants are deterministic from here on.
+    AK = np.array(ca.DM(A_s) @ ca.DM(K_s), dtype=float).ravel()
+    Ad_s = A_s - np.outer(AK, C_s)
+    Bd_s = np.column_stack([B_s, AK])
 
     def si(M):
         return M * S[:, None] / S[None, :]

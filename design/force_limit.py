@@ -122,8 +122,10 @@ class LimitCheck:
     def message(self) -> str:
         w = self.worst_case()
         verdict = "stable" if self.passed else "NOT stable"
+        mode = (f"slowest mode {w['time_constant']:.3g} s" if math.isfinite(w["time_constant"])
+                else "unstable")
         return (f"force-limited loop {verdict}: worst spectral radius "
-                f"{w['spectral_radius']:.6f} (slowest mode {w['time_constant']:.3g} s) at "
+                f"{w['spectral_radius']:.6f} ({mode}) at "
                 f"K_Oo = {w['K_Oo']:.4g} N/m, latency {w['latency']}, over K_Oo in "
                 f"[{self.K_Oo[0]:.4g}, {self.K_Oo[-1]:.4g}] N/m")
 

@@ -64,6 +64,8 @@ import numpy as np
 from .control_law import (STATUS_MEAS_REJECTED, STATUS_REF_REJECTED, STATUS_SATURATED,
                           ControlLaw, _Table)
 from .device import Device
+from .eslkf import make_eslkf
+from .force_law import eslkf_force, eslkf_state_names, eslkf_update
 from .loop import plant_zoh
 from .synthesis import X_SCALE
 
@@ -242,11 +244,14 @@ def make_pid_law(design) -> ControlLaw:
     K_m_s = t.scalar("K_m_s", dev.K_m * X_SCALE, "K_m*x_scale, magnetic spring [N per µm]")
     K_e = t.scalar("K_e", dev.K_e, "coil electric stiffness [N/A]")
 
-    xs = ca.SX.sym("xs", len(PID_STATE_NAMES))
+    # The ES-LKF observes the baseline's loop as it observes VIRCO's: the same ABI.
+    eslkf = make_eslkf(dev)
+    state_names = PID_STATE_NAMES + eslkf_state_names(eslkf)
+    xs = ca.SX.sym("xs", len(state_names))
     I, D, dx_last, dref_last, i_last = (xs[k] for k in range(5))
+    es = xs[len(PID_STATE_NAMES):]
     x_meas = ca.SX.sym("x_meas")
     x_ref = ca.SX.sym("x_ref")
-    p = t.vector()
 
     # Every comparison with NaN is false, so NaN and +-inf fail the range tests; if_else
     # selects, so a rejected value cannot leak into the state.
@@ -267,7 +272,10 @@ def make_pid_law(design) -> ControlLaw:
     I_int = I + ki * e
     I_next = ca.if_else(hold, I, ca.if_else(I_int > i_max, i_max,
                                             ca.if_else(I_int < -i_max, -i_max, I_int)))
-    xs_next = ca.vertcat(I_next, D_next, dx, dref, i)
+    es_next = eslkf_update(t, eslkf, es, i, (x_meas - x_u) * inv_x_scale, meas_ok)
+    xs_next = ca.vertcat(I_next, D_next, dx, dref, i, es_next)
+    F_eslkf = eslkf_force(t, eslkf, es)
+    p = t.vector()
     status = (ca.if_else(saturated, STATUS_SATURATED, 0)
               + ca.if_else(meas_ok, 0, STATUS_MEAS_REJECTED)
               + ca.if_else(ref_ok, 0, STATUS_REF_REJECTED))
@@ -282,12 +290,14 @@ def make_pid_law(design) -> ControlLaw:
     init_ok = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     start = ca.if_else(init_ok, (x_meas - x_u) * inv_x_scale, 0)
     init = ca.Function("pid_core_init", [x_meas, p, ip],
-                       [ca.vertcat(0, 0, start, start, 0), ca.SX(0, 1),
+                       [ca.vertcat(0, 0, start, start, 0, start, 0, 0, 0,
+                                   *([start] * eslkf.latency)), ca.SX(0, 1),
                         ca.if_else(init_ok, 0, STATUS_MEAS_REJECTED)],
                        ["x_meas", "p", "ip"], ["xs", "ns", "status"])
     # Quasi-static eq. (3): 0 = K_e i + F_Oo - K_m (x - x_u).
     estimates = ca.Function("pid_core_estimates", [xs, p],
-                            [ca.SX(0), x_scale * dx_last + x_u, K_m_s * dx_last - K_e * i_last],
-                            ["xs", "p"], ["I_hat", "x_hat", "F_hat"])
+                            [ca.SX(0), x_scale * dx_last + x_u, K_m_s * dx_last - K_e * i_last,
+                             F_eslkf],
+                            ["xs", "p"], ["I_hat", "x_hat", "F_hat", "F_eslkf"])
     return ControlLaw(step=step, init=init, estimates=estimates, constants=tuple(t.constants),
-                      state_names=PID_STATE_NAMES, status_bits=PID_STATUS_BITS)
+                      state_names=state_names, status_bits=PID_STATUS_BITS)

@@ -59,6 +59,8 @@ import scipy.linalg
 
 #: Status bits of the ABI (virco.h's VIRCO_STATUS_*; a test compares them with the header).
 SATURATED, MEAS_REJECTED, REF_REJECTED, FAULT, FROZEN, RESEEDED = 1, 2, 4, 8, 16, 32
+#: The force limit capped the reference (ReferenceESLKF and the cap, below).
+LIMITED = 64
 
 #: Readings further than this from x_u [m] are outside any field of view the firmware accepts.
 VIEW_RADIUS = 1.0
@@ -72,7 +74,7 @@ def _count(n) -> int:
     return int(min(max(int(n), 1), COUNT_MAX))
 
 __all__ = [
-    "SATURATED", "MEAS_REJECTED", "REF_REJECTED", "FAULT", "FROZEN", "RESEEDED",
+    "SATURATED", "MEAS_REJECTED", "REF_REJECTED", "FAULT", "FROZEN", "RESEEDED", "LIMITED",
     "VIEW_RADIUS", "COUNT_MAX",
     "geleso_gains",
     "geleso_matrices",
@@ -80,7 +82,7 @@ __all__ = [
     "ReferenceDesign",
     "reference_design",
     "ReferenceController",
-    "LIMITED", "eslkf_model", "riccati_doubling", "ReferenceESLKF", "ForceLimitedReference",
+    "eslkf_model", "riccati_doubling", "ReferenceESLKF",
 ]
 
 
@@ -329,9 +331,15 @@ class ReferenceController:
     docstring.
     """
 
-    def __init__(self, device):
+    def __init__(self, device, limit: bool = True):
         self.design = reference_design(device)
         d = self.design
+        #: The ES-LKF beside the observer and the force limit in front of the law
+        #: (below); ``limit=False`` leaves the reference uncapped.
+        self.eslkf = ReferenceESLKF(device)
+        self.limit = bool(limit)
+        self.F_max, self.K_limit = float(device.F_max), float(device.K_limit)
+        self.x_ref_effective = math.nan
         self.Ad, self.Bd, self.L, self.Kff = d.Ad, d.Bd, d.L, d.Kff
         self.A_obs, self.B_g = d.A_obs, d.B_g
         self.poles_c, self.poles_d = d.poles_c, d.poles_d
@@ -383,6 +391,7 @@ class ReferenceController:
             self._y_last = 0.0
             self._faulted = True
             self._status = MEAS_REJECTED | FAULT
+        self.eslkf.init(d.x_u + self._z[0])
 
     def step(self, x_meas: float, x_ref: float) -> float:
         """One control sample.
@@ -438,8 +447,17 @@ class ReferenceController:
         status = ((0 if use else MEAS_REJECTED) | (0 if ref_ok else REF_REJECTED)
                   | (FROZEN if frozen else 0) | (FAULT if fault else 0)
                   | (RESEEDED if reseed else 0))
+        # The force limit caps the reference the law sees; the one asked for is kept.
+        x_eff, limited = x_ref, False
+        # Armed once the force on the oocyte reaches F_max/2: below it the reference passes
+        # untouched, whatever its steps.
+        if self.limit and -self.eslkf.force() >= 0.5 * self.F_max:
+            cap = x_hat + (self.F_max + self.eslkf.force()) / self.K_limit
+            if x_ref > cap:
+                x_eff, limited = max(cap, d.x_min), True
+        self.x_ref_effective = x_eff
         I_hat = self._I_hat(z)
-        u = d.Kff * (x_ref - d.x_u) + d.K_i * self.q - I_hat
+        u = d.Kff * (x_eff - d.x_u) + d.K_i * self.q - I_hat
         # Faulted (latched until init), or frozen in the previous sample (an observer misled by
         # a whole run of frozen readings is not coasted on): zero current; the observer keeps
         # estimating with it.
@@ -449,7 +467,7 @@ class ReferenceController:
             i = 0.0
         else:
             i = -d.i_max if u < -d.i_max else (d.i_max if u > d.i_max else u)
-        e = x_ref - x_hat
+        e = x_eff - x_hat
         # Conditional integration: freeze q only while it would push further into the limit;
         # otherwise integrate within |K_i q| <= i_max (q pinned at 0 when K_i = 0).
         if not (saturated and e * u > 0.0):
@@ -467,8 +485,15 @@ class ReferenceController:
             z_next[2] += (d.K_m_c / d.m) * (z_next[0] - y)
             z_next[0] = y
         self._z = z_next
+        # The ES-LKF: corrected by a used reading, coasting otherwise; a re-seed moves its
+        # positions to the reading and keeps its velocity and force.
+        self.eslkf.update(x_meas if near else None, i)
+        if reseed:
+            self.eslkf.s[0] = y
+            self.eslkf.s[4:] = y
         self._x_ref_last = x_ref
-        self._status = status | (SATURATED if saturated else 0)
+        self._status = (status | (SATURATED if saturated else 0)
+                        | (LIMITED if limited and not off else 0))
         return float(i)
 
     def _I_hat(self, z: np.ndarray) -> float:
@@ -502,8 +527,12 @@ class ReferenceController:
         return float(d.K_e * self.virtual_input() + (d.K_v - d.K_v_c) * z2
                      + (d.K_m - d.K_m_c) * z1)
 
+    def force_eslkf(self) -> float:
+        """The ES-LKF's F_hat_Oo [N] of the state now held, eq. (3)'s sign."""
+        return self.eslkf.force()
+
     def status(self) -> int:
-        """Status word of the last step: SATURATED, MEAS_REJECTED, REF_REJECTED, FAULT bits."""
+        """Status word of the last step: the VIRCO_STATUS_* bits."""
         return int(self._status)
 
     def run(self, x_meas, x_ref) -> dict[str, np.ndarray]:
@@ -524,13 +553,14 @@ class ReferenceController:
         x_meas, x_ref = np.broadcast_arrays(np.asarray(x_meas, float), np.asarray(x_ref, float))
         n = x_meas.size
         out = {k: np.empty(n) for k in
-               ("i", "virtual_input", "position_estimate", "force_estimate")}
+               ("i", "virtual_input", "position_estimate", "force_estimate", "force_eslkf")}
         out["status"] = np.empty(n, dtype=np.uint32)
         for k, (xm, xr) in enumerate(zip(x_meas.ravel(), x_ref.ravel())):
             out["i"][k] = self.step(float(xm), float(xr))
             out["virtual_input"][k] = self.virtual_input()
             out["position_estimate"][k] = self.position_estimate()
             out["force_estimate"][k] = self.force_estimate()
+            out["force_eslkf"][k] = self.force_eslkf()
             out["status"][k] = self._status
         return out
 
@@ -568,22 +598,21 @@ class ReferenceController:
 #
 # The force limiter
 # -----------------
-# ``P_hat = -F_hat`` is the force the indenter applies to the oocyte. Before the controller's
-# step, the reference is capped::
+# :class:`ReferenceController` runs this filter beside its observer and caps its reference with
+# it. ``P_hat = -F_hat`` is the force the indenter applies to the oocyte. Once it has reached
+# ``F_max/2``, the reference is capped before the law::
 #
 #     x_cap_k = x_hat_k + (F_max - P_hat_k) / K_limit
 #     x_eff_k = min(x_ref_k, x_cap_k)        (LIMITED when x_cap_k < x_ref_k)
 #
-# ``x_ref_k`` is the reference after validation (a rejected one is replaced by the last valid
-# one, which the cap never changes), ``x_hat_k`` the GeLESO's position estimate, ``P_hat_k`` the
+# ``x_ref_k`` is the reference after validation (a rejected one, or any while the observer
+# coasted, is replaced by the last one, which the cap never changes), ``x_hat_k`` the GeLESO's position estimate, ``P_hat_k`` the
 # ES-LKF's prediction, both held before the sample, ``K_limit`` the stiffest oocyte the limit is
 # for; the capped reference is kept inside the field of view, ``x_eff_k >= x_min``. On an
 # elastic oocyte no stiffer than ``K_limit`` a reference at the cap asks for at most ``F_max``;
 # while limited the integrator integrates ``(F_max - P_hat)/K_limit``, so the force settles at
-# ``F_max`` exactly.
-
-#: Status bit of the force limiter: the reference was capped so that -F_Oo stays <= F_max.
-LIMITED = 1 << 4
+# ``F_max`` exactly. The filter coasts when the observer does not use a reading, and a re-seed
+# of the observer moves the filter's positions to the reading.
 
 # The reference's own internal units (µm, µm/s, nN, nN/s): the covariances then span a few
 # decades instead of twenty.
@@ -722,98 +751,3 @@ class ReferenceESLKF:
     def position(self) -> float:
         """x_hat [m] of the state now held, camera frame."""
         return float(self.s[0] + self.x_u)
-
-
-class ForceLimitedReference:
-    """The reference controller with the ES-LKF beside it and the force limiter in front.
-
-    The same ABI as :class:`~virco.harness.reference.ReferenceController` (``init``, ``step``,
-    the accessors and ``status``, with the LIMITED bit), plus :meth:`force_eslkf`.
-
-    Parameters
-    ----------
-    device : virco.design.device.Device
-    limit : bool
-        Apply the ``[safety]`` force limit (default). False runs the ES-LKF alongside an
-        unchanged controller.
-    """
-
-    def __init__(self, device, limit: bool = True):
-        self.controller = ReferenceController(device)
-        self.eslkf = ReferenceESLKF(device)
-        self.F_max = float(device.F_max)
-        self.K_limit = float(device.K_limit)
-        self.limit = bool(limit)
-        self.x_min, self.x_max = float(device.x_min), float(device.x_max)
-        self._limited = False
-        self.x_ref_effective = math.nan
-
-    def _in_view(self, x: float) -> bool:
-        return math.isfinite(x) and self.x_min <= x <= self.x_max
-
-    def init(self, x_meas: float) -> None:
-        self.controller.init(x_meas)
-        x = float(x_meas)
-        ok = self._in_view(x)
-        self.eslkf.init(x if ok else self.controller.design.x_u)
-        self._x_ref_last = x if ok else self.controller.design.x_u
-        self._limited = False
-        self._ref_rejected = False
-
-    def step(self, x_meas: float, x_ref: float) -> float:
-        """One sample: validate the reference (the last valid one replaces a rejected one),
-        cap it, run the controller on the capped reference, then the ES-LKF on the reading
-        (coasting when the controller rejected it) and the current applied."""
-        x_ref = float(x_ref)
-        ref_ok = self._in_view(x_ref)
-        x_r = x_ref if ref_ok else self._x_ref_last
-        limited = False
-        if self.limit:
-            cap = (self.controller.position_estimate()
-                   + (self.F_max + self.eslkf.force()) / self.K_limit)
-            if x_r > cap:
-                x_r, limited = max(cap, self.x_min), True
-        self.x_ref_effective = x_r
-        i = self.controller.step(x_meas, x_r)
-        status = self.controller.status()
-        if not status & FAULT:
-            self.eslkf.update(None if status & MEAS_REJECTED else float(x_meas), i)
-            if ref_ok:
-                self._x_ref_last = x_ref
-        self._limited = limited and not status & FAULT
-        self._ref_rejected = not ref_ok
-        return i
-
-    def status(self) -> int:
-        return (self.controller.status() | (LIMITED if self._limited else 0)
-                | (REF_REJECTED if self._ref_rejected else 0))
-
-    def force_eslkf(self) -> float:
-        """The ES-LKF's F_hat_Oo [N], eq. (3)'s sign."""
-        return self.eslkf.force()
-
-    def run(self, x_meas, x_ref) -> dict[str, np.ndarray]:
-        """An open-loop trajectory from the current state (call :meth:`init` first), as
-        :meth:`ReferenceController.run`, with ``force_eslkf`` as well."""
-        x_meas, x_ref = np.broadcast_arrays(np.asarray(x_meas, float), np.asarray(x_ref, float))
-        n = x_meas.size
-        keys = ("i", "virtual_input", "position_estimate", "force_estimate", "force_eslkf")
-        out = {k: np.empty(n) for k in keys}
-        out["status"] = np.empty(n, dtype=np.uint32)
-        for k, (xm, xr) in enumerate(zip(x_meas.ravel(), x_ref.ravel())):
-            out["i"][k] = self.step(float(xm), float(xr))
-            out["virtual_input"][k] = self.virtual_input()
-            out["position_estimate"][k] = self.position_estimate()
-            out["force_estimate"][k] = self.force_estimate()
-            out["force_eslkf"][k] = self.force_eslkf()
-            out["status"][k] = self.status()
-        return out
-
-    def force_estimate(self) -> float:
-        return self.controller.force_estimate()
-
-    def position_estimate(self) -> float:
-        return self.controller.position_estimate()
-
-    def virtual_input(self) -> float:
-        return self.controller.virtual_input()

@@ -31,6 +31,7 @@ from virco.design.identification import identify_files
 from virco.design.records import write_record
 from virco.harness.experiments.simulated_records import free_response_record, pixel_camera, steps_record
 from virco.outputs import RECORD, OutputError
+from virco.harness.runners.target import BUDGET
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The tools each check needs (a check may be skipped only where one is missing, never in CI);
@@ -212,7 +213,8 @@ def test_checks_are_recorded_with_their_numbers(manifest, default_device):
         "spectral_radius"] <= cert["bound"] == manifest["certificate"]["bound"]
     if checks["cross_build"]["status"] == "passed":
         m = checks["cross_build"]["measured"]
-        assert m["flash_bytes"] < 2048 and m["state_bytes"] < 64 and m["step_stack_bytes"] < 100
+        assert (m["flash_bytes"] < BUDGET["flash"] and m["state_bytes"] < BUDGET["state"]
+                and m["step_stack_bytes"] < BUDGET["step_stack"])
         assert manifest["target_build"]["folder"] == "float"
     if checks["pil"]["status"] == "passed":
         for k in K:

@@ -14,7 +14,7 @@ import scipy.linalg
 from virco.design.eslkf import make_eslkf
 from virco.harness.world.camera import Camera
 from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop
-from virco.harness.reference import ForceLimitedReference, ReferenceESLKF
+from virco.harness.reference import ReferenceController, ReferenceESLKF
 from virco.harness.world.plant import Indenter
 from virco.harness.experiments.scenarios import make_oocyte
 from virco.harness.experiments.stiffness import branches, fit_contact, force_estimate_error
@@ -22,11 +22,13 @@ from virco.harness.experiments.stiffness import branches, fit_contact, force_est
 
 @pytest.mark.parametrize("latency", [0, 1, 2])
 def test_design_matches_independent_reference(default_device, latency):
-    """Model, process noise, Riccati solution and gain agree to 1e-12 relative."""
+    """Model, process noise and Riccati solution agree to 1e-12 relative, the gain (rounded to
+    GAIN_DIGITS = 12 significant digits in the design) to 1e-11."""
     dev = default_device.with_overrides(latency=latency)
     e, r = make_eslkf(dev), ReferenceESLKF(dev)
-    for a, b in ((e.A, r.A), (e.B, r.B), (e.Q, r.Q), (e.P, r.P), (e.K, r.K)):
+    for a, b in ((e.A, r.A), (e.B, r.B), (e.Q, r.Q), (e.P, r.P)):
         assert np.max(np.abs(a - b)) <= 1e-12 * np.max(np.abs(b))
+    assert np.max(np.abs(e.K - r.K) / np.abs(r.K)) <= 1e-11
     assert e.n == 4 + latency
 
 
@@ -43,7 +45,7 @@ def test_gain_solves_the_riccati_equation_and_filter_is_stable(default_device):
     assert np.abs(e.Ad_s).max() < 2.0 and np.abs(e.Bd_s).max() < 2.0
     # The measurement update is P C'/(C P C' + R): scipy's own gain formula.
     K = scipy.linalg.solve(C @ P @ C.T + R, C @ P).ravel()
-    assert np.allclose(K, e.K, rtol=1e-12)
+    assert np.allclose(K, e.K, rtol=1e-11, atol=0.0)
 
 
 def test_force_rate_model_is_an_integrated_random_walk(default_device):
@@ -58,7 +60,7 @@ def test_force_rate_model_is_an_integrated_random_walk(default_device):
 
 
 def _trial(device, model, K_Oo, seed=0, camera=None, limit=False):
-    ctrl = ForceLimitedReference(device, limit=limit)
+    ctrl = ReferenceController(device, limit=limit)
     _, x_ref = load_unload_reference(device.x_u, device.Ts)
     plant = Indenter(device, make_oocyte(model, K_Oo, device.x_u), x0=x_ref[0])
     cam = camera or Camera(noise_rms=0.05e-6, quantum=0.05e-6, latency=1, seed=seed)
@@ -123,7 +125,7 @@ def test_coasts_on_rejected_readings_and_tracks_after(default_device):
     model and stays within 5 nN of the plant's force through the gap and after it (the
     GeLESO estimate's noise alone is 15 nN peak)."""
     dev = default_device
-    ctrl = ForceLimitedReference(dev, limit=False)
+    ctrl = ReferenceController(dev, limit=False)
     _, x_ref = load_unload_reference(dev.x_u, dev.Ts, depth=5e-6, hold=1.0)
     plant = Indenter(dev, make_oocyte("elastic", 0.02, dev.x_u), x0=x_ref[0])
     cam = Camera(noise_rms=0.05e-6, latency=1, seed=0)

@@ -17,7 +17,7 @@ import pytest
 from virco.harness.reference import ReferenceController
 
 REL_TOL = 1e-9
-OUTPUTS = ("i", "virtual_input", "position_estimate", "force_estimate")
+OUTPUTS = ("i", "virtual_input", "position_estimate", "force_estimate", "force_eslkf")
 
 # Devices that exercise every branch of the design: retuned, exact gains, x_u != 0 (docs/design.md, "x_u in the output injection"),
 # the other discretisations, no integral action.
@@ -65,7 +65,8 @@ def open_loop_inputs(x_u: float, n: int = 3000, seed: int = 7):
 
 def assert_every_path_visited(status: np.ndarray, n_fault: int = 100) -> None:
     n = len(status)
-    for bit in (1, 2, 4, 16, 32):  # saturated, rejected, reference rejected, frozen, re-seeded
+    # saturated, rejected, reference rejected, frozen, re-seeded, force-limited
+    for bit in (1, 2, 4, 16, 32, 64):
         assert np.count_nonzero(status[: n - n_fault] & bit) >= 1, bit
     assert not np.any(status[: n - n_fault] & 8), "the fault must latch only at the end"
     assert np.all(status[-90:] & 8)
@@ -117,8 +118,10 @@ def test_two_controllers_do_not_share_state(make_firmware):
 
 def test_anti_windup_holds_the_integrator_only_when_it_would_wind_up(make_firmware):
     """A reference far out saturates; the first unsaturated current after it returns must match
-    the reference implementation, which it cannot if the integrator wound up."""
-    device, fw = make_firmware()
+    the reference implementation, which it cannot if the integrator wound up. (Open loop, the
+    reading stays put under the full current, which the ES-LKF takes for an obstacle pushing
+    back with K_e i_max = 0.75 µN: the force limit is set out of the way, at 100 µN.)"""
+    device, fw = make_firmware(F_max=1e-4)
     ref = ReferenceController(device)
     n = 400
     x_meas = 1e-9 * (np.arange(n) % 2)  # a live camera: the reading changes every frame

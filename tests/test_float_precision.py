@@ -212,3 +212,18 @@ def test_float_source_has_no_double_arithmetic(make_firmware):
     if "codegen/sx_printer.py" in text:  # the typed printer (the default) types every literal
         assert not unsuffixed, unsuffixed
 
+
+
+def test_float_eslkf_within_a_tenth_of_a_nanonewton_of_double(closed_loop_runs):
+    """The ES-LKF's force in the float firmware against the double reference along the same
+    closed-loop runs (ideal camera, noise and latency, x_u != 0; 0.006-0.05 N/m). The
+    requirement is 0.1 nN RMS; measured 0.1-1.0 pN RMS (3.5 pN max), so the bound is 5 pN:
+    single precision costs nothing next to the filter's own 0.5-1.2 nN against the plant."""
+    worst = 0.0
+    for key, (device, got, want) in closed_loop_runs.items():
+        d = got.trace["force_eslkf"] - want.trace["force_eslkf"]
+        rms = float(np.sqrt(np.mean(d**2)))
+        worst = max(worst, rms)
+        assert rms <= 5e-12, (key, rms)
+        print(f"{key}: ES-LKF float - double {rms:.2e} N RMS, {np.max(np.abs(d)):.2e} N max")
+    print(f"worst {worst:.2e} N RMS")

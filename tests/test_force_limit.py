@@ -18,10 +18,9 @@ from virco.design.force_limit import check_limited_loop, limited_loop
 from virco.design.synthesis import make_design
 from virco.harness.world.camera import Camera
 from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop
-from virco.harness.reference import LIMITED, ForceLimitedReference
 from virco.harness.world.oocyte import ElasticOocyte
 from virco.harness.world.plant import Indenter
-from virco.harness.reference import ReferenceController
+from virco.harness.reference import LIMITED, ReferenceController
 from virco.harness.experiments.scenarios import make_oocyte
 
 F_MAX = 3e-7
@@ -29,7 +28,7 @@ F_MAX = 3e-7
 
 def _limited_run(device, model="elastic", K_Oo=0.05, seed=0):
     dev = device.with_overrides(F_max=F_MAX)
-    ctrl = ForceLimitedReference(dev)
+    ctrl = ReferenceController(dev)
     _, x_ref = load_unload_reference(dev.x_u, dev.Ts, depth=15e-6, ramp_time=3.0, hold=1.0)
     plant = Indenter(dev, make_oocyte(model, K_Oo, dev.x_u, 15e-6), x0=x_ref[0])
     cam = Camera(noise_rms=0.05e-6, quantum=0.05e-6, latency=1, seed=seed)
@@ -80,7 +79,8 @@ def test_tracking_unchanged_when_not_limited(default_device):
     LIMITED bit never set."""
     _, x_ref = load_unload_reference(default_device.x_u, default_device.Ts)
     runs = []
-    for ctrl in (ForceLimitedReference(default_device), ReferenceController(default_device)):
+    for ctrl in (ReferenceController(default_device),
+                 ReferenceController(default_device, limit=False)):
         plant = Indenter(default_device, ElasticOocyte(0.05, default_device.x_u), x0=x_ref[0])
         cam = Camera(noise_rms=0.05e-6, quantum=0.05e-6, latency=1, seed=0)
         runs.append(run_closed_loop(ctrl, plant, x_ref, camera=cam, Ts=default_device.Ts))
@@ -105,14 +105,14 @@ def test_limited_loop_check_passes_for_the_default_and_refuses_a_weak_limit(defa
 
 
 def _state(ctrl, plant, cam):
-    return np.concatenate([[plant.x - plant.x_u, plant.v], ctrl.controller.z,
-                           [ctrl.controller.q, cam._frames[-1] - plant.x_u], ctrl.eslkf.s])
+    return np.concatenate([[plant.x - plant.x_u, plant.v], ctrl.z,
+                           [ctrl.q, cam._frames[-1] - plant.x_u], ctrl.eslkf.s])
 
 
 def _set_state(ctrl, plant, cam, s):
     plant.x, plant.v = s[0] + plant.x_u, s[1]
-    ctrl.controller.z = s[2:6]
-    ctrl.controller.q = s[6]
+    ctrl.z = s[2:6]
+    ctrl.q = s[6]
     cam._frames.clear()
     cam._frames.append(s[7] + plant.x_u)
     ctrl.eslkf.s = s[8:].copy()
@@ -126,8 +126,10 @@ def test_limited_loop_eigenvalues_match_the_reference(default_device, K_Oo):
     radius equals that of design/force_limit.py's model to 1e-10 (measured 1e-12 and 3e-12;
     the models share no code)."""
     dev = default_device.with_overrides(F_max=F_MAX)
-    ctrl = ForceLimitedReference(dev)
-    cam = Camera(noise_rms=0.0, latency=1)
+    ctrl = ReferenceController(dev)
+    # A little noise while settling keeps the readings changing (an exactly still reading
+    # would be judged frozen); the one-step maps are then taken with an ideal camera.
+    cam = Camera(noise_rms=1e-9, latency=1)
     depth = F_MAX / K_Oo
     plant = Indenter(dev, ElasticOocyte(K_Oo, dev.x_u), x0=dev.x_u + depth)
     x_ref = dev.x_u + depth + 5e-6
@@ -136,6 +138,7 @@ def test_limited_loop_eigenvalues_match_the_reference(default_device, K_Oo):
         i = ctrl.step(cam.measure(plant.x), x_ref)
         plant.step(i)
     assert ctrl.status() & LIMITED
+    cam.noise_rms = 0.0
     base = _state(ctrl, plant, cam)
     # Perturbation sizes per state: 10 nm, 10 nm/ms, and the observers' own scales.
     scale = np.abs(base) * 1e-3 + np.concatenate(
@@ -170,8 +173,8 @@ def test_invalid_inputs_are_handled_as_by_the_controller_alone(default_device):
     for arr in (x_meas, x_ref):
         bad = rng.random(n) < 0.05
         arr[bad] = rng.choice([np.nan, np.inf, -np.inf, 2e-3, -2e-3], bad.sum())
-    x_meas[1500:1512] = np.nan  # ten in a row latch the fault
-    a, b = ForceLimitedReference(default_device), ReferenceController(default_device)
+    x_meas[1000:1900] = np.nan  # a dropout longer than max_dropout latches the fault
+    a, b = ReferenceController(default_device), ReferenceController(default_device, limit=False)
     for c in (a, b):
         c.init(0.0)
     seen = 0
@@ -185,13 +188,26 @@ def test_invalid_inputs_are_handled_as_by_the_controller_alone(default_device):
 
 
 def test_run_is_step_by_step(default_device):
-    """ForceLimitedReference.run gives what step and the accessors give, sample by sample."""
+    """ReferenceController.run gives what step and the accessors give, sample by sample."""
     rng = np.random.default_rng(2)
     xm, xr = 0.3e-6 * rng.standard_normal(200), np.linspace(0.0, 3e-6, 200)
-    a, b = ForceLimitedReference(default_device), ForceLimitedReference(default_device)
+    a, b = ReferenceController(default_device), ReferenceController(default_device)
     a.init(0.0), b.init(0.0)
     out = a.run(xm, xr)
     for k in range(200):
         assert out["i"][k] == b.step(xm[k], xr[k]) and out["status"][k] == b.status()
         assert out["force_eslkf"][k] == b.force_eslkf()
         assert out["force_estimate"][k] == b.force_estimate()
+
+
+def test_not_armed_below_half_F_max(default_device):
+    """Out of contact a 200 µm reference step (and back; it saturates the current) is tracked
+    exactly as without the limit: below F_max/2 the cap is not even armed."""
+    dev = default_device
+    runs = []
+    for c in (ReferenceController(dev), ReferenceController(dev, limit=False)):
+        plant = Indenter(dev, None, x0=dev.x_u)
+        x_ref = np.where(np.arange(1500) < 800, dev.x_u + 200e-6, dev.x_u)
+        runs.append(run_closed_loop(c, plant, x_ref, camera=Camera(seed=0), Ts=dev.Ts))
+    assert np.array_equal(runs[0]["i"], runs[1]["i"])
+    assert not np.any(runs[0]["status"] & LIMITED) and np.any(runs[0]["status"] & 1)

@@ -95,7 +95,7 @@ def test_hand_code_equals_the_generated_code_on_every_path(pair):
         assert gen.status() == hand.status(), k
         assert np.array_equal(gen.state(), hand.state()), k
         assert np.array_equal(gen.int_state(), hand.int_state()), k
-        for name in ("virtual_input", "position_estimate", "force_estimate"):
+        for name in ("virtual_input", "position_estimate", "force_estimate", "force_eslkf"):
             assert getattr(gen, name)() == getattr(hand, name)(), (k, name)
         statuses.append(gen.status())
         qs.append(gen.state()[4])
@@ -118,7 +118,7 @@ def test_hand_code_equals_the_generated_code_in_closed_loop(pair):
     device = load_device(default_device_path())
     a = load_unload(gen, device, 0.02, camera=Camera(seed=1)).trace
     b = load_unload(hand, device, 0.02, camera=Camera(seed=1)).trace
-    for key in ("i", "x_true", "position_estimate", "force_estimate", "status"):
+    for key in ("i", "x_true", "position_estimate", "force_estimate", "force_eslkf", "status"):
         assert np.array_equal(a[key], b[key]), key
 
 

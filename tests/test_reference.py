@@ -207,7 +207,8 @@ def test_run_matches_step_by_step(dev):
     a.init(xm[0])
     b.init(xm[0])
     out = a.run(xm, xr)
-    assert set(out) == {"i", "virtual_input", "position_estimate", "force_estimate", "status"}
+    assert set(out) == {"i", "virtual_input", "position_estimate", "force_estimate", "force_eslkf",
+                        "status"}
     for k in range(300):
         assert out["i"][k] == b.step(xm[k], xr[k])
         assert out["virtual_input"][k] == b.virtual_input()

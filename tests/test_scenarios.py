@@ -193,7 +193,7 @@ def test_force_indentation_reports_both_force_estimates(firmware, tmp_path):
     0.6 against 3.6 nN), and its raw force fits the plant's stiffness within 1 %. The ES-LKF a
     scenario replays over the firmware's run is the one run beside the reference controller on
     the same plant and camera, to 1e-18 N (the controllers agree to rounding)."""
-    from virco.harness.reference import ForceLimitedReference
+    from virco.harness.reference import ReferenceController
 
     device, virco, _ = firmware
     plot = tmp_path / "fig6.png"
@@ -205,7 +205,7 @@ def test_force_indentation_reports_both_force_estimates(firmware, tmp_path):
     assert es < 1.0 and es < 0.5 * gel, (es, gel)
     assert _figure(r.stdout, "stiffness_linear_eslkf") == pytest.approx(0.02, rel=0.01)
     runs = [SCENARIOS["force-indentation"](c, device, model="elastic", camera=Camera(seed=2))
-            for c in (virco, ForceLimitedReference(device, limit=False))]
+            for c in (virco, ReferenceController(device, limit=False))]
     diff = np.max(np.abs(runs[0].trace["force_eslkf"] - runs[1].trace["force_eslkf"]))
     assert diff < 1e-18  # measured 4e-21 N
     assert runs[0].figures["eslkf_error_rms"] < 0.5 * runs[0].figures["force_error_rms"]

@@ -37,7 +37,8 @@ SANITIZE = ("-fsanitize=address,undefined", "-fsanitize=float-cast-overflow",
             "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g")
 REPORT_MARKERS = ("ERROR: AddressSanitizer", "runtime error:", "SUMMARY: AddressSanitizer",
                   "SUMMARY: UndefinedBehaviorSanitizer", "LeakSanitizer")
-OUTPUT_KEYS = ("i", "virtual_input", "position_estimate", "force_estimate", "status")
+OUTPUT_KEYS = ("i", "virtual_input", "position_estimate", "force_estimate", "force_eslkf",
+               "status")
 #: Oocyte stiffness of the closed loop [N/m], and its camera (seed, latency in frames).
 K_OO = 0.02
 CAMERA = (3, 1)

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: d2e096def4cdfbfd96fc7b627fcd27cd6f91a4b959648ebfe0c3b1b944b33137
+ * design.json SHA-256: 42614680583fdda3d715e7c3d11596c360ef52ac9712231cdfd7cc658bbe4495
  * Real type: float
  *
  * Parameters (SI units):
@@ -57,7 +57,7 @@
 #include "virco.h"
 
 /* Parameter table of the numeric core, printed to round-trip exactly in float. */
-static const virco_real_t virco_p[44] = {
+static const virco_real_t virco_p[73] = {
     0.529804587f, /* [0] Ad_00: discrete observer matrix on the scaled state, row 0 column 0 */
     0.103490882f, /* [1] Ad_01: discrete observer matrix on the scaled state, row 0 column 1 */
     0.00804456696f, /* [2] Ad_02: discrete observer matrix on the scaled state, row 0 column 2 */
@@ -101,7 +101,36 @@ static const virco_real_t virco_p[44] = {
     5.0f, /* [40] freeze_factor: frozen run per mean interval between changes */
     25.0f, /* [41] freeze_mean_max_n: largest mean interval counted [samples] */
     0.125f, /* [42] freeze_alpha: weight of the newest interval in the running mean */
-    -0.0318877548f /* [43] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
+    -0.0318877548f, /* [43] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
+    20.0f, /* [44] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
+    0.534992218f, /* [45] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
+    -1000.0f, /* [46] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
+    -18.6918602f, /* [47] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
+    1.00006104f, /* [48] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
+    0.0575621799f, /* [49] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
+    0.00166678021f, /* [50] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
+    3.21514017e-05f, /* [51] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
+    -0.154000521f, /* [52] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
+    0.0021066987f, /* [53] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
+    0.990952551f, /* [54] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
+    0.0575621799f, /* [55] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
+    0.00166678021f, /* [56] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
+    -0.180615127f, /* [57] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
+    1.0f, /* [58] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
+    0.0578247495f, /* [59] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
+    -0.147593364f, /* [60] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
+    1.0f, /* [61] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
+    -0.0538132042f, /* [62] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
+    1.0f, /* [63] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
+    -0.143763587f, /* [64] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
+    0.0232417956f, /* [65] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
+    0.154000521f, /* [66] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
+    0.802654386f, /* [67] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
+    0.180615127f, /* [68] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
+    0.147593364f, /* [69] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
+    0.0538132042f, /* [70] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
+    0.143763587f, /* [71] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
+    2.67496123e-08f /* [72] F_scale_e: ES-LKF force per scaled state es3 [N] */
 };
 
 /* Integer table of the numeric core: the limits of the counts. */
@@ -119,7 +148,7 @@ static const int32_t virco_ip[6] = {
  * codegen/sx_printer.py: truth values as int, if_else as one select, literals in float,
  * every output stored after every input is read (so the state is updated in place), the
  * integer state and the status word computed as int and stored as int32_t to ires. */
-/* virco_core_step: (xs[8], ns[5] (integer, iarg[0]), x_meas[1], x_ref[1], p[44], ip[6] (integer, iarg[1])) -> (i[1], xs_next[8], ns_next[5] (integer, ires[0]), status[1] (integer, ires[1])): the 330 SX instructions
+/* virco_core_step: (xs[13], ns[5] (integer, iarg[0]), x_meas[1], x_ref[1], p[73], ip[6] (integer, iarg[1])) -> (i[1], xs_next[13], ns_next[5] (integer, ires[0]), status[1] (integer, ires[1])): the 445 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -170,11 +199,52 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_38 = arg[3][38];
   const virco_real_t xs_4 = arg[0][4];
   const virco_real_t p_30 = arg[3][30];
+  const virco_real_t xs_10 = arg[0][10];
+  const virco_real_t p_47 = arg[3][47];
+  const virco_real_t p_44 = arg[3][44];
+  const virco_real_t p_45 = arg[3][45];
   const virco_real_t x_ref_0 = arg[2][0];
   const virco_real_t xs_5 = arg[0][5];
+  const virco_real_t p_46 = arg[3][46];
   const virco_real_t p_42 = arg[3][42];
+  const virco_real_t p_48 = arg[3][48];
+  const virco_real_t xs_8 = arg[0][8];
+  const virco_real_t p_49 = arg[3][49];
+  const virco_real_t xs_9 = arg[0][9];
+  const virco_real_t p_50 = arg[3][50];
+  const virco_real_t p_51 = arg[3][51];
+  const virco_real_t xs_11 = arg[0][11];
+  const virco_real_t p_52 = arg[3][52];
+  const virco_real_t xs_12 = arg[0][12];
+  const virco_real_t p_66 = arg[3][66];
+  const virco_real_t p_53 = arg[3][53];
+  const virco_real_t p_54 = arg[3][54];
+  const virco_real_t p_55 = arg[3][55];
+  const virco_real_t p_56 = arg[3][56];
+  const virco_real_t p_57 = arg[3][57];
+  const virco_real_t p_68 = arg[3][68];
+  const virco_real_t p_58 = arg[3][58];
+  const virco_real_t p_59 = arg[3][59];
+  const virco_real_t p_60 = arg[3][60];
+  const virco_real_t p_69 = arg[3][69];
+  const virco_real_t p_61 = arg[3][61];
+  const virco_real_t p_62 = arg[3][62];
+  const virco_real_t p_70 = arg[3][70];
+  const virco_real_t p_63 = arg[3][63];
+  const virco_real_t p_64 = arg[3][64];
+  const virco_real_t p_71 = arg[3][71];
   const int32_t ip_4 = iarg[1][4];
   const int32_t ip_1 = iarg[1][1];
+  const virco_real_t p_29 = arg[3][29];
+  const virco_real_t p_27 = arg[3][27];
+  const virco_real_t p_28 = arg[3][28];
+  const virco_real_t p_31 = arg[3][31];
+  const virco_real_t p_16 = arg[3][16];
+  const virco_real_t p_18 = arg[3][18];
+  const virco_real_t p_20 = arg[3][20];
+  const virco_real_t p_22 = arg[3][22];
+  const virco_real_t p_65 = arg[3][65];
+  const virco_real_t p_67 = arg[3][67];
   const virco_real_t t24 = (xs_7 < p_41) ? xs_7 : p_41;
   const int t8 = (p_35 <= x_meas_0) && (x_meas_0 <= p_36);
   const virco_real_t t10 = x_meas_0 - p_24;
@@ -192,173 +262,227 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t t35 = t12 - xs_0;
   const virco_real_t t39 = -t35;
   const int t41 = (t33 && (t35 <= p_37)) && (t39 <= p_37);
-  const virco_real_t t136 = t41 ? t12 : xs_0;
-  const int t82 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
+  const virco_real_t t156 = t41 ? t12 : xs_0;
+  const int t90 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
   const int t43 = 0 < ns_1;
-  const virco_real_t t85 = x_ref_0 - p_24;
-  const virco_real_t t91 = (t82 && (!t43)) ? (t85 * p_25) : xs_5;
-  const virco_real_t t206 = t91 - xs_0;
-  const virco_real_t t214 = p_30 * t206;
-  const virco_real_t t215 = xs_4 + t214;
-  const virco_real_t t219 = -p_38;
-  const virco_real_t t226 = (p_38 < t215) ? p_38 : ((t215 < t219) ? t219 : t215);
-  const virco_real_t t232 = t8 ? t12 : xs_6;
-  const virco_real_t t238 = t29 - xs_7;
-  const virco_real_t t239 = p_42 * t238;
-  const virco_real_t t244 = ((t8 && (!t15)) && (0 <= ns_0)) ? (xs_7 + t239) : xs_7;
+  const virco_real_t t93 = x_ref_0 - p_24;
+  const virco_real_t t99 = (t90 && (!t43)) ? (t93 * p_25) : xs_5;
+  const virco_real_t t83 = xs_0 + p_44;
+  const virco_real_t t85 = p_45 * xs_10;
+  const virco_real_t t86 = t83 + t85;
+  const int t101 = (xs_10 <= p_47) && (t86 < t99);
+  const virco_real_t t111 = t101 ? ((t86 < p_46) ? p_46 : t86) : t99;
+  const virco_real_t t226 = t111 - xs_0;
+  const virco_real_t t234 = p_30 * t226;
+  const virco_real_t t235 = xs_4 + t234;
+  const virco_real_t t239 = -p_38;
+  const virco_real_t t246 = (p_38 < t235) ? p_38 : ((t235 < t239) ? t239 : t235);
+  const virco_real_t t252 = t8 ? t12 : xs_6;
+  const virco_real_t t258 = t29 - xs_7;
+  const virco_real_t t259 = p_42 * t258;
+  const virco_real_t t264 = ((t8 && (!t15)) && (0 <= ns_0)) ? (xs_7 + t259) : xs_7;
+  const virco_real_t t288 = t41 ? t12 : xs_12;
   const int t61 = ((t43 && t33) && (!t41)) && t60;
+  const virco_real_t t335 = p_63 * xs_8;
+  const virco_real_t t337 = p_64 * xs_12;
+  const virco_real_t t338 = t335 + t337;
+  const virco_real_t t340 = p_71 * t288;
+  const virco_real_t t343 = t61 ? t12 : (t338 + t340);
   const int t63 = !(t41 || t61);
   const int t57 = !t52;
   const int t70 = ip_3 <= ns_3;
   const int t73 = (0 < ns_4) || ((t63 && (ip_0 <= ns_1)) || ((t8 && t57) && t70));
-  const virco_real_t t118 = p_0 * xs_0;
-  const virco_real_t t121 = p_1 * xs_1;
-  const virco_real_t t122 = t118 + t121;
-  const virco_real_t t124 = p_2 * xs_2;
-  const virco_real_t t125 = t122 + t124;
-  const virco_real_t t128 = p_3 * xs_3;
-  const virco_real_t t129 = t125 + t128;
-  const virco_real_t t137 = p_17 * t136;
-  const virco_real_t t143 = p_4 * xs_0;
-  const virco_real_t t145 = p_5 * xs_1;
-  const virco_real_t t146 = t143 + t145;
-  const virco_real_t t148 = p_6 * xs_2;
-  const virco_real_t t149 = t146 + t148;
-  const virco_real_t t151 = p_7 * xs_3;
-  const virco_real_t t152 = t149 + t151;
-  const virco_real_t t157 = p_19 * t136;
-  const virco_real_t t161 = p_8 * xs_0;
-  const virco_real_t t163 = p_9 * xs_1;
-  const virco_real_t t164 = t161 + t163;
-  const virco_real_t t166 = p_10 * xs_2;
-  const virco_real_t t167 = t164 + t166;
-  const virco_real_t t169 = p_11 * xs_3;
-  const virco_real_t t170 = t167 + t169;
-  const virco_real_t t175 = p_21 * t136;
-  const virco_real_t t186 = p_12 * xs_0;
-  const virco_real_t t188 = p_13 * xs_1;
-  const virco_real_t t189 = t186 + t188;
-  const virco_real_t t191 = p_14 * xs_2;
-  const virco_real_t t192 = t189 + t191;
-  const virco_real_t t194 = p_15 * xs_3;
-  const virco_real_t t195 = t192 + t194;
-  const virco_real_t t200 = p_23 * t136;
-  const int t287 = !t82;
-  if ((t73 || (t26 <= ((virco_real_t)ns_0)))) {
-    const virco_real_t t302 = 0.0f + t137;
-    const virco_real_t t303 = t129 + t302;
-    const virco_real_t t304 = t61 ? t12 : t303;
-    const virco_real_t t307 = 0.0f + t175;
-    const virco_real_t t308 = t170 + t307;
-    const virco_real_t t309 = t12 - t303;
-    const virco_real_t t310 = p_43 * t309;
-    const virco_real_t t312 = t61 ? (t308 + t310) : t308;
-    const virco_real_t t313 = 0.0f + t200;
-    const virco_real_t t315 = t41 ? (t195 + t313) : 0.0f;
-    res[0][0] = 0.0f;
-    res[1][0] = t304;
-    const virco_real_t t305 = 0.0f + t157;
-    const virco_real_t t306 = t152 + t305;
-    res[1][1] = t306;
-    res[1][2] = t312;
-    res[1][3] = t315;
-    res[1][4] = t226;
-    const int i285 = t63 ? 2 : 0;
-    const int i289 = t287 ? 4 : 0;
-    const int i316 = i285 + i289;
-    const int i292 = t73 ? 8 : 0;
-    const int i317 = i316 + i292;
-    const int i295 = t31 ? 16 : 0;
-    const int i318 = i317 + i295;
-    const int i298 = t61 ? 32 : 0;
-    const int i319 = i318 + i298;
-    ires[1][0] = (int32_t)(i319);
-  } else {
-    const virco_real_t p_29 = arg[3][29];
-    const virco_real_t p_27 = arg[3][27];
-    const virco_real_t p_28 = arg[3][28];
-    const virco_real_t p_31 = arg[3][31];
-    const virco_real_t p_16 = arg[3][16];
-    const virco_real_t p_18 = arg[3][18];
-    const virco_real_t p_20 = arg[3][20];
-    const virco_real_t p_22 = arg[3][22];
-    const virco_real_t t92 = p_27 * t91;
-    const virco_real_t t95 = p_28 * xs_4;
-    const virco_real_t t96 = t92 + t95;
-    const virco_real_t t97 = p_27 * xs_0;
-    const virco_real_t t100 = p_31 * xs_2;
-    const virco_real_t t101 = t97 + t100;
-    const virco_real_t t102 = t96 - t101;
-    const virco_real_t t106 = -p_29;
-    const int t107 = t102 < t106;
-    const int t103 = p_29 < t102;
-    const virco_real_t t113 = t103 ? p_29 : (t107 ? t106 : t102);
-    const virco_real_t t131 = p_16 * t113;
-    const virco_real_t t320 = t131 + t137;
-    const virco_real_t t321 = t129 + t320;
-    const virco_real_t t322 = t61 ? t12 : t321;
-    const virco_real_t t172 = p_20 * t113;
-    const virco_real_t t325 = t172 + t175;
-    const virco_real_t t326 = t170 + t325;
-    const virco_real_t t327 = t12 - t321;
-    const virco_real_t t328 = p_43 * t327;
-    const virco_real_t t330 = t61 ? (t326 + t328) : t326;
-    const virco_real_t t197 = p_22 * t113;
-    const virco_real_t t331 = t197 + t200;
-    const virco_real_t t333 = t41 ? (t195 + t331) : 0.0f;
-    const int t204 = t103 || t107;
-    const virco_real_t t207 = t206 * t102;
-    const virco_real_t t335 = (t204 && (0.0f < t207)) ? xs_4 : t226;
-    res[0][0] = t113;
-    res[1][0] = t322;
-    const virco_real_t t154 = p_18 * t113;
-    const virco_real_t t323 = t154 + t157;
-    const virco_real_t t324 = t152 + t323;
-    res[1][1] = t324;
-    res[1][2] = t330;
-    res[1][3] = t333;
-    res[1][4] = t335;
-    const int i336 = t204 ? 1 : 0;
-    const int i285 = t63 ? 2 : 0;
-    const int i337 = i336 + i285;
-    const int i289 = t287 ? 4 : 0;
-    const int i338 = i337 + i289;
-    const int i292 = t73 ? 8 : 0;
-    const int i339 = i338 + i292;
-    const int i295 = t31 ? 16 : 0;
-    const int i340 = i339 + i295;
-    const int i298 = t61 ? 32 : 0;
-    const int i341 = i340 + i298;
-    ires[1][0] = (int32_t)(i341);
-  }
-  res[1][5] = t91;
-  res[1][6] = t232;
-  res[1][7] = t244;
+  const virco_real_t t138 = p_0 * xs_0;
+  const virco_real_t t141 = p_1 * xs_1;
+  const virco_real_t t142 = t138 + t141;
+  const virco_real_t t144 = p_2 * xs_2;
+  const virco_real_t t145 = t142 + t144;
+  const virco_real_t t148 = p_3 * xs_3;
+  const virco_real_t t149 = t145 + t148;
+  const virco_real_t t157 = p_17 * t156;
+  const virco_real_t t163 = p_4 * xs_0;
+  const virco_real_t t165 = p_5 * xs_1;
+  const virco_real_t t166 = t163 + t165;
+  const virco_real_t t168 = p_6 * xs_2;
+  const virco_real_t t169 = t166 + t168;
+  const virco_real_t t171 = p_7 * xs_3;
+  const virco_real_t t172 = t169 + t171;
+  const virco_real_t t177 = p_19 * t156;
+  const virco_real_t t181 = p_8 * xs_0;
+  const virco_real_t t183 = p_9 * xs_1;
+  const virco_real_t t184 = t181 + t183;
+  const virco_real_t t186 = p_10 * xs_2;
+  const virco_real_t t187 = t184 + t186;
+  const virco_real_t t189 = p_11 * xs_3;
+  const virco_real_t t190 = t187 + t189;
+  const virco_real_t t195 = p_21 * t156;
+  const virco_real_t t206 = p_12 * xs_0;
+  const virco_real_t t208 = p_13 * xs_1;
+  const virco_real_t t209 = t206 + t208;
+  const virco_real_t t211 = p_14 * xs_2;
+  const virco_real_t t212 = t209 + t211;
+  const virco_real_t t214 = p_15 * xs_3;
+  const virco_real_t t215 = t212 + t214;
+  const virco_real_t t220 = p_23 * t156;
+  const virco_real_t t267 = p_48 * xs_8;
+  const virco_real_t t270 = p_49 * xs_9;
+  const virco_real_t t271 = t267 + t270;
+  const virco_real_t t273 = p_50 * xs_10;
+  const virco_real_t t274 = t271 + t273;
+  const virco_real_t t277 = p_51 * xs_11;
+  const virco_real_t t278 = t274 + t277;
+  const virco_real_t t281 = p_52 * xs_12;
+  const virco_real_t t282 = t278 + t281;
+  const virco_real_t t289 = p_66 * t288;
+  const virco_real_t t295 = p_53 * xs_8;
+  const virco_real_t t297 = p_54 * xs_9;
+  const virco_real_t t298 = t295 + t297;
+  const virco_real_t t300 = p_55 * xs_10;
+  const virco_real_t t301 = t298 + t300;
+  const virco_real_t t303 = p_56 * xs_11;
+  const virco_real_t t304 = t301 + t303;
+  const virco_real_t t306 = p_57 * xs_12;
+  const virco_real_t t307 = t304 + t306;
+  const virco_real_t t312 = p_68 * t288;
+  const virco_real_t t316 = p_58 * xs_10;
+  const virco_real_t t318 = p_59 * xs_11;
+  const virco_real_t t319 = t316 + t318;
+  const virco_real_t t321 = p_60 * xs_12;
+  const virco_real_t t322 = t319 + t321;
+  const virco_real_t t324 = p_69 * t288;
+  const virco_real_t t325 = t322 + t324;
+  const virco_real_t t327 = p_61 * xs_11;
+  const virco_real_t t329 = p_62 * xs_12;
+  const virco_real_t t330 = t327 + t329;
+  const virco_real_t t332 = p_70 * t288;
+  const virco_real_t t333 = t330 + t332;
+  const int t386 = !t90;
+  res[1][5] = t99;
+  res[1][6] = t252;
+  res[1][7] = t264;
+  res[1][10] = t325;
+  res[1][11] = t333;
+  res[1][12] = t343;
   const int i29 = ns_0 + 1;
-  const int i250 = (ip_4 <= ns_0) ? ip_4 : i29;
-  const int i251 = t15 ? i250 : 0;
-  const int i254 = t8 ? i251 : ns_0;
-  ires[0][0] = (int32_t)(i254);
-  const int i258 = ns_1 + 1;
-  const int i260 = (ip_0 < ns_1) ? ns_1 : i258;
-  const int i261 = t63 ? i260 : 0;
-  ires[0][1] = (int32_t)(i261);
-  const int i266 = ns_2 + 1;
-  const int i268 = (ip_1 <= ns_2) ? ip_1 : i266;
-  const int i271 = t52 ? i268 : 1;
-  const int i272 = t33 ? i271 : 0;
-  ires[0][2] = (int32_t)(i272);
-  const int i275 = ns_3 + 1;
-  const int i277 = t70 ? ns_3 : i275;
-  const int i278 = t57 ? i277 : 0;
-  const int i281 = t8 ? i278 : ns_3;
-  ires[0][3] = (int32_t)(i281);
-  const int i282 = t73 ? 1 : 0;
-  ires[0][4] = (int32_t)(i282);
+  const int i349 = (ip_4 <= ns_0) ? ip_4 : i29;
+  const int i350 = t15 ? i349 : 0;
+  const int i353 = t8 ? i350 : ns_0;
+  ires[0][0] = (int32_t)(i353);
+  const int i357 = ns_1 + 1;
+  const int i359 = (ip_0 < ns_1) ? ns_1 : i357;
+  const int i360 = t63 ? i359 : 0;
+  ires[0][1] = (int32_t)(i360);
+  const int i365 = ns_2 + 1;
+  const int i367 = (ip_1 <= ns_2) ? ip_1 : i365;
+  const int i370 = t52 ? i367 : 1;
+  const int i371 = t33 ? i370 : 0;
+  ires[0][2] = (int32_t)(i371);
+  const int i374 = ns_3 + 1;
+  const int i376 = t70 ? ns_3 : i374;
+  const int i377 = t57 ? i376 : 0;
+  const int i380 = t8 ? i377 : ns_3;
+  ires[0][3] = (int32_t)(i380);
+  const int i381 = t73 ? 1 : 0;
+  ires[0][4] = (int32_t)(i381);
+  if ((t73 || (t26 <= ((virco_real_t)ns_0)))) {
+    const virco_real_t t405 = 0.0f + t157;
+    const virco_real_t t406 = t149 + t405;
+    const virco_real_t t407 = t61 ? t12 : t406;
+    const virco_real_t t410 = 0.0f + t195;
+    const virco_real_t t411 = t190 + t410;
+    const virco_real_t t412 = t12 - t406;
+    const virco_real_t t413 = p_43 * t412;
+    const virco_real_t t415 = t61 ? (t411 + t413) : t411;
+    const virco_real_t t416 = 0.0f + t220;
+    const virco_real_t t418 = t41 ? (t215 + t416) : 0.0f;
+    const virco_real_t t419 = 0.0f + t289;
+    const virco_real_t t421 = t61 ? t12 : (t282 + t419);
+    res[0][0] = 0.0f;
+    res[1][0] = t407;
+    const virco_real_t t408 = 0.0f + t177;
+    const virco_real_t t409 = t172 + t408;
+    res[1][1] = t409;
+    res[1][2] = t415;
+    res[1][3] = t418;
+    res[1][4] = t246;
+    res[1][8] = t421;
+    const virco_real_t t422 = 0.0f + t312;
+    const virco_real_t t423 = t307 + t422;
+    res[1][9] = t423;
+    const int i384 = t63 ? 2 : 0;
+    const int i388 = t386 ? 4 : 0;
+    const int i424 = i384 + i388;
+    const int i391 = t73 ? 8 : 0;
+    const int i425 = i424 + i391;
+    const int i394 = t31 ? 16 : 0;
+    const int i426 = i425 + i394;
+    const int i397 = t61 ? 32 : 0;
+    const int i427 = i426 + i397;
+    ires[1][0] = (int32_t)(i427);
+  } else {
+    const virco_real_t t112 = p_27 * t111;
+    const virco_real_t t115 = p_28 * xs_4;
+    const virco_real_t t116 = t112 + t115;
+    const virco_real_t t117 = p_27 * xs_0;
+    const virco_real_t t120 = p_31 * xs_2;
+    const virco_real_t t121 = t117 + t120;
+    const virco_real_t t122 = t116 - t121;
+    const virco_real_t t126 = -p_29;
+    const int t127 = t122 < t126;
+    const int t123 = p_29 < t122;
+    const virco_real_t t133 = t123 ? p_29 : (t127 ? t126 : t122);
+    const virco_real_t t151 = p_16 * t133;
+    const virco_real_t t428 = t151 + t157;
+    const virco_real_t t429 = t149 + t428;
+    const virco_real_t t430 = t61 ? t12 : t429;
+    const virco_real_t t192 = p_20 * t133;
+    const virco_real_t t433 = t192 + t195;
+    const virco_real_t t434 = t190 + t433;
+    const virco_real_t t435 = t12 - t429;
+    const virco_real_t t436 = p_43 * t435;
+    const virco_real_t t438 = t61 ? (t434 + t436) : t434;
+    const virco_real_t t217 = p_22 * t133;
+    const virco_real_t t439 = t217 + t220;
+    const virco_real_t t441 = t41 ? (t215 + t439) : 0.0f;
+    const int t224 = t123 || t127;
+    const virco_real_t t227 = t226 * t122;
+    const virco_real_t t443 = (t224 && (0.0f < t227)) ? xs_4 : t246;
+    const virco_real_t t284 = p_65 * t133;
+    const virco_real_t t444 = t284 + t289;
+    const virco_real_t t446 = t61 ? t12 : (t282 + t444);
+    res[0][0] = t133;
+    res[1][0] = t430;
+    const virco_real_t t174 = p_18 * t133;
+    const virco_real_t t431 = t174 + t177;
+    const virco_real_t t432 = t172 + t431;
+    res[1][1] = t432;
+    res[1][2] = t438;
+    res[1][3] = t441;
+    res[1][4] = t443;
+    res[1][8] = t446;
+    const virco_real_t t309 = p_67 * t133;
+    const virco_real_t t447 = t309 + t312;
+    const virco_real_t t448 = t307 + t447;
+    res[1][9] = t448;
+    const int i449 = t224 ? 1 : 0;
+    const int i384 = t63 ? 2 : 0;
+    const int i450 = i449 + i384;
+    const int i388 = t386 ? 4 : 0;
+    const int i451 = i450 + i388;
+    const int i391 = t73 ? 8 : 0;
+    const int i452 = i451 + i391;
+    const int i394 = t31 ? 16 : 0;
+    const int i453 = i452 + i394;
+    const int i397 = t61 ? 32 : 0;
+    const int i454 = i453 + i397;
+    const int i455 = t101 ? 64 : 0;
+    const int i456 = i454 + i455;
+    ires[1][0] = (int32_t)(i456);
+  }
   return 0;
 }
 
-/* virco_core_init: (x_meas[1], p[44], ip[6] (integer, iarg[0])) -> (xs[8], ns[5] (integer, ires[0]), status[1] (integer, ires[1])): the 34 SX instructions
+/* virco_core_init: (x_meas[1], p[73], ip[6] (integer, iarg[0])) -> (xs[13], ns[5] (integer, ires[0]), status[1] (integer, ires[1])): the 39 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -380,6 +504,11 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   res[0][5] = t11;
   res[0][6] = t11;
   res[0][7] = p_41;
+  res[0][8] = t11;
+  res[0][9] = 0.0f;
+  res[0][10] = 0.0f;
+  res[0][11] = 0.0f;
+  res[0][12] = t11;
   ires[0][0] = (int32_t)(ip_5);
   ires[0][1] = (int32_t)(0);
   ires[0][2] = (int32_t)(0);
@@ -392,7 +521,7 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   return 0;
 }
 
-/* virco_core_estimates: (xs[8], p[44]) -> (I_hat[1], x_hat[1], F_hat[1]): the 23 SX instructions
+/* virco_core_estimates: (xs[13], p[73]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -408,6 +537,8 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t p_33 = arg[1][33];
   const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_34 = arg[1][34];
+  const virco_real_t p_72 = arg[1][72];
+  const virco_real_t xs_10 = arg[0][10];
   const virco_real_t t3 = p_27 * xs_0;
   const virco_real_t t6 = p_31 * xs_2;
   const virco_real_t t7 = t3 + t6;
@@ -421,6 +552,8 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t t19 = p_34 * xs_2;
   const virco_real_t t20 = t17 + t19;
   res[2][0] = t20;
+  const virco_real_t t23 = p_72 * xs_10;
+  res[3][0] = t23;
   return 0;
 }
 
@@ -473,38 +606,46 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     return current;
 }
 
-/* The three estimates come from one core call; each accessor returns one of them. */
-static void virco_estimates(const virco_t *c, virco_real_t out[3])
+/* The four estimates come from one core call; each accessor returns one of them. */
+static void virco_estimates(const virco_t *c, virco_real_t out[4])
 {
     const virco_real_t *arg[2];
-    virco_real_t *res[3];
+    virco_real_t *res[4];
     arg[0] = c->xs;
     arg[1] = virco_p;
     res[0] = &out[0];
     res[1] = &out[1];
     res[2] = &out[2];
+    res[3] = &out[3];
     (void)(virco_core_estimates(arg, res, NULL, NULL));
 }
 
 virco_real_t virco_virtual_input(const virco_t *c)
 {
-    virco_real_t out[3];
+    virco_real_t out[4];
     virco_estimates(c, out);
     return out[0];
 }
 
 virco_real_t virco_position_estimate(const virco_t *c)
 {
-    virco_real_t out[3];
+    virco_real_t out[4];
     virco_estimates(c, out);
     return out[1];
 }
 
 virco_real_t virco_force_estimate(const virco_t *c)
 {
-    virco_real_t out[3];
+    virco_real_t out[4];
     virco_estimates(c, out);
     return out[2];
+}
+
+virco_real_t virco_force_eslkf(const virco_t *c)
+{
+    virco_real_t out[4];
+    virco_estimates(c, out);
+    return out[3];
 }
 
 uint32_t virco_status(const virco_t *c)

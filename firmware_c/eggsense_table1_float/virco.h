@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: d2e096def4cdfbfd96fc7b627fcd27cd6f91a4b959648ebfe0c3b1b944b33137
+ * design.json SHA-256: 42614680583fdda3d715e7c3d11596c360ef52ac9712231cdfd7cc658bbe4495
  * Real type: float
  *
  * Parameters (SI units):
@@ -85,6 +85,8 @@ typedef float virco_real_t;
 #define VIRCO_STATUS_FROZEN 0x10u
 /* the coasting observer re-seeded itself from consistent returning readings (bumpless) */
 #define VIRCO_STATUS_RESEEDED 0x20u
+/* the reference was capped so that the force on the oocyte (-F_Oo, ES-LKF) stays within F_max */
+#define VIRCO_STATUS_LIMITED 0x40u
 
 /*
  * Controller state. Defined here so firmware can allocate it statically; treat the members as
@@ -101,8 +103,13 @@ struct virco {
      *   xs[5] dref: last valid (x_ref - x_u)/x_scale
      *   xs[6] ys: last valid (x^m - x_u)/x_scale
      *   xs[7] run_mean: running mean interval between changing readings [samples]
+     *   xs[8] es1: (x - x_u)/x_scale
+     *   xs[9] es2: v/(w_f x_scale)
+     *   xs[10] es3: F_Oo/(m w_f^2 x_scale)
+     *   xs[11] es4: dF_Oo/(m w_f^3 x_scale)
+     *   xs[12] es5: (x(t_k-1) - x_u)/x_scale
      */
-    virco_real_t xs[8];
+    virco_real_t xs[13];
     /* Integer state, exact in either real type:
      *   ns[0] n_same: consecutive valid readings equal to the one before
      *   ns[1] n_coast: consecutive samples without a used reading
@@ -139,6 +146,11 @@ virco_real_t virco_position_estimate(const virco_t *c);
 /* Estimate of the oocyte force on the indenter F_Oo [N] (eq. 3 sign: negative while the
  * indenter pushes into the oocyte), of the state now held. */
 virco_real_t virco_force_estimate(const virco_t *c);
+
+/* The ES-LKF's estimate of the same force F_Oo [N] (eq. 3 sign), of the state now held: a
+ * Kalman filter of the indenter driven by the coil current, updated by every virco_step and
+ * coasting on readings the observer does not use; far less noisy than virco_force_estimate. */
+virco_real_t virco_force_eslkf(const virco_t *c);
 
 /* VIRCO_STATUS_* bits of the last step. */
 uint32_t virco_status(const virco_t *c);

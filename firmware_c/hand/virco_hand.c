@@ -3,8 +3,8 @@
  *
  * The yardstick of benchmarks/: what the generated firmware is measured against. It
  * implements exactly the semantics of design/control_law.py (validation, frozen-camera detector,
- * dropout coasting, re-seeding, fault latch, clamp, conditional integration, integrator bound)
- * behind the same ABI and the same
+ * dropout coasting, re-seeding, fault latch, force limit, clamp, conditional integration,
+ * integrator bound, the ES-LKF beside the observer) behind the same ABI and the same
  * struct virco (the generated virco.h is included; harness/runners/hand.py assembles a buildable folder
  * from a generated one, double or float), for devices shaped like the default one:
  *
@@ -47,6 +47,11 @@ void virco_init(virco_t *c, virco_real_t x_meas)
     c->xs[5] = start;
     c->xs[6] = start;
     c->xs[7] = H_FREEZE_MEAN_MAX_N;
+    c->xs[8] = start; /* the ES-LKF: at rest, no force, one frame of latency */
+    c->xs[9] = R(0.0);
+    c->xs[10] = R(0.0);
+    c->xs[11] = R(0.0);
+    c->xs[12] = start;
     c->ns[0] = H_RUN_START; /* not frozen before the reading first changed */
     c->ns[1] = 0;
     c->ns[2] = 0;
@@ -61,6 +66,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     int32_t *n = c->ns;
     const virco_real_t z0 = s[0], z1 = s[1], z2 = s[2], z3 = s[3], q = s[4];
     const virco_real_t ys = s[6], mean = s[7];
+    const virco_real_t e0 = s[8], e1 = s[9], e2 = s[10], e3 = s[11], e4 = s[12];
     /* Every comparison with NaN is false: NaN and +-inf fail these range tests. */
     const int valid = x_meas >= H_X_MIN && x_meas <= H_X_MAX;
     const virco_real_t dmeas = x_meas * H_INV_X_SCALE;
@@ -84,11 +90,16 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const int bad_limit = valid && !consistent && n[3] >= H_MAX_REJECTED_1;
     const int fault = n[4] > 0 || (!use && n[1] >= H_MAX_DROPOUT_N) || bad_limit;
     const int ref_ok = x_ref >= H_X_MIN && x_ref <= H_X_MAX;
-    virco_real_t dref, u, i, e, qn, y, p0, p2;
-    int saturated;
+    virco_real_t dref, cap, deff, u, i, e, qn, y, ye, p0, p2;
+    int saturated, limited;
 
     dref = (ref_ok && !coasting) ? x_ref * H_INV_X_SCALE : s[5];
-    u = (H_KFF_S * dref + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
+    /* Force limit: armed at F_max/2 on the oocyte, the reference capped at the position plus
+     * the force headroom over K_limit (and kept in the field of view). */
+    cap = (z0 + H_CAP_A) + H_CAP_B * e2;
+    limited = e2 <= H_ARM_S && cap < dref;
+    deff = limited ? (cap < H_DX_MIN ? H_DX_MIN : cap) : dref;
+    u = (H_KFF_S * deff + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
     saturated = !(fault || off_frozen);
     if (fault || off_frozen) {
         i = R(0.0); /* latched until init; the observer keeps estimating */
@@ -100,7 +111,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
         i = u;
         saturated = 0;
     }
-    e = dref - z0;
+    e = deff - z0;
     if (saturated && e * u > R(0.0)) {
         qn = q; /* conditional integration: hold while pushing further into the limit */
     } else {
@@ -123,6 +134,17 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     s[2] = reseed ? p2 + H_RESEED_Z3 * (dmeas - p0) : p2;
     s[4] = qn;
     s[5] = dref;
+    /* The ES-LKF: corrected by a near reading, coasting otherwise; a re-seed moves its
+     * positions to the reading. */
+    ye = near ? dmeas : e4;
+    s[8] = reseed ? dmeas
+                  : ((((H_AE_00 * e0 + H_AE_01 * e1) + H_AE_02 * e2) + H_AE_03 * e3) + H_AE_04 * e4)
+                    + (H_BE_00 * i + H_BE_01 * ye);
+    s[9] = ((((H_AE_10 * e0 + H_AE_11 * e1) + H_AE_12 * e2) + H_AE_13 * e3) + H_AE_14 * e4)
+           + (H_BE_10 * i + H_BE_11 * ye);
+    s[10] = ((H_AE_22 * e2 + H_AE_23 * e3) + H_AE_24 * e4) + H_BE_21 * ye;
+    s[11] = (H_AE_33 * e3 + H_AE_34 * e4) + H_BE_31 * ye;
+    s[12] = reseed ? dmeas : (H_AE_40 * e0 + H_AE_44 * e4) + H_BE_41 * ye;
     if (valid) {
         s[6] = dmeas;
         s[7] = (same || n[0] < 0) ? mean : mean + H_FREEZE_ALPHA * (run - mean);
@@ -138,7 +160,8 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
                 | (ref_ok ? 0u : VIRCO_STATUS_REF_REJECTED)
                 | (fault ? VIRCO_STATUS_FAULT : 0u)
                 | (frozen ? VIRCO_STATUS_FROZEN : 0u)
-                | (reseed ? VIRCO_STATUS_RESEEDED : 0u);
+                | (reseed ? VIRCO_STATUS_RESEEDED : 0u)
+                | ((limited && !(fault || off_frozen)) ? VIRCO_STATUS_LIMITED : 0u);
     return i;
 }
 
@@ -155,6 +178,11 @@ virco_real_t virco_position_estimate(const virco_t *c)
 virco_real_t virco_force_estimate(const virco_t *c)
 {
     return (H_CF_00 * c->xs[0] + H_CF_01 * c->xs[1]) + H_CF_02 * c->xs[2];
+}
+
+virco_real_t virco_force_eslkf(const virco_t *c)
+{
+    return H_F_SCALE_E * c->xs[10];
 }
 
 uint32_t virco_status(const virco_t *c)

@@ -29,7 +29,7 @@
 #define PIL_PAINT_WORD 0xC5A3C5A3u
 
 static virco_real_t pil_in[2u * PIL_MAX_STEPS];
-static virco_real_t pil_out[4u * PIL_MAX_STEPS];
+static virco_real_t pil_out[5u * PIL_MAX_STEPS];
 static uint32_t pil_status[PIL_MAX_STEPS];
 static virco_t pil_controller;
 
@@ -62,6 +62,7 @@ __attribute__((noinline)) static size_t pil_run(virco_t *c, size_t n, int paint_
         pil_out[n + k] = virco_virtual_input(c);
         pil_out[2u * n + k] = virco_position_estimate(c);
         pil_out[3u * n + k] = virco_force_estimate(c);
+        pil_out[4u * n + k] = virco_force_eslkf(c);
         pil_status[k] = virco_status(c);
     }
     return deepest;
@@ -103,7 +104,7 @@ int main(int argc, char **argv)
         printf("virco-pil: cannot create %s\n", out_name);
         return 2;
     }
-    ok = fwrite(pil_out, sizeof pil_out[0], 4u * n, f) == 4u * n
+    ok = fwrite(pil_out, sizeof pil_out[0], 5u * n, f) == 5u * n
          && fwrite(pil_status, sizeof pil_status[0], n, f) == n;
     ok = fclose(f) == 0 && ok;
     if (!ok) {

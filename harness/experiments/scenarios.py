@@ -193,6 +193,9 @@ class _Off:
     def force_estimate(self):
         return 0.0
 
+    def force_eslkf(self):
+        return 0.0
+
     def position_estimate(self):
         return float("nan")
 

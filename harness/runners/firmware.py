@@ -95,14 +95,15 @@ class Firmware:
         lib.virco_init.restype = None
         lib.virco_step.argtypes = [state, real, real]
         lib.virco_step.restype = real
-        for name in ("virco_virtual_input", "virco_position_estimate", "virco_force_estimate"):
+        for name in ("virco_virtual_input", "virco_position_estimate", "virco_force_estimate",
+                     "virco_force_eslkf"):
             getattr(lib, name).argtypes = [state]
             getattr(lib, name).restype = real
         lib.virco_status.argtypes = [state]
         lib.virco_status.restype = ctypes.c_uint32
         rp = np.ctypeslib.ndpointer(self._np_real, flags="C_CONTIGUOUS")
         up = np.ctypeslib.ndpointer(np.uint32, flags="C_CONTIGUOUS")
-        lib.virco_harness_run.argtypes = [state, ctypes.c_size_t, rp, rp, rp, rp, rp, rp, up]
+        lib.virco_harness_run.argtypes = [state, ctypes.c_size_t, rp, rp, rp, rp, rp, rp, rp, up]
         lib.virco_harness_run.restype = None
 
         self._state = ctypes.create_string_buffer(lib.virco_size())
@@ -158,6 +159,9 @@ class Firmware:
     def force_estimate(self) -> float:
         return float(self._lib.virco_force_estimate(self._ptr))
 
+    def force_eslkf(self) -> float:
+        return float(self._lib.virco_force_eslkf(self._ptr))
+
     def status(self) -> int:
         return int(self._lib.virco_status(self._ptr))
 
@@ -189,10 +193,12 @@ class Firmware:
             raise ValueError("x_meas and x_ref must be 1-D arrays of the same length")
         n = xm.size
         out = {k: np.empty(n, self._np_real)
-               for k in ("i", "virtual_input", "position_estimate", "force_estimate")}
+               for k in ("i", "virtual_input", "position_estimate", "force_estimate",
+                         "force_eslkf")}
         status = np.empty(n, np.uint32)
         self._lib.virco_harness_run(self._ptr, n, xm, xr, out["i"], out["virtual_input"],
-                                    out["position_estimate"], out["force_estimate"], status)
+                                    out["position_estimate"], out["force_estimate"],
+                                    out["force_eslkf"], status)
         out = {k: v.astype(np.float64) for k, v in out.items()}
         out["status"] = status
         return out

@@ -42,7 +42,7 @@ QEMU = "qemu-system-arm"
 #: The host build the target is compared with: the harness build plus -ffp-contract=off.
 HOST_PIL_FLAGS = HOST_FLAGS + WARNING_FLAGS + ("-ffp-contract=off",)
 #: Output columns of the image, in file order (then the status words).
-OUTPUTS = ("i", "virtual_input", "position_estimate", "force_estimate")
+OUTPUTS = ("i", "virtual_input", "position_estimate", "force_estimate", "force_eslkf")
 
 _REAL = {"float": np.float32, "double": np.float64}
 _BITS = {"float": np.uint32, "double": np.uint64}
@@ -57,7 +57,7 @@ class PilRun:
     Attributes
     ----------
     outputs : dict of ndarray
-        ``'i'``, ``'virtual_input'``, ``'position_estimate'``, ``'force_estimate'`` (float64
+        ``'i'``, ``'virtual_input'``, ``'position_estimate'``, ``'force_estimate'``, ``'force_eslkf'``
         holding the target's values exactly) and ``'status'`` (uint32), one entry per step.
     steps, state_bytes, step_stack_bytes : int
         As the target reports them: steps run, ``sizeof(virco_t)`` and the deepest stack one
@@ -155,12 +155,13 @@ def _write_inputs(path: Path, x_meas, x_ref, real: str) -> int:
 def _read_outputs(path: Path, n: int, real: str) -> dict:
     dtype = np.dtype(_REAL[real]).newbyteorder("<")
     data = path.read_bytes()
-    size = 4 * n * dtype.itemsize + 4 * n
+    k = len(OUTPUTS)
+    size = k * n * dtype.itemsize + 4 * n
     if len(data) != size:
         raise RuntimeError(f"{path}: {len(data)} bytes, expected {size} for {n} steps")
-    values = np.frombuffer(data, dtype=dtype, count=4 * n).reshape(4, n)
+    values = np.frombuffer(data, dtype=dtype, count=k * n).reshape(k, n)
     out = {name: values[j].astype(np.float64) for j, name in enumerate(OUTPUTS)}
-    out["status"] = np.frombuffer(data, dtype="<u4", offset=4 * n * dtype.itemsize).copy()
+    out["status"] = np.frombuffer(data, dtype="<u4", offset=k * n * dtype.itemsize).copy()
     return out
 
 

@@ -44,10 +44,10 @@ TARGET_FLAGS = CPU_FLAGS + ("-O2", "-std=c99", "-ffp-contract=off", "-ffunction-
 #: A float build must not promote to double anywhere (software double on this FPU).
 FLOAT_WARNINGS = ("-Wdouble-promotion", "-Wfloat-conversion")
 #: The Cortex-M4F budget [bytes] (README, "On the microcontroller"): controller code + constants, state, stack of one step.
-BUDGET = {"flash": 2048, "state": 64, "step_stack": 100}
+BUDGET = {"flash": 3072, "state": 96, "step_stack": 100}
 #: The exported functions of the firmware ABI (docs/firmware.md): the roots of the size image.
 ABI = ("virco_size", "virco_init", "virco_step", "virco_virtual_input",
-       "virco_position_estimate", "virco_force_estimate", "virco_status")
+       "virco_position_estimate", "virco_force_estimate", "virco_force_eslkf", "virco_status")
 #: Default cross compiler (override with the environment variable ``CROSS_CC``).
 CROSS_CC = "arm-none-eabi-gcc"
 

@@ -11,7 +11,7 @@
 void virco_harness_run(virco_t *c, size_t n, const virco_real_t *x_meas, const virco_real_t *x_ref,
                        virco_real_t *current, virco_real_t *virtual_input,
                        virco_real_t *position_estimate, virco_real_t *force_estimate,
-                       uint32_t *status)
+                       virco_real_t *force_eslkf, uint32_t *status)
 {
     size_t k;
     for (k = 0; k < n; ++k) {
@@ -19,6 +19,7 @@ void virco_harness_run(virco_t *c, size_t n, const virco_real_t *x_meas, const v
         virtual_input[k] = virco_virtual_input(c);
         position_estimate[k] = virco_position_estimate(c);
         force_estimate[k] = virco_force_estimate(c);
+        force_eslkf[k] = virco_force_eslkf(c);
         status[k] = virco_status(c);
     }
 }

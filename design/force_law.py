@@ -1,0 +1,69 @@
+"""The force measurement's arithmetic at one sample, as CasADi pieces of the firmware's step.
+
+:mod:`virco.design.control_law` builds the step from these, so that the ES-LKF and the force
+limit are generated with the GeLESO by the same printer (float and double), every constant an
+entry of the same parameter table. The semantics (docs/firmware.md; the reference is
+:class:`virco.harness.reference.ReferenceController`):
+
+* before the law: once the force on the oocyte ``-F_hat`` has reached ``F_max/2`` the
+  validated reference ``dref`` (scaled, ``(x_ref - x_u)/x_scale``) is capped,
+  ``dref_eff = max(min(dref, cap), dx_min)`` with
+  ``cap = zs0 + (F_max + F_hat)/(K_limit x_scale)`` (:func:`force_limit`);
+* after the law: the ES-LKF advances with the current applied and the reading, or coasts on
+  its prediction when the reading was rejected (:func:`eslkf_update`);
+* the accessor reads ``F_hat = S_2 ss_2`` (:func:`eslkf_force`).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from .eslkf import ESLKF
+from .synthesis import X_SCALE
+
+__all__ = ["eslkf_state_names", "eslkf_update", "eslkf_force", "force_limit"]
+
+
+def eslkf_state_names(eslkf: ESLKF) -> tuple[str, ...]:
+    """Names of the ES-LKF's scaled states, for the C struct's documentation."""
+    names = ["es1: (x - x_u)/x_scale", "es2: v/(w_f x_scale)", "es3: F_Oo/(m w_f^2 x_scale)",
+             "es4: dF_Oo/(m w_f^3 x_scale)"]
+    names += [f"es{5 + j}: (x(t_k-{j + 1}) - x_u)/x_scale" for j in range(eslkf.latency)]
+    return tuple(names)
+
+
+def eslkf_update(t, eslkf: ESLKF, ss: ca.SX, i: ca.SX, dmeas: ca.SX, meas_ok: ca.SX) -> ca.SX:
+    """``ss_next = Ad_s ss + Bd_s [i, y]``; ``y`` the scaled reading, or the filter's own
+    prediction of it when the reading was rejected (then ``ss_next = A_s ss + B_s i``)."""
+    Ad = t.matrix("Ae", eslkf.Ad_s, "ES-LKF predictor matrix on the scaled state")
+    Bd = t.matrix("Be", eslkf.Bd_s, "ES-LKF input matrix, input [i, (x^m - x_u)/x_scale]")
+    read = 0 if eslkf.latency == 0 else 3 + eslkf.latency
+    y = ca.if_else(meas_ok, dmeas, ss[read])
+    return Ad @ ss + Bd @ ca.vertcat(i, y)
+
+
+def eslkf_force(t, eslkf: ESLKF, ss: ca.SX) -> ca.SX:
+    """The ES-LKF's ``F_hat_Oo`` [N] (eq. (3)'s sign) of the scaled state."""
+    return t.scalar("F_scale_e", eslkf.S[2], "ES-LKF force per scaled state es3 [N]") * ss[2]
+
+
+def force_limit(t, device, eslkf: ESLKF, zs0: ca.SX, ss: ca.SX, dref: ca.SX, x_lo: float
+                ) -> tuple[ca.SX, ca.SX]:
+    """The capped reference (scaled) and the LIMITED truth value; ``x_lo`` [m] is the lower
+    edge of the field of view the law uses.
+
+    ``cap = zs0 + a + b ss_2`` with ``a = F_max/(K_limit x_scale)``, ``b = S_2/(K_limit x_scale)``:
+    the GeLESO's position plus the force headroom ``(F_max - P_hat)/K_limit``, ``P_hat = -F_hat``.
+    """
+    a = t.scalar("cap_a", device.F_max / (device.K_limit * X_SCALE),
+                 "F_max/(K_limit x_scale): the cap's headroom at zero force [um]")
+    b = t.scalar("cap_b", eslkf.S[2] / (device.K_limit * X_SCALE),
+                 "ES-LKF force per es3 over K_limit x_scale [um]")
+    lo = t.scalar("dx_min", (x_lo - device.x_u) / X_SCALE,
+                  "(x_min - x_u)/x_scale: the capped reference stays in the field of view [um]")
+    arm = t.scalar("arm_s", -0.5 * device.F_max / eslkf.S[2],
+                   "es3 at which the limit arms: a force of F_max/2 on the oocyte")
+    cap = zs0 + a + b * ss[2]
+    limited = ca.logic_and(ss[2] <= arm, dref > cap)
+    capped = ca.if_else(cap < lo, lo, cap)
+    return ca.if_else(limited, capped, dref), limited
