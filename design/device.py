@@ -128,8 +128,9 @@ def _choice(section, key, meaning, choices, default):
 #: The EggSense camera's pixel pitch in the object plane [m]: the resolution of a reading, below
 #: which no plausibility threshold on readings can be meaningful.
 CAMERA_PIXEL = 0.5e-6
-#: Largest count a single-precision float holds exactly (2^24): the firmware counts rejected
-#: readings in its real type.
+#: Largest count limit (2^24 frames, 4.7 hours at 1 ms): far beyond any plausible fault
+#: tolerance. (The firmware's counts are int32 in both real types; the limit also keeps them
+#: exact where a host reads them back as a float.)
 MAX_COUNT = 2 ** 24
 #: Largest stiffness grid of the certificate: at 10000 points (17 plant corners, 2 latencies)
 #: it takes about 5 s on one core.
@@ -192,7 +193,7 @@ SCHEMA: tuple[Field, ...] = (
            "consecutive returning readings that are not self-consistent (each further than "
            "max_jump from the one before) after which the controller latches a fault and "
            "commands zero current until virco_init",
-           f"a whole number in [1, {MAX_COUNT}] (a float counts exactly up to 2^24)",
+           f"a whole number in [1, {MAX_COUNT}] (2^24)",
            lambda v: 1 <= v <= MAX_COUNT, 10, span=(1, MAX_COUNT)),
     # Camera dropouts, frozen readings and re-acquisition (docs/firmware.md, "Safety envelope").
     _num("faults", "max_dropout", "s",

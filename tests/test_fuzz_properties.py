@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from virco.codegen.golden import GOLDEN
+from virco.design.device import SCHEMA
 from virco.harness.runners.firmware import Firmware
 
 FOLDERS = {g.config.real: g.path for g in GOLDEN if g.config.controller == "virco"}
@@ -103,15 +104,26 @@ def test_reinit_recovers_from_any_history(controller, second, pairs, x0, tail):
     assert got == want
 
 
-#: Devices at the widest bounds the schema accepts for the [faults] section (the field of view
-#: +-1e308, limits far beyond any run), and at its narrowest (every count 1, every time one
-#: sample).
-WIDE = {"x_min": -1e308, "x_max": 1e308, "max_jump": 1e308, "max_rejected": 10 ** 15,
-        "max_dropout": 1e300, "reseed_frames": 10 ** 15, "freeze_min_run": 1e300,
-        "freeze_factor": 1e308, "freeze_mean_max": 1e300, "freeze_memory": 1e308}
-NARROW = {"x_min": -1e308, "x_max": 1e308, "max_jump": 5e-324, "max_rejected": 1,
-          "max_dropout": 1e-3, "reseed_frames": 1, "freeze_min_run": 5e-324,
-          "freeze_factor": 0.0, "freeze_mean_max": 5e-324, "freeze_memory": 1.0}
+def _faults_at(bound: str) -> dict:
+    """The [faults] section at the schema's plausible bounds: the widest field of view, and
+    every other limit at its ``"hi"`` (wide: nothing ever latches) or ``"lo"`` (narrow: every
+    count 1, every time one sample or less)."""
+    out = {}
+    for f in SCHEMA:
+        if f.section != "faults":
+            continue
+        if f.key == "x_min":
+            out[f.key] = f.lo
+        elif f.key == "x_max":
+            out[f.key] = f.hi
+        else:
+            out[f.key] = f.hi if bound == "hi" else f.lo
+    return out
+
+
+#: Devices at the widest and narrowest bounds the schema accepts for the [faults] section.
+WIDE = _faults_at("hi")
+NARROW = _faults_at("lo")
 
 
 @pytest.fixture(scope="module", params=[(r, b) for r in ("double", "float")
@@ -128,8 +140,8 @@ def extreme(request, make_firmware):
 @given(x0=MIXED, pairs=st.lists(st.tuples(MIXED, MIXED), min_size=1, max_size=60))
 def test_extreme_devices_keep_state_estimates_and_current_finite(extreme, x0, pairs):
     """For a device at the schema's extremes no input makes a state, an estimate or the current
-    non-finite: e.g. a reading of 1e308 in a +-1e308 field of view must not overflow
-    (x - x_u)/1 µm."""
+    non-finite: e.g. a reading of 1e308 (rejected, outside the view) must not overflow
+    (x - x_u)/1 µm on its way to the range test."""
     fw, mask, i_max = extreme
     fw.init(x0)
     for x_meas, x_ref in pairs:

@@ -136,23 +136,20 @@ def test_self_inconsistent_readings_latch_the_fault(make_firmware, real):
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
-def test_counts_are_exact_integers_beyond_float_precision(make_firmware, real):
-    """Counts beyond 2**24 (where a float count would stall) still count by one."""
+def test_the_largest_count_limit_latches_exactly(make_firmware, real):
+    """The schema's largest max_rejected, 2**24, in both real types: the counts are int32 in
+    virco_t (never a float that would stall), and the fault latches at exactly the limit."""
     big = 2 ** 24
-    device, fw = make_firmware(real=real, max_dropout=(big + 10) * 1e-3, max_rejected=big + 5)
+    device, fw = make_firmware(real=real, max_rejected=big)
+    assert "int32_t ns[" in (fw.folder / "virco.h").read_text()
     settle(fw)
     ns = fw.int_state()
-    ns[1] = big + 3  # n_coast
+    ns[3] = big - 3  # n_bad: self-inconsistent readings in a row, just below the limit
     fw.set_int_state(ns)
-    fw.step(math.nan, 1e-6)
-    assert fw.int_state()[1] == big + 4 and not fw.status() & STATUS_FAULT
-    settle(fw)
-    ns = fw.int_state()
-    ns[3] = big + 3  # n_bad: self-inconsistent readings in a row
-    fw.set_int_state(ns)
+    for count, sign in ((big - 2, 1), (big - 1, -1)):
+        fw.step(1e-6 + sign * 2 * device.max_jump, 1e-6)
+        assert fw.int_state()[3] == count and not fw.status() & STATUS_FAULT
     fw.step(1e-6 + 2 * device.max_jump, 1e-6)
-    assert fw.int_state()[3] == big + 4 and not fw.status() & STATUS_FAULT
-    fw.step(1e-6, 1e-6)
     assert fw.status() & STATUS_FAULT
 
 

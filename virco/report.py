@@ -22,32 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from .check import Check
+from .harness.experiments.plots import figure, save
 from .codegen.generate import LAWS
 from .design.device import SCHEMA
 
-__all__ = ["write_report", "FIGURES", "DPI"]
+__all__ = ["write_report", "FIGURES"]
 
 #: The figures of a report.
 FIGURES = ("poles.png", "certificate.png", "load_unload.png")
-#: Resolution of the figures [dots per inch].
-DPI = 100
-#: PNG metadata: matplotlib writes its version as "Software" by default; drop it.
-_METADATA = {"Software": None}
-
-
-def _figure(size):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, dpi=DPI)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save(fig, path: Path) -> None:
-    fig.savefig(path, dpi=DPI, metadata=_METADATA)
-
-
 def _stiffness_grid(device, n: int = 101) -> np.ndarray:
     # Denser at the soft end: the free indenter's real poles meet where K_Oo cancels K_m
     # (9.79e-4 N/m for Table I) and the locus changes fastest there.
@@ -66,7 +48,7 @@ def _plot_poles(path: Path, design) -> None:
     K = _stiffness_grid(dev)
     plant = np.array([design.plant_poles_at(k) for k in K])
     cl = _closed_loop_eigenvalues(design, K)
-    fig = _figure((13.0, 4.6))
+    fig = figure((13.0, 4.6))
     ax_s, ax_z, ax_zz = fig.subplots(1, 3)
 
     # s-plane: the plant moves with the oocyte's stiffness; target and observer do not.
@@ -118,13 +100,13 @@ def _plot_poles(path: Path, design) -> None:
     ax_zz.set_aspect("auto")
     ax_zz.set_title("z-plane, zoomed near z = 1", fontsize=10)
     fig.tight_layout()
-    _save(fig, path)
+    save(fig, path)
 
 
 def _plot_certificate(path: Path, cert) -> None:
     K = cert.K_Oo
     worst = cert.rho.max(axis=(0, 2))
-    fig = _figure((8.0, 4.6))
+    fig = figure((8.0, 4.6))
     ax = fig.subplots()
     ax.plot(K, worst, "-", color="tab:blue", lw=2,
             label=f"worst of {cert.factors.shape[0]} plant corners and latency "
@@ -151,11 +133,11 @@ def _plot_certificate(path: Path, cert) -> None:
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    _save(fig, path)
+    save(fig, path)
 
 
 def _plot_load_unload(path: Path, runs: dict, device) -> None:
-    fig = _figure((13.0, 7.5))
+    fig = figure((13.0, 7.5))
     axes = fig.subplots(3, len(runs), sharex=True, squeeze=False)
     for col, (K_Oo, run) in enumerate(sorted(runs.items())):
         tr = run.trace
@@ -180,7 +162,7 @@ def _plot_load_unload(path: Path, runs: dict, device) -> None:
     fig.suptitle("load-unload test on the generated double C (simulated indenter, camera "
                  "0.05 µm RMS noise, 1 frame latency)", fontsize=11)
     fig.tight_layout()
-    _save(fig, path)
+    save(fig, path)
 
 
 # -- text ------------------------------------------------------------------------------------

@@ -135,7 +135,10 @@ def run_closed_loop(controller, plant, x_ref, camera: Camera | None = None,
 #: Camera attributes the compiled loop reproduces; any other attribute must be off (falsy), or
 #: the run stays in Python: a camera feature the C does not model is never dropped.
 CAMERA_ATTRIBUTES = frozenset({"Ts", "pixel", "noise_rms", "quantum", "latency", "seed", "rng",
-                               "_frames"})
+                               "_frames", "_k", "_last"})
+# (``_k`` and ``_last``, the frame count and the last reading, serve the camera's injected faults;
+# with no fault (``faults`` empty) they do not change a reading, and the run below leaves them as
+# the Python loop does.)
 
 
 def _plant_numbers(plant) -> dict | None:
@@ -219,6 +222,7 @@ def run_compiled(controller, plant, x_ref, camera: Camera | None = None,
     keep = min(done, camera.latency + 1)
     if camera.noise_rms > 0.0:
         camera.rng.standard_normal(done - keep)
+    camera._k += done - keep
     for x in rec["x_true"][done - keep:]:
         camera.measure(x)
     # The plant's clock, added up step by step as Indenter.step does; a loop run in chunks

@@ -11,40 +11,52 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["PLOTS", "plot_load_unload", "plot_free_response", "plot_force_indentation",
-           "plot_contact_loss", "plot_stiffness_sweep"]
+__all__ = ["DPI", "METADATA", "figure", "save", "controller_color", "PLOTS", "plot_load_unload",
+           "plot_free_response", "plot_force_indentation", "plot_contact_loss",
+           "plot_stiffness_sweep"]
 
 _COLORS = {"VIRCO": "tab:blue", "PID": "tab:red"}
 _STYLES = {"elastic": "-", "hertz": "--", "viscoelastic": ":"}
-
-
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")  # files only: no display needed
-    import matplotlib.pyplot as plt
-    return plt
 
 
 def _controller(label: str) -> str:
     return label.split(",")[0].strip()
 
 
-def _color(label: str) -> str:
-    return _COLORS.get(_controller(label), "tab:green")
+#: Resolution of every figure virco draws (scenarios, tune, the build's report) [dots per inch].
+DPI = 110
+#: PNG metadata: matplotlib writes its version as "Software" by default; it is dropped, so that a
+#: figure depends on what it shows only (a build's report is hashed into its manifest).
+METADATA = {"Software": None}
 
 
-def _save(fig, path) -> None:
+def figure(size: tuple[float, float]):
+    """A matplotlib ``Figure`` of ``size`` inches on the Agg canvas: files only, no display and
+    no pyplot state (so figures drawn in one process never leak into each other)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save(fig, path) -> None:
+    """Lay the figure out and write it as PNG, in virco's resolution and metadata."""
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    import matplotlib.pyplot as plt
-    plt.close(fig)
+    fig.savefig(path, dpi=DPI, metadata=METADATA)
+
+
+def controller_color(label: str) -> str:
+    """The colour of a controller (``"VIRCO"``, ``"PID"``, or a label starting with one)."""
+    return _COLORS.get(_controller(label), "tab:green")
 
 
 def plot_load_unload(results: dict, device, path) -> None:
     """Fig. 5: indenter position and reference against time, one row per stiffness."""
-    plt = _pyplot()
     stiff = sorted({r.figures["K_Oo"] for r in results.values()})
-    fig, axes = plt.subplots(len(stiff), 2, figsize=(11, 2.8 * len(stiff) + 0.4),
+    fig = figure((11, 2.8 * len(stiff) + 0.4))
+    axes = fig.subplots(len(stiff), 2,
                              squeeze=False, sharex=True)
     for row, K in enumerate(stiff):
         ax, ax_e = axes[row]
@@ -60,9 +72,9 @@ def plot_load_unload(results: dict, device, path) -> None:
                 first = False
             name = _controller(label)
             rms = res.figures["rms_error"] * 1e6
-            ax.plot(t, tr["x_true"] * 1e6, color=_color(label), lw=1.2,
+            ax.plot(t, tr["x_true"] * 1e6, color=controller_color(label), lw=1.2,
                     label=f"{name} ($x_{{id}}$, RMS error {rms:.2f} µm)")
-            ax_e.plot(t, (tr["x_true"] - tr["x_ref"]) * 1e6, color=_color(label), lw=0.8,
+            ax_e.plot(t, (tr["x_true"] - tr["x_ref"]) * 1e6, color=controller_color(label), lw=0.8,
                       label=name)
         ax.set_ylabel("position [µm]")
         ax.set_title(f"load-unload, $K_{{Oo}}$ = {K:g} N/m", fontsize=10)
@@ -75,21 +87,21 @@ def plot_load_unload(results: dict, device, path) -> None:
         ax_e.grid(alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
-    _save(fig, path)
+    save(fig, path)
 
 
 def plot_free_response(results: dict, device, path) -> None:
     """Fig. 2: the free indenter held, released at t = 0, running away; log scale with the fit."""
-    plt = _pyplot()
-    fig, (ax, ax_log) = plt.subplots(1, 2, figsize=(11, 4))
+    fig = figure((11, 4))
+    ax, ax_log = fig.subplots(1, 2)
     for label, res in results.items():
         tr, f = res.trace, res.figures
         off = np.flatnonzero(tr["phase"] == 0)
         t = tr["t"] - tr["t"][off[0]]
-        ax.plot(t * 1e3, tr["x_meas"] * 1e6, color=_color(label), lw=1.2,
+        ax.plot(t * 1e3, tr["x_meas"] * 1e6, color=controller_color(label), lw=1.2,
                 label=f"{_controller(label)} on, then off")
         x_free = tr["x_meas"][off] - device.x_u
-        ax_log.semilogy(t[off], np.abs(x_free) * 1e6, color=_color(label), lw=1.2,
+        ax_log.semilogy(t[off], np.abs(x_free) * 1e6, color=controller_color(label), lw=1.2,
                         label=f"{_controller(label)}: fitted rate "
                               f"{f.get('divergence_rate', np.nan):.3f} 1/s")
     ax.axvline(0.0, color="k", lw=0.8, ls="--")
@@ -114,7 +126,7 @@ def plot_free_response(results: dict, device, path) -> None:
     ax_log.set_title("divergence on a log scale", fontsize=10)
     ax_log.legend(fontsize=8, loc="upper left")
     ax_log.grid(alpha=0.3, which="both")
-    _save(fig, path)
+    save(fig, path)
 
 
 def _moving_average(y: np.ndarray, n: int) -> np.ndarray:
@@ -136,9 +148,9 @@ def plot_force_indentation(results: dict, device, path) -> None:
     One panel per controller: the raw estimate (light), its 50 ms moving average on the loading
     (solid) and unloading (dashed) branches, and the plant's true force (black) on top.
     """
-    plt = _pyplot()
     n = len(results)
-    fig, axes = plt.subplots(1, n, figsize=(6.5 * n, 5), squeeze=False, sharey=True)
+    fig = figure((6.5 * n, 5))
+    axes = fig.subplots(1, n, squeeze=False, sharey=True)
     n_avg = max(int(round(SMOOTHING / device.Ts)), 1)
     for ax, (label, res) in zip(axes[0], results.items()):
         tr, f = res.trace, res.figures
@@ -146,11 +158,11 @@ def plot_force_indentation(results: dict, device, path) -> None:
         P_raw = -np.concatenate([[tr["force_estimate"][0]], tr["force_estimate"][:-1]]) * 1e9
         P_avg = _moving_average(P_raw, n_avg)
         dr = np.diff(tr["x_ref"], prepend=tr["x_ref"][0])
-        color = _color(label)
-        ax.plot(d, P_raw, color=color, lw=0.4, alpha=0.25, label="estimate, raw")
+        line_color = controller_color(label)
+        ax.plot(d, P_raw, color=line_color, lw=0.4, alpha=0.25, label="estimate, raw")
         for mask, style, branch in ((dr > 0, "-", "loading"), (dr < 0, "--", "unloading")):
             ax.plot(np.where(mask, d, np.nan), np.where(mask, P_avg, np.nan), style,
-                    color=color, lw=1.8, label=f"estimate, {branch} (50 ms average)")
+                    color=line_color, lw=1.8, label=f"estimate, {branch} (50 ms average)")
         ax.plot(d, -tr["force_true"] * 1e9, "k-", lw=0.9, label="true force (plant)")
         ax.axvline(0.0, color="0.5", lw=0.8)
         extra = ""
@@ -166,14 +178,13 @@ def plot_force_indentation(results: dict, device, path) -> None:
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("force applied to the oocyte $-F_{Oo}$ [nN]")
     fig.suptitle("force-indentation (Fig. 6)", fontsize=10)
-    _save(fig, path)
+    save(fig, path)
 
 
 def plot_contact_loss(results: dict, device, path) -> None:
     """Position, reference and oocyte surface against time; true force underneath."""
-    plt = _pyplot()
-    fig, (ax, ax_f) = plt.subplots(2, 1, figsize=(10, 6), sharex=True,
-                                   gridspec_kw={"height_ratios": [2, 1]})
+    fig = figure((10, 6))
+    ax, ax_f = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     first = True
     for label, res in results.items():
         tr = res.trace
@@ -182,9 +193,9 @@ def plot_contact_loss(results: dict, device, path) -> None:
             ax.plot(t, tr["x_ref"] * 1e6, "k--", lw=1.0, label="reference")
             ax.plot(t, tr["x_c"] * 1e6, color="0.6", lw=1.5, label="oocyte surface $x_c$")
             first = False
-        ax.plot(t, tr["x_true"] * 1e6, color=_color(label), lw=1.2,
+        ax.plot(t, tr["x_true"] * 1e6, color=controller_color(label), lw=1.2,
                 label=f"{_controller(label)} ($x_{{id}}$)")
-        ax_f.plot(t, -tr["force_true"] * 1e9, color=_color(label), lw=1.0,
+        ax_f.plot(t, -tr["force_true"] * 1e9, color=controller_color(label), lw=1.0,
                   label=_controller(label))
     ax.set_ylabel("position [µm]")
     ax.set_title("contact loss: the oocyte is withdrawn and brought back", fontsize=10)
@@ -194,19 +205,19 @@ def plot_contact_loss(results: dict, device, path) -> None:
     ax_f.set_xlabel("time [s]")
     ax_f.legend(fontsize=8)
     ax_f.grid(alpha=0.3)
-    _save(fig, path)
+    save(fig, path)
 
 
 def plot_stiffness_sweep(results: dict, device, path) -> None:
     """RMS tracking error against stiffness, per controller and oocyte model."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig = figure((7, 4.5))
+    ax = fig.subplots()
     for label, res in results.items():
         for model in dict.fromkeys(r["model"] for r in res.rows):
             rows = [r for r in res.rows if r["model"] == model]
             K = [r["K_Oo"] for r in rows]
             rms = [r["rms_error"] * 1e6 for r in rows]
-            ax.semilogy(K, rms, _STYLES.get(model, "-"), marker="o", color=_color(label),
+            ax.semilogy(K, rms, _STYLES.get(model, "-"), marker="o", color=controller_color(label),
                         label=f"{_controller(label)}, {model}")
             lost = [(k, e) for k, e, r in zip(K, rms, rows) if r["lost"]]
             if lost:
@@ -221,16 +232,16 @@ def plot_stiffness_sweep(results: dict, device, path) -> None:
     ax.set_title("load-unload over the stiffness range (x: indenter lost)", fontsize=10)
     ax.legend(fontsize=8, ncol=2)
     ax.grid(alpha=0.3, which="both")
-    _save(fig, path)
+    save(fig, path)
 
 
 #: Scenario name -> plotting function ``(results, device, path)``.
 def plot_camera_faults(results: dict, device, path) -> None:
     """Position and reference with the camera's failures shaded; the tracking error; the
     firmware's status bits (frozen, reading not used, re-seeded, fault) against time."""
-    plt = _pyplot()
-    fig, (ax, ax_e, ax_s) = plt.subplots(3, 1, figsize=(10, 8), sharex=True,
-                                         gridspec_kw={"height_ratios": [3, 2, 1.4]})
+    fig = figure((10, 8))
+    ax, ax_e, ax_s = fig.subplots(3, 1, sharex=True,
+                                  gridspec_kw={"height_ratios": [3, 2, 1.4]})
     first = True
     for row, (label, res) in enumerate(results.items()):
         tr = res.trace
@@ -244,14 +255,14 @@ def plot_camera_faults(results: dict, device, path) -> None:
                                transform=a.get_xaxis_transform(), label="camera failing")
             first = False
         name = _controller(label)
-        ax.plot(t, tr["x_true"] * 1e6, color=_color(label), lw=1.2, label=f"{name} $x_{{id}}$")
-        ax_e.plot(t, (tr["x_true"] - tr["x_ref"]) * 1e6, color=_color(label), lw=0.8,
+        ax.plot(t, tr["x_true"] * 1e6, color=controller_color(label), lw=1.2, label=f"{name} $x_{{id}}$")
+        ax_e.plot(t, (tr["x_true"] - tr["x_ref"]) * 1e6, color=controller_color(label), lw=0.8,
                   label=name)
         for k, (bit, what) in enumerate(((16, "frozen"), (2, "not used"), (32, "re-seeded"),
                                          (8, "fault"))):
             on = (tr["status"] & bit) != 0
             y = k + 0.3 * row
-            ax_s.plot(t[on], np.full(on.sum(), y), "|", color=_color(label), ms=6,
+            ax_s.plot(t[on], np.full(on.sum(), y), "|", color=controller_color(label), ms=6,
                       label=name if k == 0 else None)
     ax_s.set_yticks(range(4), ["FROZEN", "MEAS_REJECTED", "RESEEDED", "FAULT"], fontsize=8)
     ax_s.set_ylim(-0.5, 4.0)
@@ -265,7 +276,7 @@ def plot_camera_faults(results: dict, device, path) -> None:
     ax_s.set_xlabel("time [s]")
     for a in (ax, ax_e, ax_s):
         a.grid(alpha=0.3)
-    _save(fig, path)
+    save(fig, path)
 
 
 PLOTS = {

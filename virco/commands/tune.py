@@ -253,11 +253,10 @@ def format_footer(rows: list[TuneRow], device: Device) -> str:
 
 def plot(rows: list[TuneRow], path: str) -> None:
     """Trade-off curves against w0, one line per K_i; refused designs as red crosses."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ..harness.experiments.plots import figure, save
 
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
+    fig = figure((10, 7))
+    axes = fig.subplots(2, 2, sharex=True)
     panels = [
         (axes[0, 0], lambda r: r.current_noise * 1e3, "coil current noise [mA RMS per µm]"),
         (axes[0, 1], lambda r: r.convergence_time * 1e3, "I_hat 1 % settling [ms]"),
@@ -288,9 +287,7 @@ def plot(rows: list[TuneRow], path: str) -> None:
     axes[0, 1].legend(fontsize=8)
     axes[1, 0].legend(fontsize=8)
     fig.suptitle("virco tune: the w0 trade-off (convergence vs noise vs robustness)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
 
 
 def run(args: argparse.Namespace) -> int:
