@@ -48,6 +48,8 @@ def _check_straight_line(f: ca.Function) -> None:
 def generate_core(law: ControlLaw, config: CoreConfig) -> CoreSource:
     """C of ``law.step``, ``law.init`` and ``law.estimates`` for one real type and printer."""
     functions = {"step": law.step, "init": law.init, "estimates": law.estimates}
+    if law.eslkf is not None:
+        functions["eslkf"] = law.eslkf
     if config.printer == "typed":
         for f in functions.values():
             _check_straight_line(f)

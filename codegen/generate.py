@@ -182,6 +182,8 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         "constants": [{"name": c.name, "meaning": c.meaning,
                        "literal": c_literal(c.value, config.real)} for c in law.constants],
         "state_names": law.state_names,
+        "n_law_state": law.n_law_state,
+        "has_eslkf": law.eslkf is not None,
         "int_state_names": law.int_state_names,
         "int_constants": [{"name": c.name, "meaning": c.meaning, "value": c.value,
                            "literal": c_literal(float(c.value), config.real)}

@@ -461,9 +461,9 @@ class _Printer:
         ``printed`` in enclosing blocks: items ``('def', n)``, ``('store', res, nz, n)`` and
         ``('if', c, then_block, else_block)``.
 
-        Every store follows every load of the function (a branch is preceded by every load
-        either side needs, and by the stores of the outputs both sides share; the other stores
-        end the sides), so an output may be the array an input is read from.
+        Every store follows every load of the function (loads are printed before the first
+        branch that needs them, stores at the end of the branches or after them), so an output
+        may be the array an input is read from.
         """
         memo: dict[int, int] = {}
         outputs = [(r, nz, self.g.simplify(n, known, memo)) for r, nz, n in outputs]
@@ -483,18 +483,15 @@ class _Printer:
             return block
         (yes, yes_known, yes_cone), (no, no_known, no_cone) = sides
         common = [a for a, b in zip(yes, no) if a[2] == b[2]]
-        # Every input is read before the branch, so the outputs both sides share can be
-        # stored before it: their values need not live through the branch.
-        inputs = {n for n in yes_cone | no_cone if self.g.nodes[n].op == "input"}
-        shared = (self.cone([c]) | (yes_cone & no_cone) | inputs) - printed
+        shared = (self.cone([c]) | (yes_cone & no_cone)) - printed
         roots = [c] + [m for r, _, n in yes + no for m in self.roots(r, n)]
         block.extend(("def", n) for n in self.schedule(roots, shared))
         printed = printed | shared
-        for r, nz, n in common:
-            block.extend(self.stores(r, nz, n))
         differ = [k for k, (a, b) in enumerate(zip(yes, no)) if a[2] != b[2]]
         block.append(("if", c, self.emit([yes[k] for k in differ], yes_known, printed),
                       self.emit([no[k] for k in differ], no_known, printed)))
+        for r, nz, n in common:
+            block.extend(self.stores(r, nz, n))
         return block
 
     def choose_inline(self, block: list) -> None:

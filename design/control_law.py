@@ -52,7 +52,7 @@ import numpy as np
 
 from . import model
 from .eslkf import make_eslkf
-from .force_law import eslkf_force, eslkf_state_names, eslkf_update, force_limit
+from .force_law import eslkf_force, eslkf_state_names, eslkf_step, force_limit
 from .synthesis import X_SCALE, Design
 
 __all__ = ["Constant", "ControlLaw", "make_control_law", "STATUS_BITS", "STATE_NAMES",
@@ -192,6 +192,11 @@ class ControlLaw:
     status_bits: dict
     int_constants: tuple[Constant, ...] = ()
     int_state_names: tuple[str, ...] = ()
+    #: ``eslkf(es[n_e], i, x_meas, flags[2], p) -> es_next[n_e]``: the ES-LKF's step, run
+    #: right after ``step`` on the state's entries from ``n_law_state`` on, with ``step``'s
+    #: integer output ``flags = [reading used without a re-seed, re-seeded]``.
+    eslkf: ca.Function | None = None
+    n_law_state: int = 0
 
     @property
     def n_state(self) -> int:
@@ -201,14 +206,23 @@ class ControlLaw:
     def p(self) -> np.ndarray:
         return np.array([c.value for c in self.constants])
 
+    def full_step(self, xs, ns, x_meas, x_ref, p, ip):
+        """``step`` then ``eslkf``, as the firmware's ``virco_step`` runs them (symbolic or
+        numeric): ``(i, xs_next[n], ns_next, status)`` with the whole state."""
+        i, law_next, ns_next, status, flags = self.step(xs, ns, x_meas, x_ref, p, ip)
+        if self.eslkf is None:
+            return i, law_next, ns_next, status
+        es_next = self.eslkf(xs[self.n_law_state:], i, x_meas, flags, p)
+        return i, ca.vertcat(law_next, es_next), ns_next, status
+
     @property
     def ip(self) -> np.ndarray:
         return np.array([c.value for c in self.int_constants], dtype=np.int64)
 
 
 #: Inputs and outputs of the law's functions that are integers (int32 arrays in C).
-INT_INPUTS = ("ns", "ip")
-INT_OUTPUTS = ("ns", "ns_next", "status")
+INT_INPUTS = ("ns", "ip", "flags")
+INT_OUTPUTS = ("ns", "ns_next", "status", "flags")
 
 
 def make_control_law(design: Design) -> ControlLaw:
@@ -361,14 +375,12 @@ def make_control_law(design: Design) -> ControlLaw:
     zs_next = ca.vertcat(ca.if_else(reseed, dmeas, zs_pred[0]), zs_pred[1],
                          ca.if_else(reseed, zs_pred[2] + z3_per_z1 * (dmeas - zs_pred[0]),
                                     zs_pred[2]), ca.if_else(near, zs_pred[3], 0))
-    # The ES-LKF with the current applied: corrected by a used reading, coasting otherwise;
-    # at a re-seed its positions (and delayed positions) move to the reading, its velocity and
-    # force stay (bumpless, like the GeLESO's).
-    es_pred = eslkf_update(t, eslkf, es, i, dmeas, near)
-    es_next = ca.vertcat(ca.if_else(reseed, dmeas, es_pred[0]), es_pred[1:4],
-                         *[ca.if_else(reseed, dmeas, es_pred[4 + j])
-                           for j in range(eslkf.latency)])
-    running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next, es_next)
+    # The ES-LKF is its own function (eslkf), run after this one with the current applied:
+    # corrected by a near reading, coasting otherwise; at a re-seed its positions (and delayed
+    # positions) move to the reading, its velocity and force stay (bumpless, like the GeLESO's).
+    # This step writes the law's states only.
+    es_inputs, es_next = eslkf_step(t, eslkf, x_u, inv_x_scale)
+    running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next)
     xs_next = running
     ns_next = ca.vertcat(n_same_next, n_coast_next, n_agree_next, n_bad_next,
                          ca.if_else(fault, 1, 0))
@@ -384,10 +396,14 @@ def make_control_law(design: Design) -> ControlLaw:
     # The tables are complete only now: the force measurement adds its entries as it is built.
     p = t.vector()
     ip = t.int_vector()
+    # For the ES-LKF's step: the reading used without a re-seed, and a re-seed.
+    flags = ca.vertcat(ca.if_else(near, 1, 0), ca.if_else(reseed, 1, 0))
     step = ca.Function("virco_core_step", [xs, ns, x_meas, x_ref, p, ip],
-                       [i, xs_next, ns_next, status],
+                       [i, xs_next, ns_next, status, flags],
                        ["xs", "ns", "x_meas", "x_ref", "p", "ip"],
-                       ["i", "xs_next", "ns_next", "status"])
+                       ["i", "xs_next", "ns_next", "status", "flags"])
+    eslkf_f = ca.Function("virco_core_eslkf", [*es_inputs, p], [es_next],
+                          ["es", "i", "x_meas", "flags", "p"], ["es_next"])
     # An impossible first reading starts the controller faulted: zero current until a new init.
     init_ok = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     start = ca.if_else(init_ok, dmeas, 0)
@@ -404,7 +420,8 @@ def make_control_law(design: Design) -> ControlLaw:
                             ["xs", "p"], ["I_hat", "x_hat", "F_hat", "F_eslkf"])
     return ControlLaw(step=step, init=init, estimates=estimates, constants=tuple(t.constants),
                       state_names=state_names, status_bits=STATUS_BITS,
-                      int_constants=tuple(t.int_constants), int_state_names=INT_STATE_NAMES)
+                      int_constants=tuple(t.int_constants), int_state_names=INT_STATE_NAMES,
+                      eslkf=eslkf_f, n_law_state=n_v)
 
 
 def _all(*conditions: ca.SX) -> ca.SX:

@@ -21,7 +21,7 @@ import casadi as ca
 from .eslkf import ESLKF
 from .synthesis import X_SCALE
 
-__all__ = ["eslkf_state_names", "eslkf_update", "eslkf_force", "force_limit"]
+__all__ = ["eslkf_state_names", "eslkf_update", "eslkf_force", "force_limit", "eslkf_step"]
 
 
 def eslkf_state_names(eslkf: ESLKF) -> tuple[str, ...]:
@@ -67,3 +67,23 @@ def force_limit(t, device, eslkf: ESLKF, zs0: ca.SX, ss: ca.SX, dref: ca.SX, x_l
     limited = ca.logic_and(ss[2] <= arm, dref > cap)
     capped = ca.if_else(cap < lo, lo, cap)
     return ca.if_else(limited, capped, dref), limited
+
+
+def eslkf_step(t, eslkf: ESLKF, x_u: ca.SX, inv_x_scale: ca.SX) -> tuple[list, ca.SX]:
+    """Inputs ``[es, i, x_meas, flags]`` and next state of the ES-LKF's own step function.
+
+    The firmware runs it right after the control law's step (the wrapper passes the current
+    applied and, as the integer ``flags``, whether the observer used the reading without a
+    re-seed, and whether it re-seeded), so that the law's values are no longer live while the
+    filter is computed. ``(x_meas - x_u) * inv_x_scale`` is the law's own scaled reading.
+    """
+    es = ca.SX.sym("es", eslkf.n)
+    i = ca.SX.sym("i")
+    x_meas = ca.SX.sym("x_meas")
+    flags = ca.SX.sym("flags", 2)
+    dmeas = (x_meas - x_u) * inv_x_scale
+    reseed = flags[1] > 0
+    pred = eslkf_update(t, eslkf, es, i, dmeas, flags[0] > 0)
+    nxt = ca.vertcat(ca.if_else(reseed, dmeas, pred[0]), pred[1:4],
+                     *[ca.if_else(reseed, dmeas, pred[4 + j]) for j in range(eslkf.latency)])
+    return [es, i, x_meas, flags], nxt

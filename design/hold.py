@@ -160,7 +160,7 @@ def hold_check(design: Design, law: ControlLaw) -> HoldResult:
     ref = ca.SX.sym("ref")
     noise = ca.SX.sym("noise")
     x_meas = plant[0] + dev.x_u + noise
-    i, xs_next, ns_next, status = law.step(xs, ns, x_meas, ref, p, ip)
+    i, xs_next, ns_next, status = law.full_step(xs, ns, x_meas, ref, p, ip)
     (A0, B0), (A1, B1) = (plant_zoh(dev.m, dev.K_v, dev.K_m, dev.K_e, k, dev.Ts)
                           for k in (0.0, K_Oo))
     free = ca.DM(A0) @ plant + ca.DM(B0) * i

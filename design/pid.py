@@ -65,7 +65,7 @@ from .control_law import (STATUS_MEAS_REJECTED, STATUS_REF_REJECTED, STATUS_SATU
                           ControlLaw, _Table)
 from .device import Device
 from .eslkf import make_eslkf
-from .force_law import eslkf_force, eslkf_state_names, eslkf_update
+from .force_law import eslkf_force, eslkf_state_names, eslkf_step
 from .loop import plant_zoh
 from .synthesis import X_SCALE
 
@@ -272,8 +272,9 @@ def make_pid_law(design) -> ControlLaw:
     I_int = I + ki * e
     I_next = ca.if_else(hold, I, ca.if_else(I_int > i_max, i_max,
                                             ca.if_else(I_int < -i_max, -i_max, I_int)))
-    es_next = eslkf_update(t, eslkf, es, i, (x_meas - x_u) * inv_x_scale, meas_ok)
-    xs_next = ca.vertcat(I_next, D_next, dx, dref, i, es_next)
+    # The ES-LKF runs after the step, in a function of its own (as VIRCO's).
+    es_inputs, es_next = eslkf_step(t, eslkf, x_u, inv_x_scale)
+    xs_next = ca.vertcat(I_next, D_next, dx, dref, i)
     F_eslkf = eslkf_force(t, eslkf, es)
     p = t.vector()
     status = (ca.if_else(saturated, STATUS_SATURATED, 0)
@@ -282,9 +283,12 @@ def make_pid_law(design) -> ControlLaw:
     # No integer state and no integer table: the baseline has no counts.
     ns, ip = ca.SX.sym("ns", 0), ca.SX.sym("ip", 0)
     step = ca.Function("pid_core_step", [xs, ns, x_meas, x_ref, p, ip],
-                       [i, xs_next, ca.SX(0, 1), status],
+                       [i, xs_next, ca.SX(0, 1), status,
+                        ca.vertcat(ca.if_else(meas_ok, 1, 0), 0)],
                        ["xs", "ns", "x_meas", "x_ref", "p", "ip"],
-                       ["i", "xs_next", "ns_next", "status"])
+                       ["i", "xs_next", "ns_next", "status", "flags"])
+    eslkf_f = ca.Function("pid_core_eslkf", [*es_inputs, p], [es_next],
+                          ["es", "i", "x_meas", "flags", "p"], ["es_next"])
 
     # Bumpless: e_{-1} := 0 (dref = dx), so at rest with x_ref = x^m the first current is 0.
     init_ok = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
@@ -300,4 +304,5 @@ def make_pid_law(design) -> ControlLaw:
                              F_eslkf],
                             ["xs", "p"], ["I_hat", "x_hat", "F_hat", "F_eslkf"])
     return ControlLaw(step=step, init=init, estimates=estimates, constants=tuple(t.constants),
-                      state_names=state_names, status_bits=PID_STATUS_BITS)
+                      state_names=state_names, status_bits=PID_STATUS_BITS, eslkf=eslkf_f,
+                      n_law_state=len(PID_STATE_NAMES))

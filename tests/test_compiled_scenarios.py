@@ -82,7 +82,7 @@ def assert_same_trace(compiled: dict, python: dict) -> None:
         np.testing.assert_allclose(compiled[key], python[key], rtol=0, atol=X_TOL, err_msg=key)
     for key in ("i", "i_coil", "virtual_input"):
         np.testing.assert_allclose(compiled[key], python[key], rtol=0, atol=I_TOL, err_msg=key)
-    for key in ("force_true", "force_estimate"):  # N: X_TOL times the stiffest contact
+    for key in ("force_true", "force_estimate", "force_eslkf"):  # N: X_TOL x the stiffest contact
         np.testing.assert_allclose(compiled[key], python[key], rtol=0, atol=0.05 * X_TOL,
                                    err_msg=key)
     np.testing.assert_array_equal(compiled["status"], python["status"])

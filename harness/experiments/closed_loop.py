@@ -250,5 +250,8 @@ def run_compiled(controller, plant, x_ref, camera: Camera | None = None,
             "i": rec["i"], "i_coil": rec["i"].copy(), "force_true": rec["force_true"],
             "force_estimate": rec["force_estimate"],
             "position_estimate": rec["position_estimate"],
-            "virtual_input": rec["virtual_input"], "status": rec["status"],
+            "virtual_input": rec["virtual_input"],
+            **({"force_eslkf": rec["force_eslkf"]}
+               if getattr(controller, "force_eslkf", None) is not None else {}),
+            "status": rec["status"],
             "in_contact": rec["in_contact"], "x_c": x_c}

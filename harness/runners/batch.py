@@ -81,7 +81,7 @@ class BatchLibrary:
         lib.virco_batch_scenario.argtypes = [
             trials, ctypes.c_size_t, f8, ctypes.c_double, ctypes.c_int, opt, opt,
             ctypes.c_double, ctypes.c_double, ctypes.c_size_t, results,
-            f8, f8, f8, f8, f8, f8, f8,
+            f8, f8, f8, f8, f8, f8, f8, f8,
             np.ctypeslib.ndpointer(np.uint32, flags="C_CONTIGUOUS"),
             np.ctypeslib.ndpointer(np.uint8, flags="C_CONTIGUOUS"), f8]
         lib.virco_batch_scenario.restype = ctypes.c_size_t
@@ -128,7 +128,7 @@ class BatchLibrary:
         -------
         dict
             ``x_true``, ``x_meas``, ``x_ref``, ``i``, ``force_true``, ``force_estimate``,
-            ``position_estimate``, ``virtual_input``, ``status``, ``in_contact``, ``figures``
+            ``position_estimate``, ``virtual_input``, ``force_eslkf``, ``status``, ``in_contact``, ``figures``
             (:data:`RESULT_DTYPE`) and ``end``, the plant's final ``x``, ``v`` and ``u``.
         """
         trial = np.ascontiguousarray(np.atleast_1d(trial)[:1], dtype=TRIAL_DTYPE)
@@ -141,12 +141,13 @@ class BatchLibrary:
         x_c = None if x_c is None else np.ascontiguousarray(x_c, dtype=np.float64)
         out = np.zeros(1, RESULT_DTYPE)
         rec = {k: np.empty(n) for k in ("x_true", "x_meas", "i", "force_true", "force_estimate",
-                                        "position_estimate", "virtual_input")}
+                                        "position_estimate", "virtual_input", "force_eslkf")}
         status, contact, end = np.empty(n, np.uint32), np.empty(n, np.uint8), np.empty(3)
         done = self._lib.virco_batch_scenario(
             trial, n, x_ref, Ts, substeps, noise, x_c, x_min, x_max, chunk, out,
             rec["x_true"], rec["x_meas"], rec["i"], rec["force_true"], rec["force_estimate"],
-            rec["position_estimate"], rec["virtual_input"], status, contact, end)
+            rec["position_estimate"], rec["virtual_input"], rec["force_eslkf"], status, contact,
+            end)
         rec = {k: v[:done] for k, v in rec.items()}
         rec.update(x_ref=x_ref[:done].copy(), status=status[:done],
                    in_contact=contact[:done].astype(bool), figures=out[0],

@@ -54,7 +54,7 @@ typedef struct {
     double x_min, x_max; /* the run ends after a chunk that leaves the indenter outside them */
     size_t chunk;
     double *x_true, *x_meas, *current, *force_true, *force_estimate, *position_estimate,
-        *virtual_input;
+        *virtual_input, *force_eslkf;
     uint32_t *status;
     uint8_t *in_contact;
     double *end; /* the plant after the run: x, v, u */
@@ -711,6 +711,7 @@ static void record(const trace_t *tr, size_t k, const plant_t *pl, const virco_t
     if (tr->force_true != NULL) tr->force_true[k] = F;
     if (tr->in_contact != NULL) tr->in_contact[k] = (uint8_t)contact;
     if (tr->force_estimate != NULL) tr->force_estimate[k] = (double)virco_force_estimate(c);
+    if (tr->force_eslkf != NULL) tr->force_eslkf[k] = (double)virco_force_eslkf(c);
     if (tr->position_estimate != NULL) {
         tr->position_estimate[k] = (double)virco_position_estimate(c);
     }
@@ -893,8 +894,9 @@ size_t virco_batch_scenario(const virco_trial_t *trial, size_t n, const double *
                             double x_max, size_t chunk, virco_trial_result_t *out,
                             double *x_true, double *x_meas, double *current,
                             double *force_true, double *force_estimate,
-                            double *position_estimate, double *virtual_input, uint32_t *status,
-                            uint8_t *in_contact, double *end)
+                            double *position_estimate, double *virtual_input,
+                            double *force_eslkf, uint32_t *status, uint8_t *in_contact,
+                            double *end)
 {
     trace_t tr;
     tr.noise = noise;
@@ -909,6 +911,7 @@ size_t virco_batch_scenario(const virco_trial_t *trial, size_t n, const double *
     tr.force_estimate = force_estimate;
     tr.position_estimate = position_estimate;
     tr.virtual_input = virtual_input;
+    tr.force_eslkf = force_eslkf;
     tr.status = status;
     tr.in_contact = in_contact;
     tr.end = end;
