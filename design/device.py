@@ -278,9 +278,10 @@ SCHEMA: tuple[Field, ...] = (
          "reference is capped so that it is not exceeded", POSITIVE, _positive, 1.0e-6,
          span=(1e-9, 1e-4)),
     _num("safety", "K_limit", "N/m",
-         "stiffness the force limiter assumes: the reference may run at most "
-         "(F_max - force)/K_limit ahead of the indenter, which keeps any oocyte up to this "
-         "stiffness below F_max", POSITIVE, _positive, 0.05, span=(1e-4, 10.0)),
+         "stiffness the force limiter assumes: once the force reaches F_max/2 the reference "
+         "may run at most (F_max - force)/K_limit ahead of the indenter, which keeps any "
+         "oocyte up to this stiffness below F_max", POSITIVE, _positive, 0.05,
+         span=(1e-4, 10.0)),
 )
 
 # The instrument a file describes, first in file order: required by `virco build` (which
