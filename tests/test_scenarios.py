@@ -190,9 +190,11 @@ def test_stiffness_sweep_cli_and_python(firmware):
 def test_force_indentation_reports_both_force_estimates(firmware, tmp_path):
     """force-indentation (elastic, 0.02 N/m, the instrument's 0.05 µm camera noise) reports the
     ES-LKF beside the GeLESO estimate: within 1 nN RMS and half the GeLESO's error (measured
-    0.6 against 3.6 nN), and its raw force fits the plant's stiffness within 1 %. The ES-LKF a
-    scenario replays over the firmware's run is the one run beside the reference controller on
-    the same plant and camera, to 1e-18 N (the controllers agree to rounding)."""
+    0.6 against 3.6 nN), and its raw force fits the plant's stiffness within 1 %. The
+    firmware's own ES-LKF along the run is the reference's on the same plant and camera, to
+    1e-18 N (the controllers agree to rounding), and so is the reference ES-LKF the scenarios
+    replay over a run whose controller has none (eslkf_force)."""
+    from virco.harness.experiments.scenarios import eslkf_force
     from virco.harness.reference import ReferenceController
 
     device, virco, _ = firmware
@@ -208,6 +210,8 @@ def test_force_indentation_reports_both_force_estimates(firmware, tmp_path):
             for c in (virco, ReferenceController(device, limit=False))]
     diff = np.max(np.abs(runs[0].trace["force_eslkf"] - runs[1].trace["force_eslkf"]))
     assert diff < 1e-18  # measured 4e-21 N
+    replay = eslkf_force({k: v for k, v in runs[0].trace.items() if k != "force_eslkf"}, device)
+    assert np.max(np.abs(replay - runs[0].trace["force_eslkf"])) < 1e-18
     assert runs[0].figures["eslkf_error_rms"] < 0.5 * runs[0].figures["force_error_rms"]
 
 
