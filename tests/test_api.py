@@ -21,6 +21,7 @@ def _readme_block() -> str:
     return blocks[0]
 
 
+@pytest.mark.slow
 def test_readme_example_runs_as_a_doctest(monkeypatch):
     monkeypatch.chdir(ROOT)  # the example reads examples/*.csv
     test = doctest.DocTestParser().get_doctest(_readme_block(), {}, "README.md", "README.md", 0)

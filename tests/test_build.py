@@ -32,6 +32,9 @@ from virco.design.records import write_record
 from virco.harness.experiments.simulated_records import free_response_record, pixel_camera, steps_record
 from virco.outputs import RECORD, OutputError
 
+#: A whole build (or whole-folder analysis) per module: the quick loop (-m 'not slow') skips it.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 #: The tools each check needs (a check may be skipped only where one is missing, never in CI);
 #: the sanitizers need the C compiler's ASan runtime.

@@ -166,6 +166,7 @@ STEMS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", sorted(STEMS))
 def test_hostile_device_paths_generate_inert_firmware(case, tmp_path, monkeypatch, capsys,
                                                       default_device):

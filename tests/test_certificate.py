@@ -181,6 +181,7 @@ def test_render_refuses_and_design_json_records_the_certificate(default_device, 
     assert doc["device"]["certificate"]["tau_max"] == 1.0
 
 
+@pytest.mark.slow
 def test_cli_refuses_an_unstable_design_names_the_worst_case_and_writes_nothing(tmp_path):
     out = tmp_path / "fw"
     r = subprocess.run([sys.executable, "-m", "virco", "generate", "--set", "K_i=3e5", "--out",

@@ -22,6 +22,7 @@ def same_folder(a, b) -> bool:
         filecmp.cmpfiles(a, b, names, shallow=False)[0] == names
 
 
+@pytest.mark.slow
 def test_generate_twice_gives_byte_identical_folders(tmp_path):
     for name in ("a", "b"):
         r = virco("generate", "--w0", "100", "--out", tmp_path / name)
@@ -37,6 +38,7 @@ def test_generate_twice_gives_byte_identical_folders(tmp_path):
         tmp_path / "a" / "virco.h").read_text()
 
 
+@pytest.mark.slow
 def test_generated_retune_builds_and_tracks(tmp_path):
     out = tmp_path / "w0_100"
     assert virco("generate", "--w0", "100", "--out", out).returncode == 0
@@ -56,6 +58,7 @@ BAD_FILES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", BAD_FILES, ids=list(BAD_FILES))
 def test_bad_device_files_fail_cleanly(tmp_path, case):
     from virco.design.device import default_device_path
@@ -90,6 +93,7 @@ def test_bad_options_fail_cleanly(tmp_path, args, needle):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_generate_keeps_a_file_the_user_put_into_its_folder(tmp_path):
     out = tmp_path / "o"
     assert virco("generate", "--out", out).returncode == 0
@@ -102,6 +106,7 @@ def test_generate_keeps_a_file_the_user_put_into_its_folder(tmp_path):
     assert json.loads((out / "design.json").read_text())["device"]["observer"]["w0"] == 100.0
 
 
+@pytest.mark.slow
 def test_generate_refuses_to_replace_a_foreign_folder(tmp_path):
     (tmp_path / "keep.txt").write_text("precious")
     r = virco("generate", "--out", tmp_path)
@@ -109,6 +114,7 @@ def test_generate_refuses_to_replace_a_foreign_folder(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.txt"]
 
 
+@pytest.mark.slow
 def test_simulate_reports_figures_for_each_stiffness():
     r = virco("simulate", "--stiffness", "0.01", "--stiffness", "0.04", "--seed", "2")
     assert r.returncode == 0, r.stderr

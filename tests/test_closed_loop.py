@@ -15,6 +15,10 @@ from virco.harness.experiments.scenarios import LOST_DISTANCE, load_unload
 
 STIFFNESSES = (0.006, 0.02, 0.05)  # N/m: the paper's range of oocyte stiffness
 RMS_BOUND = 0.5e-6  # m, the tracking requirement
+#: Regression bounds: 1.2 x the RMS error measured with the ideal camera (0.066 / 0.072 /
+#: 0.086 µm at 0.006 / 0.02 / 0.05 N/m; docs/design.md's K_i table), so a 20 % regression fails.
+MEASURED_RMS = {0.006: 0.0658e-6, 0.02: 0.0716e-6, 0.05: 0.0859e-6}
+REGRESSION = 1.2
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
@@ -24,6 +28,7 @@ def test_load_unload_tracks_within_half_a_micron(make_firmware, real, K_Oo):
     r = load_unload(fw, device, K_Oo)
     f = r.figures
     assert f["rms_error"] <= RMS_BOUND, r.format()
+    assert f["rms_error"] <= REGRESSION * MEASURED_RMS[K_Oo], r.format()
     assert not f["lost"] and f["max_error"] < LOST_DISTANCE
     assert f["rejected_samples"] == 0 and f["saturated_samples"] == 0
     trace = r.trace
@@ -38,10 +43,16 @@ def test_load_unload_tracks_within_half_a_micron(make_firmware, real, K_Oo):
                                        {"gains": "exact"}],
                          ids=["w0=100", "x_u!=0", "exact"])
 def test_retuned_and_shifted_devices_track(make_firmware, overrides):
+    """Within 0.5 µm, and within 1.2 x what was measured: w0 = 100 0.066 / 0.077 / 0.114 µm,
+    x_u shifted as the default (the shift must not matter), exact gains 0.066 / 0.071 /
+    0.084 µm."""
+    measured = {"w0": (0.0661e-6, 0.0774e-6, 0.1136e-6), "x_u": tuple(MEASURED_RMS.values()),
+                "gains": (0.0661e-6, 0.0713e-6, 0.0837e-6)}[next(iter(overrides))]
     device, fw = make_firmware(**overrides)
-    for K_Oo in STIFFNESSES:
+    for K_Oo, want in zip(STIFFNESSES, measured):
         r = load_unload(fw, device, K_Oo)
         assert r.figures["rms_error"] <= RMS_BOUND and not r.figures["lost"], r.format()
+        assert r.figures["rms_error"] <= REGRESSION * want, r.format()
 
 
 @pytest.mark.parametrize("overrides", [{}, {"w0": 100.0}, {"x_u": 3.3e-4}],

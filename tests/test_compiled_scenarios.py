@@ -106,6 +106,7 @@ CASES = [  # (scenario, controller, options); noisy camera unless said otherwise
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, law, options", CASES)
 def test_scenario_runs_as_the_python_loop(firmware, monkeypatch, name, law, options):
     device, fws = firmware

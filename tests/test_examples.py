@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
@@ -32,6 +34,7 @@ def test_records_are_reproducible(tmp_path):
         assert (EXAMPLES / name).stat().st_size < 100_000  # small enough to ship
 
 
+@pytest.mark.slow
 def test_walkthrough_identify_then_generate(tmp_path):
     truth = _maker().TRUTH
     device, report = tmp_path / "SN0042.toml", tmp_path / "SN0042.json"

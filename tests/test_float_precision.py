@@ -115,6 +115,7 @@ def closed_loop_runs(make_firmware):
     return runs
 
 
+@pytest.mark.slow
 def test_float_tracks_in_closed_loop(closed_loop_runs):
     """The tracking requirement (RMS <= 0.5 µm, never lost) holds for the float firmware, with noise
     and latency too, and nothing is rejected or saturated on the way."""
@@ -125,6 +126,7 @@ def test_float_tracks_in_closed_loop(closed_loop_runs):
         assert f["saturated_samples"] == 0 and f["rejected_samples"] == 0, key
 
 
+@pytest.mark.slow
 def test_float_error_against_double_reference_in_closed_loop(closed_loop_runs):
     """Current within 1e-3 i_max and position estimate within 0.01 µm of the double reference,
     and near the a-priori rounding estimate (module docstring)."""

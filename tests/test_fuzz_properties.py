@@ -136,6 +136,7 @@ def extreme(request, make_firmware):
     return fw, mask, i_max
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(x0=MIXED, pairs=st.lists(st.tuples(MIXED, MIXED), min_size=1, max_size=60))
 def test_extreme_devices_keep_state_estimates_and_current_finite(extreme, x0, pairs):

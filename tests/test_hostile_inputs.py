@@ -253,6 +253,7 @@ def test_cross_report_onto_a_users_file_is_refused_before_building(hostile, caps
     assert snapshot(hostile) == before
 
 
+@pytest.mark.slow
 def test_an_earlier_virco_file_is_replaced_and_force_replaces_the_users(hostile, capsys):
     """The other side of the refusals: what virco wrote, and --force, go through."""
     outputs.write_file(hostile / "fig.png", b"old figure", "--plot")
@@ -283,6 +284,7 @@ def test_a_path_that_is_not_utf8_is_shown_escaped(hostile):
     assert "notes.txt is not a folder" in err and "\\udce9" in err
 
 
+@pytest.mark.slow
 def test_the_command_prints_one_line_for_argparse_and_for_virco(hostile):
     for args, needle in ((["simulate", "--noise", "nan"], "argument --noise: nan"),
                          (["generate", "--out", "userdir"], "mine.txt was not written"),

@@ -98,6 +98,7 @@ def test_intervals_cover_the_truth_and_are_narrower_than_the_tolerance(identifie
             assert fit.residual_rms == pytest.approx(0.153e-6, rel=0.1)
 
 
+@pytest.mark.slow
 def test_intervals_are_calibrated_over_seeds(truth):
     covered = dict.fromkeys(("K_v", "K_m", "K_e", "x_u"), 0)
     n = 20
@@ -288,6 +289,7 @@ def record_files(tmp_path_factory, truth):
     return d
 
 
+@pytest.mark.slow
 def test_identify_command_writes_a_device_that_loads_back(tmp_path, record_files, truth,
                                                          default_device):
     out = tmp_path / "SN42.toml"
@@ -310,6 +312,7 @@ def test_identify_command_writes_a_device_that_loads_back(tmp_path, record_files
     assert "free.csv (sha256 " in text and "steps.csv (sha256 " in text
 
 
+@pytest.mark.slow
 def test_identify_command_writes_nothing_on_error(tmp_path, record_files, truth):
     bad = tmp_path / "bad.csv"
     bad.write_text("t,x\n0.0,0.0\n0.001,nan\n")

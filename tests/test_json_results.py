@@ -26,6 +26,7 @@ def _documented(command: str) -> set[str]:
     return set(re.findall(r"^\| `([a-z_0-9]+)` \|", section, re.M))
 
 
+@pytest.mark.slow
 def test_tune_json_rows_agree_with_generate(tmp_path):
     out = tmp_path / "tune.json"
     r = virco("tune", "--w0", "80,140", "--no-tracking", "--json", out)
@@ -46,6 +47,7 @@ def test_tune_json_rows_agree_with_generate(tmp_path):
     assert len(table1["observer_poles"]) == 4 and table1["tracking_rms"] is None
 
 
+@pytest.mark.slow
 def test_sweep_json_worst_trial_replays(tmp_path):
     out, one = tmp_path / "sweep.json", tmp_path / "one.json"
     r = virco("sweep", "--runs", "8", "--jobs", "1", "--seed", "3", "--json", out)
@@ -65,6 +67,7 @@ def test_sweep_json_worst_trial_replays(tmp_path):
     assert replay["results"]["max_error"] == [worst["max_error"]]
 
 
+@pytest.mark.slow
 def test_simulate_and_identify_keys_are_documented(tmp_path):
     out = tmp_path / "s.json"
     r = virco("simulate", "--scenario", "free-response", "--noise", "0", "--json", out)
@@ -83,6 +86,7 @@ def test_simulate_and_identify_keys_are_documented(tmp_path):
     assert "steps" not in doc["records"] and doc["identification"]["K_e"]["std"] == 0.0
 
 
+@pytest.mark.slow
 def test_json_path_is_checked_before_the_work(tmp_path):
     r = virco("sweep", "--runs", "100000", "--json", tmp_path / "missing" / "x.json")
     assert r.returncode == 2 and "--json" in r.stderr and "does not exist" in r.stderr

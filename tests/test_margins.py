@@ -96,6 +96,7 @@ def test_frequency_response_obeys_the_determinant_identity(design):
     np.testing.assert_allclose(opened * (1.0 + loop_response(loop, Ts, w)), closed, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_default_design_margins_are_comfortable_and_in_design_json(default_device, design):
     """design.json's margins are python-control's (tests/control_oracle.py), and comfortable."""
     doc = gen.render(default_device).design_json["margins"]

@@ -396,6 +396,7 @@ def virco(*args, cwd=None):
                           text=True, cwd=cwd)
 
 
+@pytest.mark.slow
 def test_a_second_run_on_a_claimed_folder_is_refused_cleanly(tmp_path):
     out = tmp_path / "fw"
     ready, go = tmp_path / "ready", tmp_path / "go"

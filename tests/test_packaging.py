@@ -58,6 +58,7 @@ def wheel(tmp_path_factory):
     return path, unpacked, names
 
 
+@pytest.mark.slow
 def test_the_wheel_holds_what_the_build_needs_and_only_the_package(wheel):
     _, _, names = wheel
     missing = [n for n in NEEDED if n not in names]
@@ -97,6 +98,7 @@ def _child(unpacked: Path, cwd: Path, mode: str) -> dict:
     return json.loads(proc.stdout)
 
 
+@pytest.mark.slow
 def test_the_unpacked_wheel_finds_its_files_in_itself(wheel, tmp_path):
     _, unpacked, _ = wheel
     got = _child(unpacked, tmp_path, "find")
@@ -108,6 +110,7 @@ def test_the_unpacked_wheel_finds_its_files_in_itself(wheel, tmp_path):
     assert got["source_sha256"] == vbuild.toolchain_info()["git"]["source_sha256"]
 
 
+@pytest.mark.slow
 def test_the_pil_image_links_from_the_wheel(wheel, tmp_path):
     """What failed before: `pip install .`, then the PIL step outside the checkout."""
     require_tool("arm-none-eabi-gcc")

@@ -140,13 +140,16 @@ def test_one_tuning_vs_one_stiffness(controllers):
     """The paper's load-unload test (Fig. 5, from out of contact), 0.05 µm camera noise.
 
     Measured (seed 0): VIRCO 0.068 / 0.074 / 0.088 µm RMS at 0.006 / 0.02 / 0.05 N/m; the PID
-    0.39 / 0.45 / 0.75 µm. Bounds: VIRCO within 0.5 µm everywhere; the PID beyond
+    0.39 / 0.45 / 0.75 µm. Bounds: VIRCO within 0.5 µm everywhere and within 1.2 x what was
+    measured; the PID beyond
     it at 0.05 N/m and at least 4x VIRCO's error everywhere (both measured ratios are > 5)."""
     device, virco, pid = controllers
+    measured = {0.006: 0.0682e-6, 0.02: 0.0738e-6, 0.05: 0.0880e-6}
     for K in (0.006, 0.02, 0.05):
         v = load_unload_test(virco, device, "elastic", K, Camera(seed=0)).figures
         p = load_unload_test(pid, device, "elastic", K, Camera(seed=0)).figures
         assert v["rms_error"] <= RMS_BOUND and not v["lost"]
+        assert v["rms_error"] <= 1.2 * measured[K], (K, v["rms_error"])  # a 20 % regression
         assert p["rms_error"] > 4 * v["rms_error"], (K, p["rms_error"], v["rms_error"])
         if K == 0.05:
             assert p["rms_error"] > RMS_BOUND

@@ -403,6 +403,7 @@ def _probed_closed_loop_matrix(d, K_Oo):
     return np.column_stack(cols)
 
 
+@pytest.mark.slow
 def test_probed_closed_loop_spectrum_matches_the_certificate_figures(dev):
     """docs/design.md, "The integral gain", from the implementations: max |eig| over K_Oo in [0, 0.05] (attained at 0.05)
     is 0.9980 for K_i = 1e5, 0.99997 for 2e5, 1.0011 for 3e5. Checked with x_u != 0 too."""

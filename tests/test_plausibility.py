@@ -50,6 +50,7 @@ def test_every_number_has_a_range_with_its_unit_and_the_default_device_is_inside
     ("w0=1e5", "observer.w0 = 100000.0 rad/s is outside the plausible range [1, 10000] rad/s"),
 ])
 
+@pytest.mark.slow
 def test_implausible_values_are_refused_in_one_line_with_a_hint(tmp_path, setting, needle):
     out = tmp_path / "out"
     r = virco("generate", "--set", setting, "--out", out)
@@ -59,6 +60,7 @@ def test_implausible_values_are_refused_in_one_line_with_a_hint(tmp_path, settin
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_certificate_work_is_bounded_across_keys(tmp_path):
     r = virco("generate", "--set", "n_K_Oo=1000", "--set", "latency_max=9", "--out",
               tmp_path / "out")
@@ -97,6 +99,7 @@ def test_every_unit_slip_of_the_default_device_is_named():
     assert named >= 30
 
 
+@pytest.mark.slow
 def test_identify_mass_has_the_same_range(tmp_path):
     r = virco("identify", "--free-response", tmp_path / "none.csv", "--mass", "8e-3",
               "--out", tmp_path / "SN.toml")
@@ -148,6 +151,7 @@ def test_hold_check_agrees_with_the_independent_reference(default_device):
     assert res.i_needed == pytest.approx(1.3142, abs=1e-4)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("overrides,needle", [
     ({"i_max": 1.0}, "the coils must give 1.31 A, more than i_max = 1 A"),
     ({"i_max": 1.3}, "the coils must give 1.31 A, more than i_max = 1.3 A"),
@@ -183,6 +187,7 @@ def test_a_max_jump_finer_than_the_pixels_rejects_readings(default_device):
     assert "ordinary readings rejected" in res.refusal()
 
 
+@pytest.mark.slow
 def test_design_json_records_the_hold_check(tmp_path):
     import json
 
@@ -193,6 +198,7 @@ def test_design_json_records_the_hold_check(tmp_path):
     assert h["i_max"] == 2.0 and math.isclose(h["i_needed"], 1.3142, abs_tol=1e-4)
 
 
+@pytest.mark.slow
 def test_an_implausible_identified_value_names_its_records_and_the_mass(tmp_path):
     """The largest plausible mass on the example records (8.1 mg in truth) scales the fitted
     K_m to -0.125 N/m, beyond its range: refused, naming the record, not the base file."""

@@ -20,6 +20,9 @@ from virco.design.device import default_device_path
 from virco import sanitizers as san
 from virco.harness.runners.firmware import HOST_FLAGS, build_shared
 
+#: A whole build (or whole-folder analysis) per module: the quick loop (-m 'not slow') skips it.
+pytestmark = pytest.mark.slow
+
 FOLDERS = {g.config.real: str(g.path) for g in GOLDEN if g.config.controller == "virco"}
 
 # Deliberate bugs, to prove a report would be seen: a heap overflow and a signed overflow.

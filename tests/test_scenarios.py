@@ -47,6 +47,7 @@ def test_registry_names_the_five_experiments():
                                "contact-loss", "stiffness-sweep", "camera-faults"]
 
 
+@pytest.mark.slow
 def test_load_unload_cli_and_python(firmware, tmp_path):
     """CLI: one row per stiffness, PID and VIRCO in the same harness, the CSV holding every
     sample. Python: the general load_unload_test reproduces the original load_unload figure for
@@ -72,6 +73,7 @@ def test_load_unload_cli_and_python(firmware, tmp_path):
     assert all(new[k] == pytest.approx(v, rel=1e-9, abs=1e-18) for k, v in old.items())
 
 
+@pytest.mark.slow
 def test_free_response_interval_means_what_it_says(default_device):
     """Over 40 camera seeds (0.05 µm noise) the 95 % interval of the divergence rate covers the
     plant's pole in 36 to 40 runs, its half-width is the seed-to-seed spread's 1.96 sigma
@@ -95,6 +97,7 @@ def test_free_response_interval_means_what_it_says(default_device):
     assert 0.002 < np.mean(recursion) / pole - 1.0 < 0.0035
 
 
+@pytest.mark.slow
 def test_free_response_cli_and_python(firmware, tmp_path):
     """Fig. 2. With the instrument's camera (0.05 µm noise) the fitted divergence rate is the
     plant pole of eq. (4), 7.396 1/s from numpy's roots of m s^2 + K_v s + K_m, within 1 %
@@ -121,6 +124,7 @@ def test_free_response_cli_and_python(firmware, tmp_path):
     assert 0.6 < f["time_to_edge"] < 0.8
 
 
+@pytest.mark.slow
 def test_force_indentation_cli_and_python(firmware):
     """Fig. 6. CLI (elastic, the instrument's camera): the linear fit of the loading branch is
     the plant's K_Oo within 5 %. Python (viscoelastic, ideal camera, a faster ramp): the loop
@@ -141,6 +145,7 @@ def test_force_indentation_cli_and_python(firmware):
     assert abs(e["hysteresis_true"]) < 0.03 * 0.5 * 0.02 * (10e-6) ** 2
 
 
+@pytest.mark.slow
 def test_contact_loss_cli_and_python(firmware):
     """The oocyte withdrawn by 15 µm for 1 s at a held depth of 5 µm, then brought back.
     VIRCO: contact really lost (over 1000 samples out of contact) and regained, the unsupported
@@ -160,6 +165,7 @@ def test_contact_loss_cli_and_python(firmware):
     assert p["away_rms_error"] > 5e-6 > f["away_rms_error"]
 
 
+@pytest.mark.slow
 def test_stiffness_sweep_cli_and_python(firmware):
     """CLI: the table for both controllers, one row per (model, K_Oo). Python: the three
     oocyte models at the two ends of the range (ideal camera; a 3 µm test at the paper's

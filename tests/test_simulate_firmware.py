@@ -36,6 +36,7 @@ def _python_rms(folder, device):
     return res.figures["rms_error"]
 
 
+@pytest.mark.slow
 def test_simulates_the_firmwares_own_device(folder, tmp_path, default_device):
     out = tmp_path / "r.json"
     r = virco("simulate", "--firmware", folder, "--stiffness", "0.02", "--noise", "0",
@@ -57,6 +58,7 @@ def test_simulates_the_firmwares_own_device(folder, tmp_path, default_device):
     assert run["figures"]["rms_error"] != _python_rms(folder, default_device)
 
 
+@pytest.mark.slow
 def test_device_beside_firmware_is_a_plant_mismatch_study(folder, tmp_path, default_device):
     out = tmp_path / "m.json"
     r = virco("simulate", "--firmware", folder, "--device", default_device.source,
@@ -77,6 +79,7 @@ def test_device_beside_firmware_is_a_plant_mismatch_study(folder, tmp_path, defa
     assert doc["runs"][0]["figures"]["rms_error"] == _python_rms(folder, mixed)
 
 
+@pytest.mark.slow
 def test_set_on_a_plant_key_is_a_mismatch_and_tuning_cannot_change(folder):
     r = virco("simulate", "--firmware", folder, "--set", "K_m=-1.0e-3", "--stiffness", "0.02",
               "--noise", "0")

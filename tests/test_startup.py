@@ -6,12 +6,15 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 #: What a generate must not load: plotting, root finders and statistics, ODE solvers, process
 #: pools, the progress bar, the simulated instrument.
 NOT_FOR_GENERATE = ("matplotlib", "scipy.optimize", "scipy.stats", "scipy.integrate",
                     "scipy.signal", "multiprocessing", "tqdm", "control", "virco.harness")
 
 
+@pytest.mark.slow
 def test_generate_imports_nothing_it_does_not_use(tmp_path):
     code = ("import json, sys\n"
             "from virco.cli import main\n"

@@ -20,6 +20,9 @@ from virco.codegen.golden import GOLDEN
 from virco.harness.runners import misra
 from virco.harness.runners.target import ABI
 
+#: A whole build (or whole-folder analysis) per module: the quick loop (-m 'not slow') skips it.
+pytestmark = pytest.mark.slow
+
 FOLDERS = {g.path.name: g.path for g in GOLDEN if g.config.controller == "virco"}
 
 

@@ -58,6 +58,7 @@ def _run(make_firmware, model, K_Oo, camera, ramp_time=1.0, controller="virco"):
     return device, run_closed_loop(fw, plant, x_ref, camera=camera, Ts=device.Ts)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model,truth", [("elastic", 0.02), ("hertz", 0.02 / np.sqrt(10e-6))])
 def test_stiffness_from_simulated_test_within_5_percent(make_firmware, model, truth):
     """VIRCO's load-unload with 0.05 µm camera noise; the loading branch (readings against the
@@ -90,6 +91,7 @@ FORCE_BOUNDS = {("virco", "ideal"): (1e-9, 7e-9), ("virco", "noisy"): (4.5e-9, 2
                 ("pid", "ideal"): (7e-9, 32e-9)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["elastic", "hertz", "viscoelastic"])
 @pytest.mark.parametrize("controller,camera", [("virco", "ideal"), ("virco", "noisy"),
                                                ("pid", "ideal")])

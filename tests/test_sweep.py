@@ -92,6 +92,7 @@ class _Terminal(io.StringIO):
         return True
 
 
+@pytest.mark.slow
 def test_sweep_reports_and_replays_its_worst_trial(capsys, monkeypatch):
     with monkeypatch.context() as m:  # a terminal: the progress bar is drawn on stderr
         m.setattr(sys, "stderr", _Terminal())

@@ -89,6 +89,7 @@ def test_flash_within_budget(reports):
     assert r["flash"]["bytes"] < BUDGET["flash"] and r["within_budget"]["flash"]
 
 
+@pytest.mark.slow
 def test_cross_command_prints_budget_and_writes_report(reports, tmp_path):
     out = tmp_path / "build.json"
     proc = subprocess.run(["virco", "cross", "--folder", str(FOLDERS["float"]), "--report",

@@ -100,6 +100,7 @@ def test_rows_do_not_depend_on_the_number_of_processes(default_device):
     assert [r.worst_rho for r in one] == [r.worst_rho for r in two]
 
 
+@pytest.mark.slow
 def test_cli_prints_the_table_marks_refusals_and_plots(tmp_path, capsys):
     """Run in-process (virco.cli.main) to keep the test fast; test_cli runs the subprocess."""
     from virco.cli import main
