@@ -33,6 +33,9 @@ from virco.harness.experiments.simulated_records import free_response_record, pi
 from virco.outputs import RECORD, OutputError
 from virco.harness.runners.target import BUDGET
 
+#: A whole build (or whole-folder analysis) per module: the quick loop (-m 'not slow') skips it.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 #: The tools each check needs (a check may be skipped only where one is missing, never in CI);
 #: the sanitizers need the C compiler's ASan runtime.
