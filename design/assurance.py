@@ -28,11 +28,12 @@ from .certificate import Certificate, CertificateError, certify
 from .control_law import ControlLaw, make_control_law
 from .eslkf import ESLKF, make_eslkf
 from .force_limit import LimitCheck, LimitError, check_limited_loop
+from .hold import DEPTH as HOLD_DEPTH
 from .hold import HoldError, HoldResult, hold_check
 from .loop import PLANT_PARAMETERS
 from .margins import Margins, margins
 from .noise import NoiseFigures, noise_figures
-from .synthesis import Design
+from .synthesis import Design, make_design
 
 __all__ = ["Assurance", "assess", "SIGNIFICANT_DIGITS"]
 
@@ -117,10 +118,15 @@ def assess(design: Design, law: ControlLaw | None = None) -> Assurance:
     cert = certify(design)
     if not cert.passed:
         raise CertificateError(cert)
-    hold = hold_check(design, law if law is not None else make_control_law(design))
+    dev = design.device
+    hold_law = law if law is not None else make_control_law(design)
+    if dev.F_max < 2.0 * dev.K_Oo_max * HOLD_DEPTH:
+        # The force limit would arm and stop the test short of its depth (it is meant to): the
+        # hold check is of the current, so it runs with the limit out of the way.
+        hold_law = make_control_law(make_design(dev.with_overrides(F_max=1e-4)))
+    hold = hold_check(design, hold_law)
     if not hold.passed:
         raise HoldError(hold)
-    dev = design.device
     eslkf = make_eslkf(dev)
     limit = check_limited_loop(design, eslkf)
     if not limit.passed:

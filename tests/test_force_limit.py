@@ -211,3 +211,18 @@ def test_not_armed_below_half_F_max(default_device):
         runs.append(run_closed_loop(c, plant, x_ref, camera=Camera(seed=0), Ts=dev.Ts))
     assert np.array_equal(runs[0]["i"], runs[1]["i"])
     assert not np.any(runs[0]["status"] & LIMITED) and np.any(runs[0]["status"] & 1)
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_the_generated_firmware_limits_the_force(make_firmware, real):
+    """The same outcome from the generated firmware (double and float) on the plant: 15 µm
+    asked of 0.05 N/m with F_max = 300 nN peaks within 1.1 F_max, ripples within 2 nN RMS while
+    limited, and flags LIMITED as the reference does."""
+    device, fw = make_firmware(real=real, F_max=F_MAX)
+    _, x_ref = load_unload_reference(device.x_u, device.Ts, depth=15e-6, ramp_time=3.0, hold=1.0)
+    plant = Indenter(device, make_oocyte("elastic", 0.05, device.x_u, 15e-6), x0=x_ref[0])
+    cam = Camera(noise_rms=0.05e-6, quantum=0.05e-6, latency=1, seed=0)
+    tr = run_closed_loop(fw, plant, x_ref, camera=cam, Ts=device.Ts)
+    assert -tr["force_true"].min() <= 1.1 * F_MAX
+    ripple, n = _ripple(tr)
+    assert ripple <= 2e-9 and n > 4000, (ripple, n)
