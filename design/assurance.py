@@ -123,7 +123,9 @@ def assess(design: Design, law: ControlLaw | None = None) -> Assurance:
     if dev.F_max < 2.0 * dev.K_Oo_max * HOLD_DEPTH:
         # The force limit would arm and stop the test short of its depth (it is meant to): the
         # hold check is of the current, so it runs with the limit out of the way.
-        hold_law = make_control_law(make_design(dev.with_overrides(F_max=1e-4)))
+        # (The device as it is, the limit alone moved: nothing else is validated again.)
+        unlimited = dataclasses.replace(dev, values={**dev.values, "safety.F_max": 1e-4})
+        hold_law = make_control_law(make_design(unlimited))
     hold = hold_check(design, hold_law)
     if not hold.passed:
         raise HoldError(hold)
