@@ -29,7 +29,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
 
 from virco.codegen.config import CoreConfig, FirmwareConfig
 from virco.codegen.generate import generate

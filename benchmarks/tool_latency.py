@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-import statistics
 import subprocess
 import sys
 import time

@@ -27,7 +27,7 @@ from ..design.assurance import Assurance, assess
 from ..design.synthesis import Design, make_design
 from .c_text import UserText, install_filters
 from .casadi_core import generate_core
-from .config import CoreConfig, FirmwareConfig
+from .config import FirmwareConfig
 from .numbers import c_literal, round_to
 
 __all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "generate", "device_of"]

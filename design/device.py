@@ -107,10 +107,6 @@ def _nonnegative(v: float) -> bool:
     return math.isfinite(v) and v >= 0.0
 
 
-def _positive_int(v: int) -> bool:
-    return v >= 1
-
-
 def _num(section, key, unit, meaning, rule, check, default=_REQUIRED, span=(None, None)):
     return Field(section, key, unit, meaning, rule, check, default, lo=span[0], hi=span[1])
 
