@@ -16,9 +16,12 @@ Semantics at sample k (the reference :mod:`virco.harness.reference` implements t
    value while the observer coasted in the previous sample.
 1. Fault latch: more than ``max_dropout`` samples in a row without a used reading, or
    ``max_rejected`` valid readings in a row that each jump further than ``max_jump`` from the one
-   before. From that sample on the current is 0 until init (the observer keeps estimating
-   with it). The current is 0 too while the readings were frozen in the previous sample: an
-   observer misled by a run of frozen readings is not coasted on.
+   before. From that sample on the controller is in the *safe state* until init (the observer
+   keeps estimating with its current), as it is while the readings were frozen in the previous
+   sample: an observer misled by a run of frozen readings is not coasted on. The safe state's
+   current ramps from the hold current ``i_hold`` to ``-i_retract`` in ``retract_ramp``, and
+   ``q`` holds; ``i_hold`` is the running average, weight ``Ts/hold_tau``, of the current of
+   every other sample whose reading changed.
 2. ``I_hat_k`` and ``x_hat_k`` come from the observer state ``z_k`` held *before* the sample;
    ``u_k = Kff (x_ref_k - x_u) + K_i q_k - I_hat_k`` with ``Kff = K_m_c / K_e``;
    ``i_k = clamp(u_k, -i_max, i_max)``; saturated when ``|u_k| > i_max``.
@@ -70,7 +73,7 @@ STATUS_MEAS_REJECTED = 1 << 1
 STATUS_REF_REJECTED = 1 << 2
 #: Latched after more than ``max_dropout`` without a used reading, after ``max_rejected``
 #: valid readings in a row that jump from the one before, or at an impossible first reading:
-#: the current is 0 until ``virco_init``.
+#: the safe state (the hold current ramped to -i_retract) until ``virco_init``.
 STATUS_FAULT = 1 << 3
 #: The reading is judged frozen: identical for far longer than the camera's recent readings.
 STATUS_FROZEN = 1 << 4
@@ -95,7 +98,8 @@ STATUS_BITS = {
     "REF_REJECTED": (STATUS_REF_REJECTED, "the last x_ref was rejected (non-finite or outside "
                      "the field of view); the previous valid reference was held"),
     "FAULT": (STATUS_FAULT, "latched beyond max_dropout without a used reading or after "
-              "max_rejected self-inconsistent readings: the current is 0 until virco_init"),
+              "max_rejected self-inconsistent readings: the safe state (the hold current ramped to "
+              "-i_retract) until virco_init"),
     "FROZEN": (STATUS_FROZEN, "the camera reading is judged frozen (identical far longer than "
                "its recent intervals between changes); the observer coasts"),
     "RESEEDED": (STATUS_RESEEDED, "the coasting observer re-seeded itself from consistent "
@@ -109,14 +113,17 @@ STATE_NAMES = ("zs1: (x_hat - x_u)/x_scale", "zs2: v_hat/(w0 x_scale)",
                "zs3: z3/(w0^2 x_scale)", "zs4: z4/(w0^3 x_scale)", "qs: q/x_scale [um s]",
                "dref: last valid (x_ref - x_u)/x_scale",
                "ys: last valid (x^m - x_u)/x_scale",
-               "run_mean: running mean interval between changing readings [samples]")
+               "run_mean: running mean interval between changing readings [samples]",
+               "i_hold: hold current, the running average of the current over the samples whose "
+               "reading changed [A]")
 
 #: The integer state of VIRCO (int32).
 INT_STATE_NAMES = ("n_same: consecutive valid readings equal to the one before",
                    "n_coast: consecutive samples without a used reading",
                    "n_agree: consecutive fresh readings within max_jump of the one before",
                    "n_bad: consecutive valid readings further than max_jump from the one before",
-                   "faulted: 1 when the fault is latched")
+                   "faulted: 1 when the fault is latched",
+                   "n_safe: samples in the safe state, counted up to the retract ramp's length")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,7 +199,7 @@ class ControlLaw:
     status_bits: dict
     int_constants: tuple[Constant, ...] = ()
     int_state_names: tuple[str, ...] = ()
-    #: ``eslkf(es[n_e], i, x_meas, flags[2], p) -> es_next[n_e]``: the ES-LKF's step, run
+    #: ``eslkf(es[n_e], i, x_meas, flags[1], p) -> es_next[n_e]``: the ES-LKF's step, run
     #: right after ``step`` on the state's entries from ``n_law_state`` on, with ``step``'s
     #: integer output ``flags = [reading used without a re-seed, re-seeded]``.
     eslkf: ca.Function | None = None
@@ -295,16 +302,26 @@ def make_control_law(design: Design) -> ControlLaw:
     # Until the reading first changes after init the run starts this far below 0: an indenter
     # held exactly still from the start, seen by a noise-free camera, is not judged frozen.
     run_start = t.integer("run_start", -RUN_MAX, "run of identical readings at init")
+    # The safe state (docs/firmware.md, "Safe state"): from the hold current to -i_retract in
+    # n_ramp samples.
+    n_ramp_value = count(round(dev.retract_ramp / dev.Ts))
+    n_ramp = t.integer("retract_ramp_n", n_ramp_value, "samples of the safe state's ramp")
+    inv_n_ramp = t.scalar("inv_retract_ramp_n", 1.0 / n_ramp_value,
+                          "1/retract_ramp_n, the ramp's step")
+    i_end = t.scalar("i_retract_end", -dev.i_retract,
+                     "current at the end of the safe state's ramp, -i_retract [A]")
+    beta = t.scalar("hold_beta", min(1.0, dev.Ts / dev.hold_tau),
+                    "weight of the newest current in the hold current, Ts/hold_tau")
 
     # The ES-LKF (design/eslkf.py) runs beside the GeLESO; its scaled state follows VIRCO's.
     eslkf = make_eslkf(dev)
     state_names = STATE_NAMES + eslkf_state_names(eslkf)
     n_v = len(STATE_NAMES)
     xs = ca.SX.sym("xs", len(state_names))
-    zs, qs, dref_last, ys_last, run_mean = xs[:4], xs[4], xs[5], xs[6], xs[7]
+    zs, qs, dref_last, ys_last, run_mean, i_hold = xs[:4], xs[4], xs[5], xs[6], xs[7], xs[8]
     es = xs[n_v:]
     ns = ca.SX.sym("ns", len(INT_STATE_NAMES))
-    n_same, n_coast, n_agree, n_bad, faulted = (ns[k] for k in range(5))
+    n_same, n_coast, n_agree, n_bad, faulted, n_safe = (ns[k] for k in range(6))
     x_meas = ca.SX.sym("x_meas")
     x_ref = ca.SX.sym("x_ref")
 
@@ -359,12 +376,21 @@ def make_control_law(design: Design) -> ControlLaw:
     # A frozen camera has misled the observer for a whole run of readings before it was
     # detected, so its prediction cannot be coasted on as after a dropout: while the readings
     # were frozen in the previous sample (the run still reaches the threshold), and until they
-    # change, the current is 0 (the oocyte pushes the indenter back out of contact).
+    # change, the controller is in the safe state, as it is once the fault has latched. There
+    # the current ramps from the hold current (the average before the camera failed, which the
+    # frozen run has not touched) to -i_retract, pulling the indenter away from the oocyte.
     off = ca.logic_or(fault, n_same >= threshold)
-    i = ca.if_else(off, 0, clamped)
+    ramp = ca.if_else(n_safe >= n_ramp, n_ramp, n_safe) * inv_n_ramp
+    i = ca.if_else(off, i_hold + (i_end - i_hold) * ramp, clamped)
     saturated = ca.logic_and(ca.logic_not(off), ca.logic_or(high, low))
+    # The hold current learns from the samples whose reading changed (never from a frozen run).
+    i_hold_next = ca.if_else(ca.logic_and(changed, ca.logic_not(off)),
+                             i_hold + beta * (i - i_hold), i_hold)
+    n_safe_next = ca.if_else(off, ca.if_else(n_safe >= n_ramp, n_ramp, n_safe + 1), 0)
     e = dref_eff - zs[0]
-    hold = ca.logic_and(saturated, e * u > 0)
+    # The integrator holds in the safe state (no control action) and under conditional
+    # integration.
+    hold = ca.logic_or(off, ca.logic_and(saturated, e * u > 0))
     q_int = qs + Ts * e
     qs_next = ca.if_else(hold, qs, ca.if_else(q_int > qs_max, qs_max,
                                               ca.if_else(q_int < -qs_max, -qs_max, q_int)))
@@ -380,10 +406,10 @@ def make_control_law(design: Design) -> ControlLaw:
     # positions) move to the reading, its velocity and force stay (bumpless, like the GeLESO's).
     # This step writes the law's states only.
     es_inputs, es_next = eslkf_step(t, eslkf, x_u, inv_x_scale)
-    running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next)
+    running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next, i_hold_next)
     xs_next = running
     ns_next = ca.vertcat(n_same_next, n_coast_next, n_agree_next, n_bad_next,
-                         ca.if_else(fault, 1, 0))
+                         ca.if_else(fault, 1, 0), n_safe_next)
     status = (ca.if_else(saturated, STATUS_SATURATED, 0)
               + ca.if_else(use, 0, STATUS_MEAS_REJECTED)
               + ca.if_else(ref_ok, 0, STATUS_REF_REJECTED)
@@ -397,19 +423,21 @@ def make_control_law(design: Design) -> ControlLaw:
     p = t.vector()
     ip = t.int_vector()
     # For the ES-LKF's step: the reading used without a re-seed, and a re-seed.
-    flags = ca.vertcat(ca.if_else(near, 1, 0), ca.if_else(reseed, 1, 0))
+    # (One integer, so that the step's stack stays within its budget; near and reseed never
+    # hold together.)
+    flags = ca.if_else(near, 1, ca.if_else(reseed, -1, 0))
     step = ca.Function("virco_core_step", [xs, ns, x_meas, x_ref, p, ip],
                        [i, xs_next, ns_next, status, flags],
                        ["xs", "ns", "x_meas", "x_ref", "p", "ip"],
                        ["i", "xs_next", "ns_next", "status", "flags"])
     eslkf_f = ca.Function("virco_core_eslkf", [*es_inputs, p], [es_next],
                           ["es", "i", "x_meas", "flags", "p"], ["es_next"])
-    # An impossible first reading starts the controller faulted: zero current until a new init.
+    # An impossible first reading starts the controller faulted: the safe state until a new init.
     init_ok = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     start = ca.if_else(init_ok, dmeas, 0)
-    xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_max,
+    xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_max, 0,
                          start, 0, 0, 0, *([start] * eslkf.latency))
-    ns_init = ca.vertcat(run_start, 0, 0, 0, ca.if_else(init_ok, 0, 1))
+    ns_init = ca.vertcat(run_start, 0, 0, 0, ca.if_else(init_ok, 0, 1), 0)
     init = ca.Function("virco_core_init", [x_meas, p, ip],
                        [xs_init, ns_init,
                         ca.if_else(init_ok, 0, STATUS_MEAS_REJECTED + STATUS_FAULT)],

@@ -188,7 +188,7 @@ SCHEMA: tuple[Field, ...] = (
     _count("faults", "max_rejected",
            "consecutive returning readings that are not self-consistent (each further than "
            "max_jump from the one before) after which the controller latches a fault and "
-           "commands zero current until virco_init",
+           "stays in the safe state until virco_init",
            f"a whole number in [1, {MAX_COUNT}] (2^24)",
            lambda v: 1 <= v <= MAX_COUNT, 10, span=(1, MAX_COUNT)),
     # Camera dropouts, frozen readings and re-acquisition (docs/firmware.md, "Safety envelope").
@@ -278,6 +278,19 @@ SCHEMA: tuple[Field, ...] = (
          "may run at most (F_max - force)/K_limit ahead of the indenter, which keeps any "
          "oocyte up to this stiffness below F_max", POSITIVE, _positive, 0.05,
          span=(1e-4, 10.0)),
+    # The safe state of a frozen camera or a latched fault (docs/firmware.md, "Safe state").
+    _num("safety", "i_retract", "A",
+         "current of the safe state: it pulls the indenter away from the oocyte (towards -x) "
+         "with a force K_e*i_retract, which outweighs the unstable spring up to "
+         "K_e*i_retract/|K_m| beyond x_u", NONNEGATIVE, _nonnegative, 0.05, span=(0.0, 2.0)),
+    _num("safety", "retract_ramp", "s",
+         "the safe state's current ramps from the hold current to -i_retract over this time, "
+         "so that a stiff oocyte does not catapult the indenter out", POSITIVE, _positive, 0.2,
+         span=(1e-3, 10.0)),
+    _num("safety", "hold_tau", "s",
+         "time constant of the hold current, the running average of the current over the "
+         "samples whose reading changed, from which the safe state's ramp starts",
+         POSITIVE, _positive, 0.02, span=(1e-4, 10.0)),
 )
 
 # The instrument a file describes, first in file order: required by `virco build` (which
@@ -291,6 +304,9 @@ SCHEMA = (
 
 #: Rules between keys: (keys involved, check on the values dict, rule as shown to the user).
 CROSS_RULES: list[tuple[tuple[str, ...], Callable[[Mapping[str, Any]], bool], str]] = [
+    (("safety.i_retract", "controller.i_max"),
+     lambda v: v["safety.i_retract"] <= v["controller.i_max"],
+     "safety.i_retract <= controller.i_max"),
     (("faults.x_min", "faults.x_max"), lambda v: v["faults.x_min"] < v["faults.x_max"],
      "faults.x_min < faults.x_max"),
     (("plant.x_u", "faults.x_min", "faults.x_max"),

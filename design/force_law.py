@@ -73,16 +73,16 @@ def eslkf_step(t, eslkf: ESLKF, x_u: ca.SX, inv_x_scale: ca.SX) -> tuple[list, c
     """Inputs ``[es, i, x_meas, flags]`` and next state of the ES-LKF's own step function.
 
     The firmware runs it right after the control law's step (the wrapper passes the current
-    applied and, as the integer ``flags``, whether the observer used the reading without a
-    re-seed, and whether it re-seeded), so that the law's values are no longer live while the
+    applied and, as the integer ``flags``, 1 when the observer used the reading without a
+    re-seed, -1 when it re-seeded, 0 when it coasted), so that the law's values are no longer live while the
     filter is computed. ``(x_meas - x_u) * inv_x_scale`` is the law's own scaled reading.
     """
     es = ca.SX.sym("es", eslkf.n)
     i = ca.SX.sym("i")
     x_meas = ca.SX.sym("x_meas")
-    flags = ca.SX.sym("flags", 2)
+    flags = ca.SX.sym("flags", 1)
     dmeas = (x_meas - x_u) * inv_x_scale
-    reseed = flags[1] > 0
+    reseed = flags[0] < 0
     pred = eslkf_update(t, eslkf, es, i, dmeas, flags[0] > 0)
     nxt = ca.vertcat(ca.if_else(reseed, dmeas, pred[0]), pred[1:4],
                      *[ca.if_else(reseed, dmeas, pred[4 + j]) for j in range(eslkf.latency)])

@@ -27,22 +27,26 @@ With the observer state ``z_k``, integrator ``q_k``, last valid reference, last 
               ref_ok and the previous sample used its reading (held while coasting)
     I_hat_k = (K_m_c*z1 + m*z3) / K_e                       eq. (11)
     u_k     = Kff*(x_ref_k - x_u) + K_i*q_k - I_hat_k       Kff = K_m_c / K_e
-    i_k     = 0 if fault or was_frozen else clamp(u_k, -i_max, i_max)
-    sat_k   = not (fault or was_frozen) and |u_k| > i_max
+    off_k   = fault or was_frozen                           (the safe state)
+    i_k     = i_hold + (-i_retract - i_hold) * min(n_safe, n_ramp)/n_ramp if off_k
+              else clamp(u_k, -i_max, i_max);   n_safe = min(n_safe + 1, n_ramp) if off_k else 0
+    i_hold += hold_beta * (i_k - i_hold) when not off_k and the reading changed
+    sat_k   = not off_k and |u_k| > i_max
     e_k     = x_ref_k - x_hat_k
-    q_{k+1} = clamp(q_k + Ts*e_k, -i_max/K_i, i_max/K_i)   unless sat_k and e_k*u_k > 0
+    q_{k+1} = clamp(q_k + Ts*e_k, -i_max/K_i, i_max/K_i)   unless off_k, or sat_k and e_k*u_k > 0
     z_{k+1} = Ad z_k + Bd [i_k, y_k - x_u],  y_k = x_meas_k if near else x_hat_k (coasting),
               then z4 := 0 unless near; on reseed z1 := x_meas_k - x_u and z3 moved so that
               I_hat is unchanged (bumpless)
     mean    += (n_same + 1 - mean) / freeze_memory when the reading changed and n_same >= 0
     status  = 1*sat + 2*(not use) + 4*(not ref_ok) + 8*fault + 16*frozen + 32*reseed
 
-Faulted, the observer keeps running with the zero current (its estimates stay meaningful).
+In the safe state the observer keeps running with the current applied (its estimates stay
+meaningful).
 The measurement of sample k therefore reaches the current only at sample k+1 (docs/firmware.md,
 "Timing"): the current is computed from the prediction, then the prediction is corrected.
 
 Init(x_meas): ``z = [x_meas - x_u, 0, 0, 0]``, ``q = 0``, last reference and reading
-``x_meas``, every count 0 but ``n_same = -RUN_MAX`` (nothing is judged frozen before the reading
+``x_meas``, ``i_hold = 0``, every count 0 but ``n_same = -RUN_MAX`` (nothing is judged frozen before the reading
 first changed), ``mean = freeze_mean_max_n``, status 0,
 so that at rest with ``x_ref = x_meas`` the first current is exactly 0 (bumpless start). A
 reading that is not finite or outside the field of view starts faulted: ``z = 0``, ``q = 0``,
@@ -225,6 +229,10 @@ class ReferenceDesign:
         Frozen-camera detector: a run of identical readings of at least
         ``freeze_min_n + freeze_factor * min(mean, freeze_mean_max_n)`` samples is frozen, with
         ``mean`` the running mean (weight ``freeze_alpha``) of the intervals between changes.
+    i_retract, retract_ramp_n, hold_beta : float, int, float
+        Safe state: the current ramps from the hold current (running average with weight
+        ``hold_beta`` of the current over the samples whose reading changed) to
+        ``-i_retract`` in ``retract_ramp_n`` samples.
     gains, method : str
         Gain formula ('paper'|'exact') and discretisation ('zoh'|'tustin'|'euler').
     L : ndarray (4,)
@@ -260,6 +268,9 @@ class ReferenceDesign:
     freeze_factor: float
     freeze_mean_max_n: float
     freeze_alpha: float
+    i_retract: float
+    retract_ramp_n: int
+    hold_beta: float
     gains: str
     method: str
     L: np.ndarray
@@ -298,6 +309,9 @@ def reference_design(device) -> ReferenceDesign:
     p["freeze_factor"] = min(float(device.freeze_factor), float(RUN_MAX))
     p["freeze_mean_max_n"] = min(float(device.freeze_mean_max) / p["Ts"], float(RUN_MAX))
     p["freeze_alpha"] = 1.0 / float(device.freeze_memory)
+    p["i_retract"] = float(device.i_retract)
+    p["retract_ramp_n"] = _count(round(float(device.retract_ramp) / p["Ts"]))
+    p["hold_beta"] = min(1.0, p["Ts"] / float(device.hold_tau))
     gains = str(device.gains)
     method = str(device.method)
     L = geleso_gains(p["w0"], p["m"], p["K_v_c"], p["K_m_c"], gains)
@@ -356,6 +370,8 @@ class ReferenceController:
         self._n_agree = 0        # consecutive fresh readings, each consistent with the last
         self._n_bad = 0          # consecutive valid readings inconsistent with the last
         self._faulted = False
+        self._i_hold = 0.0       # hold current: average current where the reading changed [A]
+        self._n_safe = 0         # samples in the safe state (up to retract_ramp_n)
 
     @property
     def z(self) -> np.ndarray:
@@ -380,6 +396,7 @@ class ReferenceController:
         # No reading is judged frozen before the reading first changed after init (an indenter
         # held exactly still from the start, seen by a noise-free camera).
         self._n_same = -RUN_MAX
+        self._i_hold, self._n_safe = 0.0, 0
         if self._in_view(x_meas):
             self._z = np.array([x_meas - d.x_u, 0.0, 0.0, 0.0])
             self._x_ref_last = x_meas
@@ -459,18 +476,25 @@ class ReferenceController:
         I_hat = self._I_hat(z)
         u = d.Kff * (x_eff - d.x_u) + d.K_i * self.q - I_hat
         # Faulted (latched until init), or frozen in the previous sample (an observer misled by
-        # a whole run of frozen readings is not coasted on): zero current; the observer keeps
+        # a whole run of frozen readings is not coasted on): the safe state, whose current
+        # ramps from the hold current to -i_retract (away from the oocyte); the observer keeps
         # estimating with it.
         off = fault or was_frozen
         saturated = not off and abs(u) > d.i_max
         if off:
-            i = 0.0
+            ramp = min(self._n_safe, d.retract_ramp_n) * (1.0 / d.retract_ramp_n)
+            i = self._i_hold + (-d.i_retract - self._i_hold) * ramp
+            self._n_safe = min(self._n_safe + 1, d.retract_ramp_n)
         else:
             i = -d.i_max if u < -d.i_max else (d.i_max if u > d.i_max else u)
+            self._n_safe = 0
+            if valid and not same:  # the hold current learns where the reading changed
+                self._i_hold += d.hold_beta * (i - self._i_hold)
         e = x_eff - x_hat
         # Conditional integration: freeze q only while it would push further into the limit;
-        # otherwise integrate within |K_i q| <= i_max (q pinned at 0 when K_i = 0).
-        if not (saturated and e * u > 0.0):
+        # otherwise integrate within |K_i q| <= i_max (q pinned at 0 when K_i = 0). In the
+        # safe state q holds (no control action).
+        if not off and not (saturated and e * u > 0.0):
             q_max = d.i_max / d.K_i if d.K_i > 0.0 else 0.0
             self.q = min(max(self.q + d.Ts * e, -q_max), q_max)
         # Not a near reading: the observer coasts on its prediction and sets the virtual

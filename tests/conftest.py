@@ -36,6 +36,28 @@ def device_ki_1e5(default_device):
     return default_device.with_overrides(K_i=K_I_1E5)
 
 
+def hold_current(device, currents, readings, start: float) -> float:
+    """The hold current the safe state starts from, computed here from its rule (docs/firmware.md,
+    "Safe state"): the running average, weight Ts/hold_tau, of the currents of the samples
+    whose reading differed from the one before (``start``: the reading at init)."""
+    beta = min(1.0, device.Ts / device.hold_tau)
+    hold, last = 0.0, start
+    for i, x in zip(currents, readings):
+        if x != last:
+            hold += beta * (i - hold)
+        last = x
+    return hold
+
+
+def safe_currents(device, hold: float, n: int):
+    """The first ``n`` currents of the safe state entered with this hold current: a ramp to
+    -i_retract over retract_ramp, then -i_retract."""
+    import numpy as np
+
+    n_ramp = max(1, round(device.retract_ramp / device.Ts))
+    return hold + (-device.i_retract - hold) * np.minimum(np.arange(n), n_ramp) / n_ramp
+
+
 def in_ci() -> bool:
     return os.environ.get("CI", "").lower() in ("1", "true", "yes")
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import hold_current, safe_currents
 
 from virco.codegen.golden import GOLDEN
 from virco.design.control_law import (STATUS_FAULT, STATUS_FROZEN, STATUS_MEAS_REJECTED,
@@ -51,7 +52,7 @@ def run(fw, device, model, K, cam):
 
 @pytest.mark.parametrize("K", [SOFT, STIFF])
 @pytest.mark.parametrize("model", OOCYTE_MODELS)
-def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_current_is_cut(
+def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_safe_state_entered(
         fw, default_device, model, K):
     """Measured: detection 32-47 ms after the freeze (threshold about 36 samples for a camera
     whose reading changes every ~1.3 frames)."""
@@ -62,10 +63,16 @@ def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_current_is_cut(
         detected = int(np.flatnonzero(st & STATUS_FROZEN)[0])
         assert detected <= 60, (t0, detected)
         assert not np.any(st[:detected] & STATUS_FAULT)
-        # From the detection on: frozen (or latched), not used, no current.
+        # From the detection on: frozen (or latched), not used, and the safe state's current:
+        # from the hold current learnt before the freeze to -i_retract.
         assert np.all(st[detected:] & (STATUS_FROZEN | STATUS_FAULT)), t0
         assert np.all(st[detected:] & STATUS_MEAS_REJECTED), t0
-        assert np.all(tr["i"][k0 + detected + 1:k0 + 1000] == 0.0), t0
+        kd = k0 + detected
+        hold = hold_current(default_device, tr["i"][:kd + 1], tr["x_meas"][:kd + 1],
+                            tr["x_meas"][0])
+        np.testing.assert_allclose(tr["i"][kd + 1:k0 + 1000],
+                                   safe_currents(default_device, hold, k0 + 999 - kd),
+                                   rtol=0, atol=1e-12, err_msg=str(t0))
 
 
 def _harm(fw, device, model, K, noise):
@@ -77,24 +84,19 @@ def _harm(fw, device, model, K, noise):
     return worst
 
 
-_VISCO_AT_REST = pytest.mark.xfail(strict=True, reason=(
-    "after the fault latches (0 A) the unstable spring rests the indenter on the crept "
-    "viscoelastic oocyte, 2.5-2.7 um past the retreating reference"))
-
-
-@pytest.mark.parametrize("model,K", [("elastic", SOFT), ("elastic", STIFF), ("hertz", SOFT),
-                                     ("hertz", STIFF),
-                                     pytest.param("viscoelastic", SOFT, marks=_VISCO_AT_REST)])
+@pytest.mark.parametrize("K", [SOFT, STIFF])
+@pytest.mark.parametrize("model", OOCYTE_MODELS)
 def test_a_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
         fw, default_device, model, K):
-    """Noisy camera (0.02 µm RMS), frozen for 1 s at any moment of the test. Measured worst:
-    elastic 1.27 / 0.69 µm, Hertz 1.84 / 1.03 µm (soft / stiff)."""
+    """Noisy camera (0.02 µm RMS), frozen for 1 s at any moment of the test; the safe state
+    retracts the indenter once the fault has latched. Measured worst: elastic 1.36 / 0.70 µm,
+    Hertz 1.63 / 1.05 µm, viscoelastic 1.38 / 0.71 µm (soft / stiff)."""
     assert _harm(fw, default_device, model, K, 0.02e-6) <= 2e-6
 
 
 @pytest.mark.xfail(strict=True, reason=(
     "a quiet camera is detected only 39-151 ms after it froze (its readings repeat for up "
-    "to 77 frames in normal use); on the loading ramp the indenter goes up to 5.1 um past"))
+    "to 77 frames in normal use); on the loading ramp the indenter goes up to 4.1 um past"))
 def test_a_quiet_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
         fw, default_device):
     assert _harm(fw, default_device, "elastic", SOFT, 0.0) <= 2e-6
@@ -114,6 +116,22 @@ def test_a_50_ms_dropout_is_ridden_through(fw, default_device, model, K, t0):
     assert np.all(st[k0:k1] & STATUS_MEAS_REJECTED) and not np.any(st & STATUS_FAULT)
     assert np.max(err[k0:k1 + 500]) <= 1.5e-6
     assert np.max(err[k1 + 500:]) <= 0.5e-6
+
+
+@pytest.mark.parametrize("K", [SOFT, STIFF])
+@pytest.mark.parametrize("model", OOCYTE_MODELS)
+def test_a_50_ms_freeze_is_re_acquired_like_a_dropout(fw, default_device, model, K):
+    """Out of contact, loading, at depth, unloading. The safe state starts from the hold current,
+    so a stiff oocyte does not throw the indenter out. Measured: peak 0.28-1.00 µm; 0.21-0.38 µm
+    0.5 s after the camera returns, no fault."""
+    for t0 in PHASES:
+        tr = run(fw, default_device, model, K, camera(faults=[("freeze", t0, 0.05)]))
+        k0, k1 = int(round(t0 / default_device.Ts)), int(round((t0 + 0.05) / default_device.Ts))
+        err = np.abs(tr["x_true"] - tr["x_ref"])
+        assert np.any(tr["status"][k0:k1] & STATUS_FROZEN), t0
+        assert not np.any(tr["status"] & STATUS_FAULT), t0
+        assert np.max(err[k0:k1 + 500]) <= 1.2e-6, t0
+        assert np.max(err[k1 + 500:]) <= 0.45e-6, t0
 
 
 @pytest.mark.parametrize("K", [SOFT, STIFF])

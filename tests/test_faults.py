@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import hold_current, safe_currents
 
 from virco.design.control_law import (STATUS_FAULT, STATUS_MEAS_REJECTED, STATUS_REF_REJECTED,
                                       STATUS_SATURATED)
@@ -26,9 +27,10 @@ BAD_READINGS = [math.nan, math.inf, -math.inf, 2e-3, -2e-3, 1e300, -1e-300 * 0 +
 
 
 def settle(fw, n=200, x=0.0):
+    """Hold a still indenter at x; the readings and currents of the run."""
     fw.init(x)
-    for k in range(n):
-        fw.step(live(x, k), x)
+    readings = [live(x, k) for k in range(n)]
+    return readings, [fw.step(r, x) for r in readings]
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
@@ -55,16 +57,25 @@ def test_rejected_reading_coasts_on_the_prediction(make_firmware, real, bad):
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_a_dropout_beyond_max_dropout_latches_a_fault_until_init(make_firmware, real):
     device, fw = make_firmware(real=real)
-    settle(fw, x=1e-6)
+    readings, currents = settle(fw, x=1e-6)
     n = round(device.max_dropout / device.Ts)
     for k in range(n):
         i = fw.step(math.nan, 1e-6)
         assert fw.status() & STATUS_MEAS_REJECTED and not fw.status() & STATUS_FAULT, k
         assert math.isfinite(i) and abs(i) <= device.i_max  # coasting on the prediction
-    assert fw.step(math.nan, 3e-6) == 0.0
+    # Latched: the safe state ramps from the hold current learnt before the dropout to
+    # -i_retract, and good readings do not clear the latch.
+    n_ramp = round(device.retract_ramp / device.Ts)
+    latched = [fw.step(math.nan, 3e-6)]
     assert fw.status() & STATUS_FAULT
-    for k in range(5):  # good readings do not clear the latch
-        assert fw.step(live(1e-6, k), 3e-6) == 0.0 and fw.status() & STATUS_FAULT
+    for k in range(n_ramp + 20):
+        latched.append(fw.step(live(1e-6, k), 3e-6))
+        assert fw.status() & STATUS_FAULT, k
+    hold = hold_current(device, currents, readings, 1e-6)
+    assert hold != 0.0
+    tol = 1e-6 * device.i_max if real == "float" else 1e-12
+    np.testing.assert_allclose(latched, safe_currents(device, hold, len(latched)), rtol=0,
+                               atol=tol)
     for f in (fw.position_estimate, fw.virtual_input, fw.force_estimate):
         assert math.isfinite(f())
     fw.init(1e-6)
@@ -99,7 +110,11 @@ def test_impossible_first_reading_starts_faulted(make_firmware, bad):
     device, fw = make_firmware()
     fw.init(bad)
     assert fw.status() & STATUS_FAULT
-    assert fw.step(0.0, 0.0) == 0.0
+    # The safe state with nothing learnt: from 0 A to -i_retract.
+    currents = [fw.step(0.0, 0.0) for _ in range(round(device.retract_ramp / device.Ts) + 5)]
+    np.testing.assert_allclose(currents, safe_currents(device, 0.0, len(currents)), rtol=0,
+                               atol=1e-12)
+    assert currents[0] == 0.0 and currents[-1] == -device.i_retract
     for f in (fw.position_estimate, fw.virtual_input, fw.force_estimate):
         assert math.isfinite(f())
 

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import hold_current
 
 from virco.design.control_law import (STATUS_FAULT, STATUS_FROZEN, STATUS_MEAS_REJECTED,
                                       STATUS_RESEEDED)
@@ -26,10 +27,11 @@ def live(x: float, k: int) -> float:
     return x + 1e-9 * (k % 2)
 
 
-def settle(fw, n: int = 300, x: float = 1e-6) -> None:
+def settle(fw, n: int = 300, x: float = 1e-6):
+    """Hold a still indenter at x; the readings and currents of the run."""
     fw.init(x)
-    for k in range(n):
-        fw.step(live(x, k), x)
+    readings = [live(x, k) for k in range(n)]
+    return readings, [fw.step(r, x) for r in readings]
 
 
 def freeze_threshold(device, mean: float) -> float:
@@ -126,13 +128,19 @@ def test_consistent_returning_readings_re_seed_the_observer_bumplessly(make_firm
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_self_inconsistent_readings_latch_the_fault(make_firmware, real):
     device, fw = make_firmware(real=real)
-    settle(fw)
+    readings, currents = settle(fw)
     jump = 2 * device.max_jump
     for k in range(device.max_rejected):
-        i = fw.step(1e-6 + jump * ((k + 1) % 2), 1e-6)  # each jumps from the one before
+        x = 1e-6 + jump * ((k + 1) % 2)  # each jumps from the one before
+        i = fw.step(x, 1e-6)
         latched = bool(fw.status() & STATUS_FAULT)
         assert latched == (k == device.max_rejected - 1), k
-        assert (i == 0.0) == latched
+        readings.append(x)
+        currents.append(i)
+    # The rejected readings changed, so the hold current learnt from them too; the latch's
+    # first current is the hold current (the safe state's ramp starts there).
+    hold = hold_current(device, currents[:-1], readings[:-1], 1e-6)
+    assert i == pytest.approx(hold, rel=1e-6 if real == "float" else 1e-12)
 
 
 @pytest.mark.parametrize("real", ["double", "float"])

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 67da725afe92e6ffa13eb6d8874bb067feb48bccbc7c41b7e224f9b0b467844f
+ * design.json SHA-256: f37546c7fcaad92a989d556642dd323659da780160e9e982facb0f038fd93c6c
  * Real type: double
  *
  * Parameters (SI units):
@@ -53,6 +53,9 @@
  *   [safety]
  *     F_max    = 1e-06
  *     K_limit  = 0.05
+ *     i_retract = 0.05
+ *     retract_ramp = 0.2
+ *     hold_tau = 0.02
  */
 #ifndef VIRCO_H
 #define VIRCO_H
@@ -79,7 +82,7 @@ typedef double virco_real_t;
 #define VIRCO_STATUS_MEAS_REJECTED 0x02u
 /* the last x_ref was rejected (non-finite or outside the field of view); the previous valid reference was held */
 #define VIRCO_STATUS_REF_REJECTED 0x04u
-/* latched beyond max_dropout without a used reading or after max_rejected self-inconsistent readings: the current is 0 until virco_init */
+/* latched beyond max_dropout without a used reading or after max_rejected self-inconsistent readings: the safe state (the hold current ramped to -i_retract) until virco_init */
 #define VIRCO_STATUS_FAULT 0x08u
 /* the camera reading is judged frozen (identical far longer than its recent intervals between changes); the observer coasts */
 #define VIRCO_STATUS_FROZEN 0x10u
@@ -103,21 +106,23 @@ struct virco {
      *   xs[5] dref: last valid (x_ref - x_u)/x_scale
      *   xs[6] ys: last valid (x^m - x_u)/x_scale
      *   xs[7] run_mean: running mean interval between changing readings [samples]
-     *   xs[8] es1: (x - x_u)/x_scale
-     *   xs[9] es2: v/(w_f x_scale)
-     *   xs[10] es3: F_Oo/(m w_f^2 x_scale)
-     *   xs[11] es4: dF_Oo/(m w_f^3 x_scale)
-     *   xs[12] es5: (x(t_k-1) - x_u)/x_scale
+     *   xs[8] i_hold: hold current, the running average of the current over the samples whose reading changed [A]
+     *   xs[9] es1: (x - x_u)/x_scale
+     *   xs[10] es2: v/(w_f x_scale)
+     *   xs[11] es3: F_Oo/(m w_f^2 x_scale)
+     *   xs[12] es4: dF_Oo/(m w_f^3 x_scale)
+     *   xs[13] es5: (x(t_k-1) - x_u)/x_scale
      */
-    virco_real_t xs[13];
+    virco_real_t xs[14];
     /* Integer state, exact in either real type:
      *   ns[0] n_same: consecutive valid readings equal to the one before
      *   ns[1] n_coast: consecutive samples without a used reading
      *   ns[2] n_agree: consecutive fresh readings within max_jump of the one before
      *   ns[3] n_bad: consecutive valid readings further than max_jump from the one before
      *   ns[4] faulted: 1 when the fault is latched
+     *   ns[5] n_safe: samples in the safe state, counted up to the retract ramp's length
      */
-    int32_t ns[5];
+    int32_t ns[6];
     uint32_t status; /* VIRCO_STATUS_* bits of the last step */
 };
 typedef struct virco virco_t;

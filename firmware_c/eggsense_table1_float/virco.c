@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 42614680583fdda3d715e7c3d11596c360ef52ac9712231cdfd7cc658bbe4495
+ * design.json SHA-256: d0a841146712d6923e7282a35639485f5b0c118ee0c78a1413b88255fc6de370
  * Real type: float
  *
  * Parameters (SI units):
@@ -53,11 +53,14 @@
  *   [safety]
  *     F_max    = 1e-06
  *     K_limit  = 0.05
+ *     i_retract = 0.05
+ *     retract_ramp = 0.2
+ *     hold_tau = 0.02
  */
 #include "virco.h"
 
 /* Parameter table of the numeric core, printed to round-trip exactly in float. */
-static const virco_real_t virco_p[73] = {
+static const virco_real_t virco_p[76] = {
     0.529804587f, /* [0] Ad_00: discrete observer matrix on the scaled state, row 0 column 0 */
     0.103490882f, /* [1] Ad_01: discrete observer matrix on the scaled state, row 0 column 1 */
     0.00804456696f, /* [2] Ad_02: discrete observer matrix on the scaled state, row 0 column 2 */
@@ -102,45 +105,49 @@ static const virco_real_t virco_p[73] = {
     25.0f, /* [41] freeze_mean_max_n: largest mean interval counted [samples] */
     0.125f, /* [42] freeze_alpha: weight of the newest interval in the running mean */
     -0.0318877548f, /* [43] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
-    20.0f, /* [44] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
-    0.534992218f, /* [45] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
-    -1000.0f, /* [46] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
-    -18.6918602f, /* [47] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
-    1.00006104f, /* [48] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
-    0.0575621799f, /* [49] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
-    0.00166678021f, /* [50] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
-    3.21514017e-05f, /* [51] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
-    -0.154000521f, /* [52] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
-    0.0021066987f, /* [53] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
-    0.990952551f, /* [54] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
-    0.0575621799f, /* [55] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
-    0.00166678021f, /* [56] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
-    -0.180615127f, /* [57] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
-    1.0f, /* [58] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
-    0.0578247495f, /* [59] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
-    -0.147593364f, /* [60] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
-    1.0f, /* [61] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
-    -0.0538132042f, /* [62] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
-    1.0f, /* [63] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
-    -0.143763587f, /* [64] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
-    0.0232417956f, /* [65] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
-    0.154000521f, /* [66] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
-    0.802654386f, /* [67] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
-    0.180615127f, /* [68] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
-    0.147593364f, /* [69] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
-    0.0538132042f, /* [70] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
-    0.143763587f, /* [71] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
-    2.67496123e-08f /* [72] F_scale_e: ES-LKF force per scaled state es3 [N] */
+    0.00499999989f, /* [44] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
+    -0.0500000007f, /* [45] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */
+    0.0500000007f, /* [46] hold_beta: weight of the newest current in the hold current, Ts/hold_tau */
+    20.0f, /* [47] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
+    0.534992218f, /* [48] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
+    -1000.0f, /* [49] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
+    -18.6918602f, /* [50] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
+    1.00006104f, /* [51] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
+    0.0575621799f, /* [52] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
+    0.00166678021f, /* [53] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
+    3.21514017e-05f, /* [54] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
+    -0.154000521f, /* [55] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
+    0.0021066987f, /* [56] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
+    0.990952551f, /* [57] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
+    0.0575621799f, /* [58] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
+    0.00166678021f, /* [59] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
+    -0.180615127f, /* [60] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
+    1.0f, /* [61] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
+    0.0578247495f, /* [62] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
+    -0.147593364f, /* [63] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
+    1.0f, /* [64] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
+    -0.0538132042f, /* [65] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
+    1.0f, /* [66] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
+    -0.143763587f, /* [67] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
+    0.0232417956f, /* [68] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
+    0.154000521f, /* [69] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
+    0.802654386f, /* [70] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
+    0.180615127f, /* [71] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
+    0.147593364f, /* [72] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
+    0.0538132042f, /* [73] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
+    0.143763587f, /* [74] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
+    2.67496123e-08f /* [75] F_scale_e: ES-LKF force per scaled state es3 [N] */
 };
 
 /* Integer table of the numeric core: the limits of the counts. */
-static const int32_t virco_ip[6] = {
+static const int32_t virco_ip[7] = {
     200, /* [0] max_dropout_n: samples without a used reading coasted through */
     5, /* [1] reseed_frames: consistent returning readings that re-seed the observer */
     4, /* [2] reseed_frames_1: reseed_frames minus 1 */
     9, /* [3] max_rejected_1: self-inconsistent readings in a row that latch the fault, minus 1 */
     16777216, /* [4] run_max: largest run of identical readings counted */
-    -16777216 /* [5] run_start: run of identical readings at init */
+    -16777216, /* [5] run_start: run of identical readings at init */
+    200 /* [6] retract_ramp_n: samples of the safe state's ramp */
 };
 
 /* ---- Numeric core: generated by CasADi 3.8.2, inlined into this unit. ---- */
@@ -148,7 +155,7 @@ static const int32_t virco_ip[6] = {
  * codegen/sx_printer.py: truth values as int, if_else as one select, literals in float,
  * every output stored after every input is read (so the state is updated in place), the
  * integer state and the status word computed as int and stored as int32_t to ires. */
-/* virco_core_step: (xs[13], ns[5] (integer, iarg[0]), x_meas[1], x_ref[1], p[73], ip[6] (integer, iarg[1])) -> (i[1], xs_next[8], ns_next[5] (integer, ires[0]), status[1] (integer, ires[1]), flags[2] (integer, ires[2])): the 359 SX instructions
+/* virco_core_step: (xs[14], ns[6] (integer, iarg[0]), x_meas[1], x_ref[1], p[76], ip[7] (integer, iarg[1])) -> (i[1], xs_next[9], ns_next[6] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2])): the 394 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -172,41 +179,55 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const int32_t ip_0 = iarg[1][0];
   const int32_t ip_3 = iarg[1][3];
   const int32_t ns_3 = iarg[0][3];
+  const virco_real_t xs_8 = arg[0][8];
+  const virco_real_t p_45 = arg[3][45];
+  const int32_t ip_6 = iarg[1][6];
+  const int32_t ns_5 = iarg[0][5];
+  const virco_real_t p_44 = arg[3][44];
+  const virco_real_t p_29 = arg[3][29];
+  const virco_real_t p_27 = arg[3][27];
+  const virco_real_t xs_11 = arg[0][11];
+  const virco_real_t p_50 = arg[3][50];
+  const virco_real_t p_47 = arg[3][47];
+  const virco_real_t p_48 = arg[3][48];
+  const virco_real_t x_ref_0 = arg[2][0];
+  const virco_real_t xs_5 = arg[0][5];
+  const virco_real_t p_49 = arg[3][49];
+  const virco_real_t p_28 = arg[3][28];
+  const virco_real_t xs_4 = arg[0][4];
+  const virco_real_t p_31 = arg[3][31];
+  const virco_real_t xs_2 = arg[0][2];
   const virco_real_t p_0 = arg[3][0];
   const virco_real_t p_1 = arg[3][1];
   const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_2 = arg[3][2];
-  const virco_real_t xs_2 = arg[0][2];
   const virco_real_t p_3 = arg[3][3];
   const virco_real_t xs_3 = arg[0][3];
+  const virco_real_t p_16 = arg[3][16];
   const virco_real_t p_17 = arg[3][17];
   const virco_real_t p_4 = arg[3][4];
   const virco_real_t p_5 = arg[3][5];
   const virco_real_t p_6 = arg[3][6];
   const virco_real_t p_7 = arg[3][7];
+  const virco_real_t p_18 = arg[3][18];
   const virco_real_t p_19 = arg[3][19];
   const virco_real_t p_8 = arg[3][8];
   const virco_real_t p_9 = arg[3][9];
   const virco_real_t p_10 = arg[3][10];
   const virco_real_t p_11 = arg[3][11];
+  const virco_real_t p_20 = arg[3][20];
   const virco_real_t p_21 = arg[3][21];
   const virco_real_t p_43 = arg[3][43];
   const virco_real_t p_12 = arg[3][12];
   const virco_real_t p_13 = arg[3][13];
   const virco_real_t p_14 = arg[3][14];
   const virco_real_t p_15 = arg[3][15];
+  const virco_real_t p_22 = arg[3][22];
   const virco_real_t p_23 = arg[3][23];
   const virco_real_t p_38 = arg[3][38];
-  const virco_real_t xs_4 = arg[0][4];
   const virco_real_t p_30 = arg[3][30];
-  const virco_real_t xs_10 = arg[0][10];
-  const virco_real_t p_47 = arg[3][47];
-  const virco_real_t p_44 = arg[3][44];
-  const virco_real_t p_45 = arg[3][45];
-  const virco_real_t x_ref_0 = arg[2][0];
-  const virco_real_t xs_5 = arg[0][5];
-  const virco_real_t p_46 = arg[3][46];
   const virco_real_t p_42 = arg[3][42];
+  const virco_real_t p_46 = arg[3][46];
   const int32_t ip_4 = iarg[1][4];
   const int32_t ip_1 = iarg[1][1];
   const virco_real_t t24 = (xs_7 < p_41) ? xs_7 : p_41;
@@ -217,6 +238,27 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t t50 = -t47;
   const int t52 = (t8 && (t47 <= p_37)) && (t50 <= p_37);
   const int t60 = t52 ? (ip_2 <= ns_2) : (ip_2 <= 0);
+  const int t81 = ip_6 <= ns_5;
+  const virco_real_t t85 = t81 ? ((virco_real_t)ip_6) : ((virco_real_t)ns_5);
+  const int t105 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
+  const int t43 = 0 < ns_1;
+  const virco_real_t t108 = x_ref_0 - p_24;
+  const virco_real_t t114 = (t105 && (!t43)) ? (t108 * p_25) : xs_5;
+  const virco_real_t t98 = xs_0 + p_47;
+  const virco_real_t t100 = p_48 * xs_11;
+  const virco_real_t t101 = t98 + t100;
+  const int t116 = (xs_11 <= p_50) && (t101 < t114);
+  const virco_real_t t126 = t116 ? ((t101 < p_49) ? p_49 : t101) : t114;
+  const virco_real_t t127 = p_27 * t126;
+  const virco_real_t t130 = p_28 * xs_4;
+  const virco_real_t t131 = t127 + t130;
+  const virco_real_t t132 = p_27 * xs_0;
+  const virco_real_t t135 = p_31 * xs_2;
+  const virco_real_t t136 = t132 + t135;
+  const virco_real_t t137 = t131 - t136;
+  const virco_real_t t141 = -p_29;
+  const int t142 = t137 < t141;
+  const int t138 = p_29 < t137;
   const int t15 = t8 && (t12 == xs_6);
   const virco_real_t t25 = p_40 * t24;
   const virco_real_t t26 = p_39 + t25;
@@ -226,184 +268,137 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t t35 = t12 - xs_0;
   const virco_real_t t39 = -t35;
   const int t41 = (t33 && (t35 <= p_37)) && (t39 <= p_37);
-  const virco_real_t t156 = t41 ? t12 : xs_0;
-  const int t90 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
-  const int t43 = 0 < ns_1;
-  const virco_real_t t93 = x_ref_0 - p_24;
-  const virco_real_t t99 = (t90 && (!t43)) ? (t93 * p_25) : xs_5;
-  const virco_real_t t83 = xs_0 + p_44;
-  const virco_real_t t85 = p_45 * xs_10;
-  const virco_real_t t86 = t83 + t85;
-  const int t101 = (xs_10 <= p_47) && (t86 < t99);
-  const virco_real_t t111 = t101 ? ((t86 < p_46) ? p_46 : t86) : t99;
-  const virco_real_t t226 = t111 - xs_0;
-  const virco_real_t t234 = p_30 * t226;
-  const virco_real_t t235 = xs_4 + t234;
-  const virco_real_t t239 = -p_38;
-  const virco_real_t t246 = (p_38 < t235) ? p_38 : ((t235 < t239) ? t239 : t235);
-  const virco_real_t t252 = t8 ? t12 : xs_6;
-  const virco_real_t t258 = t29 - xs_7;
-  const virco_real_t t259 = p_42 * t258;
-  const virco_real_t t264 = ((t8 && (!t15)) && (0 <= ns_0)) ? (xs_7 + t259) : xs_7;
   const int t61 = ((t43 && t33) && (!t41)) && t60;
   const int t63 = !(t41 || t61);
   const int t57 = !t52;
   const int t70 = ip_3 <= ns_3;
   const int t73 = (0 < ns_4) || ((t63 && (ip_0 <= ns_1)) || ((t8 && t57) && t70));
-  const virco_real_t t138 = p_0 * xs_0;
-  const virco_real_t t141 = p_1 * xs_1;
-  const virco_real_t t142 = t138 + t141;
-  const virco_real_t t144 = p_2 * xs_2;
-  const virco_real_t t145 = t142 + t144;
-  const virco_real_t t148 = p_3 * xs_3;
-  const virco_real_t t149 = t145 + t148;
-  const virco_real_t t157 = p_17 * t156;
-  const virco_real_t t163 = p_4 * xs_0;
-  const virco_real_t t165 = p_5 * xs_1;
-  const virco_real_t t166 = t163 + t165;
-  const virco_real_t t168 = p_6 * xs_2;
-  const virco_real_t t169 = t166 + t168;
-  const virco_real_t t171 = p_7 * xs_3;
-  const virco_real_t t172 = t169 + t171;
-  const virco_real_t t177 = p_19 * t156;
-  const virco_real_t t181 = p_8 * xs_0;
-  const virco_real_t t183 = p_9 * xs_1;
-  const virco_real_t t184 = t181 + t183;
-  const virco_real_t t186 = p_10 * xs_2;
-  const virco_real_t t187 = t184 + t186;
-  const virco_real_t t189 = p_11 * xs_3;
-  const virco_real_t t190 = t187 + t189;
-  const virco_real_t t195 = p_21 * t156;
-  const virco_real_t t206 = p_12 * xs_0;
-  const virco_real_t t208 = p_13 * xs_1;
+  const int t75 = t73 || (t26 <= ((virco_real_t)ns_0));
+  const virco_real_t t78 = p_45 - xs_8;
+  const virco_real_t t87 = t85 * p_44;
+  const virco_real_t t88 = t78 * t87;
+  const virco_real_t t150 = t75 ? (xs_8 + t88) : (t138 ? p_29 : (t142 ? t141 : t137));
+  const virco_real_t t171 = t41 ? t12 : xs_0;
+  const virco_real_t t154 = p_0 * xs_0;
+  const virco_real_t t157 = p_1 * xs_1;
+  const virco_real_t t158 = t154 + t157;
+  const virco_real_t t160 = p_2 * xs_2;
+  const virco_real_t t161 = t158 + t160;
+  const virco_real_t t164 = p_3 * xs_3;
+  const virco_real_t t165 = t161 + t164;
+  const virco_real_t t167 = p_16 * t150;
+  const virco_real_t t172 = p_17 * t171;
+  const virco_real_t t173 = t167 + t172;
+  const virco_real_t t174 = t165 + t173;
+  const virco_real_t t176 = t61 ? t12 : t174;
+  const virco_real_t t195 = p_8 * xs_0;
+  const virco_real_t t197 = p_9 * xs_1;
+  const virco_real_t t198 = t195 + t197;
+  const virco_real_t t200 = p_10 * xs_2;
+  const virco_real_t t201 = t198 + t200;
+  const virco_real_t t203 = p_11 * xs_3;
+  const virco_real_t t204 = t201 + t203;
+  const virco_real_t t206 = p_20 * t150;
+  const virco_real_t t208 = p_21 * t171;
   const virco_real_t t209 = t206 + t208;
-  const virco_real_t t211 = p_14 * xs_2;
-  const virco_real_t t212 = t209 + t211;
-  const virco_real_t t214 = p_15 * xs_3;
-  const virco_real_t t215 = t212 + t214;
-  const virco_real_t t220 = p_23 * t156;
-  const int t307 = !t90;
-  if ((t73 || (t26 <= ((virco_real_t)ns_0)))) {
-    const virco_real_t t328 = 0.0f + t157;
-    const virco_real_t t329 = t149 + t328;
-    const virco_real_t t330 = t61 ? t12 : t329;
-    const virco_real_t t333 = 0.0f + t195;
-    const virco_real_t t334 = t190 + t333;
-    const virco_real_t t335 = t12 - t329;
-    const virco_real_t t336 = p_43 * t335;
-    const virco_real_t t338 = t61 ? (t334 + t336) : t334;
-    const virco_real_t t339 = 0.0f + t220;
-    const virco_real_t t341 = t41 ? (t215 + t339) : 0.0f;
-    res[0][0] = 0.0f;
-    res[1][0] = t330;
-    const virco_real_t t331 = 0.0f + t177;
-    const virco_real_t t332 = t172 + t331;
-    res[1][1] = t332;
-    res[1][2] = t338;
-    res[1][3] = t341;
-    res[1][4] = t246;
-    const int i305 = t63 ? 2 : 0;
-    const int i309 = t307 ? 4 : 0;
-    const int i342 = i305 + i309;
-    const int i312 = t73 ? 8 : 0;
-    const int i343 = i342 + i312;
-    const int i315 = t31 ? 16 : 0;
-    const int i344 = i343 + i315;
-    const int i318 = t61 ? 32 : 0;
-    const int i345 = i344 + i318;
-    ires[1][0] = (int32_t)(i345);
-  } else {
-    const virco_real_t p_29 = arg[3][29];
-    const virco_real_t p_27 = arg[3][27];
-    const virco_real_t p_28 = arg[3][28];
-    const virco_real_t p_31 = arg[3][31];
-    const virco_real_t p_16 = arg[3][16];
-    const virco_real_t p_18 = arg[3][18];
-    const virco_real_t p_20 = arg[3][20];
-    const virco_real_t p_22 = arg[3][22];
-    const virco_real_t t112 = p_27 * t111;
-    const virco_real_t t115 = p_28 * xs_4;
-    const virco_real_t t116 = t112 + t115;
-    const virco_real_t t117 = p_27 * xs_0;
-    const virco_real_t t120 = p_31 * xs_2;
-    const virco_real_t t121 = t117 + t120;
-    const virco_real_t t122 = t116 - t121;
-    const virco_real_t t126 = -p_29;
-    const int t127 = t122 < t126;
-    const int t123 = p_29 < t122;
-    const virco_real_t t133 = t123 ? p_29 : (t127 ? t126 : t122);
-    const virco_real_t t151 = p_16 * t133;
-    const virco_real_t t346 = t151 + t157;
-    const virco_real_t t347 = t149 + t346;
-    const virco_real_t t348 = t61 ? t12 : t347;
-    const virco_real_t t192 = p_20 * t133;
-    const virco_real_t t351 = t192 + t195;
-    const virco_real_t t352 = t190 + t351;
-    const virco_real_t t353 = t12 - t347;
-    const virco_real_t t354 = p_43 * t353;
-    const virco_real_t t356 = t61 ? (t352 + t354) : t352;
-    const virco_real_t t217 = p_22 * t133;
-    const virco_real_t t357 = t217 + t220;
-    const virco_real_t t359 = t41 ? (t215 + t357) : 0.0f;
-    const int t224 = t123 || t127;
-    const virco_real_t t227 = t226 * t122;
-    const virco_real_t t361 = (t224 && (0.0f < t227)) ? xs_4 : t246;
-    res[0][0] = t133;
-    res[1][0] = t348;
-    const virco_real_t t174 = p_18 * t133;
-    const virco_real_t t349 = t174 + t177;
-    const virco_real_t t350 = t172 + t349;
-    res[1][1] = t350;
-    res[1][2] = t356;
-    res[1][3] = t359;
-    res[1][4] = t361;
-    const int i362 = t224 ? 1 : 0;
-    const int i305 = t63 ? 2 : 0;
-    const int i363 = i362 + i305;
-    const int i309 = t307 ? 4 : 0;
-    const int i364 = i363 + i309;
-    const int i312 = t73 ? 8 : 0;
-    const int i365 = i364 + i312;
-    const int i315 = t31 ? 16 : 0;
-    const int i366 = i365 + i315;
-    const int i318 = t61 ? 32 : 0;
-    const int i367 = i366 + i318;
-    const int i368 = t101 ? 64 : 0;
-    const int i369 = i367 + i368;
-    ires[1][0] = (int32_t)(i369);
-  }
-  res[1][5] = t99;
-  res[1][6] = t252;
-  res[1][7] = t264;
+  const virco_real_t t210 = t204 + t209;
+  const virco_real_t t212 = t12 - t174;
+  const virco_real_t t213 = p_43 * t212;
+  const virco_real_t t217 = t61 ? (t210 + t213) : t210;
+  const virco_real_t t219 = p_12 * xs_0;
+  const virco_real_t t221 = p_13 * xs_1;
+  const virco_real_t t222 = t219 + t221;
+  const virco_real_t t224 = p_14 * xs_2;
+  const virco_real_t t225 = t222 + t224;
+  const virco_real_t t227 = p_15 * xs_3;
+  const virco_real_t t228 = t225 + t227;
+  const virco_real_t t230 = p_22 * t150;
+  const virco_real_t t232 = p_23 * t171;
+  const virco_real_t t233 = t230 + t232;
+  const virco_real_t t235 = t41 ? (t228 + t233) : 0.0f;
+  const virco_real_t t238 = t126 - xs_0;
+  const virco_real_t t247 = p_30 * t238;
+  const virco_real_t t248 = xs_4 + t247;
+  const virco_real_t t252 = -p_38;
+  const int t91 = !t75;
+  const int t237 = t91 && (t138 || t142);
+  const virco_real_t t239 = t238 * t137;
+  const virco_real_t t261 = (t75 || (t237 && (0.0f < t239))) ? xs_4 : ((p_38 < t248) ? p_38 : ((t248 < t252) ? t252 : t248));
+  const virco_real_t t265 = t8 ? t12 : xs_6;
+  const int t267 = t8 && (!t15);
+  const virco_real_t t271 = t29 - xs_7;
+  const virco_real_t t272 = p_42 * t271;
+  const virco_real_t t277 = (t267 && (0 <= ns_0)) ? (xs_7 + t272) : xs_7;
+  const virco_real_t t280 = t150 - xs_8;
+  const virco_real_t t281 = p_46 * t280;
+  const virco_real_t t286 = (t267 && t91) ? (xs_8 + t281) : xs_8;
+  res[0][0] = t150;
+  res[1][0] = t176;
+  const virco_real_t t178 = p_4 * xs_0;
+  const virco_real_t t180 = p_5 * xs_1;
+  const virco_real_t t181 = t178 + t180;
+  const virco_real_t t183 = p_6 * xs_2;
+  const virco_real_t t184 = t181 + t183;
+  const virco_real_t t186 = p_7 * xs_3;
+  const virco_real_t t187 = t184 + t186;
+  const virco_real_t t189 = p_18 * t150;
+  const virco_real_t t191 = p_19 * t171;
+  const virco_real_t t192 = t189 + t191;
+  const virco_real_t t193 = t187 + t192;
+  res[1][1] = t193;
+  res[1][2] = t217;
+  res[1][3] = t235;
+  res[1][4] = t261;
+  res[1][5] = t114;
+  res[1][6] = t265;
+  res[1][7] = t277;
+  res[1][8] = t286;
   const int i29 = ns_0 + 1;
-  const int i270 = (ip_4 <= ns_0) ? ip_4 : i29;
-  const int i271 = t15 ? i270 : 0;
-  const int i274 = t8 ? i271 : ns_0;
-  ires[0][0] = (int32_t)(i274);
-  const int i278 = ns_1 + 1;
-  const int i280 = (ip_0 < ns_1) ? ns_1 : i278;
-  const int i281 = t63 ? i280 : 0;
-  ires[0][1] = (int32_t)(i281);
-  const int i286 = ns_2 + 1;
-  const int i288 = (ip_1 <= ns_2) ? ip_1 : i286;
-  const int i291 = t52 ? i288 : 1;
-  const int i292 = t33 ? i291 : 0;
-  ires[0][2] = (int32_t)(i292);
-  const int i295 = ns_3 + 1;
-  const int i297 = t70 ? ns_3 : i295;
-  const int i298 = t57 ? i297 : 0;
-  const int i301 = t8 ? i298 : ns_3;
-  ires[0][3] = (int32_t)(i301);
-  const int i302 = t73 ? 1 : 0;
-  ires[0][4] = (int32_t)(i302);
-  const int i324 = t41 ? 1 : 0;
-  ires[2][0] = (int32_t)(i324);
-  const int i325 = t61 ? 1 : 0;
-  ires[2][1] = (int32_t)(i325);
+  const int i292 = (ip_4 <= ns_0) ? ip_4 : i29;
+  const int i293 = t15 ? i292 : 0;
+  const int i296 = t8 ? i293 : ns_0;
+  ires[0][0] = (int32_t)(i296);
+  const int i300 = ns_1 + 1;
+  const int i302 = (ip_0 < ns_1) ? ns_1 : i300;
+  const int i303 = t63 ? i302 : 0;
+  ires[0][1] = (int32_t)(i303);
+  const int i308 = ns_2 + 1;
+  const int i310 = (ip_1 <= ns_2) ? ip_1 : i308;
+  const int i313 = t52 ? i310 : 1;
+  const int i314 = t33 ? i313 : 0;
+  ires[0][2] = (int32_t)(i314);
+  const int i317 = ns_3 + 1;
+  const int i319 = t70 ? ns_3 : i317;
+  const int i320 = t57 ? i319 : 0;
+  const int i323 = t8 ? i320 : ns_3;
+  ires[0][3] = (int32_t)(i323);
+  const int i324 = t73 ? 1 : 0;
+  ires[0][4] = (int32_t)(i324);
+  const int i325 = ns_5 + 1;
+  const int i327 = t81 ? ip_6 : i325;
+  const int i328 = t75 ? i327 : 0;
+  ires[0][5] = (int32_t)(i328);
+  const int i329 = t237 ? 1 : 0;
+  const int i331 = t63 ? 2 : 0;
+  const int i332 = i329 + i331;
+  const int i335 = (!t105) ? 4 : 0;
+  const int i336 = i332 + i335;
+  const int i338 = t73 ? 8 : 0;
+  const int i339 = i336 + i338;
+  const int i341 = t31 ? 16 : 0;
+  const int i342 = i339 + i341;
+  const int i344 = t61 ? 32 : 0;
+  const int i345 = i342 + i344;
+  const int i348 = (t116 && t91) ? 64 : 0;
+  const int i349 = i345 + i348;
+  ires[1][0] = (int32_t)(i349);
+  const int i352 = t61 ? -1 : 0;
+  const int i354 = t41 ? 1 : i352;
+  ires[2][0] = (int32_t)(i354);
   return 0;
 }
 
-/* virco_core_init: (x_meas[1], p[73], ip[6] (integer, iarg[0])) -> (xs[13], ns[5] (integer, ires[0]), status[1] (integer, ires[1])): the 39 SX instructions
+/* virco_core_init: (x_meas[1], p[76], ip[7] (integer, iarg[0])) -> (xs[14], ns[6] (integer, ires[0]), status[1] (integer, ires[1])): the 41 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -425,11 +420,12 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   res[0][5] = t11;
   res[0][6] = t11;
   res[0][7] = p_41;
-  res[0][8] = t11;
-  res[0][9] = 0.0f;
+  res[0][8] = 0.0f;
+  res[0][9] = t11;
   res[0][10] = 0.0f;
   res[0][11] = 0.0f;
-  res[0][12] = t11;
+  res[0][12] = 0.0f;
+  res[0][13] = t11;
   ires[0][0] = (int32_t)(ip_5);
   ires[0][1] = (int32_t)(0);
   ires[0][2] = (int32_t)(0);
@@ -437,12 +433,13 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   const int t14 = !t6;
   const int i16 = t14 ? 1 : 0;
   ires[0][4] = (int32_t)(i16);
+  ires[0][5] = (int32_t)(0);
   const int i18 = t14 ? 10 : 0;
   ires[1][0] = (int32_t)(i18);
   return 0;
 }
 
-/* virco_core_estimates: (xs[13], p[73]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
+/* virco_core_estimates: (xs[14], p[76]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -458,8 +455,8 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t p_33 = arg[1][33];
   const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_34 = arg[1][34];
-  const virco_real_t p_72 = arg[1][72];
-  const virco_real_t xs_10 = arg[0][10];
+  const virco_real_t p_75 = arg[1][75];
+  const virco_real_t xs_11 = arg[0][11];
   const virco_real_t t3 = p_27 * xs_0;
   const virco_real_t t6 = p_31 * xs_2;
   const virco_real_t t7 = t3 + t6;
@@ -473,103 +470,102 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t t19 = p_34 * xs_2;
   const virco_real_t t20 = t17 + t19;
   res[2][0] = t20;
-  const virco_real_t t23 = p_72 * xs_10;
+  const virco_real_t t23 = p_75 * xs_11;
   res[3][0] = t23;
   return 0;
 }
 
-/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[2] (integer, iarg[0]), p[73]) -> (es_next[5]): the 100 SX instructions
+/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[76]) -> (es_next[5]): the 99 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
   (void)ires;
-  const int32_t flags_1 = iarg[0][1];
+  const int32_t flags_0 = iarg[0][0];
   const virco_real_t x_meas_0 = arg[2][0];
   const virco_real_t p_24 = arg[3][24];
   const virco_real_t p_25 = arg[3][25];
-  const virco_real_t p_48 = arg[3][48];
-  const virco_real_t es_0 = arg[0][0];
-  const virco_real_t p_49 = arg[3][49];
-  const virco_real_t es_1 = arg[0][1];
-  const virco_real_t p_50 = arg[3][50];
-  const virco_real_t es_2 = arg[0][2];
   const virco_real_t p_51 = arg[3][51];
-  const virco_real_t es_3 = arg[0][3];
+  const virco_real_t es_0 = arg[0][0];
   const virco_real_t p_52 = arg[3][52];
-  const virco_real_t es_4 = arg[0][4];
-  const virco_real_t p_65 = arg[3][65];
-  const virco_real_t i_0 = arg[1][0];
-  const virco_real_t p_66 = arg[3][66];
-  const int32_t flags_0 = iarg[0][0];
+  const virco_real_t es_1 = arg[0][1];
   const virco_real_t p_53 = arg[3][53];
+  const virco_real_t es_2 = arg[0][2];
   const virco_real_t p_54 = arg[3][54];
+  const virco_real_t es_3 = arg[0][3];
   const virco_real_t p_55 = arg[3][55];
+  const virco_real_t es_4 = arg[0][4];
+  const virco_real_t p_68 = arg[3][68];
+  const virco_real_t i_0 = arg[1][0];
+  const virco_real_t p_69 = arg[3][69];
   const virco_real_t p_56 = arg[3][56];
   const virco_real_t p_57 = arg[3][57];
-  const virco_real_t p_67 = arg[3][67];
-  const virco_real_t p_68 = arg[3][68];
   const virco_real_t p_58 = arg[3][58];
   const virco_real_t p_59 = arg[3][59];
   const virco_real_t p_60 = arg[3][60];
-  const virco_real_t p_69 = arg[3][69];
+  const virco_real_t p_70 = arg[3][70];
+  const virco_real_t p_71 = arg[3][71];
   const virco_real_t p_61 = arg[3][61];
   const virco_real_t p_62 = arg[3][62];
-  const virco_real_t p_70 = arg[3][70];
   const virco_real_t p_63 = arg[3][63];
+  const virco_real_t p_72 = arg[3][72];
   const virco_real_t p_64 = arg[3][64];
-  const virco_real_t p_71 = arg[3][71];
+  const virco_real_t p_65 = arg[3][65];
+  const virco_real_t p_73 = arg[3][73];
+  const virco_real_t p_66 = arg[3][66];
+  const virco_real_t p_67 = arg[3][67];
+  const virco_real_t p_74 = arg[3][74];
   const virco_real_t t5 = x_meas_0 - p_24;
   const virco_real_t t7 = t5 * p_25;
-  const virco_real_t t38 = (0 < flags_0) ? t7 : es_4;
-  const int t2 = 0 < flags_1;
-  const virco_real_t t12 = p_48 * es_0;
-  const virco_real_t t15 = p_49 * es_1;
+  const virco_real_t t37 = (0 < flags_0) ? t7 : es_4;
+  const int t2 = flags_0 < 0;
+  const virco_real_t t12 = p_51 * es_0;
+  const virco_real_t t15 = p_52 * es_1;
   const virco_real_t t16 = t12 + t15;
-  const virco_real_t t19 = p_50 * es_2;
+  const virco_real_t t19 = p_53 * es_2;
   const virco_real_t t20 = t16 + t19;
-  const virco_real_t t23 = p_51 * es_3;
+  const virco_real_t t23 = p_54 * es_3;
   const virco_real_t t24 = t20 + t23;
-  const virco_real_t t27 = p_52 * es_4;
+  const virco_real_t t27 = p_55 * es_4;
   const virco_real_t t28 = t24 + t27;
-  const virco_real_t t31 = p_65 * i_0;
-  const virco_real_t t39 = p_66 * t38;
-  const virco_real_t t40 = t31 + t39;
-  const virco_real_t t43 = t2 ? t7 : (t28 + t40);
-  const virco_real_t t84 = p_63 * es_0;
-  const virco_real_t t86 = p_64 * es_4;
-  const virco_real_t t87 = t84 + t86;
-  const virco_real_t t89 = p_71 * t38;
-  const virco_real_t t92 = t2 ? t7 : (t87 + t89);
-  res[0][0] = t43;
-  const virco_real_t t45 = p_53 * es_0;
-  const virco_real_t t47 = p_54 * es_1;
-  const virco_real_t t48 = t45 + t47;
-  const virco_real_t t50 = p_55 * es_2;
-  const virco_real_t t51 = t48 + t50;
-  const virco_real_t t53 = p_56 * es_3;
-  const virco_real_t t54 = t51 + t53;
-  const virco_real_t t56 = p_57 * es_4;
-  const virco_real_t t57 = t54 + t56;
-  const virco_real_t t59 = p_67 * i_0;
-  const virco_real_t t61 = p_68 * t38;
-  const virco_real_t t62 = t59 + t61;
-  const virco_real_t t63 = t57 + t62;
-  res[0][1] = t63;
-  const virco_real_t t65 = p_58 * es_2;
-  const virco_real_t t67 = p_59 * es_3;
-  const virco_real_t t68 = t65 + t67;
-  const virco_real_t t70 = p_60 * es_4;
-  const virco_real_t t71 = t68 + t70;
-  const virco_real_t t73 = p_69 * t38;
-  const virco_real_t t74 = t71 + t73;
-  res[0][2] = t74;
-  const virco_real_t t76 = p_61 * es_3;
-  const virco_real_t t78 = p_62 * es_4;
-  const virco_real_t t79 = t76 + t78;
-  const virco_real_t t81 = p_70 * t38;
-  const virco_real_t t82 = t79 + t81;
-  res[0][3] = t82;
-  res[0][4] = t92;
+  const virco_real_t t31 = p_68 * i_0;
+  const virco_real_t t38 = p_69 * t37;
+  const virco_real_t t39 = t31 + t38;
+  const virco_real_t t42 = t2 ? t7 : (t28 + t39);
+  const virco_real_t t83 = p_66 * es_0;
+  const virco_real_t t85 = p_67 * es_4;
+  const virco_real_t t86 = t83 + t85;
+  const virco_real_t t88 = p_74 * t37;
+  const virco_real_t t91 = t2 ? t7 : (t86 + t88);
+  res[0][0] = t42;
+  const virco_real_t t44 = p_56 * es_0;
+  const virco_real_t t46 = p_57 * es_1;
+  const virco_real_t t47 = t44 + t46;
+  const virco_real_t t49 = p_58 * es_2;
+  const virco_real_t t50 = t47 + t49;
+  const virco_real_t t52 = p_59 * es_3;
+  const virco_real_t t53 = t50 + t52;
+  const virco_real_t t55 = p_60 * es_4;
+  const virco_real_t t56 = t53 + t55;
+  const virco_real_t t58 = p_70 * i_0;
+  const virco_real_t t60 = p_71 * t37;
+  const virco_real_t t61 = t58 + t60;
+  const virco_real_t t62 = t56 + t61;
+  res[0][1] = t62;
+  const virco_real_t t64 = p_61 * es_2;
+  const virco_real_t t66 = p_62 * es_3;
+  const virco_real_t t67 = t64 + t66;
+  const virco_real_t t69 = p_63 * es_4;
+  const virco_real_t t70 = t67 + t69;
+  const virco_real_t t72 = p_72 * t37;
+  const virco_real_t t73 = t70 + t72;
+  res[0][2] = t73;
+  const virco_real_t t75 = p_64 * es_3;
+  const virco_real_t t77 = p_65 * es_4;
+  const virco_real_t t78 = t75 + t77;
+  const virco_real_t t80 = p_73 * t37;
+  const virco_real_t t81 = t78 + t80;
+  res[0][3] = t81;
+  res[0][4] = t91;
   return 0;
 }
 
@@ -607,7 +603,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     int32_t *ires[3];
     int32_t status = 0;
     /* For the ES-LKF: the reading used without a re-seed, and a re-seed (set by the core). */
-    int32_t flags[2] = {0, 0};
+    int32_t flags[1] = {0};
     /* In place: the core stores its outputs only after it has read every input. */
     arg[0] = c->xs;
     arg[1] = &x_meas;
@@ -622,19 +618,15 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     ires[2] = flags;
     (void)(virco_core_step(arg, res, iarg, ires));
     /* The ES-LKF after the law (the law's values are dead by now), with the current applied
-     * and the reading; in place on its part of the state. */
-    {
-        const virco_real_t *earg[4];
-        virco_real_t *eres[1];
-        const int32_t *eiarg[1];
-        earg[0] = &c->xs[8];
-        earg[1] = &current;
-        earg[2] = &x_meas;
-        earg[3] = virco_p;
-        eiarg[0] = flags;
-        eres[0] = &c->xs[8];
-        (void)(virco_core_eslkf(earg, eres, eiarg, NULL));
-    }
+     * and the reading; in place on its part of the state, through the same argument arrays
+     * (the step's stack stays within its budget). */
+    arg[0] = &c->xs[9];
+    arg[1] = &current;
+    arg[2] = &x_meas;
+    arg[3] = virco_p;
+    iarg[0] = flags;
+    res[0] = &c->xs[9];
+    (void)(virco_core_eslkf(arg, res, iarg, NULL));
     c->status = (uint32_t)status; /* a sum of VIRCO_STATUS_* bits */
     return current;
 }

@@ -3,7 +3,7 @@
  *
  * The yardstick of benchmarks/: what the generated firmware is measured against. It
  * implements exactly the semantics of design/control_law.py (validation, frozen-camera detector,
- * dropout coasting, re-seeding, fault latch, force limit, clamp, conditional integration,
+ * dropout coasting, re-seeding, fault latch, the safe state's retract ramp, force limit, clamp, conditional integration,
  * integrator bound, the ES-LKF beside the observer) behind the same ABI and the same
  * struct virco (the generated virco.h is included; harness/runners/hand.py assembles a buildable folder
  * from a generated one, double or float), for devices shaped like the default one:
@@ -47,16 +47,18 @@ void virco_init(virco_t *c, virco_real_t x_meas)
     c->xs[5] = start;
     c->xs[6] = start;
     c->xs[7] = H_FREEZE_MEAN_MAX_N;
-    c->xs[8] = start; /* the ES-LKF: at rest, no force, one frame of latency */
-    c->xs[9] = R(0.0);
+    c->xs[8] = R(0.0); /* no hold current learnt yet */
+    c->xs[9] = start; /* the ES-LKF: at rest, no force, one frame of latency */
     c->xs[10] = R(0.0);
     c->xs[11] = R(0.0);
-    c->xs[12] = start;
+    c->xs[12] = R(0.0);
+    c->xs[13] = start;
     c->ns[0] = H_RUN_START; /* not frozen before the reading first changed */
     c->ns[1] = 0;
     c->ns[2] = 0;
     c->ns[3] = 0;
     c->ns[4] = ok ? 0 : 1;
+    c->ns[5] = 0;
     c->status = ok ? 0u : (VIRCO_STATUS_MEAS_REJECTED | VIRCO_STATUS_FAULT);
 }
 
@@ -65,8 +67,8 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     virco_real_t *s = c->xs;
     int32_t *n = c->ns;
     const virco_real_t z0 = s[0], z1 = s[1], z2 = s[2], z3 = s[3], q = s[4];
-    const virco_real_t ys = s[6], mean = s[7];
-    const virco_real_t e0 = s[8], e1 = s[9], e2 = s[10], e3 = s[11], e4 = s[12];
+    const virco_real_t ys = s[6], mean = s[7], hold = s[8];
+    const virco_real_t e0 = s[9], e1 = s[10], e2 = s[11], e3 = s[12], e4 = s[13];
     /* Every comparison with NaN is false: NaN and +-inf fail these range tests. */
     const int valid = x_meas >= H_X_MIN && x_meas <= H_X_MAX;
     const virco_real_t dmeas = x_meas * H_INV_X_SCALE;
@@ -77,7 +79,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const virco_real_t threshold = H_FREEZE_MIN_N + H_FREEZE_FACTOR
                                    * (mean < H_FREEZE_MEAN_MAX_N ? mean : H_FREEZE_MEAN_MAX_N);
     const int frozen = same && threshold <= run;
-    /* Frozen in the previous sample: zero current (the observer was misled by the run). */
+    /* Frozen in the previous sample: the safe state (the observer was misled by the run). */
     const int off_frozen = threshold <= (virco_real_t)n[0];
     const int fresh = valid && !frozen;
     const virco_real_t dy = dmeas - ys;
@@ -102,7 +104,10 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     u = (H_KFF_S * deff + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
     saturated = !(fault || off_frozen);
     if (fault || off_frozen) {
-        i = R(0.0); /* latched until init; the observer keeps estimating */
+        /* The safe state: from the hold current to -i_retract; the observer keeps estimating. */
+        i = hold + (H_I_RETRACT_END - hold)
+                   * ((virco_real_t)(n[5] >= H_RETRACT_RAMP_N ? H_RETRACT_RAMP_N : n[5])
+                      * H_INV_RETRACT_RAMP_N);
     } else if (u > H_I_MAX) {
         i = H_I_MAX;
     } else if (u < -H_I_MAX) {
@@ -112,8 +117,8 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
         saturated = 0;
     }
     e = deff - z0;
-    if (saturated && e * u > R(0.0)) {
-        qn = q; /* conditional integration: hold while pushing further into the limit */
+    if (fault || off_frozen || (saturated && e * u > R(0.0))) {
+        qn = q; /* the safe state, or conditional integration into the limit: hold */
     } else {
         qn = q + H_TS * e;
         qn = qn > H_QS_MAX ? H_QS_MAX : (qn < -H_QS_MAX ? -H_QS_MAX : qn);
@@ -137,14 +142,17 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     /* The ES-LKF: corrected by a near reading, coasting otherwise; a re-seed moves its
      * positions to the reading. */
     ye = near ? dmeas : e4;
-    s[8] = reseed ? dmeas
+    s[9] = reseed ? dmeas
                   : ((((H_AE_00 * e0 + H_AE_01 * e1) + H_AE_02 * e2) + H_AE_03 * e3) + H_AE_04 * e4)
                     + (H_BE_00 * i + H_BE_01 * ye);
-    s[9] = ((((H_AE_10 * e0 + H_AE_11 * e1) + H_AE_12 * e2) + H_AE_13 * e3) + H_AE_14 * e4)
+    s[10] = ((((H_AE_10 * e0 + H_AE_11 * e1) + H_AE_12 * e2) + H_AE_13 * e3) + H_AE_14 * e4)
            + (H_BE_10 * i + H_BE_11 * ye);
-    s[10] = ((H_AE_22 * e2 + H_AE_23 * e3) + H_AE_24 * e4) + H_BE_21 * ye;
-    s[11] = (H_AE_33 * e3 + H_AE_34 * e4) + H_BE_31 * ye;
-    s[12] = reseed ? dmeas : (H_AE_40 * e0 + H_AE_44 * e4) + H_BE_41 * ye;
+    s[11] = ((H_AE_22 * e2 + H_AE_23 * e3) + H_AE_24 * e4) + H_BE_21 * ye;
+    s[12] = (H_AE_33 * e3 + H_AE_34 * e4) + H_BE_31 * ye;
+    s[13] = reseed ? dmeas : (H_AE_40 * e0 + H_AE_44 * e4) + H_BE_41 * ye;
+    if (valid && !same && !(fault || off_frozen)) {
+        s[8] = hold + H_HOLD_BETA * (i - hold); /* learnt where the reading changed */
+    }
     if (valid) {
         s[6] = dmeas;
         s[7] = (same || n[0] < 0) ? mean : mean + H_FREEZE_ALPHA * (run - mean);
@@ -155,6 +163,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     n[2] = fresh ? (consistent ? (n[2] >= H_RESEED_FRAMES ? H_RESEED_FRAMES : n[2] + 1) : 1)
                  : 0;
     n[4] = fault ? 1 : 0;
+    n[5] = (fault || off_frozen) ? (n[5] >= H_RETRACT_RAMP_N ? H_RETRACT_RAMP_N : n[5] + 1) : 0;
     c->status = (saturated ? VIRCO_STATUS_SATURATED : 0u)
                 | (use ? 0u : VIRCO_STATUS_MEAS_REJECTED)
                 | (ref_ok ? 0u : VIRCO_STATUS_REF_REJECTED)
@@ -182,7 +191,7 @@ virco_real_t virco_force_estimate(const virco_t *c)
 
 virco_real_t virco_force_eslkf(const virco_t *c)
 {
-    return H_F_SCALE_E * c->xs[10];
+    return H_F_SCALE_E * c->xs[11];
 }
 
 uint32_t virco_status(const virco_t *c)

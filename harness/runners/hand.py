@@ -29,14 +29,16 @@ EXPECTED = frozenset(
        "cF_01", "cF_02", "x_min", "x_max", "max_jump_s", "qs_max", "freeze_min_n",
        "freeze_factor", "freeze_mean_max_n", "freeze_alpha", "reseed_z3",
        # The force limit and the ES-LKF with one frame of latency (its structural zeros).
-       "cap_a", "cap_b", "dx_min", "arm_s", "F_scale_e"]
+       "cap_a", "cap_b", "dx_min", "arm_s", "F_scale_e",
+       # The safe state's ramp.
+       "inv_retract_ramp_n", "i_retract_end", "hold_beta"]
     + [f"Ae_{r}{c}" for r, c in ((0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (1, 0), (1, 1), (1, 2),
                                  (1, 3), (1, 4), (2, 2), (2, 3), (2, 4), (3, 3), (3, 4), (4, 0),
                                  (4, 4))]
     + ["Be_00", "Be_01", "Be_10", "Be_11", "Be_21", "Be_31", "Be_41"])
 #: Integer-table entries the hand code uses.
 EXPECTED_INT = frozenset(["max_dropout_n", "reseed_frames", "reseed_frames_1", "max_rejected_1",
-                          "run_max", "run_start"])
+                          "run_max", "run_start", "retract_ramp_n"])
 
 
 class HandMismatch(ValueError):
