@@ -180,7 +180,10 @@ class ControlLaw:
     The functions take the parameter vector ``p`` (values: ``constants``) and the integer table
     ``ip`` (values: ``int_constants``):
 
-    * ``step(xs[n], ns[m], x_meas, x_ref, p, ip) -> (i, xs_next[n], ns_next[m], status)``
+    * ``step(xs[n], ns[m], x_meas, x_ref, p, ip) -> (i, ns_next[m], status, flags,
+      xs_next[n_law_state])``: the integer outputs before the real state, so that the printed
+      code computes and stores them before the observer's rows, with fewer values live (the
+      Cortex-M4F stack budget, docs/firmware.md)
     * ``init(x_meas, p, ip) -> (xs[n], ns[m], status)``
     * ``estimates(xs[n], p) -> (I_hat, x_hat, F_hat)``
 
@@ -216,7 +219,7 @@ class ControlLaw:
     def full_step(self, xs, ns, x_meas, x_ref, p, ip):
         """``step`` then ``eslkf``, as the firmware's ``virco_step`` runs them (symbolic or
         numeric): ``(i, xs_next[n], ns_next, status)`` with the whole state."""
-        i, law_next, ns_next, status, flags = self.step(xs, ns, x_meas, x_ref, p, ip)
+        i, ns_next, status, flags, law_next = self.step(xs, ns, x_meas, x_ref, p, ip)
         if self.eslkf is None:
             return i, law_next, ns_next, status
         es_next = self.eslkf(xs[self.n_law_state:], i, x_meas, flags, p)
@@ -427,9 +430,9 @@ def make_control_law(design: Design) -> ControlLaw:
     # hold together.)
     flags = ca.if_else(near, 1, ca.if_else(reseed, -1, 0))
     step = ca.Function("virco_core_step", [xs, ns, x_meas, x_ref, p, ip],
-                       [i, xs_next, ns_next, status, flags],
+                       [i, ns_next, status, flags, xs_next],
                        ["xs", "ns", "x_meas", "x_ref", "p", "ip"],
-                       ["i", "xs_next", "ns_next", "status", "flags"])
+                       ["i", "ns_next", "status", "flags", "xs_next"])
     eslkf_f = ca.Function("virco_core_eslkf", [*es_inputs, p], [es_next],
                           ["es", "i", "x_meas", "flags", "p"], ["es_next"])
     # An impossible first reading starts the controller faulted: the safe state until a new init.

@@ -283,10 +283,9 @@ def make_pid_law(design) -> ControlLaw:
     # No integer state and no integer table: the baseline has no counts.
     ns, ip = ca.SX.sym("ns", 0), ca.SX.sym("ip", 0)
     step = ca.Function("pid_core_step", [xs, ns, x_meas, x_ref, p, ip],
-                       [i, xs_next, ca.SX(0, 1), status,
-                        ca.vertcat(ca.if_else(meas_ok, 1, 0), 0)],
+                       [i, ca.SX(0, 1), status, ca.if_else(meas_ok, 1, 0), xs_next],
                        ["xs", "ns", "x_meas", "x_ref", "p", "ip"],
-                       ["i", "xs_next", "ns_next", "status", "flags"])
+                       ["i", "ns_next", "status", "flags", "xs_next"])
     eslkf_f = ca.Function("pid_core_eslkf", [*es_inputs, p], [es_next],
                           ["es", "i", "x_meas", "flags", "p"], ["es_next"])
 
