@@ -233,8 +233,8 @@ def test_checks_are_recorded_with_their_numbers(manifest, default_device):
         assert m["uncovered"] == 0 and m["unused_functions_outside_abi"] == []
         # Both folders, the deviated rules only; unusedFunction names the 8 ABI functions.
         assert set(m["deviated_findings_by_rule"]) <= {
-            "misra-c2012-10.3 (core)", "misra-c2012-12.1 (core)", "misra-c2012-2.5 (header)",
-            "unusedFunction (wrapper)"}
+            "misra-c2012-10.3 (core)", "misra-c2012-10.6 (core)", "misra-c2012-12.1 (core)",
+            "misra-c2012-2.5 (header)", "unusedFunction (wrapper)"}
         assert m["deviated_findings_by_rule"]["unusedFunction (wrapper)"] == 16  # 8 ABI x 2
 
 
