@@ -12,7 +12,11 @@ The baseline is the hand-written controller's closed-loop C step on a linear pla
 (:mod:`benchmarks.host_step`), timed between the Monte Carlo rounds. The figure is the Monte
 Carlo's marginal cost per simulated step per core: the batch run of one round's trials in this
 process (one core; the library loaded, no process start), over the hand-written step, the median
-over rounds. The same trials split over every core (``run_parallel``) give the throughput.
+over rounds. The batch is timed in CPU time of the thread that runs it (``time.thread_time``):
+a batch lasts 0.1 s or more, and on a shared machine its wall time also counts the time other
+processes hold the core, which the baseline's median over sub-millisecond rounds leaves out;
+CPU time is the core's own cost of the batch, on the same footing as the baseline. The same
+trials split over every core (``run_parallel``) give the throughput, in wall time.
 """
 
 from __future__ import annotations
@@ -51,7 +55,7 @@ class ThroughputFigures:
     ratio_spread: tuple[float, float]
     trials: int
     jobs: int
-    core_ns: float = 0.0  # per step on one core (the marginal cost)
+    core_ns: float = 0.0  # per step on one core, CPU time (the marginal cost)
     model_ns: dict = dataclasses.field(default_factory=dict)  # per core, by oocyte model
 
 
@@ -82,6 +86,13 @@ def _closed_loop_trial(device, x_ref: np.ndarray, trials: np.ndarray) -> float:
     return trials.size * x_ref.size / (time.perf_counter() - t0)
 
 
+def _core_ns(lib, trials: np.ndarray, x_ref: np.ndarray, Ts: float) -> float:
+    """CPU ns per simulated step of ``trials`` run by ``virco sweep``'s batch in this thread."""
+    t0 = time.thread_time_ns()
+    lib.run(trials, x_ref, Ts, batch.SWEEP_SUBSTEPS)
+    return (time.thread_time_ns() - t0) / (trials.size * x_ref.size)
+
+
 def measure(work: Path, trials: int = 10_000, rounds: int = 5, jobs: int | None = None,
             naive_steps: int = 2000) -> ThroughputFigures:
     """Time the four paths; the Monte Carlo runs ``trials`` trials in ``rounds`` rounds."""
@@ -107,15 +118,11 @@ def measure(work: Path, trials: int = 10_000, rounds: int = 5, jobs: int | None 
         batch.run_parallel(FOLDER, chunk, x_ref, device.Ts, jobs=jobs)
         mc.append((time.perf_counter() - t0) / (chunk.size * x_ref.size) * 1e9)
         one = chunk[:core_share]
-        t0 = time.perf_counter()
-        lib.run(one, x_ref, device.Ts, batch.SWEEP_SUBSTEPS)
-        ns = (time.perf_counter() - t0) / (one.size * x_ref.size) * 1e9
+        ns = _core_ns(lib, one, x_ref, device.Ts)
         for k, name in enumerate(batch.MODELS):  # the same trials, by model (not a figure)
             sel = one[one["model"] == k]
             if sel.size:
-                t0 = time.perf_counter()
-                lib.run(sel, x_ref, device.Ts, batch.SWEEP_SUBSTEPS)
-                models[name].append((time.perf_counter() - t0) / (sel.size * x_ref.size) * 1e9)
+                models[name].append(_core_ns(lib, sel, x_ref, device.Ts))
         core.append(ns)
         hand.append(hand_ns)
         ratios.append(ns / hand_ns)
