@@ -124,8 +124,8 @@ def main(argv: list[str] | None = None) -> int:
                      + "  [" + ", ".join(f"{k} {v / th.hand_ns:.1f}x"
                                          for k, v in th.model_ns.items()) + "]")
         lines.append(f"  (figure 3 ratios: ns per closed-loop step / the hand-written C step; "
-                     f"Monte Carlo: {th.trials} trials, per core: one process, per-round ratio "
-                     f"quartiles {th.ratio_spread[0]:.2f}-{th.ratio_spread[1]:.2f}x; "
+                     f"Monte Carlo: {th.trials} trials, per core: CPU time in one process, "
+                     f"per-round ratio quartiles {th.ratio_spread[0]:.2f}-{th.ratio_spread[1]:.2f}x; "
                      f"{th.mc_ns:.1f} ns per step of wall time on {th.jobs} processes)")
         # 4. Tool latency.
         cert = tool_latency.measure_certificate(rounds=3 if args.quick else 7)
