@@ -6,7 +6,9 @@
   (elastic: both exact; Hertz and viscoelastic: RK4 with contact location against DOP853 at
   rtol 1e-10; measured 5e-15 m and 2e-10, 4e-14 m and 3e-9).
 * A sweep is deterministic for a seed whatever the number of processes, and any trial replays
-  alone.
+  alone: a batch's figures are those of each trial run alone, in any order; its controller steps
+  as the folder's own build does, bit for bit; its figures are those of the recorded trajectory,
+  diverging trials included.
 """
 
 from __future__ import annotations
@@ -85,6 +87,71 @@ def test_results_do_not_depend_on_the_number_of_processes(default_device):
     one = batch.run_parallel(FOLDER, trials, x_ref, dev.Ts, jobs=1, chunk=24)
     two = batch.run_parallel(FOLDER, trials, x_ref, dev.Ts, jobs=2, chunk=5)
     assert one.tobytes() == two.tobytes()
+
+
+def test_a_batch_is_its_trials_one_at_a_time(default_device):
+    """The batch runs each model's trials in pairs, in code specialised for the model; every
+    trial's figures are still those of the trial run alone (the trace path), byte for byte, in
+    whatever order the table comes."""
+    dev = default_device
+    x_ref = monte_carlo.reference(dev)[:1500]
+    trials = monte_carlo.draw_trials(dev, 11, seed=2)
+    assert set(trials["model"]) == {0, 1, 2}
+    lib = batch.BatchLibrary(batch.library_path(FOLDER))
+    together = lib.run(trials, x_ref, dev.Ts, batch.SWEEP_SUBSTEPS)
+    alone = np.array([lib.trace(row, x_ref, dev.Ts, batch.SWEEP_SUBSTEPS)["figures"]
+                      for row in trials], dtype=batch.RESULT_DTYPE)
+    assert together.tobytes() == alone.tobytes()
+    order = np.random.default_rng(0).permutation(trials.size)
+    assert lib.run(trials[order], x_ref, dev.Ts, batch.SWEEP_SUBSTEPS).tobytes() == \
+        together[order].tobytes()
+
+
+def test_the_batch_steps_the_shipped_controller_bit_for_bit(default_device):
+    """On the camera readings of a closed loop in the batch library, the folder's own build of
+    the controller (Firmware: the documented cc -O2 build, nothing else linked) commands the
+    same currents with the same status, bit for bit."""
+    dev = default_device
+    x_ref = monte_carlo.reference(dev)[:2500]
+    lib = batch.BatchLibrary(batch.library_path(FOLDER))
+    fw = Firmware(FOLDER)
+    for model, k in (("elastic", 0.03), ("hertz", 6.32), ("viscoelastic", 0.02)):
+        row = trial_row(dev, model, 1, x0=x_ref[0], k=k, k1=0.02, tau=0.3, noise_rms=0.05e-6,
+                        seed=7)
+        rec = lib.scenario(row, x_ref, dev.Ts)
+        fw.init(rec["x_meas"][0])
+        own = fw.run(rec["x_meas"], x_ref)
+        assert np.array_equal(own["i"], rec["i"]), model
+        assert np.array_equal(own["status"], rec["status"]), model
+
+
+@pytest.mark.parametrize("model", batch.MODELS)
+def test_figures_are_those_of_the_trajectory(default_device, model):
+    """A trial's figures from its recorded trajectory (numpy), for a trial that tracks and for one
+    that diverges (a magnetic spring of -1000 N/m, beyond what 2 A can hold): its maximum error
+    is infinite and it is not finite, however the divergence shows (inf or NaN)."""
+    dev = default_device
+    x_ref = monte_carlo.reference(dev)[:1500]
+    lib = batch.BatchLibrary(batch.library_path(FOLDER))
+    row = trial_row(dev, model, 1, x0=x_ref[0], k=0.02, k1=0.02, tau=0.3, noise_rms=0.05e-6,
+                    seed=3)
+    for diverging, K_m in ((False, dev.K_m), (True, -1e3)):
+        row["K_m"] = K_m
+        rec = lib.scenario(row, x_ref, dev.Ts)
+        f, e = rec["figures"], rec["x_true"] - x_ref
+        assert lib.run(row, x_ref, dev.Ts, batch.SUBSTEPS).tobytes() == f.tobytes()
+        if diverging:
+            assert not np.all(np.isfinite(e))
+            assert f["finite"] == 0 and f["max_error"] == np.inf
+            assert not f["rms_error"] < np.inf  # inf or NaN
+        else:
+            assert f["finite"] == 1
+            assert f["max_error"] == np.max(np.abs(e))
+            assert f["rms_error"] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-12)
+        assert f["peak_current"] == np.max(np.abs(rec["i"]))
+        assert f["saturated"] == np.count_nonzero(rec["status"] & 0x01)
+        assert f["rejected"] == np.count_nonzero(rec["status"] & 0x02)
+        assert f["faulted"] == np.count_nonzero(rec["status"] & 0x08)
 
 
 class _Terminal(io.StringIO):

@@ -30,7 +30,15 @@
 #include "virco.h"
 
 enum { ELASTIC = 0, HERTZ = 1, VISCOELASTIC = 2 };
-enum { MAX_LATENCY = 16 };
+
+/* The sample of a trial is inlined into loops that know the trial's model, so that the model's
+ * branches fold away there. */
+#if defined(__GNUC__)
+#define INLINE inline __attribute__((always_inline))
+#else
+#define INLINE inline
+#endif
+enum { MAX_LATENCY = 16, RING = 32 }; /* RING: a power of two above MAX_LATENCY */
 
 /* One trial's true plant, oocyte and camera (SI units). Mirrored by harness/runners/batch.py. */
 typedef struct {
@@ -144,10 +152,11 @@ static void zig_init(void)
     zig_ready = 1;
 }
 
-static double rng_normal(rng_t *r)
+/* A draw `bits` outside its box's rectangle: the tail or the wedge, and new draws until one is
+ * accepted. */
+static double rng_normal_rest(rng_t *r, uint64_t bits)
 {
-    for (;;) {
-        const uint64_t bits = rng_next(r);
+    for (;; bits = rng_next(r)) {
         const int i = (int)(bits & 0x7Fu);
         const double u = 2.0 * to_open_unit(bits) - 1.0;
         double x, f0, f1;
@@ -169,6 +178,16 @@ static double rng_normal(rng_t *r)
             return x;
         }
     }
+}
+
+static INLINE double rng_normal(rng_t *r)
+{
+    const uint64_t bits = rng_next(r);
+    const double u = 2.0 * to_open_unit(bits) - 1.0;
+    if (fabs(u) < zig_ratio[bits & 0x7Fu]) { /* inside the rectangle of its box */
+        return u * zig_x[bits & 0x7Fu];
+    }
+    return rng_normal_rest(r, bits);
 }
 
 /* ---- elastic oocyte: exact piecewise-linear flow (harness/world/plant.py, LinearRegion) ------------ */
@@ -282,16 +301,24 @@ static double region_crossing(const region_t *r, double e1, double e2, double g0
  * exactly: y+ = Phi y + g0 + gi i. */
 typedef struct {
     double Phi[3][3], g0[3], gi[3];
+    double R[3], r0; /* the gap rate in the region: R y + r0 */
     int valid;
 } linear_t;
+
+/* One region of the elastic plant over a whole sample, in the form the usual sample takes: the
+ * equilibrium x_eq = ci i + c0 and the deviation (x - x_eq, v) times P (region_flow at Ts). */
+typedef struct {
+    double P[2][2], ci, c0;
+    int usable; /* Ts is below half the region's max_step (one chunk holds the sample) */
+} sample_t;
 
 typedef struct {
     const virco_trial_t *p;
     double Ts;
     region_t free, contact;  /* elastic: the two regions in closed form */
+    sample_t sample[2];      /* elastic: [free, contact] over Ts, for the surface now */
     linear_t lin[2];         /* Hertz (free only) and viscoelastic: [free, contact] over Ts */
-    double lin_x_c;          /* the surface lin[1] was made for (the surface may move) */
-    double inv_m, ke_m, kv_m, km_m, share, inv_tau, relax; /* constants of the ODE */
+    double inv_m, ke_m, kv_m, km_m, kh_m, share, inv_tau, relax; /* constants of the ODE */
     double x, v, u; /* indenter position and velocity, viscoelastic dashpot extension */
     int substeps;
 } plant_t;
@@ -308,32 +335,33 @@ static int elastic_side(const plant_t *pl, double x, double v, double i)
     return p->K_e * i - p->K_m * (x - p->x_u) > 0.0;
 }
 
-static void elastic_step(plant_t *pl, double i, double dt)
+/* The usual samples of both regions, for the surface where it is now. */
+static void elastic_sample_init(plant_t *pl)
+{
+    const virco_trial_t *p = pl->p;
+    int contact;
+    for (contact = 0; contact < 2; ++contact) {
+        const region_t *reg = contact ? &pl->contact : &pl->free;
+        sample_t *S = &pl->sample[contact];
+        const double K = p->K_m + (contact ? p->k : 0.0), h = 0.5 * reg->a1;
+        S->P[0][0] = reg->g_Ts * (reg->C_Ts + reg->S_Ts * h);
+        S->P[0][1] = reg->g_Ts * reg->S_Ts;
+        S->P[1][0] = -reg->g_Ts * reg->S_Ts * reg->a0;
+        S->P[1][1] = reg->g_Ts * (reg->C_Ts - reg->S_Ts * h);
+        S->ci = p->K_e / K;
+        S->c0 = (p->K_m * p->x_u + (contact ? p->k * p->x_c : 0.0)) / K;
+        S->usable = reg->Ts < 0.5 * reg->max_step;
+    }
+}
+
+/* Advance dt in chunks: each within one region and at most half an oscillation, a turning
+ * point inside located, a crossing of the surface landed on exactly. */
+static void elastic_advance(plant_t *pl, double i, double dt)
 {
     const virco_trial_t *p = pl->p;
     double x = pl->x, v = pl->v, remaining = dt;
     const double F = p->K_e * i + p->K_m * p->x_u;
     int n;
-    if (dt == pl->Ts) {
-        /* The usual sample: one chunk in one region, no turning point, no crossing. The same
-         * arithmetic as the first pass of the loop below (which takes every other case). */
-        const int contact = elastic_side(pl, x, v, i);
-        const region_t *reg = contact ? &pl->contact : &pl->free;
-        if (dt < 0.5 * reg->max_step) {
-            const double sigma = contact ? 1.0 : -1.0;
-            const double K = p->K_m + (contact ? p->k : 0.0);
-            const double x_eq = (F + (contact ? p->k * p->x_c : 0.0)) / K;
-            const double e1 = x - x_eq, e2 = v, h = 0.5 * reg->a1;
-            const double f1 = reg->g_Ts * (reg->C_Ts * e1 + reg->S_Ts * (h * e1 + e2));
-            const double f2 = reg->g_Ts * (reg->C_Ts * e2 + reg->S_Ts * (-reg->a0 * e1 - h * e2));
-            if (((e2 > 0.0 && f2 > 0.0) || (e2 < 0.0 && f2 < 0.0))
-                && !(sigma * (x_eq + f1 - p->x_c) < 0.0)) {
-                pl->x = x_eq + f1;
-                pl->v = f2;
-                return;
-            }
-        }
-    }
     for (n = 0; n < 1000 && remaining > 0.0; ++n) {
         const int contact = elastic_side(pl, x, v, i);
         const region_t *reg = contact ? &pl->contact : &pl->free;
@@ -377,6 +405,31 @@ static void elastic_step(plant_t *pl, double i, double dt)
     }
     pl->x = x;
     pl->v = v;
+}
+
+static INLINE void elastic_step(plant_t *pl, double i, double dt)
+{
+    if (dt == pl->Ts) {
+        /* The usual sample: one chunk in one region, no turning point, no crossing: the flow
+         * of elastic_advance's first pass (which takes every other case) as one matrix. */
+        const virco_trial_t *p = pl->p;
+        const double x = pl->x, v = pl->v;
+        const int contact = elastic_side(pl, x, v, i);
+        const sample_t *S = &pl->sample[contact];
+        if (S->usable) {
+            const double sigma = contact ? 1.0 : -1.0;
+            const double x_eq = S->ci * i + S->c0, e1 = x - x_eq;
+            const double f1 = S->P[0][0] * e1 + S->P[0][1] * v;
+            const double f2 = S->P[1][0] * e1 + S->P[1][1] * v;
+            if (((v > 0.0 && f2 > 0.0) || (v < 0.0 && f2 < 0.0))
+                && !(sigma * (x_eq + f1 - p->x_c) < 0.0)) {
+                pl->x = x_eq + f1;
+                pl->v = f2;
+                return;
+            }
+        }
+    }
+    elastic_advance(pl, i, dt);
 }
 
 /* ---- Hertz and viscoelastic oocytes ------------------------------------------------------
@@ -439,29 +492,29 @@ static void rk4(const plant_t *pl, int contact, double i, const double y[3], dou
 
 /* rk4 for the Hertz oocyte in contact, the same arithmetic with the constant u and the branches
  * taken out (the Hertz contact is where a sweep spends most of its plant time). */
-static inline double hertz_accel(const plant_t *pl, double i, double x, double v)
+static inline double hertz_accel(const plant_t *pl, double base, double x, double v)
 {
-    const virco_trial_t *p = pl->p;
-    const double d = x - p->x_c > 0.0 ? x - p->x_c : 0.0;
-    const double F = -p->k * d * sqrt(d);
-    return pl->ke_m * i - pl->kv_m * v - pl->km_m * (x - p->x_u) + F * pl->inv_m;
+    const double x_c = pl->p->x_c;
+    const double d = x - x_c > 0.0 ? x - x_c : 0.0;
+    return base - pl->kv_m * v - pl->km_m * x - pl->kh_m * (d * sqrt(d));
 }
 
-static void rk4_hertz_contact(const plant_t *pl, double i, const double y[3], double h,
+static INLINE void rk4_hertz_contact(const plant_t *pl, double i, const double y[3], double h,
                               double out[3])
 {
-    const double hh = 0.5 * h, h6 = h / 6.0;
+    const double hh = 0.5 * h, h6 = h * (1.0 / 6.0);
+    const double base = pl->ke_m * i + pl->km_m * pl->p->x_u; /* the input and x_u's pull */
     const double x = y[0], v = y[1];
-    const double a1 = hertz_accel(pl, i, x, v);
+    const double a1 = hertz_accel(pl, base, x, v);
     const double x2 = x + hh * v, v2 = v + hh * a1;
-    const double a2 = hertz_accel(pl, i, x2, v2);
+    const double a2 = hertz_accel(pl, base, x2, v2);
     const double x3 = x + hh * v2, v3 = v + hh * a2;
-    const double a3 = hertz_accel(pl, i, x3, v3);
+    const double a3 = hertz_accel(pl, base, x3, v3);
     const double x4 = x + h * v3, v4 = v + h * a3;
-    const double a4 = hertz_accel(pl, i, x4, v4);
+    const double a4 = hertz_accel(pl, base, x4, v4);
     out[0] = x + h6 * (v + 2.0 * (v2 + v3) + v4);
     out[1] = v + h6 * (a1 + 2.0 * (a2 + a3) + a4);
-    out[2] = y[2] + h6 * (0.0 + 2.0 * (0.0 + 0.0) + 0.0);
+    out[2] = y[2];
 }
 
 static void rk4_step(const plant_t *pl, int contact, double i, const double y[3], double h,
@@ -556,9 +609,13 @@ static void ode_contact_init(plant_t *pl)
         const double b0[3] = {0.0, (p->K_m * p->x_u + (p->k + p->k1) * p->x_c) * inv_m,
                               -p->x_c * pl->inv_tau};
         const double bi[3] = {0.0, p->K_e * inv_m, 0.0};
+        const double c = pl->share * pl->inv_tau; /* gap rate v - share (x - x_c - u)/tau */
         linear_init(&pl->lin[1], A, b0, bi, pl->Ts);
+        pl->lin[1].R[0] = -c;
+        pl->lin[1].R[1] = 1.0;
+        pl->lin[1].R[2] = c;
+        pl->lin[1].r0 = c * p->x_c;
     }
-    pl->lin_x_c = p->x_c;
 }
 
 static void ode_init(plant_t *pl, double Ts)
@@ -572,12 +629,17 @@ static void ode_init(plant_t *pl, double Ts)
     pl->ke_m = p->K_e * inv_m;
     pl->kv_m = p->K_v * inv_m;
     pl->km_m = p->K_m * inv_m;
+    pl->kh_m = p->model == HERTZ ? p->k * inv_m : 0.0;
     pl->share = p->model == VISCOELASTIC ? p->k1 / (p->k + p->k1) : 0.0;
     pl->inv_tau = p->model == VISCOELASTIC ? 1.0 / p->tau : 0.0;
     pl->relax = p->model == VISCOELASTIC ? p->k / ((p->k + p->k1) * p->tau) : 0.0;
     pl->lin[0].valid = pl->lin[1].valid = 0;
     A[2][2] = -pl->relax;
     linear_init(&pl->lin[0], A, b0, bi, Ts);
+    pl->lin[0].R[0] = 0.0; /* gap rate v + share relax u */
+    pl->lin[0].R[1] = 1.0;
+    pl->lin[0].R[2] = pl->share * pl->relax;
+    pl->lin[0].r0 = 0.0;
     ode_contact_init(pl);
 }
 
@@ -597,48 +659,17 @@ static int ode_side(const plant_t *pl, const double y[3], double i)
     return pl->p->K_e * i - pl->p->K_m * (y[0] - pl->p->x_u) > 0.0;
 }
 
-/* Gap rate in a region, for the test that a sample cannot reach the surface. */
-static double gap_rate(const plant_t *pl, int contact, double i, const double y[3])
+/* Advance dt by RK4 substeps, the region fixed within each, a crossing located by bisection. */
+static void ode_advance(plant_t *pl, double i, double dt, int contact)
 {
-    double dy[3];
-    rhs(pl, contact, i, y, dy);
-    return dy[0] - pl->share * dy[2];
-}
-
-static void ode_step(plant_t *pl, double i, double dt)
-{
-    double y[3] = {pl->x, pl->v, pl->u};
+    double y[3] = {pl->x, pl->v, pl->u}, z[3];
     const double h = dt / (double)pl->substeps;
-    int s, contact = ode_side(pl, y, i);
-    const linear_t *L;
-    if (pl->lin_x_c != pl->p->x_c) {
-        ode_contact_init(pl);
-    }
-    L = &pl->lin[contact];
-    if (L->valid && dt == pl->Ts) {
-        double z[3];
-        int r;
-        for (r = 0; r < 3; ++r) {
-            z[r] = L->Phi[r][0] * y[0] + L->Phi[r][1] * y[1] + L->Phi[r][2] * y[2]
-                   + L->g0[r] + L->gi[r] * i;
-        }
-        {   /* Far from the surface at both ends, moving too slowly to touch it in between. */
-            const double g0 = gap(pl, y[0], y[2]), g1 = gap(pl, z[0], z[2]);
-            const double reach = (fabs(gap_rate(pl, contact, i, y))
-                                  + fabs(gap_rate(pl, contact, i, z))) * dt;
-            if ((g1 > 0.0) == contact && fabs(g0) > reach && fabs(g1) > reach) {
-                pl->x = z[0];
-                pl->v = z[1];
-                pl->u = pl->p->model == VISCOELASTIC ? z[2] : 0.0;
-                return;
-            }
-        }
-    }
+    int s;
     for (s = 0; s < pl->substeps; ++s) {
         double remaining = h;
         int n;
         for (n = 0; n < 100 && remaining > 0.0; ++n) {
-            double z[3], a = 0.0, b = remaining;
+            double a = 0.0, b = remaining;
             int k;
             rk4_step(pl, contact, i, y, remaining, z);
             if ((gap(pl, z[0], z[2]) > 0.0) == contact || gap(pl, z[0], z[2]) == 0.0) {
@@ -667,6 +698,54 @@ static void ode_step(plant_t *pl, double i, double dt)
     pl->x = y[0];
     pl->v = y[1];
     pl->u = pl->p->model == VISCOELASTIC ? y[2] : 0.0;
+}
+
+/* Advance one sample dt: the usual samples inline (a linear region far from the surface; a Hertz
+ * contact that stays one), every other case by ode_advance. `model` is the trial's. */
+static INLINE void ode_step(plant_t *pl, double i, double dt, int model)
+{
+    const double y[3] = {pl->x, pl->v, pl->u};
+    const double g0 = gap(pl, y[0], y[2]);
+    const int contact = g0 != 0.0 ? g0 > 0.0 : ode_side(pl, y, i);
+    const linear_t *L = &pl->lin[contact];
+    double z[3];
+    if (L->valid && dt == pl->Ts) {
+        double g1, reach;
+        if (model == HERTZ) { /* free: u = 0, the gap x - x_c, its rate v */
+            z[0] = L->Phi[0][0] * y[0] + L->Phi[0][1] * y[1] + L->g0[0] + L->gi[0] * i;
+            z[1] = L->Phi[1][0] * y[0] + L->Phi[1][1] * y[1] + L->g0[1] + L->gi[1] * i;
+            z[2] = 0.0;
+            g1 = z[0] - pl->p->x_c;
+            reach = (fabs(y[1]) + fabs(z[1])) * dt;
+        } else {
+            int r;
+            for (r = 0; r < 3; ++r) {
+                z[r] = L->Phi[r][0] * y[0] + L->Phi[r][1] * y[1] + L->Phi[r][2] * y[2]
+                       + L->g0[r] + L->gi[r] * i;
+            }
+            g1 = gap(pl, z[0], z[2]);
+            reach = (fabs(L->R[0] * y[0] + L->R[1] * y[1] + L->R[2] * y[2] + L->r0)
+                     + fabs(L->R[0] * z[0] + L->R[1] * z[1] + L->R[2] * z[2] + L->r0)) * dt;
+        }
+        {   /* Far from the surface at both ends, moving too slowly to touch it in between. */
+            if ((g1 > 0.0) == contact && fabs(g0) > reach && fabs(g1) > reach) {
+                pl->x = z[0];
+                pl->v = z[1];
+                pl->u = model == VISCOELASTIC ? z[2] : 0.0;
+                return;
+            }
+        }
+    } else if (contact && model == HERTZ && pl->substeps == 1) {
+        /* The usual Hertz sample: one RK4 step that stays in contact (the loop's first pass). */
+        rk4_hertz_contact(pl, i, y, dt, z);
+        if (z[0] - pl->p->x_c >= 0.0) {
+            pl->x = z[0];
+            pl->v = z[1];
+            pl->u = 0.0;
+            return;
+        }
+    }
+    ode_advance(pl, i, dt, contact);
 }
 
 /* ---- one trial ----------------------------------------------------------------------------- */
@@ -725,11 +804,21 @@ typedef struct {
     virco_trial_t q; /* the trial's copy: its surface may move (trace_t's x_c) */
     plant_t pl;      /* pl.p points at q */
     rng_t r;
-    double frames[MAX_LATENCY + 1];
-    int L, noisy, filled, head, finite;
-    double sum2, emax, imax;
+    double frames[RING]; /* exposure k in frames[k % RING] */
+    int L, noisy;
+    double sum2, emax, imax; /* emax, imax: the largest |e|, |i| that are not NaN */
     int64_t sat, rej, flt;
 } trial_state_t;
+
+/* The surface has moved to the trial's x_c: the plant's constants that depend on it. */
+static void plant_surface_moved(plant_t *pl)
+{
+    if (pl->p->model == ELASTIC) {
+        elastic_sample_init(pl);
+    } else {
+        ode_contact_init(pl);
+    }
+}
 
 static void trial_begin(trial_state_t *s, const virco_trial_t *trial, double Ts, int substeps)
 {
@@ -737,10 +826,8 @@ static void trial_begin(trial_state_t *s, const virco_trial_t *trial, double Ts,
     s->q = *trial;
     s->L = p->latency < 0 ? 0 : (p->latency > MAX_LATENCY ? MAX_LATENCY : p->latency);
     s->noisy = p->noise_rms > 0.0;
-    s->filled = s->head = 0;
     s->sum2 = s->emax = s->imax = 0.0;
     s->sat = s->rej = s->flt = 0;
-    s->finite = 1;
     s->pl.p = p;
     s->pl.Ts = Ts;
     s->pl.substeps = substeps < 1 ? 1 : substeps;
@@ -750,6 +837,7 @@ static void trial_begin(trial_state_t *s, const virco_trial_t *trial, double Ts,
     if (p->model == ELASTIC) {
         region_init(&s->pl.free, p->K_m / p->m, p->K_v / p->m, Ts);
         region_init(&s->pl.contact, (p->K_m + p->k) / p->m, p->K_v / p->m, Ts);
+        elastic_sample_init(&s->pl);
     } else {
         ode_init(&s->pl, Ts);
     }
@@ -759,68 +847,69 @@ static void trial_begin(trial_state_t *s, const virco_trial_t *trial, double Ts,
     }
 }
 
-/* Sample k: the camera reads the plant, the controller steps, the plant advances Ts. */
-static inline void trial_step(trial_state_t *s, size_t k, const double *x_ref, double Ts,
-                              const trace_t *tr)
+/* Sample k: the camera reads the plant, the controller steps, the plant advances Ts. `model`
+ * is the trial's (a constant where the caller knows it). */
+static INLINE void trial_step(trial_state_t *s, size_t k, const double *x_ref, double Ts,
+                              const trace_t *tr, int model)
 {
     const virco_trial_t *p = &s->q;
-    double x_true, x_meas, i, e, normal = 0.0;
+    double x_true, x_exposed, x_meas, i, e, normal = 0.0;
     uint32_t st;
-    if (tr != NULL && tr->x_c != NULL) {
+    if (tr != NULL && tr->x_c != NULL && tr->x_c[k] != s->q.x_c) {
         s->q.x_c = tr->x_c[k];
+        plant_surface_moved(&s->pl);
     }
     x_true = s->pl.x;
     if (s->noisy) {
         normal = tr != NULL && tr->noise != NULL ? tr->noise[k] : rng_normal(&s->r);
     }
-    /* The camera: the reading of frame k is the exposure of frame k - L (the first L frames
-     * repeat the first exposure), as a deque of maxlen L + 1. */
-    if (s->filled < s->L + 1) {
-        s->frames[s->filled++] = camera_expose(p, normal, x_true);
-    } else {
-        s->frames[s->head] = camera_expose(p, normal, x_true); /* overwrite the oldest */
-        s->head = s->head == s->L ? 0 : s->head + 1;
+    /* The camera: the reading of frame k is the exposure of frame k - L, the first L frames
+     * repeat the first exposure (the ring starts full of it). */
+    x_exposed = camera_expose(p, normal, x_true);
+    if (k == 0) {
+        int j;
+        for (j = 0; j < RING; ++j) {
+            s->frames[j] = x_exposed;
+        }
     }
-    x_meas = s->frames[s->head];
+    s->frames[k & (RING - 1)] = x_exposed;
+    x_meas = s->frames[(k - (size_t)s->L) & (RING - 1)];
     if (k == 0) {
         virco_init(&s->c, (virco_real_t)x_meas);
     }
     i = (double)virco_step(&s->c, (virco_real_t)x_meas, (virco_real_t)x_ref[k]);
     st = virco_status(&s->c);
     e = x_true - x_ref[k];
-    s->sum2 += e * e;
-    if (fabs(e) > s->emax || e != e) {
-        s->emax = e != e ? INFINITY : fabs(e);
-    }
-    if (fabs(i) > s->imax) {
-        s->imax = fabs(i);
-    }
+    s->sum2 += e * e; /* NaN from the first NaN error on (trial_end) */
+    s->emax = fabs(e) > s->emax ? fabs(e) : s->emax;
+    s->imax = fabs(i) > s->imax ? fabs(i) : s->imax;
     s->sat += (st & VIRCO_STATUS_SATURATED) != 0;
     s->rej += (st & VIRCO_STATUS_MEAS_REJECTED) != 0;
 #ifdef VIRCO_STATUS_FAULT /* a law without the fault latch (the PID baseline) has no bit */
     s->flt += (st & VIRCO_STATUS_FAULT) != 0;
 #endif
-    s->finite &= isfinite(e) != 0;
     if (tr != NULL) {
         record(tr, k, &s->pl, &s->c, x_true, x_meas, i, st);
     }
-    if (p->model == ELASTIC) {
+    if (model == ELASTIC) {
         elastic_step(&s->pl, i, Ts);
     } else {
-        ode_step(&s->pl, i, Ts);
+        ode_step(&s->pl, i, Ts, model);
     }
 }
 
 /* The figures after k samples. */
 static void trial_end(const trial_state_t *s, size_t k, virco_trial_result_t *out)
 {
+    /* A sum of squares is NaN exactly when one of its terms is: an error was NaN. */
+    const int nan = s->sum2 != s->sum2;
     out->rms_error = k ? sqrt(s->sum2 / (double)k) : 0.0;
-    out->max_error = s->emax;
+    out->max_error = nan ? INFINITY : s->emax;
     out->peak_current = s->imax;
     out->saturated = s->sat;
     out->rejected = s->rej;
     out->faulted = s->flt;
-    out->finite = s->finite;
+    out->finite = !nan && isfinite(s->emax);
 }
 
 /* Samples run: n, or fewer when a trace's chunk ended with the indenter out of view. */
@@ -831,7 +920,7 @@ static size_t run_trial(const virco_trial_t *trial, size_t n, const double *x_re
     size_t k;
     trial_begin(&s, trial, Ts, substeps);
     for (k = 0; k < n; ++k) {
-        trial_step(&s, k, x_ref, Ts, tr);
+        trial_step(&s, k, x_ref, Ts, tr, s.q.model);
         if (tr != NULL && tr->chunk > 0 && ((k + 1) % tr->chunk == 0 || k + 1 == n)
             && !(s.pl.x >= tr->x_min && s.pl.x <= tr->x_max)) {
             ++k;
@@ -847,28 +936,85 @@ static size_t run_trial(const virco_trial_t *trial, size_t n, const double *x_re
     return k;
 }
 
-/* Run n_trials trials of n samples each on the reference x_ref (figures only). Two trials
- * advance in lockstep, sample by sample: each one's step is a chain of dependent operations
- * (camera, controller, plant, and round again), and two independent chains keep the processor
- * busy while either waits. Every trial's arithmetic is its own, so the results are those of one
- * trial at a time. */
+/* Two trials of one model in lockstep, sample by sample: each one's step is a chain of dependent
+ * operations (camera, controller, plant, and round again), and two independent chains keep the
+ * processor busy while either waits. */
+static INLINE void run_pair(const virco_trial_t *ta, const virco_trial_t *tb, size_t n,
+                            const double *x_ref, double Ts, int substeps,
+                            virco_trial_result_t *oa, virco_trial_result_t *ob, int model)
+{
+    trial_state_t a, b;
+    size_t k;
+    trial_begin(&a, ta, Ts, substeps);
+    trial_begin(&b, tb, Ts, substeps);
+    for (k = 0; k < n; ++k) {
+        trial_step(&a, k, x_ref, Ts, NULL, model);
+        trial_step(&b, k, x_ref, Ts, NULL, model);
+    }
+    trial_end(&a, n, oa);
+    trial_end(&b, n, ob);
+}
+
+static void run_pair_elastic(const virco_trial_t *ta, const virco_trial_t *tb, size_t n,
+                             const double *x_ref, double Ts, int substeps,
+                             virco_trial_result_t *oa, virco_trial_result_t *ob)
+{
+    run_pair(ta, tb, n, x_ref, Ts, substeps, oa, ob, ELASTIC);
+}
+
+static void run_pair_hertz(const virco_trial_t *ta, const virco_trial_t *tb, size_t n,
+                           const double *x_ref, double Ts, int substeps,
+                           virco_trial_result_t *oa, virco_trial_result_t *ob)
+{
+    run_pair(ta, tb, n, x_ref, Ts, substeps, oa, ob, HERTZ);
+}
+
+static void run_pair_viscoelastic(const virco_trial_t *ta, const virco_trial_t *tb, size_t n,
+                                  const double *x_ref, double Ts, int substeps,
+                                  virco_trial_result_t *oa, virco_trial_result_t *ob)
+{
+    run_pair(ta, tb, n, x_ref, Ts, substeps, oa, ob, VISCOELASTIC);
+}
+
+/* Run n_trials trials of n samples each on the reference x_ref (figures only): the trials of
+ * each model in pairs (run_pair, in the order they come), a model's odd one out alone. Every
+ * trial's arithmetic is its own, so the results are those of one trial at a time, in any order
+ * and whatever the trials beside it. */
 void virco_batch_run(size_t n_trials, const virco_trial_t *trials, size_t n, const double *x_ref,
                      double Ts, int substeps, virco_trial_result_t *out)
 {
-    size_t t = 0, k;
-    for (; t + 1 < n_trials; t += 2) {
-        trial_state_t a, b;
-        trial_begin(&a, &trials[t], Ts, substeps);
-        trial_begin(&b, &trials[t + 1], Ts, substeps);
-        for (k = 0; k < n; ++k) {
-            trial_step(&a, k, x_ref, Ts, NULL);
-            trial_step(&b, k, x_ref, Ts, NULL);
+    int model;
+    size_t t;
+    for (model = ELASTIC; model <= VISCOELASTIC; ++model) {
+        size_t waiting = n_trials; /* a trial of this model without a partner yet */
+        for (t = 0; t < n_trials; ++t) {
+            if (trials[t].model != model) {
+                continue;
+            }
+            if (waiting == n_trials) {
+                waiting = t;
+                continue;
+            }
+            if (model == ELASTIC) {
+                run_pair_elastic(&trials[waiting], &trials[t], n, x_ref, Ts, substeps,
+                                 &out[waiting], &out[t]);
+            } else if (model == HERTZ) {
+                run_pair_hertz(&trials[waiting], &trials[t], n, x_ref, Ts, substeps,
+                               &out[waiting], &out[t]);
+            } else {
+                run_pair_viscoelastic(&trials[waiting], &trials[t], n, x_ref, Ts, substeps,
+                                      &out[waiting], &out[t]);
+            }
+            waiting = n_trials;
         }
-        trial_end(&a, n, &out[t]);
-        trial_end(&b, n, &out[t + 1]);
+        if (waiting < n_trials) {
+            (void)run_trial(&trials[waiting], n, x_ref, Ts, substeps, &out[waiting], NULL);
+        }
     }
-    if (t < n_trials) {
-        (void)run_trial(&trials[t], n, x_ref, Ts, substeps, &out[t], NULL);
+    for (t = 0; t < n_trials; ++t) { /* a model number the C does not know: as run_trial does */
+        if (trials[t].model < ELASTIC || trials[t].model > VISCOELASTIC) {
+            (void)run_trial(&trials[t], n, x_ref, Ts, substeps, &out[t], NULL);
+        }
     }
 }
 
