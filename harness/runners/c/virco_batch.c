@@ -718,11 +718,12 @@ static INLINE void ode_step(plant_t *pl, double i, double dt, int model)
             g1 = z[0] - pl->p->x_c;
             reach = (fabs(y[1]) + fabs(z[1])) * dt;
         } else {
-            int r;
-            for (r = 0; r < 3; ++r) {
-                z[r] = L->Phi[r][0] * y[0] + L->Phi[r][1] * y[1] + L->Phi[r][2] * y[2]
-                       + L->g0[r] + L->gi[r] * i;
-            }
+            z[0] = L->Phi[0][0] * y[0] + L->Phi[0][1] * y[1] + L->Phi[0][2] * y[2]
+                   + L->g0[0] + L->gi[0] * i;
+            z[1] = L->Phi[1][0] * y[0] + L->Phi[1][1] * y[1] + L->Phi[1][2] * y[2]
+                   + L->g0[1] + L->gi[1] * i;
+            z[2] = L->Phi[2][0] * y[0] + L->Phi[2][1] * y[1] + L->Phi[2][2] * y[2]
+                   + L->g0[2] + L->gi[2] * i;
             g1 = gap(pl, z[0], z[2]);
             reach = (fabs(L->R[0] * y[0] + L->R[1] * y[1] + L->R[2] * y[2] + L->r0)
                      + fabs(L->R[0] * z[0] + L->R[1] * z[1] + L->R[2] * z[2] + L->r0)) * dt;
