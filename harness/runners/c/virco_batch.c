@@ -918,14 +918,16 @@ static size_t run_trial(const virco_trial_t *trial, size_t n, const double *x_re
                         int substeps, virco_trial_result_t *out, const trace_t *tr)
 {
     trial_state_t s;
-    size_t k;
+    size_t k, to_check = tr != NULL ? tr->chunk : 0; /* samples left in the chunk (0: none) */
     trial_begin(&s, trial, Ts, substeps);
     for (k = 0; k < n; ++k) {
         trial_step(&s, k, x_ref, Ts, tr, s.q.model);
-        if (tr != NULL && tr->chunk > 0 && ((k + 1) % tr->chunk == 0 || k + 1 == n)
-            && !(s.pl.x >= tr->x_min && s.pl.x <= tr->x_max)) {
-            ++k;
-            break;
+        if (to_check > 0 && (--to_check == 0 || k + 1 == n)) {
+            if (!(s.pl.x >= tr->x_min && s.pl.x <= tr->x_max)) {
+                ++k;
+                break;
+            }
+            to_check = tr->chunk;
         }
     }
     if (tr != NULL && tr->end != NULL) {
