@@ -119,10 +119,14 @@ def main(argv: list[str] | None = None) -> int:
         for name, rate in th.steps_per_s.items():
             lines.append(_row(f"3 {name}", f"{rate / 1e6:.3f} M steps/s", "",
                               f"{1e9 / rate / th.hand_ns:.1f}x", ""))
+        ir = ""
+        if th.model_instructions and th.hand_instructions:
+            ir = ("; instr " + "/".join(f"{v:.0f}" for v in th.model_instructions.values())
+                  + f" vs hand {th.hand_instructions:.0f}")
         lines.append(_row("3 Monte Carlo, marginal cost per step per core", f"{th.core_ns:.1f} ns",
                           f"hand {th.hand_ns:.2f} ns", f"{th.ratio:.2f}x", "<= 4x")
                      + "  [" + ", ".join(f"{k} {v / th.hand_ns:.1f}x"
-                                         for k, v in th.model_ns.items()) + "]")
+                                         for k, v in th.model_ns.items()) + ir + "]")
         lines.append(f"  (figure 3 ratios: ns per closed-loop step / the hand-written C step; "
                      f"Monte Carlo: {th.trials} trials, per core: CPU time in one process, "
                      f"per-round ratio quartiles {th.ratio_spread[0]:.2f}-{th.ratio_spread[1]:.2f}x; "

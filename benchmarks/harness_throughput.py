@@ -17,13 +17,19 @@ a batch lasts 0.1 s or more, and on a shared machine its wall time also counts t
 processes hold the core, which the baseline's median over sub-millisecond rounds leaves out;
 CPU time is the core's own cost of the batch, on the same footing as the baseline. The same
 trials split over every core (``run_parallel``) give the throughput, in wall time.
+``valgrind --tool=callgrind``, when installed, adds the instructions per simulated step of each
+oocyte model (``benchmarks/c/batch_count.c``: one ``virco_batch_run`` call, as ``virco sweep``
+makes it) beside the hand-written step's, which do not drift.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import re
+import shutil
 import statistics
+import subprocess
 import time
 from pathlib import Path
 
@@ -42,6 +48,7 @@ from . import host_step
 __all__ = ["ThroughputFigures", "measure"]
 
 FOLDER = FIRMWARE_DIR / "eggsense_table1"
+_COUNT_C = Path(__file__).resolve().parent / "c" / "batch_count.c"
 
 
 @dataclasses.dataclass
@@ -57,6 +64,9 @@ class ThroughputFigures:
     jobs: int
     core_ns: float = 0.0  # per step on one core, CPU time (the marginal cost)
     model_ns: dict = dataclasses.field(default_factory=dict)  # per core, by oocyte model
+    #: callgrind instructions per simulated step, by oocyte model, and the hand step's (or empty)
+    model_instructions: dict = dataclasses.field(default_factory=dict)
+    hand_instructions: float | None = None
 
 
 def _naive(device, x_ref: np.ndarray, steps: int) -> float:
@@ -91,6 +101,38 @@ def _core_ns(lib, trials: np.ndarray, x_ref: np.ndarray, Ts: float) -> float:
     t0 = time.thread_time_ns()
     lib.run(trials, x_ref, Ts, batch.SWEEP_SUBSTEPS)
     return (time.thread_time_ns() - t0) / (trials.size * x_ref.size)
+
+
+def instructions(work: Path, table: np.ndarray, x_ref: np.ndarray, Ts: float,
+                 per_model: int = 8) -> dict[str, float]:
+    """Instructions per simulated step of ``virco_batch_run`` by oocyte model, under callgrind
+    (the first ``per_model`` trials of each model in ``table``); empty without valgrind."""
+    if shutil.which("valgrind") is None:
+        return {}
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    library = batch.library_path(FOLDER)
+    exe = work / "batch_count"
+    subprocess.run(["cc", "-std=c99", "-O2", str(_COUNT_C), str(library),
+                    f"-Wl,-rpath,{library.parent}", "-o", str(exe)],
+                   check=True, capture_output=True, text=True)
+    np.ascontiguousarray(x_ref, dtype=np.float64).tofile(work / "x_ref.bin")
+    out = {}
+    for k, name in enumerate(batch.MODELS):
+        rows = np.ascontiguousarray(table[table["model"] == k][:per_model])
+        if not rows.size:
+            continue
+        rows.tofile(work / f"{name}.bin")
+        proc = subprocess.run(
+            ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
+             "--toggle-collect=virco_batch_run", str(exe), str(work / f"{name}.bin"),
+             str(rows.size), str(batch.TRIAL_DTYPE.itemsize), str(batch.RESULT_DTYPE.itemsize),
+             str(work / "x_ref.bin"), str(x_ref.size), repr(float(Ts)),
+             str(batch.SWEEP_SUBSTEPS)], capture_output=True, text=True)
+        found = re.search(r"Collected : (\d+)", proc.stderr)
+        if proc.returncode == 0 and found:
+            out[name] = int(found.group(1)) / (rows.size * x_ref.size)
+    return out
 
 
 def measure(work: Path, trials: int = 10_000, rounds: int = 5, jobs: int | None = None,
@@ -128,8 +170,12 @@ def measure(work: Path, trials: int = 10_000, rounds: int = 5, jobs: int | None 
         ratios.append(ns / hand_ns)
     rates[f"batched Monte Carlo ({jobs} processes)"] = 1e9 / statistics.median(mc)
     q = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else [ratios[0]] * 3
+    hand_ir = host_step.instructions(exe, "hand")
     return ThroughputFigures(steps_per_s=rates, hand_ns=statistics.median(hand),
                              mc_ns=statistics.median(mc), ratio=statistics.median(ratios),
                              ratio_spread=(q[0], q[2]), trials=trials, jobs=jobs,
                              core_ns=statistics.median(core),
-                             model_ns={k: statistics.median(v) for k, v in models.items() if v})
+                             model_ns={k: statistics.median(v) for k, v in models.items() if v},
+                             model_instructions=instructions(work / "count", table, x_ref,
+                                                             device.Ts),
+                             hand_instructions=hand_ir[0] if hand_ir else None)
