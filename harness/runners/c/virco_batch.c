@@ -30,15 +30,15 @@
 #include "virco.h"
 
 enum { ELASTIC = 0, HERTZ = 1, VISCOELASTIC = 2 };
+enum { MAX_LATENCY = 16, RING = 32 }; /* RING: the camera's frames, a power of two > MAX_LATENCY */
 
-/* The sample of a trial is inlined into loops that know the trial's model, so that the model's
+/* A trial's sample is inlined into loops that know the trial's model, so that the model's
  * branches fold away there. */
 #if defined(__GNUC__)
 #define INLINE inline __attribute__((always_inline))
 #else
 #define INLINE inline
 #endif
-enum { MAX_LATENCY = 16, RING = 32 }; /* RING: a power of two above MAX_LATENCY */
 
 /* One trial's true plant, oocyte and camera (SI units). Mirrored by harness/runners/batch.py. */
 typedef struct {
@@ -490,8 +490,9 @@ static void rk4(const plant_t *pl, int contact, double i, const double y[3], dou
     out[2] = y[2] + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]);
 }
 
-/* rk4 for the Hertz oocyte in contact, the same arithmetic with the constant u and the branches
- * taken out (the Hertz contact is where a sweep spends most of its plant time). */
+/* rk4 for the Hertz oocyte in contact: the same steps with the constant u = 0 and the branches
+ * taken out, the terms summed in another order (the Hertz contact is where a sweep spends most
+ * of its plant time). */
 static inline double hertz_accel(const plant_t *pl, double base, double x, double v)
 {
     const double x_c = pl->p->x_c;
@@ -500,7 +501,7 @@ static inline double hertz_accel(const plant_t *pl, double base, double x, doubl
 }
 
 static INLINE void rk4_hertz_contact(const plant_t *pl, double i, const double y[3], double h,
-                              double out[3])
+                                     double out[3])
 {
     const double hh = 0.5 * h, h6 = h * (1.0 / 6.0);
     const double base = pl->ke_m * i + pl->km_m * pl->p->x_u; /* the input and x_u's pull */
@@ -728,13 +729,12 @@ static INLINE void ode_step(plant_t *pl, double i, double dt, int model)
             reach = (fabs(L->R[0] * y[0] + L->R[1] * y[1] + L->R[2] * y[2] + L->r0)
                      + fabs(L->R[0] * z[0] + L->R[1] * z[1] + L->R[2] * z[2] + L->r0)) * dt;
         }
-        {   /* Far from the surface at both ends, moving too slowly to touch it in between. */
-            if ((g1 > 0.0) == contact && fabs(g0) > reach && fabs(g1) > reach) {
-                pl->x = z[0];
-                pl->v = z[1];
-                pl->u = model == VISCOELASTIC ? z[2] : 0.0;
-                return;
-            }
+        /* Far from the surface at both ends, moving too slowly to touch it in between. */
+        if ((g1 > 0.0) == contact && fabs(g0) > reach && fabs(g1) > reach) {
+            pl->x = z[0];
+            pl->v = z[1];
+            pl->u = model == VISCOELASTIC ? z[2] : 0.0;
+            return;
         }
     } else if (contact && model == HERTZ && pl->substeps == 1) {
         /* The usual Hertz sample: one RK4 step that stays in contact (the loop's first pass). */
