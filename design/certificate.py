@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from .loop import PLANT_PARAMETERS, closed_loop
+from .spectral import spectral_radii
 from .synthesis import Design
 
 __all__ = ["CertificateError", "Certificate", "certify", "spectral_radius", "corners"]
@@ -71,7 +72,7 @@ def spectral_radius(design: Design, K_Oo, factors=None, latency=0,
     rho = np.empty(F.shape[0])
     for sel, size in ((lat == 0, core), (lat != 0, loop.n)):
         if sel.any():
-            rho[sel] = np.abs(np.linalg.eigvals(F[sel][:, :size, :size])).max(axis=-1)
+            rho[sel] = spectral_radii(F[sel][:, :size, :size])
     return rho.reshape(shape)
 
 

@@ -40,6 +40,7 @@ from . import model
 from .device import Device
 from .discretize import discretize, expm
 from .synthesis import X_SCALE
+from .threads import one_blas_thread
 
 __all__ = ["ESLKF", "continuous_model", "make_eslkf", "GAIN_DIGITS"]
 
@@ -177,7 +178,8 @@ def make_eslkf(device: Device) -> ESLKF:
     C[0 if L == 0 else 3 + L] = 1.0
     C_s = C * S / X_SCALE                           # reads (y - x_u)/x_scale
     R_s = (sigma / X_SCALE) ** 2
-    P_s = scipy.linalg.solve_discrete_are(A_s.T, C_s[:, None], Q_s, np.array([[R_s]]))
+    with one_blas_thread():  # its trsm would wake OpenBLAS's threads (design/threads.py)
+        P_s = scipy.linalg.solve_discrete_are(A_s.T, C_s[:, None], Q_s, np.array([[R_s]]))
     K_s = P_s @ C_s / (C_s @ P_s @ C_s + R_s)
     K_s = np.array([float(f"{k:.{GAIN_DIGITS}g}") for k in K_s])
     # A K in CasADi (plain loops, no BLAS): the constants are deterministic from here on.

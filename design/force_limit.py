@@ -31,6 +31,7 @@ import numpy as np
 from .certificate import corners
 from .eslkf import ESLKF
 from .loop import PLANT_PARAMETERS, closed_loop
+from .spectral import spectral_radii
 from .synthesis import X_SCALE, Design
 
 __all__ = ["LimitCheck", "limited_loop", "check_limited_loop", "LimitError"]
@@ -159,7 +160,7 @@ def check_limited_loop(design: Design, eslkf: ESLKF) -> LimitCheck:
     lat = np.arange(dev.latency_max + 1)
     M = limited_loop(design, eslkf, K[None, :, None], f[:, None, None, :], lat[None, None, :],
                      dev.latency_max)
-    rho = np.abs(np.linalg.eigvals(M)).max(axis=-1)
+    rho = spectral_radii(M)
     passed = bool(np.all(np.isfinite(rho)) and rho.max() < 1.0)
     return LimitCheck(passed=passed, rho=rho, K_Oo=K, K_reach=float(K_reach), factors=f,
                       latencies=lat, Ts=float(dev.Ts))

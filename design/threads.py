@@ -1,0 +1,43 @@
+"""Threads and the design's linear algebra.
+
+The design's matrices are small (at most 13 x 13). Two things follow:
+
+* :func:`workers`: a stack of thousands of them (the certificate's closed loops) is worth
+  cutting into one slice per core, each slice in a thread of its own
+  (:mod:`virco.design.spectral`);
+* :func:`one_blas_thread`: a single small problem is not worth OpenBLAS's threads. Its
+  triangular solve (``trsm``, inside :func:`scipy.linalg.solve_discrete_are`) splits even a
+  5 x 5 system over every core, and the woken threads then spin for about 0.1 s of CPU waiting
+  for more work: a core taken from the design's own threads. Within the block the BLAS
+  libraries loaded (numpy's and scipy's OpenBLAS) use one thread, so none is woken; every
+  column of the solve is computed as before.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+__all__ = ["workers", "one_blas_thread"]
+
+_controller = None
+
+
+def workers() -> int:
+    """The cores this process may run on (its CPU affinity, where the system has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """Run the block with the BLAS libraries loaded now limited to one thread each."""
+    global _controller
+    from threadpoolctl import ThreadpoolController
+
+    if _controller is None:  # finds the loaded libraries once (~2 ms)
+        _controller = ThreadpoolController()
+    with _controller.limit(limits=1, user_api="blas"):
+        yield
