@@ -23,7 +23,7 @@ from ..outputs import replace_folder
 from ..design.control_law import ControlLaw, make_control_law
 from ..design.device import Device, device_from_mapping
 from ..design.pid import make_pid_law
-from ..design.assurance import Assurance, assess
+from ..design.assurance import Assurance, Attempt, start_assessment
 from ..design.synthesis import Design, make_design
 from .c_text import UserText, install_filters
 from .casadi_core import generate_core
@@ -154,10 +154,19 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         raise ValueError(f"controller {config.controller!r}: must be one of {', '.join(LAWS)}")
     title, make_law, certified = LAWS[config.controller]
     design = make_design(device)
-    law = make_law(design)
-    # Refuses (CertificateError or HoldError, ValueErrors) before anything is rendered or written.
-    assurance = assess(design, law) if certified else None
-    core = generate_core(law, config.core)
+    # The assurance's spectral radii (most of its work) are computed in threads from here on,
+    # while the firmware functions are built and printed (design/spectral.py).
+    pending = start_assessment(design) if certified else None
+    try:
+        law = make_law(design)
+        core = Attempt(generate_core, law, config.core)
+        # Refuses (CertificateError, HoldError, LimitError: ValueErrors) before anything is
+        # rendered to a file or written, and before the printed core is used.
+        assurance = pending.finish(law) if certified else None
+    finally:
+        if pending is not None:
+            pending.cancel()
+    core = core.value()
     design_json = _design_json(design, law, config, assurance)
     sha = hashlib.sha256(design_json.encode()).hexdigest()
     env = _environment()

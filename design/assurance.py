@@ -24,10 +24,10 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from .certificate import Certificate, CertificateError, certify
+from .certificate import Certificate, CertificateError, start_certify
 from .control_law import ControlLaw, make_control_law
 from .eslkf import ESLKF, make_eslkf
-from .force_limit import LimitCheck, LimitError, check_limited_loop
+from .force_limit import LimitCheck, LimitError, start_check_limited_loop
 from .hold import DEPTH as HOLD_DEPTH
 from .hold import HoldError, HoldResult, hold_check
 from .loop import PLANT_PARAMETERS
@@ -35,7 +35,8 @@ from .margins import Margins, margins
 from .noise import NoiseFigures, noise_figures
 from .synthesis import Design, make_design
 
-__all__ = ["Assurance", "assess", "SIGNIFICANT_DIGITS"]
+__all__ = ["Assurance", "assess", "start_assessment", "PendingAssessment", "Attempt",
+           "SIGNIFICANT_DIGITS"]
 
 #: Analysis figures go into design.json rounded to this many significant digits: they are
 #: evidence, not firmware constants, and rounding keeps the golden design.json from changing
@@ -115,9 +116,93 @@ def assess(design: Design, law: ControlLaw | None = None) -> Assurance:
     LimitError
         When the force-limited loop is not stable somewhere on the grid.
     """
-    cert = certify(design)
-    if not cert.passed:
-        raise CertificateError(cert)
+    return start_assessment(design).finish(law)
+
+
+class Attempt:
+    """``fn(*args)`` computed ahead of the checks it follows: its value, or the exception it
+    raised, which :meth:`value` raises only where the computation stands in the order."""
+
+    def __init__(self, fn, *args):
+        try:
+            self._value, self.error = fn(*args), None
+        except Exception as exc:  # raised again by value()
+            self._value, self.error = None, exc
+
+    def value(self):
+        if self.error is not None:
+            raise self.error
+        return self._value
+
+
+class PendingAssessment:
+    """:func:`assess` under way: the certificate's and the force-limited loop's spectral radii
+    (most of the work) are computed in threads (:mod:`virco.design.spectral`) from
+    :func:`start_assessment` on, while the caller builds the firmware and :meth:`finish` runs
+    the hold check. The outcome, refusals included and in the same order, is :func:`assess`'s:
+    what is computed ahead of a check that refuses is dropped."""
+
+    def __init__(self, design: Design):
+        self.design = design
+        self._eslkf = Attempt(make_eslkf, design.device)
+        self._cert = start_certify(design)
+        self._limit = (None if self._eslkf.error is not None
+                       else Attempt(start_check_limited_loop, design, self._eslkf.value()))
+
+    def cancel(self) -> None:
+        """Drop the work not yet done and wait for its threads (none outlives the call)."""
+        self._cert.cancel()
+        if self._limit is not None and self._limit.error is None:
+            self._limit.value().cancel()
+
+    def finish(self, law: ControlLaw | None = None) -> Assurance:
+        """The :class:`Assurance`, or the refusal :func:`assess` names."""
+        try:
+            return self._finish(law)
+        finally:
+            self.cancel()
+
+    def _finish(self, law: ControlLaw | None) -> Assurance:
+        design = self.design
+        dev = design.device
+        # Computed while the radii are: the hold check and the figures that need no certificate.
+        hold = Attempt(_hold, design, law)
+        base = Attempt(lambda: (margins(design, dev.K_Oo_min),
+                                 noise_figures(design, dev.K_Oo_min),
+                                 noise_figures(design, dev.K_Oo_max)))
+        cert = self._cert.result()
+        if not cert.passed:
+            raise CertificateError(cert)
+        hold = hold.value()
+        if not hold.passed:
+            raise HoldError(hold)
+        eslkf = self._eslkf.value()
+        limit = self._limit.value().result()
+        if not limit.passed:
+            raise LimitError(limit.message() + "; raise safety.K_limit (the stiffness the "
+                             "limit assumes) to at least the stiffest oocyte")
+        w = cert.worst_case()
+        worst_factors = [w["factors"][p] for p in PLANT_PARAMETERS]
+        m_min, n_min, n_max = base.value()
+        return Assurance(
+            certificate=cert,
+            margins={
+                "K_Oo_min": m_min,
+                "worst": margins(design, w["K_Oo"], worst_factors, w["latency"]),
+            },
+            noise={"K_Oo_min": n_min, "K_Oo_max": n_max},
+            hold=hold,
+            eslkf=eslkf,
+            force_limit=limit,
+        )
+
+
+def start_assessment(design: Design) -> PendingAssessment:
+    """Start :func:`assess` (:class:`PendingAssessment`); ``finish(law)`` completes it."""
+    return PendingAssessment(design)
+
+
+def _hold(design: Design, law: ControlLaw | None) -> HoldResult:
     dev = design.device
     hold_law = law if law is not None else make_control_law(design)
     if dev.F_max < 2.0 * dev.K_Oo_max * HOLD_DEPTH:
@@ -126,30 +211,7 @@ def assess(design: Design, law: ControlLaw | None = None) -> Assurance:
         # (The device as it is, the limit alone moved: nothing else is validated again.)
         unlimited = dataclasses.replace(dev, values={**dev.values, "safety.F_max": 1e-4})
         hold_law = make_control_law(make_design(unlimited))
-    hold = hold_check(design, hold_law)
-    if not hold.passed:
-        raise HoldError(hold)
-    eslkf = make_eslkf(dev)
-    limit = check_limited_loop(design, eslkf)
-    if not limit.passed:
-        raise LimitError(limit.message() + "; raise safety.K_limit (the stiffness the limit "
-                         "assumes) to at least the stiffest oocyte")
-    w = cert.worst_case()
-    worst_factors = [w["factors"][p] for p in PLANT_PARAMETERS]
-    return Assurance(
-        certificate=cert,
-        margins={
-            "K_Oo_min": margins(design, dev.K_Oo_min),
-            "worst": margins(design, w["K_Oo"], worst_factors, w["latency"]),
-        },
-        noise={
-            "K_Oo_min": noise_figures(design, dev.K_Oo_min),
-            "K_Oo_max": noise_figures(design, dev.K_Oo_max),
-        },
-        hold=hold,
-        eslkf=eslkf,
-        force_limit=limit,
-    )
+    return hold_check(design, hold_law)
 
 
 def _rounded(obj):

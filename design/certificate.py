@@ -26,10 +26,11 @@ import math
 import numpy as np
 
 from .loop import PLANT_PARAMETERS, closed_loop
-from .spectral import spectral_radii
+from .spectral import Deferred, RadiiJob
 from .synthesis import Design
 
-__all__ = ["CertificateError", "Certificate", "certify", "spectral_radius", "corners"]
+__all__ = ["CertificateError", "Certificate", "certify", "start_certify", "spectral_radius",
+           "corners"]
 
 _UNITS = {"m": "kg", "K_v": "N*s/m", "K_m": "N/m", "K_e": "N/A"}
 
@@ -61,6 +62,11 @@ def spectral_radius(design: Design, K_Oo, factors=None, latency=0,
 
     Arguments broadcast as there; the result has their broadcast shape.
     """
+    return _start_radius(design, K_Oo, factors, latency, latency_max).result()
+
+
+def _start_radius(design: Design, K_Oo, factors, latency, latency_max) -> Deferred:
+    """:func:`spectral_radius`, computing in threads until its ``result()`` is asked for."""
     loop = closed_loop(design, K_Oo, factors, latency, latency_max)
     F = loop.F
     shape = F.shape[:-2]
@@ -69,11 +75,16 @@ def spectral_radius(design: Design, K_Oo, factors=None, latency=0,
     # Without latency the exposure register feeds nothing back (its eigenvalues are 0): leave
     # it out of those matrices, which saves a sixth of the eigenvalue work.
     core = loop.n - (int(lat.max(initial=0)) if latency_max is None else latency_max)
-    rho = np.empty(F.shape[0])
-    for sel, size in ((lat == 0, core), (lat != 0, loop.n)):
-        if sel.any():
-            rho[sel] = spectral_radii(F[sel][:, :size, :size])
-    return rho.reshape(shape)
+    parts = [(sel, RadiiJob(F[sel][:, :size, :size]))
+             for sel, size in ((lat == 0, core), (lat != 0, loop.n)) if sel.any()]
+
+    def finish(radii):
+        rho = np.empty(F.shape[0])
+        for (sel, _), r in zip(parts, radii):
+            rho[sel] = r
+        return rho.reshape(shape)
+
+    return Deferred([job for _, job in parts], finish)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,15 +221,25 @@ def certify(design: Design) -> Certificate:
     Returns the outcome whether it passed or not; :func:`virco.design.assurance.assess`
     raises :class:`CertificateError` on a refusal.
     """
+    return start_certify(design).result()
+
+
+def start_certify(design: Design) -> Deferred:
+    """:func:`certify`, its radii computing in threads until ``result()`` (a
+    :class:`Certificate`) is asked for; ``cancel()`` drops the work."""
     dev = design.device
     K = np.linspace(dev.K_Oo_min, dev.K_Oo_max, dev.n_K_Oo)
     f = corners(dev.uncertainty)
     lat = np.arange(dev.latency_max + 1)
-    rho = spectral_radius(design, K[None, :, None], f[:, None, None, :], lat[None, None, :],
-                          dev.latency_max)
+    radius = _start_radius(design, K[None, :, None], f[:, None, None, :], lat[None, None, :],
+                           dev.latency_max)
     bound = math.exp(-dev.Ts / dev.tau_max)
-    passed = bool(np.all(np.isfinite(rho)) and rho.max() <= bound)
-    return Certificate(passed=passed, rho=rho, K_Oo=K, factors=f, latencies=lat, bound=bound,
-                       tau_max=float(dev.tau_max), Ts=float(dev.Ts),
-                       nominal={p: float(getattr(dev, p)) for p in PLANT_PARAMETERS},
-                       uncertainty=float(dev.uncertainty))
+
+    def finish(rho):
+        passed = bool(np.all(np.isfinite(rho)) and rho.max() <= bound)
+        return Certificate(passed=passed, rho=rho, K_Oo=K, factors=f, latencies=lat,
+                           bound=bound, tau_max=float(dev.tau_max), Ts=float(dev.Ts),
+                           nominal={p: float(getattr(dev, p)) for p in PLANT_PARAMETERS},
+                           uncertainty=float(dev.uncertainty))
+
+    return radius.then(finish)

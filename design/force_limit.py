@@ -31,10 +31,11 @@ import numpy as np
 from .certificate import corners
 from .eslkf import ESLKF
 from .loop import PLANT_PARAMETERS, closed_loop
-from .spectral import spectral_radii
+from .spectral import Deferred, RadiiJob
 from .synthesis import X_SCALE, Design
 
-__all__ = ["LimitCheck", "limited_loop", "check_limited_loop", "LimitError"]
+__all__ = ["LimitCheck", "limited_loop", "check_limited_loop", "start_check_limited_loop",
+           "LimitError"]
 
 
 class LimitError(ValueError):
@@ -150,6 +151,12 @@ def check_limited_loop(design: Design, eslkf: ESLKF) -> LimitCheck:
     the capped reference follows the indenter (a marginal mode, ``rho = 1``, with nothing to
     limit).
     """
+    return start_check_limited_loop(design, eslkf).result()
+
+
+def start_check_limited_loop(design: Design, eslkf: ESLKF) -> Deferred:
+    """:func:`check_limited_loop`, its radii computing in threads until ``result()`` (a
+    :class:`LimitCheck`) is asked for; ``cancel()`` drops the work."""
     dev = design.device
     K_reach = dev.F_max / (dev.x_max - dev.x_u)
     K = np.linspace(dev.K_Oo_min, dev.K_Oo_max, dev.n_K_Oo)
@@ -160,7 +167,11 @@ def check_limited_loop(design: Design, eslkf: ESLKF) -> LimitCheck:
     lat = np.arange(dev.latency_max + 1)
     M = limited_loop(design, eslkf, K[None, :, None], f[:, None, None, :], lat[None, None, :],
                      dev.latency_max)
-    rho = spectral_radii(M)
-    passed = bool(np.all(np.isfinite(rho)) and rho.max() < 1.0)
-    return LimitCheck(passed=passed, rho=rho, K_Oo=K, K_reach=float(K_reach), factors=f,
-                      latencies=lat, Ts=float(dev.Ts))
+
+    def finish(radii):
+        rho = radii[0]
+        passed = bool(np.all(np.isfinite(rho)) and rho.max() < 1.0)
+        return LimitCheck(passed=passed, rho=rho, K_Oo=K, K_reach=float(K_reach), factors=f,
+                          latencies=lat, Ts=float(dev.Ts))
+
+    return Deferred([RadiiJob(M)], finish)

@@ -46,21 +46,41 @@ def test_a_nan_is_refused_as_by_eigvals():
         spectral.spectral_radii(M, threads=2)
 
 
-def test_the_threads_run_at_once():
-    """Each slice is computed in a thread of its own (the point of the module)."""
-    seen = set()
+def test_the_slices_run_at_once_and_the_job_runs_beside_its_caller():
+    """Two slices meet at a barrier, which only threads running at the same time can pass;
+    the job computes while its caller does something else, and a cancelled job stops."""
+    if not spectral._THREAD_SAFE:
+        pytest.skip("numpy < 2: the radii are computed in the caller's thread")
+    barrier = threading.Barrier(2, timeout=30)
     radii = spectral._radii
 
-    def spy(M):
-        seen.add(threading.get_ident())
+    def meet(M):
+        barrier.wait()
         return radii(M)
 
-    spectral._radii = spy
+    spectral._radii = meet
     try:
-        spectral.spectral_radii(np.zeros((4 * spectral.MIN_PER_THREAD, 2, 2)), threads=4)
+        job = spectral.RadiiJob(np.zeros((2 * spectral.CHUNK, 2, 2)), threads=2)
+        assert job.result().shape == (2 * spectral.CHUNK,)
     finally:
         spectral._radii = radii
-    assert len(seen) == (4 if spectral._THREAD_SAFE else 1)
+    started = threading.Event()
+    release = threading.Event()
+
+    def held(M):
+        started.set()
+        release.wait(30)
+        return radii(M)
+
+    spectral._radii = held
+    try:
+        job = spectral.RadiiJob(np.eye(3)[None].repeat(3 * spectral.CHUNK, 0), threads=2)
+        assert started.wait(30)  # the background thread works while this one goes on
+        release.set()
+        job.cancel()  # the slice taken is finished, the others are dropped
+        assert job._threads == [] and job._next == len(job._slices)
+    finally:
+        spectral._radii = radii
     assert workers() >= 1
 
 
@@ -98,3 +118,28 @@ def test_riccati_solution_is_the_same_with_one_blas_thread(default_device):
     Q_s = e.Q / e.S[:, None] / e.S[None, :]
     P = scipy.linalg.solve_discrete_are(e.A_s.T, C_s[:, None], Q_s, np.array([[R]]))
     assert np.allclose(e.P / e.S[:, None] / e.S[None, :], P, rtol=1e-10, atol=0.0)
+
+
+def test_assessment_under_way_refuses_as_assess_in_order_and_leaves_no_thread(default_device):
+    """K_i = 3e5 fails the certificate, i_max = 1 A passes it and fails the hold check: the
+    work done ahead of the certificate changes neither refusal, and no thread is left."""
+    from virco.codegen import generate as gen
+    from virco.design.assurance import assess
+    from virco.design.certificate import CertificateError
+    from virco.design.hold import HoldError
+
+    before = threading.active_count()
+    for over, error in (({"K_i": 3e5}, CertificateError), ({"i_max": 1.0}, HoldError)):
+        dev = default_device.with_overrides(**over)
+        with pytest.raises(error) as direct:
+            assess(make_design(dev))
+        with pytest.raises(error) as rendered:
+            gen.render(dev)
+        assert str(direct.value) == str(rendered.value)
+        assert threading.active_count() == before
+    # A passing design: the figures are those of the checks run one by one.
+    a = assess(make_design(default_device))
+    assert np.array_equal(a.certificate.rho, certify(make_design(default_device)).rho)
+    assert np.array_equal(a.force_limit.rho, check_limited_loop(
+        make_design(default_device), make_eslkf(default_device)).rho)
+    assert threading.active_count() == before
