@@ -51,21 +51,43 @@ def limited_loop(design: Design, eslkf: ESLKF, K_Oo, factors=None, latency=0,
     ``r_k = z1_k + F_hat_k / K_limit`` (its constant part ``F_max/K_limit`` moves the
     equilibrium, not the modes). Arguments broadcast as for ``closed_loop``.
     """
-    dev = design.device
     latency = np.asarray(latency, dtype=int)
     if latency_max is None:
         latency_max = int(latency.max(initial=0))
     loop = closed_loop(design, K_Oo, factors, latency, latency_max)
+    shape = loop.A_open.shape[:-2]
+    # Only the plant's two rows differ between cases of one latency: the other rows come from
+    # one loop per latency (the nominal plant, no oocyte), gathered for the batch.
+    per_latency = np.arange(latency_max + 1)
+    M = _matrices(design, eslkf, closed_loop(design, 0.0, None, per_latency, latency_max),
+                  per_latency, latency_max)[np.broadcast_to(latency, shape)]
+    n = loop.n
+    H_r, _ = _feedback(design, eslkf, loop)
+    F_plant = loop.A_open[..., 0:2, :] + loop.B_plant[..., 0:2, None] * loop.H_current
+    M[..., 0:2, :n] = F_plant + loop.G_ref[..., 0:2, None] * H_r[:n]
+    M[..., 0:2, n:] = loop.G_ref[..., 0:2, None] * H_r[n:]
+    return M
+
+
+def _feedback(design: Design, eslkf: ESLKF, loop) -> tuple[np.ndarray, np.ndarray]:
+    """``(H_r, H_i)``: the capped reference and the command on the loop-and-filter state."""
+    n, ne = loop.n, eslkf.n
+    # r = z1 + F_hat/K_limit on the scaled states (SI reference per unit of each state).
+    H_r = np.zeros(n + ne)
+    H_r[2] = loop.scale[2]
+    H_r[n + 2] = eslkf.S[2] / design.device.K_limit
+    # i_k = H_current s + Kff r_k.
+    H_i = np.concatenate([loop.H_current, np.zeros(ne)]) + loop.Kff * H_r
+    return H_r, H_i
+
+
+def _matrices(design: Design, eslkf: ESLKF, loop, latency, latency_max: int) -> np.ndarray:
+    """The capped loop's matrices of a batch of loops, row by row as the module notes say."""
     F = loop.F
     shape = F.shape[:-2]
     n, ne = loop.n, eslkf.n
-    sc = loop.scale
-    # r = z1 + F_hat/K_limit on the scaled states (SI reference per unit of each state).
-    H_r = np.zeros(n + ne)
-    H_r[2] = sc[2]
-    H_r[n + 2] = eslkf.S[2] / dev.K_limit
-    # i_k = H_current s + Kff r_k; the reading y_k of the camera with this loop's latency.
-    H_i = np.concatenate([loop.H_current, np.zeros(ne)]) + loop.Kff * H_r
+    H_r, H_i = _feedback(design, eslkf, loop)
+    # The reading y_k of the camera with this loop's latency.
     lat = np.broadcast_to(latency, shape)
     read = np.where(lat == 0, 0, n - latency_max + lat - 1)
     M = np.zeros(shape + (n + ne, n + ne))
@@ -75,7 +97,7 @@ def limited_loop(design: Design, eslkf: ESLKF, K_Oo, factors=None, latency=0,
     M[..., n:, :] += eslkf.Bd_s[:, 0][:, None] * H_i
     idx = np.indices(shape)
     # The reading in units of x_scale: the plant position and the register are held in x_scale.
-    y_per_unit = sc[0] / X_SCALE
+    y_per_unit = loop.scale[0] / X_SCALE
     M[(*idx, slice(n, n + ne), read)] += eslkf.Bd_s[:, 1] * y_per_unit
     return M
 

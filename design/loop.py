@@ -171,8 +171,6 @@ def closed_loop(design: Design, K_Oo=0.0, factors=None, latency=0,
     p = nominal * factors
     # The plant does not depend on the latency: discretise before broadcasting over it.
     Ap, Bp = plant_zoh(p[..., 0], p[..., 1], p[..., 2], p[..., 3], K_Oo, Ts)
-    Ap = np.broadcast_to(Ap, shape + (2, 2))
-    Bp = np.broadcast_to(Bp, shape + (2,))
     latency = np.broadcast_to(latency, shape)
 
     n = _B + latency_max
@@ -183,36 +181,6 @@ def closed_loop(design: Design, K_Oo=0.0, factors=None, latency=0,
     H_i[_Z:_Q] = -c_I
     H_i[_Q] = dev.K_i
 
-    # A_open: the plant receives w (B_plant), the observer the firmware's command H_i s.
-    A = np.zeros(shape + (n, n))
-    A[..., 0:2, 0:2] = Ap
-    A[..., _Z:_Q, :] += Bd_i[:, None] * H_i
-    A[..., _Z:_Q, _Z:_Q] += design.Ad
-    A[..., _Q, _Q] = 1.0
-    A[..., _Q, _Z] = -Ts
-    if latency_max:
-        A[..., _B, 0] = 1.0                       # y_{k-1} <- y_k
-        for j in range(1, latency_max):
-            A[..., _B + j, _B + j - 1] = 1.0      # y_{k-j-1} <- y_{k-j}
-    # The observer reads y_{k-j}: column 0 (x - x_u) for j = 0, register entry j-1 otherwise.
-    read = np.where(latency == 0, 0, _B + latency - 1)
-    idx = np.indices(shape)
-    A[(*idx, slice(_Z, _Q), read)] += Bd_y
-    B_plant = np.zeros(shape + (n,))
-    B_plant[..., 0:2] = Bp
-
-    G_ref = B_plant * design.Kff
-    G_ref[..., _Z:_Q] += Bd_i * design.Kff
-    G_ref[..., _Q] += Ts
-    G_noise = np.zeros(shape + (n,))
-    G_noise[..., _Z:_Q] = np.where((latency == 0)[..., None], Bd_y, 0.0)
-    if latency_max:
-        G_noise[..., _B] = 1.0
-    H_x = np.zeros(n)
-    H_x[0] = 1.0
-    H_z = np.zeros(n)
-    H_z[_Z] = 1.0
-
     # Scaled state: positions in x_scale, the plant velocity like the observer's, the
     # integrator in x_scale*s as the firmware holds it (qs).
     scale = np.concatenate([[X_SCALE, X_SCALE * dev.w0], design.S, [X_SCALE],
@@ -220,12 +188,50 @@ def closed_loop(design: Design, K_Oo=0.0, factors=None, latency=0,
     # Without integral action q integrates the error but feeds nothing back: its eigenvalue 1
     # is no mode of the loop, and would make every design look marginally stable. Drop it.
     keep = np.arange(n) if dev.K_i != 0.0 else np.delete(np.arange(n), _Q)
+
+    # Everything but the plant depends on the latency alone: one matrix per latency (the
+    # firmware's rows), gathered for the batch, then the plant's rows written in.
+    # A_open: the plant receives w (B_plant), the observer the firmware's command H_i s.
+    T = np.zeros((latency_max + 1, n, n))
+    T[:, _Z:_Q, :] += Bd_i[:, None] * H_i
+    T[:, _Z:_Q, _Z:_Q] += design.Ad
+    T[:, _Q, _Q] = 1.0
+    T[:, _Q, _Z] = -Ts
+    if latency_max:
+        T[:, _B, 0] = 1.0                         # y_{k-1} <- y_k
+        for j in range(1, latency_max):
+            T[:, _B + j, _B + j - 1] = 1.0        # y_{k-j-1} <- y_{k-j}
+    # The camera noise enters with the exposure: into the observer without latency, else into
+    # the register.
+    N = np.zeros((latency_max + 1, n))
+    if latency_max:
+        N[:, _B] = 1.0
+    for j in range(latency_max + 1):
+        # The observer reads y_{k-j}: column 0 (x - x_u) for j = 0, register entry j-1 otherwise.
+        T[j, _Z:_Q, 0 if j == 0 else _B + j - 1] += Bd_y
+        if j == 0:
+            N[j, _Z:_Q] = Bd_y
+    T = (T * scale / scale[:, None])[:, keep[:, None], keep]
+    A = T[latency]
+    A[..., 0:2, 0:2] = Ap * scale[:2] / scale[:2, None]
+    B_plant = np.zeros(shape + (keep.size,))
+    B_plant[..., 0:2] = Bp / scale[:2]
+    g = np.zeros(n)
+    g[_Z:_Q] = Bd_i * design.Kff
+    g[_Q] = Ts
+    G_ref = np.repeat((g / scale)[keep][None], B_plant[..., 0].size, axis=0).reshape(B_plant.shape)
+    G_ref[..., 0:2] = Bp * design.Kff / scale[:2]
+    G_noise = (N / scale)[:, keep][latency]
+    H_x = np.zeros(n)
+    H_x[0] = 1.0
+    H_z = np.zeros(n)
+    H_z[_Z] = 1.0
     return Loop(
-        A_open=(A * scale / scale[:, None])[..., keep[:, None], keep],
-        B_plant=(B_plant / scale)[..., keep],
+        A_open=A,
+        B_plant=B_plant,
         H_current=(H_i * scale)[keep],
-        G_ref=(G_ref / scale)[..., keep],
-        G_noise=(G_noise / scale)[..., keep],
+        G_ref=G_ref,
+        G_noise=G_noise,
         H_position=(H_x * scale)[keep],
         H_estimate=(H_z * scale)[keep],
         scale=scale[keep],
