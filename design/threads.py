@@ -20,7 +20,7 @@ import os
 
 __all__ = ["workers", "one_blas_thread"]
 
-_controller = None
+_blas = None
 
 
 def workers() -> int:
@@ -34,10 +34,17 @@ def workers() -> int:
 @contextlib.contextmanager
 def one_blas_thread():
     """Run the block with the BLAS libraries loaded now limited to one thread each."""
-    global _controller
-    from threadpoolctl import ThreadpoolController
+    global _blas
+    if _blas is None:  # finds the loaded libraries once (~2 ms)
+        from threadpoolctl import ThreadpoolController
 
-    if _controller is None:  # finds the loaded libraries once (~2 ms)
-        _controller = ThreadpoolController()
-    with _controller.limit(limits=1, user_api="blas"):
+        _blas = [lib for lib in ThreadpoolController().lib_controllers
+                 if lib.user_api == "blas"]
+    before = [lib.get_num_threads() for lib in _blas]
+    for lib in _blas:
+        lib.set_num_threads(1)
+    try:
         yield
+    finally:
+        for lib, n in zip(_blas, before):
+            lib.set_num_threads(n)
