@@ -144,6 +144,30 @@ def camera_noise(n: int) -> np.ndarray:
     return CAMERA_NOISE * np.random.default_rng(CAMERA_SEED).standard_normal(n)
 
 
+#: Samples per CasADi ``mapaccum`` in :func:`run_steps`.
+CHUNK = 300
+
+
+def run_steps(step: ca.Function, start, inputs: np.ndarray) -> np.ndarray:
+    """The outputs of ``step: (state, input) -> (next state, output)`` run from ``start`` over
+    the columns of ``inputs``, stacked as columns.
+
+    The run goes through ``mapaccum`` in chunks of :data:`CHUNK` samples, one after another:
+    CasADi builds a ``mapaccum`` as nested unrolled loops, which over the check's 5700 samples
+    cost more to build than to run. Every sample is the same call of ``step`` on the same
+    values as in one ``mapaccum`` over the whole run.
+    """
+    n = inputs.shape[1]
+    chunk = step.mapaccum("hold_run", min(CHUNK, n))
+    state, outs = start, []
+    for k in range(0, n, CHUNK):
+        run = chunk if k + CHUNK <= n else step.mapaccum("hold_rest", n - k)
+        states, out = run(state, ca.DM(inputs[:, k:k + CHUNK]))
+        state = states[:, -1]
+        outs.append(np.array(out))
+    return np.hstack(outs)
+
+
 def hold_check(design: Design, law: ControlLaw) -> HoldResult:
     """Run the hold check (module notes) on a design and the law generated from it."""
     dev = design.device
@@ -168,14 +192,12 @@ def hold_check(design: Design, law: ControlLaw) -> HoldResult:
     plant_next = ca.if_else(plant[0] > 0, contact, free)
     step = ca.Function("hold_step", [ca.vertcat(xs, ns, plant), ca.vertcat(ref, noise)],
                        [ca.vertcat(xs_next, ns_next, plant_next), ca.vertcat(i, status, plant[0])])
-    run = step.mapaccum("hold_run", x_ref.size)
 
     x0 = x_ref[0]
     draws = camera_noise(x_ref.size)
     xs0, ns0, _ = law.init(x0 + draws[0], p, ip)  # the first reading serves init and step 0
     start = ca.vertcat(xs0, ns0, x0 - dev.x_u, 0.0)
-    _, out = run(start, ca.DM(np.vstack([x_ref, draws])))
-    out = np.array(out)
+    out = run_steps(step, start, np.vstack([x_ref, draws]))
     current, bits, e = out[0], out[1].astype(np.int64), out[2]
     err = e + dev.x_u - x_ref
     max_error = float(np.max(np.abs(err))) if np.all(np.isfinite(err)) else math.inf

@@ -151,6 +151,22 @@ def test_hold_check_agrees_with_the_independent_reference(default_device):
     assert res.i_needed == pytest.approx(1.3142, abs=1e-4)
 
 
+def test_the_run_in_chunks_is_the_run_in_one_mapaccum():
+    """design.hold.run_steps against CasADi's mapaccum over a whole run, uneven chunks too."""
+    import casadi as ca
+
+    from virco.design import hold
+
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
+    step = ca.Function("f", [x, u], [ca.vertcat(0.9 * x[0] + ca.sin(x[1]) + u,
+                                                 ca.if_else(x[0] > 0, x[1] - u, 0.5 * x[0])),
+                                     x[0] * x[1]])
+    inputs = np.random.default_rng(1).standard_normal((1, 2 * hold.CHUNK + 17))
+    _, whole = step.mapaccum("all", inputs.shape[1])(ca.DM([0.1, -0.2]), ca.DM(inputs))
+    got = hold.run_steps(step, ca.DM([0.1, -0.2]), inputs)
+    assert got.shape == (1, inputs.shape[1]) and np.array_equal(got, np.array(whole))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("overrides,needle", [
     ({"i_max": 1.0}, "the coils must give 1.31 A, more than i_max = 1 A"),
