@@ -37,6 +37,7 @@ import numpy as np
 
 from .loop import PLANT_PARAMETERS, Loop, closed_loop
 from .synthesis import Design
+from .threads import one_blas_thread
 
 __all__ = ["Margins", "loop_response", "margins", "N_FREQUENCIES"]
 
@@ -57,7 +58,8 @@ def loop_response(loop: Loop, Ts: float, w) -> np.ndarray:
     z = np.exp(1j * w * Ts)
     M = z[:, None, None] * np.eye(loop.n) - loop.A_open
     X = np.linalg.solve(M, np.broadcast_to(loop.B_plant[:, None], (w.size, loop.n, 1)))[..., 0]
-    return -(X @ loop.H_current)
+    with one_blas_thread():  # a (3000 x 8) product would wake OpenBLAS's threads to spin
+        return -(X @ loop.H_current)
 
 
 @dataclasses.dataclass(frozen=True)
