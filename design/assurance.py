@@ -144,16 +144,16 @@ class PendingAssessment:
 
     def __init__(self, design: Design):
         self.design = design
+        self._cert = Attempt(start_certify, design)
         self._eslkf = Attempt(make_eslkf, design.device)
-        self._cert = start_certify(design)
         self._limit = (None if self._eslkf.error is not None
                        else Attempt(start_check_limited_loop, design, self._eslkf.value()))
 
     def cancel(self) -> None:
         """Drop the work not yet done and wait for its threads (none outlives the call)."""
-        self._cert.cancel()
-        if self._limit is not None and self._limit.error is None:
-            self._limit.value().cancel()
+        for job in (self._cert, self._limit):
+            if job is not None and job.error is None:
+                job.value().cancel()
 
     def finish(self, law: ControlLaw | None = None) -> Assurance:
         """The :class:`Assurance`, or the refusal :func:`assess` names."""
@@ -170,25 +170,27 @@ class PendingAssessment:
         base = Attempt(lambda: (margins(design, dev.K_Oo_min),
                                  noise_figures(design, dev.K_Oo_min),
                                  noise_figures(design, dev.K_Oo_max)))
-        cert = self._cert.result()
+        cert = self._cert.value().result()
         if not cert.passed:
             raise CertificateError(cert)
         hold = hold.value()
         if not hold.passed:
             raise HoldError(hold)
+        w = cert.worst_case()
+        worst_factors = [w["factors"][p] for p in PLANT_PARAMETERS]
+        # Also while the force-limited loop's radii are computed.
+        worst = Attempt(margins, design, w["K_Oo"], worst_factors, w["latency"])
         eslkf = self._eslkf.value()
         limit = self._limit.value().result()
         if not limit.passed:
             raise LimitError(limit.message() + "; raise safety.K_limit (the stiffness the "
                              "limit assumes) to at least the stiffest oocyte")
-        w = cert.worst_case()
-        worst_factors = [w["factors"][p] for p in PLANT_PARAMETERS]
         m_min, n_min, n_max = base.value()
         return Assurance(
             certificate=cert,
             margins={
                 "K_Oo_min": m_min,
-                "worst": margins(design, w["K_Oo"], worst_factors, w["latency"]),
+                "worst": worst.value(),
             },
             noise={"K_Oo_min": n_min, "K_Oo_max": n_max},
             hold=hold,

@@ -189,11 +189,20 @@ def start_check_limited_loop(design: Design, eslkf: ESLKF) -> Deferred:
     lat = np.arange(dev.latency_max + 1)
     M = limited_loop(design, eslkf, K[None, :, None], f[:, None, None, :], lat[None, None, :],
                      dev.latency_max)
+    # Without latency the exposure register is read by nothing (its column is 0, an eigenvalue
+    # 0): those matrices go without its row and column, as in the certificate.
+    M0 = M[:, :, 0]
+    reg = M.shape[-1] - eslkf.n - dev.latency_max  # the register's first entry, y_{k-1}
+    if dev.latency_max and not M0[..., :, reg].any():
+        M0 = np.delete(np.delete(M0, reg, axis=-1), reg, axis=-2)
+    jobs = [RadiiJob(M0)]
+    if lat.size > 1:
+        jobs.append(RadiiJob(M[:, :, 1:]))
 
     def finish(radii):
-        rho = radii[0]
+        rho = np.concatenate([radii[0][..., None], *radii[1:]], axis=-1)
         passed = bool(np.all(np.isfinite(rho)) and rho.max() < 1.0)
         return LimitCheck(passed=passed, rho=rho, K_Oo=K, K_reach=float(K_reach), factors=f,
                           latencies=lat, Ts=float(dev.Ts))
 
-    return Deferred([RadiiJob(M)], finish)
+    return Deferred(jobs, finish)
