@@ -34,7 +34,11 @@ def workers() -> int:
 
 @contextlib.contextmanager
 def one_blas_thread():
-    """Run the block with the BLAS libraries loaded now limited to one thread each."""
+    """Run the block with the BLAS libraries loaded now limited to one thread each.
+
+    The setting is each library's own, for the whole process: meant for the main thread's
+    small problems (the radii's threads call LAPACK on matrices too small to thread anyway).
+    """
     global _blas
     if _blas is None:  # finds the loaded libraries once (~2 ms)
         from threadpoolctl import ThreadpoolController
