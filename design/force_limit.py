@@ -194,7 +194,8 @@ def start_check_limited_loop(design: Design, eslkf: ESLKF) -> Deferred:
     M0 = M[:, :, 0]
     reg = M.shape[-1] - eslkf.n - dev.latency_max  # the register's first entry, y_{k-1}
     if dev.latency_max and not M0[..., :, reg].any():
-        M0 = np.delete(np.delete(M0, reg, axis=-1), reg, axis=-2)
+        keep = np.delete(np.arange(M.shape[-1]), reg)
+        M0 = M0[..., keep[:, None], keep]
     jobs = [RadiiJob(M0)]
     if lat.size > 1:
         jobs.append(RadiiJob(M[:, :, 1:]))
