@@ -204,7 +204,8 @@ class ControlLaw:
     int_state_names: tuple[str, ...] = ()
     #: ``eslkf(es[n_e], i, x_meas, flags[1], p) -> es_next[n_e]``: the ES-LKF's step, run
     #: right after ``step`` on the state's entries from ``n_law_state`` on, with ``step``'s
-    #: integer output ``flags = [reading used without a re-seed, re-seeded]``.
+    #: integer output ``flags``: 1 when the reading was used without a re-seed, -1 at a
+    #: re-seed, 0 when the observer coasted.
     eslkf: ca.Function | None = None
     n_law_state: int = 0
 
@@ -425,9 +426,9 @@ def make_control_law(design: Design) -> ControlLaw:
     # The tables are complete only now: the force measurement adds its entries as it is built.
     p = t.vector()
     ip = t.int_vector()
-    # For the ES-LKF's step: the reading used without a re-seed, and a re-seed.
-    # (One integer, so that the step's stack stays within its budget; near and reseed never
-    # hold together.)
+    # For the ES-LKF's step: the reading used without a re-seed (1), a re-seed (-1). One
+    # integer, not two (near and reseed never hold together): with two the Cortex-M4F step
+    # needs 104 B of stack, over its budget.
     flags = ca.if_else(near, 1, ca.if_else(reseed, -1, 0))
     step = ca.Function("virco_core_step", [xs, ns, x_meas, x_ref, p, ip],
                        [i, ns_next, status, flags, xs_next],
