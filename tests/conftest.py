@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import shutil
 
+import numpy as np
 import pytest
 
 from virco.design.device import default_device_path, load_device
@@ -36,6 +37,19 @@ def device_ki_1e5(default_device):
     return default_device.with_overrides(K_i=K_I_1E5)
 
 
+def live(x: float, k: int) -> float:
+    """A live camera's reading of a still indenter at x: it changes every frame."""
+    return x + 1e-9 * (k % 2)
+
+
+def settle(fw, n: int, x: float):
+    """Initialise at x and hold the indenter still there for n samples, read by a live camera;
+    the readings and currents of the run."""
+    fw.init(x)
+    readings = [live(x, k) for k in range(n)]
+    return readings, [fw.step(r, x) for r in readings]
+
+
 def hold_current(device, currents, readings, start: float) -> float:
     """The hold current the safe state starts from, computed here from its rule (docs/firmware.md,
     "Safe state"): the running average, weight Ts/hold_tau, of the currents of the samples
@@ -52,8 +66,6 @@ def hold_current(device, currents, readings, start: float) -> float:
 def safe_currents(device, hold: float, n: int):
     """The first ``n`` currents of the safe state entered with this hold current: a ramp to
     -i_retract over retract_ramp, then -i_retract."""
-    import numpy as np
-
     n_ramp = max(1, round(device.retract_ramp / device.Ts))
     return hold + (-device.i_retract - hold) * np.minimum(np.arange(n), n_ramp) / n_ramp
 

@@ -13,24 +13,13 @@ import math
 
 import numpy as np
 import pytest
-from conftest import hold_current, safe_currents
+from conftest import hold_current, live, safe_currents, settle
 
 from virco.design.control_law import (STATUS_FAULT, STATUS_MEAS_REJECTED, STATUS_REF_REJECTED,
                                       STATUS_SATURATED)
 
 
-def live(x: float, k: int) -> float:
-    """A live camera's reading of a still indenter at x: it changes every frame."""
-    return x + 1e-9 * (k % 2)
-
 BAD_READINGS = [math.nan, math.inf, -math.inf, 2e-3, -2e-3, 1e300, -1e-300 * 0 + 1e-3 + 1e-9]
-
-
-def settle(fw, n=200, x=0.0):
-    """Hold a still indenter at x; the readings and currents of the run."""
-    fw.init(x)
-    readings = [live(x, k) for k in range(n)]
-    return readings, [fw.step(r, x) for r in readings]
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
@@ -39,7 +28,7 @@ def test_rejected_reading_coasts_on_the_prediction(make_firmware, real, bad):
     device, fw = make_firmware(real=real)
     twin = type(fw)(fw.folder, fw.library)
     for c in (fw, twin):
-        settle(c, x=1e-6)
+        settle(c, 200, 1e-6)
     bad_value = fw.position_estimate() + 2 * device.max_jump if bad == "jump" else bad
     i_bad = fw.step(bad_value, 2e-6)
     assert fw.status() & STATUS_MEAS_REJECTED and not fw.status() & STATUS_FAULT
@@ -57,7 +46,7 @@ def test_rejected_reading_coasts_on_the_prediction(make_firmware, real, bad):
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_a_dropout_beyond_max_dropout_latches_a_fault_until_init(make_firmware, real):
     device, fw = make_firmware(real=real)
-    readings, currents = settle(fw, x=1e-6)
+    readings, currents = settle(fw, 200, 1e-6)
     n = round(device.max_dropout / device.Ts)
     for k in range(n):
         i = fw.step(math.nan, 1e-6)
@@ -85,7 +74,7 @@ def test_a_dropout_beyond_max_dropout_latches_a_fault_until_init(make_firmware, 
 
 def test_rejections_that_do_not_follow_each_other_do_not_latch(make_firmware):
     device, fw = make_firmware()
-    settle(fw)
+    settle(fw, 200, 0.0)
     for k in range(5 * round(device.max_dropout / device.Ts)):
         fw.step(math.nan, 0.0)
         fw.step(live(0.0, k), 0.0)
@@ -97,7 +86,7 @@ def test_rejected_reference_holds_the_last_valid_one(make_firmware, bad):
     device, fw = make_firmware()
     twin = type(fw)(fw.folder, fw.library)
     for c in (fw, twin):
-        settle(c)
+        settle(c, 200, 0.0)
         c.step(0.0, 4e-6)
     a = fw.step(0.0, bad)
     assert fw.status() & STATUS_REF_REJECTED
@@ -143,7 +132,7 @@ def test_integrator_is_bounded(make_firmware, real):
 
 def test_saturation_flag_is_cleared_by_a_fault(make_firmware):
     device, fw = make_firmware()
-    settle(fw)
+    settle(fw, 200, 0.0)
     fw.step(live(0.0, 1), 9e-4)
     assert fw.status() & STATUS_SATURATED
     for _ in range(round(device.max_dropout / device.Ts) + 1):

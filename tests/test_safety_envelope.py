@@ -13,25 +13,13 @@ import math
 
 import numpy as np
 import pytest
-from conftest import hold_current
+from conftest import hold_current, live, settle
 
 from virco.design.control_law import (STATUS_FAULT, STATUS_FROZEN, STATUS_MEAS_REJECTED,
                                       STATUS_RESEEDED)
 from virco.harness.reference import ReferenceController
 
 REL_TOL = 1e-9
-
-
-def live(x: float, k: int) -> float:
-    """A live camera's reading of a still indenter at x: it changes every frame."""
-    return x + 1e-9 * (k % 2)
-
-
-def settle(fw, n: int = 300, x: float = 1e-6):
-    """Hold a still indenter at x; the readings and currents of the run."""
-    fw.init(x)
-    readings = [live(x, k) for k in range(n)]
-    return readings, [fw.step(r, x) for r in readings]
 
 
 def freeze_threshold(device, mean: float) -> float:
@@ -52,7 +40,7 @@ def expected_mean(device, intervals) -> float:
 def test_frozen_reading_is_flagged_at_the_detectors_threshold(make_firmware, real):
     device, fw = make_firmware(real=real)
     n_live = 300
-    settle(fw, n_live)  # readings changing every frame: intervals of 1 sample
+    settle(fw, n_live, 1e-6)  # readings changing every frame: intervals of 1 sample
     # The frozen reading itself is one more change (interval 1).
     threshold = freeze_threshold(device, expected_mean(device, [1] * (n_live + 1)))
     frozen_at = None
@@ -102,7 +90,7 @@ def test_consistent_returning_readings_re_seed_the_observer_bumplessly(make_firm
     device, fw = make_firmware(real=real)
     twin = type(fw)(fw.folder, fw.library)
     for c in (fw, twin):
-        settle(c)
+        settle(c, 300, 1e-6)
     for c in (fw, twin):
         for _ in range(20):  # a 20 ms dropout
             c.step(math.nan, 1e-6)
@@ -128,7 +116,7 @@ def test_consistent_returning_readings_re_seed_the_observer_bumplessly(make_firm
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_self_inconsistent_readings_latch_the_fault(make_firmware, real):
     device, fw = make_firmware(real=real)
-    readings, currents = settle(fw)
+    readings, currents = settle(fw, 300, 1e-6)
     jump = 2 * device.max_jump
     for k in range(device.max_rejected):
         x = 1e-6 + jump * ((k + 1) % 2)  # each jumps from the one before
@@ -150,7 +138,7 @@ def test_the_largest_count_limit_latches_exactly(make_firmware, real):
     big = 2 ** 24
     device, fw = make_firmware(real=real, max_rejected=big)
     assert "int32_t ns[" in (fw.folder / "virco.h").read_text()
-    settle(fw)
+    settle(fw, 300, 1e-6)
     ns = fw.int_state()
     ns[3] = big - 3  # n_bad: self-inconsistent readings in a row, just below the limit
     fw.set_int_state(ns)
