@@ -3,8 +3,8 @@
  *
  * The yardstick of benchmarks/: what the generated firmware is measured against. It
  * implements exactly the semantics of design/control_law.py (validation, frozen-camera detector,
- * dropout coasting, re-seeding, fault latch, the safe state's retract ramp, force limit, clamp, conditional integration,
- * integrator bound, the ES-LKF beside the observer) behind the same ABI and the same
+ * dropout coasting, re-seeding, fault latch, the safe state's retract ramp, force limit, clamp,
+ * conditional integration, integrator bound, the ES-LKF beside the observer) behind the same ABI and the same
  * struct virco (the generated virco.h is included; harness/runners/hand.py assembles a buildable folder
  * from a generated one, double or float), for devices shaped like the default one:
  *
@@ -91,6 +91,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const int use = near || reseed;
     const int bad_limit = valid && !consistent && n[3] >= H_MAX_REJECTED_1;
     const int fault = n[4] > 0 || (!use && n[1] >= H_MAX_DROPOUT_N) || bad_limit;
+    const int off = fault || off_frozen; /* the safe state */
     const int ref_ok = x_ref >= H_X_MIN && x_ref <= H_X_MAX;
     virco_real_t dref, cap, deff, u, i, e, qn, y, ye, p0, p2;
     int saturated, limited;
@@ -102,8 +103,8 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     limited = e2 <= H_ARM_S && cap < dref;
     deff = limited ? (cap < H_DX_MIN ? H_DX_MIN : cap) : dref;
     u = (H_KFF_S * deff + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
-    saturated = !(fault || off_frozen);
-    if (fault || off_frozen) {
+    saturated = !off;
+    if (off) {
         /* The safe state: from the hold current to -i_retract; the observer keeps estimating. */
         i = hold + (H_I_RETRACT_END - hold)
                    * ((virco_real_t)(n[5] >= H_RETRACT_RAMP_N ? H_RETRACT_RAMP_N : n[5])
@@ -117,7 +118,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
         saturated = 0;
     }
     e = deff - z0;
-    if (fault || off_frozen || (saturated && e * u > R(0.0))) {
+    if (off || (saturated && e * u > R(0.0))) {
         qn = q; /* the safe state, or conditional integration into the limit: hold */
     } else {
         qn = q + H_TS * e;
@@ -150,7 +151,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     s[11] = ((H_AE_22 * e2 + H_AE_23 * e3) + H_AE_24 * e4) + H_BE_21 * ye;
     s[12] = (H_AE_33 * e3 + H_AE_34 * e4) + H_BE_31 * ye;
     s[13] = reseed ? dmeas : (H_AE_40 * e0 + H_AE_44 * e4) + H_BE_41 * ye;
-    if (valid && !same && !(fault || off_frozen)) {
+    if (valid && !same && !off) {
         s[8] = hold + H_HOLD_BETA * (i - hold); /* learnt where the reading changed */
     }
     if (valid) {
@@ -163,14 +164,14 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     n[2] = fresh ? (consistent ? (n[2] >= H_RESEED_FRAMES ? H_RESEED_FRAMES : n[2] + 1) : 1)
                  : 0;
     n[4] = fault ? 1 : 0;
-    n[5] = (fault || off_frozen) ? (n[5] >= H_RETRACT_RAMP_N ? H_RETRACT_RAMP_N : n[5] + 1) : 0;
+    n[5] = off ? (n[5] >= H_RETRACT_RAMP_N ? H_RETRACT_RAMP_N : n[5] + 1) : 0;
     c->status = (saturated ? VIRCO_STATUS_SATURATED : 0u)
                 | (use ? 0u : VIRCO_STATUS_MEAS_REJECTED)
                 | (ref_ok ? 0u : VIRCO_STATUS_REF_REJECTED)
                 | (fault ? VIRCO_STATUS_FAULT : 0u)
                 | (frozen ? VIRCO_STATUS_FROZEN : 0u)
                 | (reseed ? VIRCO_STATUS_RESEEDED : 0u)
-                | ((limited && !(fault || off_frozen)) ? VIRCO_STATUS_LIMITED : 0u);
+                | ((limited && !off) ? VIRCO_STATUS_LIMITED : 0u);
     return i;
 }
 
