@@ -602,7 +602,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const int32_t *iarg[2];
     int32_t *ires[3];
     int32_t status = 0;
-    /* For the ES-LKF: the reading used without a re-seed, and a re-seed (set by the core). */
+    /* For the ES-LKF: 1 the reading used, -1 a re-seed, 0 coasting (set by the core). */
     int32_t flags[1] = {0};
     /* In place: the core stores its outputs only after it has read every input. */
     arg[0] = c->xs;
@@ -618,15 +618,19 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     ires[2] = flags;
     (void)(virco_core_step(arg, res, iarg, ires));
     /* The ES-LKF after the law (the law's values are dead by now), with the current applied
-     * and the reading; in place on its part of the state, through the same argument arrays
-     * (the step's stack stays within its budget). */
-    arg[0] = &c->xs[9];
-    arg[1] = &current;
-    arg[2] = &x_meas;
-    arg[3] = virco_p;
-    iarg[0] = flags;
-    res[0] = &c->xs[9];
-    (void)(virco_core_eslkf(arg, res, iarg, NULL));
+     * and the reading; in place on its part of the state. */
+    {
+        const virco_real_t *earg[4];
+        virco_real_t *eres[1];
+        const int32_t *eiarg[1];
+        earg[0] = &c->xs[9];
+        earg[1] = &current;
+        earg[2] = &x_meas;
+        earg[3] = virco_p;
+        eiarg[0] = flags;
+        eres[0] = &c->xs[9];
+        (void)(virco_core_eslkf(earg, eres, eiarg, NULL));
+    }
     c->status = (uint32_t)status; /* a sum of VIRCO_STATUS_* bits */
     return current;
 }
