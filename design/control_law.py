@@ -7,8 +7,13 @@ Semantics at sample k (the reference :mod:`virco.harness.reference` implements t
    (narrowed to ``x_u +- VIEW_RADIUS`` so the scaled state cannot overflow). It is *frozen* when
    it equals the previous valid reading and the run of identical readings has reached
    ``freeze_min_run + freeze_factor * min(mean interval, freeze_mean_max)`` (the mean interval
-   between changing readings is a running average with weight ``1/freeze_memory``); it stays
-   frozen until it changes. A valid reading that is not frozen is *fresh*; a fresh reading within
+   between changing readings is a running average with weight ``1/freeze_memory``, starting at
+   ``freeze_mean_start``), or, once the run is ``freeze_min_run`` long, when the law's clamped
+   current ``clamp(u_k)`` exceeds the current of the sample whose reading last changed by more
+   than ``freeze_force / K_e`` (a still indenter would need the oocyte to push back that much
+   harder). A frozen run counts as the longest run from then on (``run_max``, one past the
+   largest threshold): it stays frozen until the reading changes. A valid reading that is not
+   frozen is *fresh*; a fresh reading within
    ``max_jump`` of the prediction ``x_hat_k`` is *used* to correct the observer. While coasting,
    ``reseed_frames`` consecutive fresh readings, each within ``max_jump`` of the one before,
    re-seed the observer even when far from the prediction. Every other sample coasts.
@@ -19,10 +24,13 @@ Semantics at sample k (the reference :mod:`virco.harness.reference` implements t
    before. From that sample on the controller is in the *safe state* until init (the observer
    keeps estimating with its current), as it is while the readings were frozen in the previous
    sample: an observer misled by a run of frozen readings is not coasted on. The safe state's
-   current ramps from the hold current ``i_hold`` to ``-i_retract`` in ``retract_ramp``, and
+   current ramps from the hold current ``i_hold`` to ``-i_retract`` in ``retract_ramp`` (in one
+   sample while the ES-LKF's force on the oocyte is below ``F_free``: nothing is held back), and
    ``q`` holds; ``i_hold`` is the running average, weight ``Ts/hold_tau``, of the current of
-   every other sample whose reading changed.
-2. ``I_hat_k`` and ``x_hat_k`` come from the observer state ``z_k`` held *before* the sample;
+   every other sample whose reading changed, each weighted by the samples since the change
+   before it (at most ``hold_tau/Ts``; the first change after init teaches nothing).
+2. ``I_hat_k`` and ``x_hat_k`` come from the observer state ``z_k`` held *before* the sample
+   (so the law's current is known before the reading is classified);
    ``u_k = Kff (x_ref_k - x_u) + K_i q_k - I_hat_k`` with ``Kff = K_m_c / K_e``;
    ``i_k = clamp(u_k, -i_max, i_max)``; saturated when ``|u_k| > i_max``.
 3. ``e_k = x_ref_k - x_hat_k``; ``q_{k+1} = clamp(q_k + Ts e_k, +-i_max/K_i)``, except that ``q``
@@ -49,6 +57,7 @@ expressions altogether.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import casadi as ca
 import numpy as np
@@ -101,7 +110,8 @@ STATUS_BITS = {
               "max_rejected self-inconsistent readings: the safe state (the hold current ramped to "
               "-i_retract) until virco_init"),
     "FROZEN": (STATUS_FROZEN, "the camera reading is judged frozen (identical far longer than "
-               "its recent intervals between changes); the observer coasts"),
+               "its recent intervals between changes, or while the law's push grew by more than "
+               "freeze_force); the observer coasts"),
     "RESEEDED": (STATUS_RESEEDED, "the coasting observer re-seeded itself from consistent "
                  "returning readings (bumpless)"),
     "LIMITED": (STATUS_LIMITED, "the reference was capped so that the force on the oocyte "
@@ -115,7 +125,8 @@ STATE_NAMES = ("zs1: (x_hat - x_u)/x_scale", "zs2: v_hat/(w0 x_scale)",
                "ys: last valid (x^m - x_u)/x_scale",
                "run_mean: running mean interval between changing readings [samples]",
                "i_hold: hold current, the running average of the current over the samples whose "
-               "reading changed [A]")
+               "reading changed [A]",
+               "i_change: current of the last sample whose reading changed [A]")
 
 #: The integer state of VIRCO (int32).
 INT_STATE_NAMES = ("n_same: consecutive valid readings equal to the one before",
@@ -236,6 +247,12 @@ INT_INPUTS = ("ns", "ip", "flags")
 INT_OUTPUTS = ("ns", "ns_next", "status", "flags")
 
 
+def run_count_max(run_min_n: float, factor: float, mean_max_n: float) -> int:
+    """The largest count of a run of identical readings: one past the longest threshold
+    ``run_min_n + factor * mean_max_n`` [samples] (at most RUN_MAX/2 + 2)."""
+    return int(math.ceil(run_min_n + factor * mean_max_n)) + 1
+
+
 def make_control_law(design: Design) -> ControlLaw:
     """Build the firmware functions of a design."""
     dev = design.device
@@ -278,14 +295,22 @@ def make_control_law(design: Design) -> ControlLaw:
     # K_i = 0 the integrator has no effect and is pinned at 0.
     qs_max = t.scalar("qs_max", dev.i_max / (dev.K_i * X_SCALE) if dev.K_i > 0 else 0.0,
                       "integrator bound i_max/(K_i x_scale) [µm s]")
-    # Bounded so that the threshold stays finite in float (a run is counted up to RUN_MAX, so
-    # a longer threshold means "never frozen" either way).
-    run_min = t.scalar("freeze_min_n", min(dev.freeze_min_run / dev.Ts, 2.0 * RUN_MAX),
+    # Bounded so that the threshold stays below RUN_MAX/2 (a run is counted up to RUN_MAX, and
+    # a run marked frozen by the current's growth is counted as RUN_MAX: frozen whatever the
+    # device file says).
+    mean_max_n = min(dev.freeze_mean_max / dev.Ts, float(RUN_MAX))
+    run_min_n = min(dev.freeze_min_run / dev.Ts, RUN_MAX / 4.0)
+    factor = min(dev.freeze_factor, RUN_MAX / (4.0 * mean_max_n))
+    run_min = t.scalar("freeze_min_n", run_min_n,
                        "shortest frozen run of identical readings [samples]")
-    run_factor = t.scalar("freeze_factor", min(dev.freeze_factor, float(RUN_MAX)),
-                          "frozen run per mean interval between changes")
-    mean_max = t.scalar("freeze_mean_max_n", min(dev.freeze_mean_max / dev.Ts, float(RUN_MAX)),
-                        "largest mean interval counted [samples]")
+    run_factor = t.scalar("freeze_factor", factor, "frozen run per mean interval between changes")
+    mean_max = t.scalar("freeze_mean_max_n", mean_max_n, "largest mean interval counted [samples]")
+    mean_start = t.scalar("freeze_mean_start_n", min(dev.freeze_mean_start / dev.Ts,
+                                                     float(RUN_MAX)),
+                          "mean interval between changes assumed at init [samples]")
+    i_push = t.scalar("freeze_push_i", dev.freeze_force / dev.K_e,
+                      "growth of the current over a run of identical readings judged frozen, "
+                      "freeze_force/K_e [A]")
     alpha = t.scalar("freeze_alpha", 1.0 / dev.freeze_memory,
                      "weight of the newest interval in the running mean")
     z3_per_z1 = t.scalar("reseed_z3", -design.Kff * X_SCALE / dI[0, 2] if dI[0, 2] else 0.0,
@@ -302,7 +327,11 @@ def make_control_law(design: Design) -> ControlLaw:
                            "reseed_frames minus 1")
     n_bad_max = t.integer("max_rejected_1", count(dev.max_rejected) - 1,
                           "self-inconsistent readings in a row that latch the fault, minus 1")
-    run_max = t.integer("run_max", RUN_MAX, "largest run of identical readings counted")
+    # A run is counted only up to one past the longest threshold: it is frozen from there on
+    # whatever the mean, a run judged frozen by the current's growth jumps to it, and a frozen
+    # run weighs no more than that in the mean once the reading changes.
+    run_max = t.integer("run_max", run_count_max(run_min_n, factor, mean_max_n),
+                        "largest run of identical readings counted")
     # Until the reading first changes after init the run starts this far below 0: an indenter
     # held exactly still from the start, seen by a noise-free camera, is not judged frozen.
     run_start = t.integer("run_start", -RUN_MAX, "run of identical readings at init")
@@ -314,15 +343,22 @@ def make_control_law(design: Design) -> ControlLaw:
                           "1/retract_ramp_n, the ramp's step")
     i_end = t.scalar("i_retract_end", -dev.i_retract,
                      "current at the end of the safe state's ramp, -i_retract [A]")
-    beta = t.scalar("hold_beta", min(1.0, dev.Ts / dev.hold_tau),
-                    "weight of the newest current in the hold current, Ts/hold_tau")
+    beta_value = min(1.0, dev.Ts / dev.hold_tau)
+    beta = t.scalar("hold_beta", beta_value,
+                    "weight per sample of the newest current in the hold current, Ts/hold_tau")
+    hold_n = t.scalar("hold_n", 1.0 / beta_value,
+                      "samples after which the newest current is the whole hold current, "
+                      "hold_tau/Ts")
 
     # The ES-LKF (design/eslkf.py) runs beside the GeLESO; its scaled state follows VIRCO's.
     eslkf = make_eslkf(dev)
+    free_s = t.scalar("free_s", -dev.F_free / eslkf.S[2],
+                      "es3 below which the safe state ramps: a force of F_free on the oocyte")
     state_names = STATE_NAMES + eslkf_state_names(eslkf)
     n_v = len(STATE_NAMES)
     xs = ca.SX.sym("xs", len(state_names))
-    zs, qs, dref_last, ys_last, run_mean, i_hold = xs[:4], xs[4], xs[5], xs[6], xs[7], xs[8]
+    zs, qs, dref_last, ys_last, run_mean, i_hold, i_change = (xs[:4], xs[4], xs[5], xs[6],
+                                                               xs[7], xs[8], xs[9])
     es = xs[n_v:]
     ns = ca.SX.sym("ns", len(INT_STATE_NAMES))
     n_same, n_coast, n_agree, n_bad, faulted, n_safe = (ns[k] for k in range(6))
@@ -334,13 +370,31 @@ def make_control_law(design: Design) -> ControlLaw:
     valid = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     dmeas = (x_meas - x_u) * inv_x_scale
     coasting = n_coast > 0
+    # The law's demand comes first: it needs only the state held and the reference, and the
+    # frozen-camera detector reads it.
+    ref_ok = ca.logic_and(x_ref >= x_min, x_ref <= x_max)
+    # Blind in the previous sample (or an impossible reference): hold the reference.
+    dref = ca.if_else(ca.logic_and(ref_ok, ca.logic_not(coasting)),
+                      (x_ref - x_u) * inv_x_scale, dref_last)
+    # Force limit: the reference capped so that the ES-LKF's force on the oocyte stays below
+    # F_max (design/force_limit.py); dref_last keeps the reference asked for.
+    dref_eff, limited = force_limit(t, dev, eslkf, zs[0], es, dref, x_lo)
+    I_hat = (cI @ zs)[0]
+    u = kff * dref_eff + ki * qs - I_hat
+    high = u > i_max
+    low = u < -i_max
+    clamped = ca.if_else(high, i_max, ca.if_else(low, -i_max, u))
     # Frozen camera: identical readings for far longer than the recent intervals between
-    # changes (a live camera's noise or the indenter's motion changes the reading).
+    # changes (a live camera's noise or the indenter's motion changes the reading), or, once the
+    # run is freeze_min_run long, while the law's current has grown by more than a still
+    # indenter allows (the oocyte would have to push back that much harder; a creeping oocyte's
+    # force only relaxes). A frozen run counts run_max from then on, so it stays frozen until
+    # the reading changes, whatever the mean.
     same = ca.logic_and(valid, dmeas == ys_last)
     threshold = run_min + run_factor * ca.if_else(run_mean < mean_max, run_mean, mean_max)
-    # (The run keeps growing while the reading is frozen and the mean changes only with the
-    # reading, so a frozen reading stays frozen until it changes.)
-    frozen = ca.logic_and(same, n_same + 1 >= threshold)
+    run = n_same + 1
+    pushed = _all(run >= run_min, clamped - i_change > i_push)
+    frozen = ca.logic_and(same, ca.logic_or(run >= threshold, pushed))
     fresh = ca.logic_and(valid, ca.logic_not(frozen))
     step_from_last = dmeas - ys_last
     consistent = _all(valid, step_from_last <= jump, -step_from_last <= jump)
@@ -355,28 +409,17 @@ def make_control_law(design: Design) -> ControlLaw:
     fault = ca.logic_or(
         faulted > 0, ca.logic_or(ca.logic_and(ca.logic_not(use), n_coast >= n_dropout),
                                  _all(valid, ca.logic_not(consistent), n_bad >= n_bad_max)))
-    n_same_next = ca.if_else(valid, ca.if_else(same, ca.if_else(n_same >= run_max, run_max,
-                                                                n_same + 1), 0), n_same)
+    # (A run that is not frozen is shorter than the threshold, so shorter than run_max.)
+    n_same_next = ca.if_else(valid, ca.if_else(same, ca.if_else(frozen, run_max, n_same + 1), 0),
+                             n_same)
     n_coast_next = ca.if_else(use, 0, ca.if_else(n_coast > n_dropout, n_coast, n_coast + 1))
     n_bad_next = ca.if_else(valid, ca.if_else(consistent, 0, ca.if_else(
         n_bad >= n_bad_max, n_bad, n_bad + 1)), n_bad)
     changed = ca.logic_and(valid, ca.logic_not(same))
-    run_mean_next = ca.if_else(ca.logic_and(changed, n_same >= 0),
-                               run_mean + alpha * ((n_same + 1) - run_mean), run_mean)
+    run_mean_next = ca.if_else(_all(changed, n_same >= 0),
+                               run_mean + alpha * (run - run_mean), run_mean)
     ys_next = ca.if_else(valid, dmeas, ys_last)
 
-    ref_ok = ca.logic_and(x_ref >= x_min, x_ref <= x_max)
-    # Blind in the previous sample (or an impossible reference): hold the reference.
-    dref = ca.if_else(ca.logic_and(ref_ok, ca.logic_not(coasting)),
-                      (x_ref - x_u) * inv_x_scale, dref_last)
-    # Force limit: the reference capped so that the ES-LKF's force on the oocyte stays below
-    # F_max (design/force_limit.py); dref_last keeps the reference asked for.
-    dref_eff, limited = force_limit(t, dev, eslkf, zs[0], es, dref, x_lo)
-    I_hat = (cI @ zs)[0]
-    u = kff * dref_eff + ki * qs - I_hat
-    high = u > i_max
-    low = u < -i_max
-    clamped = ca.if_else(high, i_max, ca.if_else(low, -i_max, u))
     # A frozen camera has misled the observer for a whole run of readings before it was
     # detected, so its prediction cannot be coasted on as after a dropout: while the readings
     # were frozen in the previous sample (the run still reaches the threshold), and until they
@@ -387,10 +430,16 @@ def make_control_law(design: Design) -> ControlLaw:
     ramp = ca.if_else(n_safe >= n_ramp, n_ramp, n_safe) * inv_n_ramp
     i = ca.if_else(off, i_hold + (i_end - i_hold) * ramp, clamped)
     saturated = ca.logic_and(ca.logic_not(off), ca.logic_or(high, low))
-    # The hold current learns from the samples whose reading changed (never from a frozen run).
-    i_hold_next = ca.if_else(ca.logic_and(changed, ca.logic_not(off)),
-                             i_hold + beta * (i - i_hold), i_hold)
-    n_safe_next = ca.if_else(off, ca.if_else(n_safe >= n_ramp, n_ramp, n_safe + 1), 0)
+    # The hold current learns from the samples whose reading changed (never from a frozen run),
+    # each current weighted by the samples it stood for: an average over time, hold_tau.
+    i_hold_next = ca.if_else(_all(changed, n_same >= 0, ca.logic_not(off)),
+                             i_hold + beta * ca.if_else(run < hold_n, run, hold_n) * (i - i_hold),
+                             i_hold)
+    i_change_next = ca.if_else(changed, i, i_change)
+    # With no oocyte held back (the ES-LKF's force on it below F_free) nothing can throw the
+    # indenter out, while the unstable spring is quick: the ramp ends after its first sample.
+    n_safe_next = ca.if_else(off, ca.if_else(ca.logic_or(es[2] > free_s, n_safe >= n_ramp),
+                                             n_ramp, n_safe + 1), 0)
     e = dref_eff - zs[0]
     # The integrator holds in the safe state (no control action) and under conditional
     # integration.
@@ -410,7 +459,8 @@ def make_control_law(design: Design) -> ControlLaw:
     # positions) move to the reading, its velocity and force stay (bumpless, like the GeLESO's).
     # This step writes the law's states only.
     es_inputs, es_next = eslkf_step(t, eslkf, x_u, inv_x_scale)
-    running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next, i_hold_next)
+    running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next, i_hold_next,
+                         i_change_next)
     xs_next = running
     ns_next = ca.vertcat(n_same_next, n_coast_next, n_agree_next, n_bad_next,
                          ca.if_else(fault, 1, 0), n_safe_next)
@@ -439,7 +489,7 @@ def make_control_law(design: Design) -> ControlLaw:
     # An impossible first reading starts the controller faulted: the safe state until a new init.
     init_ok = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     start = ca.if_else(init_ok, dmeas, 0)
-    xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_max, 0,
+    xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_start, 0, 0,
                          start, 0, 0, 0, *([start] * eslkf.latency))
     ns_init = ca.vertcat(run_start, 0, 0, 0, ca.if_else(init_ok, 0, 1), 0)
     init = ca.Function("virco_core_init", [x_meas, p, ip],

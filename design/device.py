@@ -216,6 +216,15 @@ SCHEMA: tuple[Field, ...] = (
          "frozen-camera detector: the mean interval is a running average over about this many "
          "changes of the reading", "finite and >= 1", lambda v: math.isfinite(v) and v >= 1.0,
          8.0, span=(1.0, 1e4)),
+    _num("faults", "freeze_mean_start", "s",
+         "frozen-camera detector: the mean interval between changing readings assumed at init, "
+         "before the camera has shown its own", POSITIVE, _positive, 0.005, span=(1e-3, 10.0)),
+    _num("faults", "freeze_force", "N",
+         "frozen-camera detector: a run of identical readings at least freeze_min_run long over "
+         "which the coil's push towards the oocyte (K_e times the current) has grown by more "
+         "than this since the reading last changed is frozen: holding a still indenter needs "
+         "the oocyte to push back as much harder, and a creeping oocyte's force only relaxes",
+         POSITIVE, _positive, 6.0e-9, span=(1e-11, 1e-5)),
     # Robust-stability certificate (design/certificate.py): the range it must hold over.
     _num("certificate", "K_Oo_min", "N/m",
          "softest elastic oocyte of the certified stiffness range (0: no oocyte, the free "
@@ -287,6 +296,11 @@ SCHEMA: tuple[Field, ...] = (
          "the safe state's current ramps from the hold current to -i_retract over this time, "
          "so that a stiff oocyte does not catapult the indenter out", POSITIVE, _positive, 0.2,
          span=(1e-3, 10.0)),
+    _num("safety", "F_free", "N",
+         "the safe state skips its ramp and retracts at once while the ES-LKF's force on the "
+         "oocyte (-F_Oo) is below this: an indenter that holds no oocyte back cannot be thrown "
+         "out, and the unstable spring is quick", POSITIVE, _positive, 2.0e-8,
+         span=(1e-10, 1e-5)),
     _num("safety", "hold_tau", "s",
          "time constant of the hold current, the running average of the current over the "
          "samples whose reading changed, from which the safe state's ramp starts",

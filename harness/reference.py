@@ -13,8 +13,16 @@ With the observer state ``z_k``, integrator ``q_k``, last valid reference, last 
     x_hat_k = z1 + x_u;  [x_min, x_max] narrowed to x_u +- VIEW_RADIUS, max_jump to its width
     valid   = x_meas_k finite and in [x_min, x_max]
     same    = valid and x_meas_k - x_u == y_last
+    ref_ok  = x_ref_k finite and in [x_min, x_max]; x_ref_k := last valid reference unless
+              ref_ok and the previous sample used its reading (held while coasting)
+    I_hat_k = (K_m_c*z1 + m*z3) / K_e                       eq. (11)
+    u_k     = Kff*(x_ref_k - x_u) + K_i*q_k - I_hat_k       Kff = K_m_c / K_e
     thr     = freeze_min_n + freeze_factor * min(mean, freeze_mean_max_n)      [samples]
-    frozen  = same and n_same + 1 >= thr;   was_frozen = n_same >= thr
+    pushed  = n_same + 1 >= freeze_min_n and clamp(u_k) - i_change > freeze_push_i
+    frozen  = same and (n_same + 1 >= thr or pushed);   was_frozen = n_same >= thr
+    n_same  = (run_max if frozen else n_same + 1) if same, 0 if it changed; run_max =
+              ceil(freeze_min_n + freeze_factor*freeze_mean_max_n) + 1, past every threshold:
+              a frozen run stays frozen until the reading changes
     fresh   = valid and not frozen
     consistent = valid and |x_meas_k - x_u - y_last| <= max_jump
     near    = fresh and |x_meas_k - x_hat_k| <= max_jump
@@ -23,14 +31,13 @@ With the observer state ``z_k``, integrator ``q_k``, last valid reference, last 
     use     = near or reseed;   n_coast = 0 if use else min(n_coast + 1, max_dropout_n + 1)
     n_bad   = consecutive valid, inconsistent readings (counted up to max_rejected - 1)
     fault   = latched before, or n_coast > max_dropout_n, or the max_rejected-th inconsistent
-    ref_ok  = x_ref_k finite and in [x_min, x_max]; x_ref_k := last valid reference unless
-              ref_ok and the previous sample used its reading (held while coasting)
-    I_hat_k = (K_m_c*z1 + m*z3) / K_e                       eq. (11)
-    u_k     = Kff*(x_ref_k - x_u) + K_i*q_k - I_hat_k       Kff = K_m_c / K_e
     off_k   = fault or was_frozen                           (the safe state)
     i_k     = i_hold + (-i_retract - i_hold) * min(n_safe, n_ramp)/n_ramp if off_k
-              else clamp(u_k, -i_max, i_max);   n_safe = min(n_safe + 1, n_ramp) if off_k else 0
-    i_hold += hold_beta * (i_k - i_hold) when not off_k and the reading changed
+              else clamp(u_k, -i_max, i_max);   n_safe = min(n_safe + 1, n_ramp) if off_k else 0,
+              but n_ramp at once while the ES-LKF's force on the oocyte, -F_Oo, is below F_free
+    i_hold += hold_beta * min(n_same + 1, hold_n) * (i_k - i_hold) when not off_k, the reading
+              changed and n_same >= 0 (a time average: hold_n = 1/hold_beta samples)
+    i_change := i_k when the reading changed
     sat_k   = not off_k and |u_k| > i_max
     e_k     = x_ref_k - x_hat_k
     q_{k+1} = clamp(q_k + Ts*e_k, -i_max/K_i, i_max/K_i)   unless off_k, or sat_k and e_k*u_k > 0
@@ -46,8 +53,8 @@ The measurement of sample k therefore reaches the current only at sample k+1 (do
 "Timing"): the current is computed from the prediction, then the prediction is corrected.
 
 Init(x_meas): ``z = [x_meas - x_u, 0, 0, 0]``, ``q = 0``, last reference and reading
-``x_meas``, ``i_hold = 0``, every count 0 but ``n_same = -RUN_MAX`` (nothing is judged frozen before the reading
-first changed), ``mean = freeze_mean_max_n``, status 0,
+``x_meas``, ``i_hold = i_change = 0``, every count 0 but ``n_same = -RUN_MAX`` (nothing is judged
+frozen before the reading first changed), ``mean = freeze_mean_start_n``, status 0,
 so that at rest with ``x_ref = x_meas`` the first current is exactly 0 (bumpless start). A
 reading that is not finite or outside the field of view starts faulted: ``z = 0``, ``q = 0``,
 last reference ``x_u``, status 2 + 8.
@@ -229,10 +236,16 @@ class ReferenceDesign:
         Frozen-camera detector: a run of identical readings of at least
         ``freeze_min_n + freeze_factor * min(mean, freeze_mean_max_n)`` samples is frozen, with
         ``mean`` the running mean (weight ``freeze_alpha``) of the intervals between changes.
-    i_retract, retract_ramp_n, hold_beta : float, int, float
-        Safe state: the current ramps from the hold current (running average with weight
-        ``hold_beta`` of the current over the samples whose reading changed) to
+    freeze_mean_start_n, freeze_push_i : float
+        The mean at init; and the growth of the current [A] over a run of identical readings
+        (at least ``freeze_min_n`` long) since the reading last changed that judges it frozen.
+    i_retract, retract_ramp_n, hold_beta, hold_n : float, int, float, float
+        Safe state: the current ramps from the hold current (running average over time,
+        ``hold_beta`` per sample, of the current over the samples whose reading changed, each
+        weighted by the samples since the change before, at most ``hold_n = 1/hold_beta``) to
         ``-i_retract`` in ``retract_ramp_n`` samples.
+    run_max : int
+        Largest count of a run of identical readings (one past the longest threshold).
     gains, method : str
         Gain formula ('paper'|'exact') and discretisation ('zoh'|'tustin'|'euler').
     L : ndarray (4,)
@@ -268,9 +281,13 @@ class ReferenceDesign:
     freeze_factor: float
     freeze_mean_max_n: float
     freeze_alpha: float
+    freeze_mean_start_n: float
+    freeze_push_i: float
+    run_max: int
     i_retract: float
     retract_ramp_n: int
     hold_beta: float
+    hold_n: float
     gains: str
     method: str
     L: np.ndarray
@@ -304,14 +321,21 @@ def reference_design(device) -> ReferenceDesign:
     p["max_rejected"] = _count(device.max_rejected)
     p["max_dropout_n"] = _count(round(float(device.max_dropout) / p["Ts"]))
     p["reseed_frames"] = min(_count(device.reseed_frames), RUN_MAX)
-    # Bounded so the detector's threshold stays finite (runs are counted up to RUN_MAX).
-    p["freeze_min_n"] = min(float(device.freeze_min_run) / p["Ts"], 2.0 * RUN_MAX)
-    p["freeze_factor"] = min(float(device.freeze_factor), float(RUN_MAX))
+    # Bounded so the detector's threshold stays below RUN_MAX/2: a run counted RUN_MAX (the
+    # most counted, and the count of a pushed run) is frozen whatever the device file says.
     p["freeze_mean_max_n"] = min(float(device.freeze_mean_max) / p["Ts"], float(RUN_MAX))
+    p["freeze_min_n"] = min(float(device.freeze_min_run) / p["Ts"], RUN_MAX / 4)
+    p["freeze_factor"] = min(float(device.freeze_factor), RUN_MAX / (4 * p["freeze_mean_max_n"]))
     p["freeze_alpha"] = 1.0 / float(device.freeze_memory)
+    p["freeze_mean_start_n"] = min(float(device.freeze_mean_start) / p["Ts"], float(RUN_MAX))
+    p["freeze_push_i"] = float(device.freeze_force) / p["K_e"]
+    # Runs are counted to one past the longest threshold: frozen from there on, whatever the
+    # mean; a pushed run jumps to it; no frozen run weighs more in the mean.
+    p["run_max"] = int(math.ceil(p["freeze_min_n"] + p["freeze_factor"] * p["freeze_mean_max_n"])) + 1
     p["i_retract"] = float(device.i_retract)
     p["retract_ramp_n"] = _count(round(float(device.retract_ramp) / p["Ts"]))
     p["hold_beta"] = min(1.0, p["Ts"] / float(device.hold_tau))
+    p["hold_n"] = 1.0 / p["hold_beta"]
     gains = str(device.gains)
     method = str(device.method)
     L = geleso_gains(p["w0"], p["m"], p["K_v_c"], p["K_m_c"], gains)
@@ -353,6 +377,7 @@ class ReferenceController:
         self.eslkf = ReferenceESLKF(device)
         self.limit = bool(limit)
         self.F_max, self.K_limit = float(device.F_max), float(device.K_limit)
+        self.F_free = float(device.F_free)
         self.x_ref_effective = math.nan
         self.Ad, self.Bd, self.L, self.Kff = d.Ad, d.Bd, d.L, d.Kff
         self.A_obs, self.B_g = d.A_obs, d.B_g
@@ -371,6 +396,7 @@ class ReferenceController:
         self._n_bad = 0          # consecutive valid readings inconsistent with the last
         self._faulted = False
         self._i_hold = 0.0       # hold current: average current where the reading changed [A]
+        self._i_change = 0.0     # current of the last sample whose reading changed [A]
         self._n_safe = 0         # samples in the safe state (up to retract_ramp_n)
 
     @property
@@ -391,12 +417,12 @@ class ReferenceController:
         d = self.design
         x_meas = float(x_meas)
         self.q = 0.0
-        self._mean_run = d.freeze_mean_max_n
+        self._mean_run = d.freeze_mean_start_n
         self._n_same = self._n_coast = self._n_agree = self._n_bad = 0
         # No reading is judged frozen before the reading first changed after init (an indenter
         # held exactly still from the start, seen by a noise-free camera).
         self._n_same = -RUN_MAX
-        self._i_hold, self._n_safe = 0.0, 0
+        self._i_hold, self._i_change, self._n_safe = 0.0, 0.0, 0
         if self._in_view(x_meas):
             self._z = np.array([x_meas - d.x_u, 0.0, 0.0, 0.0])
             self._x_ref_last = x_meas
@@ -432,15 +458,39 @@ class ReferenceController:
         coasting = self._n_coast > 0
         valid = self._in_view(x_meas)
         y = x_meas - d.x_u if valid else math.nan
+        # The law's demand, from the state held and the reference alone (the frozen-camera
+        # detector reads it). Blind in the previous sample, or an impossible reference: hold
+        # the reference.
+        ref_ok = self._in_view(x_ref)
+        if not ref_ok or coasting:
+            x_ref = self._x_ref_last
+        # The force limit caps the reference the law sees; the one asked for is kept.
+        x_eff, limited = x_ref, False
+        # Armed once the force on the oocyte reaches F_max/2: below it the reference passes
+        # untouched, whatever its steps.
+        if self.limit and -self.eslkf.force() >= 0.5 * self.F_max:
+            cap = x_hat + (self.F_max + self.eslkf.force()) / self.K_limit
+            if x_ref > cap:
+                x_eff, limited = max(cap, d.x_min), True
+        self.x_ref_effective = x_eff
+        I_hat = self._I_hat(z)
+        u = d.Kff * (x_eff - d.x_u) + d.K_i * self.q - I_hat
+        clamped = -d.i_max if u < -d.i_max else (d.i_max if u > d.i_max else u)
         # Frozen camera: a run of identical readings far longer than the recent intervals
-        # between changes (a live camera's noise or motion changes the reading).
+        # between changes (a live camera's noise or motion changes the reading); or, once the
+        # run is freeze_min_n long, along which the law's current has grown by more than
+        # freeze_push_i since the reading last changed (a still indenter would need the oocyte
+        # to push back that much harder, and a creeping oocyte's force only relaxes).
         same = valid and y == self._y_last
         threshold = d.freeze_min_n + d.freeze_factor * min(self._mean_run, d.freeze_mean_max_n)
-        frozen = same and self._n_same + 1 >= threshold  # stays so until the reading changes
+        run = self._n_same + 1  # the run including this reading, if it is the same
+        pushed = run >= d.freeze_min_n and clamped - self._i_change > d.freeze_push_i
+        frozen = same and (run >= threshold or pushed)
         was_frozen = self._n_same >= threshold  # frozen in the previous sample
-        n_same = (min(self._n_same + 1, RUN_MAX) if same else 0) if valid else self._n_same
+        # A frozen run counts run_max (one past the longest threshold) until the reading changes.
+        n_same = ((d.run_max if frozen else run) if same else 0) if valid else self._n_same
         if valid and not same and self._n_same >= 0:
-            self._mean_run += d.freeze_alpha * ((self._n_same + 1) - self._mean_run)
+            self._mean_run += d.freeze_alpha * (run - self._mean_run)
         fresh = valid and not frozen
         consistent = valid and abs(y - self._y_last) <= d.max_jump
         near = fresh and abs(x_meas - x_hat) <= d.max_jump
@@ -456,25 +506,11 @@ class ReferenceController:
         self._n_same, self._n_agree, self._n_coast, self._n_bad = n_same, n_agree, n_coast, n_bad
         if valid:
             self._y_last = y
-        ref_ok = self._in_view(x_ref)
-        if not ref_ok or coasting:
-            x_ref = self._x_ref_last  # blind (or an impossible reference): hold the reference
         fault = self._faulted or n_coast > d.max_dropout_n or bad_limit
         self._faulted = fault
         status = ((0 if use else MEAS_REJECTED) | (0 if ref_ok else REF_REJECTED)
                   | (FROZEN if frozen else 0) | (FAULT if fault else 0)
                   | (RESEEDED if reseed else 0))
-        # The force limit caps the reference the law sees; the one asked for is kept.
-        x_eff, limited = x_ref, False
-        # Armed once the force on the oocyte reaches F_max/2: below it the reference passes
-        # untouched, whatever its steps.
-        if self.limit and -self.eslkf.force() >= 0.5 * self.F_max:
-            cap = x_hat + (self.F_max + self.eslkf.force()) / self.K_limit
-            if x_ref > cap:
-                x_eff, limited = max(cap, d.x_min), True
-        self.x_ref_effective = x_eff
-        I_hat = self._I_hat(z)
-        u = d.Kff * (x_eff - d.x_u) + d.K_i * self.q - I_hat
         # Faulted (latched until init), or frozen in the previous sample (an observer misled by
         # a whole run of frozen readings is not coasted on): the safe state, whose current
         # ramps from the hold current to -i_retract (away from the oocyte); the observer keeps
@@ -484,12 +520,19 @@ class ReferenceController:
         if off:
             ramp = min(self._n_safe, d.retract_ramp_n) * (1.0 / d.retract_ramp_n)
             i = self._i_hold + (-d.i_retract - self._i_hold) * ramp
-            self._n_safe = min(self._n_safe + 1, d.retract_ramp_n)
+            # No oocyte held back (the ES-LKF's force on it below F_free): nothing can throw
+            # the indenter out, and the unstable spring is quick; the ramp ends at once.
+            free = -self.eslkf.force() < self.F_free
+            self._n_safe = d.retract_ramp_n if free else min(self._n_safe + 1, d.retract_ramp_n)
         else:
-            i = -d.i_max if u < -d.i_max else (d.i_max if u > d.i_max else u)
+            i = clamped
             self._n_safe = 0
-            if valid and not same:  # the hold current learns where the reading changed
-                self._i_hold += d.hold_beta * (i - self._i_hold)
+            if valid and not same and run > 0:
+                # The hold current learns where the reading changed: an average over time
+                # (hold_tau), each current weighted by the samples it stood for.
+                self._i_hold += d.hold_beta * min(float(run), d.hold_n) * (i - self._i_hold)
+        if valid and not same:
+            self._i_change = i
         e = x_eff - x_hat
         # Conditional integration: freeze q only while it would push further into the limit;
         # otherwise integrate within |K_i q| <= i_max (q pinned at 0 when K_i = 0). In the

@@ -52,22 +52,36 @@ def settle(fw, n: int, x: float):
 
 def hold_current(device, currents, readings, start: float) -> float:
     """The hold current the safe state starts from, computed here from its rule (docs/firmware.md,
-    "Safe state"): the running average, weight Ts/hold_tau, of the currents of the samples
-    whose reading differed from the one before (``start``: the reading at init)."""
+    "Safe state"): an average over time, time constant hold_tau, of the currents of the samples
+    whose reading differed from the one before (``start``: the reading at init), each weighted
+    by the samples since the change before it (at most hold_tau/Ts); the first change after
+    init, which ends no measured interval, teaches nothing."""
     beta = min(1.0, device.Ts / device.hold_tau)
-    hold, last = 0.0, start
+    hold, last, since = 0.0, start, None  # since: samples since the last change (None: none yet)
     for i, x in zip(currents, readings):
+        if not np.isfinite(x):
+            continue
         if x != last:
-            hold += beta * (i - hold)
+            if since is not None:
+                hold += beta * min(float(since + 1), 1.0 / beta) * (i - hold)
+            since = 0
+        elif since is not None:
+            since += 1
         last = x
     return hold
 
 
-def safe_currents(device, hold: float, n: int):
-    """The first ``n`` currents of the safe state entered with this hold current: a ramp to
-    -i_retract over retract_ramp, then -i_retract."""
+def safe_currents(device, hold: float, forces) -> np.ndarray:
+    """The currents of the safe state entered with this hold current, one per sample, given the
+    ES-LKF's force F_Oo [N] held before each (``forces``): a ramp to -i_retract over
+    retract_ramp, then -i_retract; the ramp ends after the sample at which the force on the
+    oocyte, -F_Oo, is below F_free (nothing held back)."""
     n_ramp = max(1, round(device.retract_ramp / device.Ts))
-    return hold + (-device.i_retract - hold) * np.minimum(np.arange(n), n_ramp) / n_ramp
+    out, n_safe = [], 0
+    for f in forces:
+        out.append(hold + (-device.i_retract - hold) * (min(n_safe, n_ramp) * (1.0 / n_ramp)))
+        n_safe = n_ramp if -f < device.F_free else min(n_safe + 1, n_ramp)
+    return np.array(out)
 
 
 def in_ci() -> bool:

@@ -56,6 +56,7 @@ def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_safe_state_ente
         fw, default_device, model, K):
     """Measured: detection 32-47 ms after the freeze (threshold about 36 samples for a camera
     whose reading changes every ~1.3 frames)."""
+    held_back = []  # per phase: was an oocyte held back when the safe state began (a ramp)
     for t0 in PHASES:
         tr = run(fw, default_device, model, K, camera(faults=[("freeze", t0, 1.0)]))
         k0 = int(round(t0 / default_device.Ts))
@@ -64,15 +65,20 @@ def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_safe_state_ente
         assert detected <= 60, (t0, detected)
         assert not np.any(st[:detected] & STATUS_FAULT)
         # From the detection on: frozen (or latched), not used, and the safe state's current:
-        # from the hold current learnt before the freeze to -i_retract.
+        # from the hold current learnt before the freeze to -i_retract (at once when no
+        # oocyte is held back).
         assert np.all(st[detected:] & (STATUS_FROZEN | STATUS_FAULT)), t0
         assert np.all(st[detected:] & STATUS_MEAS_REJECTED), t0
         kd = k0 + detected
         hold = hold_current(default_device, tr["i"][:kd + 1], tr["x_meas"][:kd + 1],
                             tr["x_meas"][0])
         np.testing.assert_allclose(tr["i"][kd + 1:k0 + 1000],
-                                   safe_currents(default_device, hold, k0 + 999 - kd),
+                                   safe_currents(default_device, hold,
+                                                 tr["force_eslkf"][kd:k0 + 999]),
                                    rtol=0, atol=1e-12, err_msg=str(t0))
+        held_back.append(-tr["force_eslkf"][kd] >= default_device.F_free)
+    # Out of contact the ramp is skipped; at depth an oocyte is held back and it is not.
+    assert not held_back[0] and held_back[2], held_back
 
 
 def _harm(fw, device, model, K, noise):
@@ -94,12 +100,16 @@ def test_a_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference
     assert _harm(fw, default_device, model, K, 0.02e-6) <= 2e-6
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a quiet camera is detected only 39-151 ms after it froze (its readings repeat for up "
-    "to 77 frames in normal use); on the loading ramp the indenter goes up to 4.1 um past"))
+@pytest.mark.parametrize("K", [SOFT, STIFF])
+@pytest.mark.parametrize("model", OOCYTE_MODELS)
 def test_a_quiet_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
-        fw, default_device):
-    assert _harm(fw, default_device, "elastic", SOFT, 0.0) <= 2e-6
+        fw, default_device, model, K):
+    """A camera without noise, whose readings repeat pixel for pixel for up to 90 frames in
+    normal use: on the ramps the law's current grows along the frozen run and judges it frozen
+    22-38 ms after the freeze; at the start-up hold the run's length does, after 87 ms.
+    Measured worst: elastic 1.38 / 1.38 µm, Hertz 1.81 / 1.38 µm, viscoelastic 1.38 / 1.53 µm
+    (soft / stiff)."""
+    assert _harm(fw, default_device, model, K, 0.0) <= 2e-6
 
 
 @pytest.mark.parametrize("K", [SOFT, STIFF])

@@ -55,16 +55,17 @@ def test_a_dropout_beyond_max_dropout_latches_a_fault_until_init(make_firmware, 
     # Latched: the safe state ramps from the hold current learnt before the dropout to
     # -i_retract, and good readings do not clear the latch.
     n_ramp = round(device.retract_ramp / device.Ts)
+    forces = [fw.force_eslkf()]  # the ES-LKF's force held before each latched sample
     latched = [fw.step(math.nan, 3e-6)]
     assert fw.status() & STATUS_FAULT
     for k in range(n_ramp + 20):
+        forces.append(fw.force_eslkf())
         latched.append(fw.step(live(1e-6, k), 3e-6))
         assert fw.status() & STATUS_FAULT, k
     hold = hold_current(device, currents, readings, 1e-6)
     assert hold != 0.0
     tol = 1e-6 * device.i_max if real == "float" else 1e-12
-    np.testing.assert_allclose(latched, safe_currents(device, hold, len(latched)), rtol=0,
-                               atol=tol)
+    np.testing.assert_allclose(latched, safe_currents(device, hold, forces), rtol=0, atol=tol)
     for f in (fw.position_estimate, fw.virtual_input, fw.force_estimate):
         assert math.isfinite(f())
     fw.init(1e-6)
@@ -100,8 +101,11 @@ def test_impossible_first_reading_starts_faulted(make_firmware, bad):
     fw.init(bad)
     assert fw.status() & STATUS_FAULT
     # The safe state with nothing learnt: from 0 A to -i_retract.
-    currents = [fw.step(0.0, 0.0) for _ in range(round(device.retract_ramp / device.Ts) + 5)]
-    np.testing.assert_allclose(currents, safe_currents(device, 0.0, len(currents)), rtol=0,
+    forces, currents = [], []
+    for _ in range(round(device.retract_ramp / device.Ts) + 5):
+        forces.append(fw.force_eslkf())
+        currents.append(fw.step(0.0, 0.0))
+    np.testing.assert_allclose(currents, safe_currents(device, 0.0, forces), rtol=0,
                                atol=1e-12)
     assert currents[0] == 0.0 and currents[-1] == -device.i_retract
     for f in (fw.position_estimate, fw.virtual_input, fw.force_estimate):

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import hold_current, live, settle
+from conftest import hold_current, live, safe_currents, settle
 
 from virco.design.control_law import (STATUS_FAULT, STATUS_FROZEN, STATUS_MEAS_REJECTED,
                                       STATUS_RESEEDED)
@@ -30,7 +30,7 @@ def freeze_threshold(device, mean: float) -> float:
 
 def expected_mean(device, intervals) -> float:
     """The detector's running mean after readings changing at these intervals [samples]."""
-    mean = device.freeze_mean_max / device.Ts
+    mean = device.freeze_mean_start / device.Ts
     for n in intervals:
         mean += (n - mean) / device.freeze_memory
     return mean
@@ -83,6 +83,64 @@ def test_quiet_readings_that_change_slowly_are_not_frozen(make_firmware, real):
     for k in range(3000):
         fw.step((k // 20) * 0.05e-6, (k // 20) * 0.05e-6)
         assert not fw.status() & (STATUS_FROZEN | STATUS_FAULT), k
+
+
+def _quiet_then_frozen(fw, device, speed: float, n_frozen: int = 400):
+    """A quiet camera whose reading of an indenter at 1 µm changes every 10 samples for 1 s,
+    then freezes, while the reference starts a ramp at ``speed`` [m/s]. The readings, references
+    and currents, the sample whose reading last changed, and the mean interval the detector
+    has by then."""
+    x = 1e-6
+    fw.init(x)
+    n_live = 1000
+    readings = [x + 1e-9 * ((k // 10) % 2) for k in range(n_live)]
+    readings += [readings[-1]] * n_frozen
+    refs = [x] * n_live + [x + speed * device.Ts * (k + 1) for k in range(n_frozen)]
+    currents = [fw.step(r, xr) for r, xr in zip(readings[:n_live], refs[:n_live])]
+    statuses, forces = [fw.status()] * n_live, [math.nan] * n_live
+    for r, xr in zip(readings[n_live:], refs[n_live:]):
+        forces.append(fw.force_eslkf())  # the ES-LKF's force held before the sample
+        currents.append(fw.step(r, xr))
+        statuses.append(fw.status())
+    k_change = max(k for k in range(1, len(readings)) if readings[k] != readings[k - 1])
+    # The first change after init ends no measured interval; the others are 10 apart.
+    mean = expected_mean(device, [10] * (n_live // 10 - 2))
+    return np.array(currents), np.array(statuses), readings, np.array(forces), k_change, mean
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_a_run_along_which_the_current_grows_is_frozen_before_its_length_would_be(
+        make_firmware, real):
+    """The reference ramps away from a frozen reading, so the law's current grows: from
+    freeze_min_run on, the first sample whose current exceeds the current of the last change
+    by more than freeze_force/K_e is frozen (long before the run's length would be), and the
+    safe state follows from the next sample."""
+    device, fw = make_firmware(real=real)
+    currents, statuses, readings, forces, k_c, mean = _quiet_then_frozen(fw, device,
+                                                                         speed=20e-6)
+    push = device.freeze_force / device.K_e
+    run_min = device.freeze_min_run / device.Ts
+    grown = [k for k in range(k_c + 1, len(currents))
+             if k - k_c >= run_min and currents[k] - currents[k_c] > push]
+    k_det = grown[0]
+    frozen = np.flatnonzero(statuses & STATUS_FROZEN)
+    assert frozen[0] == k_det and k_det - k_c < freeze_threshold(device, mean) - 20
+    assert np.all(statuses[k_det:] & (STATUS_FROZEN | STATUS_FAULT))
+    hold = hold_current(device, currents[:k_det + 1], readings[:k_det + 1], 1e-6)
+    want = safe_currents(device, hold, forces[k_det + 1:k_det + 100])
+    np.testing.assert_allclose(currents[k_det + 1:k_det + 100], want, rtol=0,
+                               atol=1e-12 if real == "double" else 1e-6 * device.i_max)
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_a_run_along_which_the_current_falls_is_frozen_by_its_length_only(make_firmware, real):
+    """The reference ramps the other way, so the current falls along the frozen run (as it does
+    while a viscoelastic oocyte held still relaxes): only the run's length judges it frozen."""
+    device, fw = make_firmware(real=real)
+    currents, statuses, _, _, k_c, mean = _quiet_then_frozen(fw, device, speed=-20e-6)
+    frozen = np.flatnonzero(statuses & STATUS_FROZEN)
+    assert frozen[0] - k_c == math.ceil(freeze_threshold(device, mean))
+    assert np.max(currents[k_c + 1:frozen[0] + 1] - currents[k_c]) < 0.0
 
 
 @pytest.mark.parametrize("real", ["double", "float"])

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: f37546c7fcaad92a989d556642dd323659da780160e9e982facb0f038fd93c6c
+ * design.json SHA-256: 2a2c4e1d7056b90fdff290e9698e0ffb77804d4da6d0184c20bc2afa968f57c9
  * Real type: double
  *
  * Parameters (SI units):
@@ -39,6 +39,8 @@
  *     freeze_factor = 5.0
  *     freeze_mean_max = 0.025
  *     freeze_memory = 8.0
+ *     freeze_mean_start = 0.005
+ *     freeze_force = 6e-09
  *   [certificate]
  *     K_Oo_min = 0.0
  *     K_Oo_max = 0.05
@@ -55,12 +57,13 @@
  *     K_limit  = 0.05
  *     i_retract = 0.05
  *     retract_ramp = 0.2
+ *     F_free   = 2e-08
  *     hold_tau = 0.02
  */
 #include "virco.h"
 
 /* Parameter table of the numeric core, printed to round-trip exactly in double. */
-static const virco_real_t virco_p[76] = {
+static const virco_real_t virco_p[80] = {
     0.5298046039070492, /* [0] Ad_00: discrete observer matrix on the scaled state, row 0 column 0 */
     0.10349087955825223, /* [1] Ad_01: discrete observer matrix on the scaled state, row 0 column 1 */
     0.008044567305108736, /* [2] Ad_02: discrete observer matrix on the scaled state, row 0 column 2 */
@@ -103,40 +106,44 @@ static const virco_real_t virco_p[76] = {
     30.0, /* [39] freeze_min_n: shortest frozen run of identical readings [samples] */
     5.0, /* [40] freeze_factor: frozen run per mean interval between changes */
     25.0, /* [41] freeze_mean_max_n: largest mean interval counted [samples] */
-    0.125, /* [42] freeze_alpha: weight of the newest interval in the running mean */
-    -0.03188775510204082, /* [43] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
-    0.005, /* [44] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
-    -0.05, /* [45] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */
-    0.05, /* [46] hold_beta: weight of the newest current in the hold current, Ts/hold_tau */
-    20.0, /* [47] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
-    0.5349922439811376, /* [48] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
-    -1000.0000000000001, /* [49] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
-    -18.691859765265256, /* [50] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
-    1.0000610019259517, /* [51] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
-    0.057562179193285365, /* [52] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
-    0.0016667802478019882, /* [53] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
-    3.215140029643467e-05, /* [54] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
-    -0.1540005279350701, /* [55] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
-    0.0021066987069148333, /* [56] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
-    0.9909525500191105, /* [57] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
-    0.05756217919328535, /* [58] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
-    0.0016667802478019886, /* [59] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
-    -0.18061512548524178, /* [60] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
-    1.0, /* [61] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
-    0.0578247483771621, /* [62] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
-    -0.14759336097141873, /* [63] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
-    1.0, /* [64] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
-    -0.0538132047393, /* [65] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
-    1.0, /* [66] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
-    -0.143763586909, /* [67] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
-    0.023241796097965922, /* [68] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
-    0.1540005279350701, /* [69] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
-    0.8026543592229141, /* [70] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
-    0.18061512548524178, /* [71] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
-    0.14759336097141873, /* [72] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
-    0.0538132047393, /* [73] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
-    0.143763586909, /* [74] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
-    2.674961219905688e-08 /* [75] F_scale_e: ES-LKF force per scaled state es3 [N] */
+    5.0, /* [42] freeze_mean_start_n: mean interval between changes assumed at init [samples] */
+    0.0160857908847185, /* [43] freeze_push_i: growth of the current over a run of identical readings judged frozen, freeze_force/K_e [A] */
+    0.125, /* [44] freeze_alpha: weight of the newest interval in the running mean */
+    -0.03188775510204082, /* [45] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
+    0.005, /* [46] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
+    -0.05, /* [47] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */
+    0.05, /* [48] hold_beta: weight per sample of the newest current in the hold current, Ts/hold_tau */
+    20.0, /* [49] hold_n: samples after which the newest current is the whole hold current, hold_tau/Ts */
+    -0.7476743906106104, /* [50] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
+    20.0, /* [51] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
+    0.5349922439811376, /* [52] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
+    -1000.0000000000001, /* [53] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
+    -18.691859765265256, /* [54] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
+    1.0000610019259517, /* [55] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
+    0.057562179193285365, /* [56] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
+    0.0016667802478019882, /* [57] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
+    3.215140029643467e-05, /* [58] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
+    -0.1540005279350701, /* [59] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
+    0.0021066987069148333, /* [60] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
+    0.9909525500191105, /* [61] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
+    0.05756217919328535, /* [62] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
+    0.0016667802478019886, /* [63] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
+    -0.18061512548524178, /* [64] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
+    1.0, /* [65] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
+    0.0578247483771621, /* [66] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
+    -0.14759336097141873, /* [67] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
+    1.0, /* [68] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
+    -0.0538132047393, /* [69] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
+    1.0, /* [70] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
+    -0.143763586909, /* [71] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
+    0.023241796097965922, /* [72] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
+    0.1540005279350701, /* [73] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
+    0.8026543592229141, /* [74] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
+    0.18061512548524178, /* [75] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
+    0.14759336097141873, /* [76] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
+    0.0538132047393, /* [77] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
+    0.143763586909, /* [78] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
+    2.674961219905688e-08 /* [79] F_scale_e: ES-LKF force per scaled state es3 [N] */
 };
 
 /* Integer table of the numeric core: the limits of the counts. */
@@ -145,7 +152,7 @@ static const int32_t virco_ip[7] = {
     5, /* [1] reseed_frames: consistent returning readings that re-seed the observer */
     4, /* [2] reseed_frames_1: reseed_frames minus 1 */
     9, /* [3] max_rejected_1: self-inconsistent readings in a row that latch the fault, minus 1 */
-    16777216, /* [4] run_max: largest run of identical readings counted */
+    156, /* [4] run_max: largest run of identical readings counted */
     -16777216, /* [5] run_start: run of identical readings at init */
     200 /* [6] retract_ramp_n: samples of the safe state's ramp */
 };
@@ -155,7 +162,7 @@ static const int32_t virco_ip[7] = {
  * codegen/sx_printer.py: truth values as int, if_else as one select, literals in double,
  * every output stored after every input is read (so the state is updated in place), the
  * integer state and the status word computed as int and stored as int32_t to ires. */
-/* virco_core_step: (xs[14], ns[6] (integer, iarg[0]), x_meas[1], x_ref[1], p[76], ip[7] (integer, iarg[1])) -> (i[1], ns_next[6] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[9]): the 394 SX instructions
+/* virco_core_step: (xs[15], ns[6] (integer, iarg[0]), x_meas[1], x_ref[1], p[80], ip[7] (integer, iarg[1])) -> (i[1], ns_next[6] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[10]): the 416 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -171,34 +178,37 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t xs_7 = arg[0][7];
   const virco_real_t p_41 = arg[3][41];
   const int32_t ns_0 = iarg[0][0];
+  const virco_real_t p_43 = arg[3][43];
+  const virco_real_t p_29 = arg[3][29];
+  const virco_real_t p_27 = arg[3][27];
+  const virco_real_t xs_12 = arg[0][12];
+  const virco_real_t p_54 = arg[3][54];
   const virco_real_t xs_0 = arg[0][0];
-  const virco_real_t p_37 = arg[3][37];
+  const virco_real_t p_51 = arg[3][51];
+  const virco_real_t p_52 = arg[3][52];
+  const virco_real_t x_ref_0 = arg[2][0];
   const int32_t ns_1 = iarg[0][1];
+  const virco_real_t xs_5 = arg[0][5];
+  const virco_real_t p_53 = arg[3][53];
+  const virco_real_t p_28 = arg[3][28];
+  const virco_real_t xs_4 = arg[0][4];
+  const virco_real_t p_31 = arg[3][31];
+  const virco_real_t xs_2 = arg[0][2];
+  const virco_real_t xs_9 = arg[0][9];
+  const virco_real_t p_37 = arg[3][37];
   const int32_t ip_2 = iarg[1][2];
   const int32_t ns_2 = iarg[0][2];
   const int32_t ip_0 = iarg[1][0];
   const int32_t ip_3 = iarg[1][3];
   const int32_t ns_3 = iarg[0][3];
   const virco_real_t xs_8 = arg[0][8];
-  const virco_real_t p_45 = arg[3][45];
+  const virco_real_t p_47 = arg[3][47];
   const int32_t ip_6 = iarg[1][6];
   const int32_t ns_5 = iarg[0][5];
-  const virco_real_t p_44 = arg[3][44];
-  const virco_real_t p_29 = arg[3][29];
-  const virco_real_t p_27 = arg[3][27];
-  const virco_real_t xs_11 = arg[0][11];
-  const virco_real_t p_50 = arg[3][50];
-  const virco_real_t p_47 = arg[3][47];
-  const virco_real_t p_48 = arg[3][48];
-  const virco_real_t x_ref_0 = arg[2][0];
-  const virco_real_t xs_5 = arg[0][5];
-  const virco_real_t p_49 = arg[3][49];
-  const virco_real_t p_28 = arg[3][28];
-  const virco_real_t xs_4 = arg[0][4];
-  const virco_real_t p_31 = arg[3][31];
-  const virco_real_t xs_2 = arg[0][2];
+  const virco_real_t p_46 = arg[3][46];
   const int32_t ip_4 = iarg[1][4];
   const int32_t ip_1 = iarg[1][1];
+  const virco_real_t p_50 = arg[3][50];
   const virco_real_t p_0 = arg[3][0];
   const virco_real_t p_1 = arg[3][1];
   const virco_real_t xs_1 = arg[0][1];
@@ -219,7 +229,7 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_11 = arg[3][11];
   const virco_real_t p_20 = arg[3][20];
   const virco_real_t p_21 = arg[3][21];
-  const virco_real_t p_43 = arg[3][43];
+  const virco_real_t p_45 = arg[3][45];
   const virco_real_t p_12 = arg[3][12];
   const virco_real_t p_13 = arg[3][13];
   const virco_real_t p_14 = arg[3][14];
@@ -228,177 +238,185 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_23 = arg[3][23];
   const virco_real_t p_38 = arg[3][38];
   const virco_real_t p_30 = arg[3][30];
-  const virco_real_t p_42 = arg[3][42];
-  const virco_real_t p_46 = arg[3][46];
+  const virco_real_t p_44 = arg[3][44];
+  const virco_real_t p_48 = arg[3][48];
+  const virco_real_t p_49 = arg[3][49];
   const virco_real_t t24 = (xs_7 < p_41) ? xs_7 : p_41;
+  const int t47 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
+  const int t49 = 0 < ns_1;
+  const virco_real_t t52 = x_ref_0 - p_24;
+  const virco_real_t t58 = (t47 && (!t49)) ? (t52 * p_25) : xs_5;
+  const virco_real_t t40 = xs_0 + p_51;
+  const virco_real_t t42 = p_52 * xs_12;
+  const virco_real_t t43 = t40 + t42;
+  const int t60 = (xs_12 <= p_54) && (t43 < t58);
+  const virco_real_t t70 = t60 ? ((t43 < p_53) ? p_53 : t43) : t58;
+  const virco_real_t t71 = p_27 * t70;
+  const virco_real_t t74 = p_28 * xs_4;
+  const virco_real_t t75 = t71 + t74;
+  const virco_real_t t76 = p_27 * xs_0;
+  const virco_real_t t79 = p_31 * xs_2;
+  const virco_real_t t80 = t76 + t79;
+  const virco_real_t t81 = t75 - t80;
+  const virco_real_t t85 = -p_29;
+  const int t86 = t81 < t85;
+  const int t82 = p_29 < t81;
+  const virco_real_t t92 = t82 ? p_29 : (t86 ? t85 : t81);
   const int t8 = (p_35 <= x_meas_0) && (x_meas_0 <= p_36);
   const virco_real_t t10 = x_meas_0 - p_24;
   const virco_real_t t12 = t10 * p_25;
-  const virco_real_t t47 = t12 - xs_6;
-  const virco_real_t t50 = -t47;
-  const int t52 = (t8 && (t47 <= p_37)) && (t50 <= p_37);
-  const int t60 = t52 ? (ip_2 <= ns_2) : (ip_2 <= 0);
-  const int t81 = ip_6 <= ns_5;
-  const virco_real_t t85 = t81 ? ((virco_real_t)ip_6) : ((virco_real_t)ns_5);
-  const int t105 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
-  const int t43 = 0 < ns_1;
-  const virco_real_t t108 = x_ref_0 - p_24;
-  const virco_real_t t114 = (t105 && (!t43)) ? (t108 * p_25) : xs_5;
-  const virco_real_t t98 = xs_0 + p_47;
-  const virco_real_t t100 = p_48 * xs_11;
-  const virco_real_t t101 = t98 + t100;
-  const int t116 = (xs_11 <= p_50) && (t101 < t114);
-  const virco_real_t t126 = t116 ? ((t101 < p_49) ? p_49 : t101) : t114;
-  const virco_real_t t127 = p_27 * t126;
-  const virco_real_t t130 = p_28 * xs_4;
-  const virco_real_t t131 = t127 + t130;
-  const virco_real_t t132 = p_27 * xs_0;
-  const virco_real_t t135 = p_31 * xs_2;
-  const virco_real_t t136 = t132 + t135;
-  const virco_real_t t137 = t131 - t136;
-  const virco_real_t t141 = -p_29;
-  const int t142 = t137 < t141;
-  const int t138 = p_29 < t137;
+  const virco_real_t t111 = t12 - xs_6;
+  const virco_real_t t114 = -t111;
+  const int t116 = (t8 && (t111 <= p_37)) && (t114 <= p_37);
+  const int t124 = t116 ? (ip_2 <= ns_2) : (ip_2 <= 0);
+  const int t145 = ip_6 <= ns_5;
+  const virco_real_t t149 = t145 ? ((virco_real_t)ip_6) : ((virco_real_t)ns_5);
   const int t15 = t8 && (t12 == xs_6);
   const virco_real_t t25 = p_40 * t24;
   const virco_real_t t26 = p_39 + t25;
   const virco_real_t t29 = ((virco_real_t)ns_0) + 1.0;
-  const int t31 = t15 && (t26 <= t29);
-  const int t33 = t8 && (!t31);
-  const virco_real_t t35 = t12 - xs_0;
-  const virco_real_t t39 = -t35;
-  const int t41 = (t33 && (t35 <= p_37)) && (t39 <= p_37);
-  const int t61 = ((t43 && t33) && (!t41)) && t60;
-  const int t63 = !(t41 || t61);
-  const int t57 = !t52;
-  const int t70 = ip_3 <= ns_3;
-  const int t73 = (0 < ns_4) || ((t63 && (ip_0 <= ns_1)) || ((t8 && t57) && t70));
-  const int t75 = t73 || (t26 <= ((virco_real_t)ns_0));
-  const virco_real_t t78 = p_45 - xs_8;
-  const virco_real_t t87 = t85 * p_44;
-  const virco_real_t t88 = t78 * t87;
-  const virco_real_t t150 = t75 ? (xs_8 + t88) : (t138 ? p_29 : (t142 ? t141 : t137));
-  const virco_real_t t242 = t41 ? t12 : xs_0;
-  const virco_real_t t225 = p_0 * xs_0;
-  const virco_real_t t228 = p_1 * xs_1;
-  const virco_real_t t229 = t225 + t228;
-  const virco_real_t t231 = p_2 * xs_2;
-  const virco_real_t t232 = t229 + t231;
-  const virco_real_t t235 = p_3 * xs_3;
-  const virco_real_t t236 = t232 + t235;
-  const virco_real_t t238 = p_16 * t150;
-  const virco_real_t t243 = p_17 * t242;
-  const virco_real_t t244 = t238 + t243;
-  const virco_real_t t245 = t236 + t244;
-  const virco_real_t t247 = t61 ? t12 : t245;
-  const virco_real_t t266 = p_8 * xs_0;
-  const virco_real_t t268 = p_9 * xs_1;
-  const virco_real_t t269 = t266 + t268;
-  const virco_real_t t271 = p_10 * xs_2;
-  const virco_real_t t272 = t269 + t271;
-  const virco_real_t t274 = p_11 * xs_3;
-  const virco_real_t t275 = t272 + t274;
-  const virco_real_t t277 = p_20 * t150;
-  const virco_real_t t279 = p_21 * t242;
-  const virco_real_t t280 = t277 + t279;
-  const virco_real_t t281 = t275 + t280;
-  const virco_real_t t283 = t12 - t245;
-  const virco_real_t t284 = p_43 * t283;
-  const virco_real_t t288 = t61 ? (t281 + t284) : t281;
-  const virco_real_t t290 = p_12 * xs_0;
-  const virco_real_t t292 = p_13 * xs_1;
-  const virco_real_t t293 = t290 + t292;
-  const virco_real_t t295 = p_14 * xs_2;
-  const virco_real_t t296 = t293 + t295;
-  const virco_real_t t298 = p_15 * xs_3;
-  const virco_real_t t299 = t296 + t298;
-  const virco_real_t t301 = p_22 * t150;
-  const virco_real_t t303 = p_23 * t242;
-  const virco_real_t t304 = t301 + t303;
-  const virco_real_t t306 = t41 ? (t299 + t304) : 0.0;
-  const virco_real_t t307 = t126 - xs_0;
-  const virco_real_t t316 = p_30 * t307;
-  const virco_real_t t317 = xs_4 + t316;
-  const virco_real_t t321 = -p_38;
-  const int t91 = !t75;
-  const int t195 = t91 && (t138 || t142);
-  const virco_real_t t308 = t307 * t137;
-  const virco_real_t t330 = (t75 || (t195 && (0.0 < t308))) ? xs_4 : ((p_38 < t317) ? p_38 : ((t317 < t321) ? t321 : t317));
-  const virco_real_t t333 = t8 ? t12 : xs_6;
-  const int t335 = t8 && (!t15);
-  const virco_real_t t339 = t29 - xs_7;
-  const virco_real_t t340 = p_42 * t339;
-  const virco_real_t t345 = (t335 && (0 <= ns_0)) ? (xs_7 + t340) : xs_7;
-  const virco_real_t t348 = t150 - xs_8;
-  const virco_real_t t349 = p_46 * t348;
-  const virco_real_t t354 = (t335 && t91) ? (xs_8 + t349) : xs_8;
-  res[0][0] = t150;
+  const virco_real_t t94 = t92 - xs_9;
+  const int t98 = t15 && ((t26 <= t29) || ((p_39 <= t29) && (p_43 < t94)));
+  const int t100 = t8 && (!t98);
+  const virco_real_t t101 = t12 - xs_0;
+  const virco_real_t t105 = -t101;
+  const int t107 = (t100 && (t101 <= p_37)) && (t105 <= p_37);
+  const int t125 = ((t49 && t100) && (!t107)) && t124;
+  const int t127 = !(t107 || t125);
+  const int t121 = !t116;
+  const int t134 = ip_3 <= ns_3;
+  const int t137 = (0 < ns_4) || ((t127 && (ip_0 <= ns_1)) || ((t8 && t121) && t134));
+  const int t139 = t137 || (t26 <= ((virco_real_t)ns_0));
+  const virco_real_t t142 = p_47 - xs_8;
+  const virco_real_t t151 = t149 * p_46;
+  const virco_real_t t152 = t142 * t151;
+  const virco_real_t t157 = t139 ? (xs_8 + t152) : t92;
+  const virco_real_t t252 = t107 ? t12 : xs_0;
+  const virco_real_t t235 = p_0 * xs_0;
+  const virco_real_t t238 = p_1 * xs_1;
+  const virco_real_t t239 = t235 + t238;
+  const virco_real_t t241 = p_2 * xs_2;
+  const virco_real_t t242 = t239 + t241;
+  const virco_real_t t245 = p_3 * xs_3;
+  const virco_real_t t246 = t242 + t245;
+  const virco_real_t t248 = p_16 * t157;
+  const virco_real_t t253 = p_17 * t252;
+  const virco_real_t t254 = t248 + t253;
+  const virco_real_t t255 = t246 + t254;
+  const virco_real_t t257 = t125 ? t12 : t255;
+  const virco_real_t t276 = p_8 * xs_0;
+  const virco_real_t t278 = p_9 * xs_1;
+  const virco_real_t t279 = t276 + t278;
+  const virco_real_t t281 = p_10 * xs_2;
+  const virco_real_t t282 = t279 + t281;
+  const virco_real_t t284 = p_11 * xs_3;
+  const virco_real_t t285 = t282 + t284;
+  const virco_real_t t287 = p_20 * t157;
+  const virco_real_t t289 = p_21 * t252;
+  const virco_real_t t290 = t287 + t289;
+  const virco_real_t t291 = t285 + t290;
+  const virco_real_t t293 = t12 - t255;
+  const virco_real_t t294 = p_45 * t293;
+  const virco_real_t t298 = t125 ? (t291 + t294) : t291;
+  const virco_real_t t300 = p_12 * xs_0;
+  const virco_real_t t302 = p_13 * xs_1;
+  const virco_real_t t303 = t300 + t302;
+  const virco_real_t t305 = p_14 * xs_2;
+  const virco_real_t t306 = t303 + t305;
+  const virco_real_t t308 = p_15 * xs_3;
+  const virco_real_t t309 = t306 + t308;
+  const virco_real_t t311 = p_22 * t157;
+  const virco_real_t t313 = p_23 * t252;
+  const virco_real_t t314 = t311 + t313;
+  const virco_real_t t316 = t107 ? (t309 + t314) : 0.0;
+  const virco_real_t t317 = t70 - xs_0;
+  const virco_real_t t326 = p_30 * t317;
+  const virco_real_t t327 = xs_4 + t326;
+  const virco_real_t t331 = -p_38;
+  const int t155 = !t139;
+  const int t205 = t155 && (t82 || t86);
+  const virco_real_t t318 = t317 * t81;
+  const virco_real_t t340 = (t139 || (t205 && (0.0 < t318))) ? xs_4 : ((p_38 < t327) ? p_38 : ((t327 < t331) ? t331 : t327));
+  const virco_real_t t343 = t8 ? t12 : xs_6;
+  const int t345 = t8 && (!t15);
+  const int t347 = t345 && (0 <= ns_0);
+  const virco_real_t t349 = t29 - xs_7;
+  const virco_real_t t350 = p_44 * t349;
+  const virco_real_t t355 = t347 ? (xs_7 + t350) : xs_7;
+  const virco_real_t t363 = (t29 < p_49) ? t29 : p_49;
+  const virco_real_t t364 = p_48 * t363;
+  const virco_real_t t365 = t157 - xs_8;
+  const virco_real_t t366 = t364 * t365;
+  const virco_real_t t371 = (t347 && t155) ? (xs_8 + t366) : xs_8;
+  const virco_real_t t375 = t345 ? t157 : xs_9;
+  res[0][0] = t157;
   const int i29 = ns_0 + 1;
-  const int i156 = (ip_4 <= ns_0) ? ip_4 : i29;
-  const int i157 = t15 ? i156 : 0;
-  const int i161 = t8 ? i157 : ns_0;
-  ires[0][0] = (int32_t)(i161);
-  const int i165 = ns_1 + 1;
-  const int i167 = (ip_0 < ns_1) ? ns_1 : i165;
-  const int i168 = t63 ? i167 : 0;
-  ires[0][1] = (int32_t)(i168);
-  const int i173 = ns_2 + 1;
-  const int i175 = (ip_1 <= ns_2) ? ip_1 : i173;
-  const int i178 = t52 ? i175 : 1;
-  const int i179 = t33 ? i178 : 0;
-  ires[0][2] = (int32_t)(i179);
-  const int i182 = ns_3 + 1;
-  const int i184 = t70 ? ns_3 : i182;
-  const int i185 = t57 ? i184 : 0;
-  const int i188 = t8 ? i185 : ns_3;
-  ires[0][3] = (int32_t)(i188);
-  const int i189 = t73 ? 1 : 0;
-  ires[0][4] = (int32_t)(i189);
-  const int i190 = ns_5 + 1;
-  const int i192 = t81 ? ip_6 : i190;
-  const int i193 = t75 ? i192 : 0;
-  ires[0][5] = (int32_t)(i193);
-  const int i196 = t195 ? 1 : 0;
-  const int i198 = t63 ? 2 : 0;
-  const int i199 = i196 + i198;
-  const int i202 = (!t105) ? 4 : 0;
-  const int i203 = i199 + i202;
-  const int i205 = t73 ? 8 : 0;
-  const int i206 = i203 + i205;
-  const int i208 = t31 ? 16 : 0;
+  const int i161 = t98 ? ip_4 : i29;
+  const int i162 = t15 ? i161 : 0;
+  const int i166 = t8 ? i162 : ns_0;
+  ires[0][0] = (int32_t)(i166);
+  const int i170 = ns_1 + 1;
+  const int i172 = (ip_0 < ns_1) ? ns_1 : i170;
+  const int i173 = t127 ? i172 : 0;
+  ires[0][1] = (int32_t)(i173);
+  const int i178 = ns_2 + 1;
+  const int i180 = (ip_1 <= ns_2) ? ip_1 : i178;
+  const int i183 = t116 ? i180 : 1;
+  const int i184 = t100 ? i183 : 0;
+  ires[0][2] = (int32_t)(i184);
+  const int i187 = ns_3 + 1;
+  const int i189 = t134 ? ns_3 : i187;
+  const int i190 = t121 ? i189 : 0;
+  const int i193 = t8 ? i190 : ns_3;
+  ires[0][3] = (int32_t)(i193);
+  const int i194 = t137 ? 1 : 0;
+  ires[0][4] = (int32_t)(i194);
+  const int i200 = ns_5 + 1;
+  const int i202 = ((p_50 < xs_12) || t145) ? ip_6 : i200;
+  const int i203 = t139 ? i202 : 0;
+  ires[0][5] = (int32_t)(i203);
+  const int i206 = t205 ? 1 : 0;
+  const int i208 = t127 ? 2 : 0;
   const int i209 = i206 + i208;
-  const int i211 = t61 ? 32 : 0;
-  const int i212 = i209 + i211;
-  const int i215 = (t116 && t91) ? 64 : 0;
-  const int i216 = i212 + i215;
-  ires[1][0] = (int32_t)(i216);
-  const int i219 = t61 ? -1 : 0;
-  const int i221 = t41 ? 1 : i219;
-  ires[2][0] = (int32_t)(i221);
-  res[1][0] = t247;
-  const virco_real_t t249 = p_4 * xs_0;
-  const virco_real_t t251 = p_5 * xs_1;
-  const virco_real_t t252 = t249 + t251;
-  const virco_real_t t254 = p_6 * xs_2;
-  const virco_real_t t255 = t252 + t254;
-  const virco_real_t t257 = p_7 * xs_3;
-  const virco_real_t t258 = t255 + t257;
-  const virco_real_t t260 = p_18 * t150;
-  const virco_real_t t262 = p_19 * t242;
-  const virco_real_t t263 = t260 + t262;
-  const virco_real_t t264 = t258 + t263;
-  res[1][1] = t264;
-  res[1][2] = t288;
-  res[1][3] = t306;
-  res[1][4] = t330;
-  res[1][5] = t114;
-  res[1][6] = t333;
-  res[1][7] = t345;
-  res[1][8] = t354;
+  const int i212 = (!t47) ? 4 : 0;
+  const int i213 = i209 + i212;
+  const int i215 = t137 ? 8 : 0;
+  const int i216 = i213 + i215;
+  const int i218 = t98 ? 16 : 0;
+  const int i219 = i216 + i218;
+  const int i221 = t125 ? 32 : 0;
+  const int i222 = i219 + i221;
+  const int i225 = (t60 && t155) ? 64 : 0;
+  const int i226 = i222 + i225;
+  ires[1][0] = (int32_t)(i226);
+  const int i229 = t125 ? -1 : 0;
+  const int i231 = t107 ? 1 : i229;
+  ires[2][0] = (int32_t)(i231);
+  res[1][0] = t257;
+  const virco_real_t t259 = p_4 * xs_0;
+  const virco_real_t t261 = p_5 * xs_1;
+  const virco_real_t t262 = t259 + t261;
+  const virco_real_t t264 = p_6 * xs_2;
+  const virco_real_t t265 = t262 + t264;
+  const virco_real_t t267 = p_7 * xs_3;
+  const virco_real_t t268 = t265 + t267;
+  const virco_real_t t270 = p_18 * t157;
+  const virco_real_t t272 = p_19 * t252;
+  const virco_real_t t273 = t270 + t272;
+  const virco_real_t t274 = t268 + t273;
+  res[1][1] = t274;
+  res[1][2] = t298;
+  res[1][3] = t316;
+  res[1][4] = t340;
+  res[1][5] = t58;
+  res[1][6] = t343;
+  res[1][7] = t355;
+  res[1][8] = t371;
+  res[1][9] = t375;
   return 0;
 }
 
-/* virco_core_init: (x_meas[1], p[76], ip[7] (integer, iarg[0])) -> (xs[14], ns[6] (integer, ires[0]), status[1] (integer, ires[1])): the 41 SX instructions
+/* virco_core_init: (x_meas[1], p[80], ip[7] (integer, iarg[0])) -> (xs[15], ns[6] (integer, ires[0]), status[1] (integer, ires[1])): the 42 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -407,7 +425,7 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_36 = arg[1][36];
   const virco_real_t p_24 = arg[1][24];
   const virco_real_t p_25 = arg[1][25];
-  const virco_real_t p_41 = arg[1][41];
+  const virco_real_t p_42 = arg[1][42];
   const int32_t ip_5 = iarg[0][5];
   const int t6 = (p_35 <= x_meas_0) && (x_meas_0 <= p_36);
   const virco_real_t t8 = x_meas_0 - p_24;
@@ -419,13 +437,14 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   res[0][4] = 0.0;
   res[0][5] = t11;
   res[0][6] = t11;
-  res[0][7] = p_41;
+  res[0][7] = p_42;
   res[0][8] = 0.0;
-  res[0][9] = t11;
-  res[0][10] = 0.0;
+  res[0][9] = 0.0;
+  res[0][10] = t11;
   res[0][11] = 0.0;
   res[0][12] = 0.0;
-  res[0][13] = t11;
+  res[0][13] = 0.0;
+  res[0][14] = t11;
   ires[0][0] = (int32_t)(ip_5);
   ires[0][1] = (int32_t)(0);
   ires[0][2] = (int32_t)(0);
@@ -439,7 +458,7 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   return 0;
 }
 
-/* virco_core_estimates: (xs[14], p[76]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
+/* virco_core_estimates: (xs[15], p[80]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -455,8 +474,8 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t p_33 = arg[1][33];
   const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_34 = arg[1][34];
-  const virco_real_t p_75 = arg[1][75];
-  const virco_real_t xs_11 = arg[0][11];
+  const virco_real_t p_79 = arg[1][79];
+  const virco_real_t xs_12 = arg[0][12];
   const virco_real_t t3 = p_27 * xs_0;
   const virco_real_t t6 = p_31 * xs_2;
   const virco_real_t t7 = t3 + t6;
@@ -470,12 +489,12 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t t19 = p_34 * xs_2;
   const virco_real_t t20 = t17 + t19;
   res[2][0] = t20;
-  const virco_real_t t23 = p_75 * xs_11;
+  const virco_real_t t23 = p_79 * xs_12;
   res[3][0] = t23;
   return 0;
 }
 
-/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[76]) -> (es_next[5]): the 99 SX instructions
+/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[80]) -> (es_next[5]): the 99 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -484,85 +503,85 @@ static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const 
   const virco_real_t x_meas_0 = arg[2][0];
   const virco_real_t p_24 = arg[3][24];
   const virco_real_t p_25 = arg[3][25];
-  const virco_real_t p_51 = arg[3][51];
-  const virco_real_t es_0 = arg[0][0];
-  const virco_real_t p_52 = arg[3][52];
-  const virco_real_t es_1 = arg[0][1];
-  const virco_real_t p_53 = arg[3][53];
-  const virco_real_t es_2 = arg[0][2];
-  const virco_real_t p_54 = arg[3][54];
-  const virco_real_t es_3 = arg[0][3];
   const virco_real_t p_55 = arg[3][55];
-  const virco_real_t es_4 = arg[0][4];
-  const virco_real_t p_68 = arg[3][68];
-  const virco_real_t i_0 = arg[1][0];
-  const virco_real_t p_69 = arg[3][69];
+  const virco_real_t es_0 = arg[0][0];
   const virco_real_t p_56 = arg[3][56];
+  const virco_real_t es_1 = arg[0][1];
   const virco_real_t p_57 = arg[3][57];
+  const virco_real_t es_2 = arg[0][2];
   const virco_real_t p_58 = arg[3][58];
+  const virco_real_t es_3 = arg[0][3];
   const virco_real_t p_59 = arg[3][59];
+  const virco_real_t es_4 = arg[0][4];
+  const virco_real_t p_72 = arg[3][72];
+  const virco_real_t i_0 = arg[1][0];
+  const virco_real_t p_73 = arg[3][73];
   const virco_real_t p_60 = arg[3][60];
-  const virco_real_t p_70 = arg[3][70];
-  const virco_real_t p_71 = arg[3][71];
   const virco_real_t p_61 = arg[3][61];
   const virco_real_t p_62 = arg[3][62];
   const virco_real_t p_63 = arg[3][63];
-  const virco_real_t p_72 = arg[3][72];
   const virco_real_t p_64 = arg[3][64];
+  const virco_real_t p_74 = arg[3][74];
+  const virco_real_t p_75 = arg[3][75];
   const virco_real_t p_65 = arg[3][65];
-  const virco_real_t p_73 = arg[3][73];
   const virco_real_t p_66 = arg[3][66];
   const virco_real_t p_67 = arg[3][67];
-  const virco_real_t p_74 = arg[3][74];
+  const virco_real_t p_76 = arg[3][76];
+  const virco_real_t p_68 = arg[3][68];
+  const virco_real_t p_69 = arg[3][69];
+  const virco_real_t p_77 = arg[3][77];
+  const virco_real_t p_70 = arg[3][70];
+  const virco_real_t p_71 = arg[3][71];
+  const virco_real_t p_78 = arg[3][78];
   const virco_real_t t5 = x_meas_0 - p_24;
   const virco_real_t t7 = t5 * p_25;
   const virco_real_t t37 = (0 < flags_0) ? t7 : es_4;
   const int t2 = flags_0 < 0;
-  const virco_real_t t12 = p_51 * es_0;
-  const virco_real_t t15 = p_52 * es_1;
+  const virco_real_t t12 = p_55 * es_0;
+  const virco_real_t t15 = p_56 * es_1;
   const virco_real_t t16 = t12 + t15;
-  const virco_real_t t19 = p_53 * es_2;
+  const virco_real_t t19 = p_57 * es_2;
   const virco_real_t t20 = t16 + t19;
-  const virco_real_t t23 = p_54 * es_3;
+  const virco_real_t t23 = p_58 * es_3;
   const virco_real_t t24 = t20 + t23;
-  const virco_real_t t27 = p_55 * es_4;
+  const virco_real_t t27 = p_59 * es_4;
   const virco_real_t t28 = t24 + t27;
-  const virco_real_t t31 = p_68 * i_0;
-  const virco_real_t t38 = p_69 * t37;
+  const virco_real_t t31 = p_72 * i_0;
+  const virco_real_t t38 = p_73 * t37;
   const virco_real_t t39 = t31 + t38;
   const virco_real_t t42 = t2 ? t7 : (t28 + t39);
-  const virco_real_t t83 = p_66 * es_0;
-  const virco_real_t t85 = p_67 * es_4;
+  const virco_real_t t83 = p_70 * es_0;
+  const virco_real_t t85 = p_71 * es_4;
   const virco_real_t t86 = t83 + t85;
-  const virco_real_t t88 = p_74 * t37;
+  const virco_real_t t88 = p_78 * t37;
   const virco_real_t t91 = t2 ? t7 : (t86 + t88);
   res[0][0] = t42;
-  const virco_real_t t44 = p_56 * es_0;
-  const virco_real_t t46 = p_57 * es_1;
+  const virco_real_t t44 = p_60 * es_0;
+  const virco_real_t t46 = p_61 * es_1;
   const virco_real_t t47 = t44 + t46;
-  const virco_real_t t49 = p_58 * es_2;
+  const virco_real_t t49 = p_62 * es_2;
   const virco_real_t t50 = t47 + t49;
-  const virco_real_t t52 = p_59 * es_3;
+  const virco_real_t t52 = p_63 * es_3;
   const virco_real_t t53 = t50 + t52;
-  const virco_real_t t55 = p_60 * es_4;
+  const virco_real_t t55 = p_64 * es_4;
   const virco_real_t t56 = t53 + t55;
-  const virco_real_t t58 = p_70 * i_0;
-  const virco_real_t t60 = p_71 * t37;
+  const virco_real_t t58 = p_74 * i_0;
+  const virco_real_t t60 = p_75 * t37;
   const virco_real_t t61 = t58 + t60;
   const virco_real_t t62 = t56 + t61;
   res[0][1] = t62;
-  const virco_real_t t64 = p_61 * es_2;
-  const virco_real_t t66 = p_62 * es_3;
+  const virco_real_t t64 = p_65 * es_2;
+  const virco_real_t t66 = p_66 * es_3;
   const virco_real_t t67 = t64 + t66;
-  const virco_real_t t69 = p_63 * es_4;
+  const virco_real_t t69 = p_67 * es_4;
   const virco_real_t t70 = t67 + t69;
-  const virco_real_t t72 = p_72 * t37;
+  const virco_real_t t72 = p_76 * t37;
   const virco_real_t t73 = t70 + t72;
   res[0][2] = t73;
-  const virco_real_t t75 = p_64 * es_3;
-  const virco_real_t t77 = p_65 * es_4;
+  const virco_real_t t75 = p_68 * es_3;
+  const virco_real_t t77 = p_69 * es_4;
   const virco_real_t t78 = t75 + t77;
-  const virco_real_t t80 = p_73 * t37;
+  const virco_real_t t80 = p_77 * t37;
   const virco_real_t t81 = t78 + t80;
   res[0][3] = t81;
   res[0][4] = t91;
@@ -623,12 +642,12 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
         const virco_real_t *earg[4];
         virco_real_t *eres[1];
         const int32_t *eiarg[1];
-        earg[0] = &c->xs[9];
+        earg[0] = &c->xs[10];
         earg[1] = &current;
         earg[2] = &x_meas;
         earg[3] = virco_p;
         eiarg[0] = flags;
-        eres[0] = &c->xs[9];
+        eres[0] = &c->xs[10];
         (void)(virco_core_eslkf(earg, eres, eiarg, NULL));
     }
     c->status = (uint32_t)status; /* a sum of VIRCO_STATUS_* bits */

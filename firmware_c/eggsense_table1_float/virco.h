@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: d0a841146712d6923e7282a35639485f5b0c118ee0c78a1413b88255fc6de370
+ * design.json SHA-256: 9835540f10747370329e728f148c8f89a49f4c00d298f8b586fec6e9a8d50a64
  * Real type: float
  *
  * Parameters (SI units):
@@ -39,6 +39,8 @@
  *     freeze_factor = 5.0
  *     freeze_mean_max = 0.025
  *     freeze_memory = 8.0
+ *     freeze_mean_start = 0.005
+ *     freeze_force = 6e-09
  *   [certificate]
  *     K_Oo_min = 0.0
  *     K_Oo_max = 0.05
@@ -55,6 +57,7 @@
  *     K_limit  = 0.05
  *     i_retract = 0.05
  *     retract_ramp = 0.2
+ *     F_free   = 2e-08
  *     hold_tau = 0.02
  */
 #ifndef VIRCO_H
@@ -84,7 +87,7 @@ typedef float virco_real_t;
 #define VIRCO_STATUS_REF_REJECTED 0x04u
 /* latched beyond max_dropout without a used reading or after max_rejected self-inconsistent readings: the safe state (the hold current ramped to -i_retract) until virco_init */
 #define VIRCO_STATUS_FAULT 0x08u
-/* the camera reading is judged frozen (identical far longer than its recent intervals between changes); the observer coasts */
+/* the camera reading is judged frozen (identical far longer than its recent intervals between changes, or while the law's push grew by more than freeze_force); the observer coasts */
 #define VIRCO_STATUS_FROZEN 0x10u
 /* the coasting observer re-seeded itself from consistent returning readings (bumpless) */
 #define VIRCO_STATUS_RESEEDED 0x20u
@@ -107,13 +110,14 @@ struct virco {
      *   xs[6] ys: last valid (x^m - x_u)/x_scale
      *   xs[7] run_mean: running mean interval between changing readings [samples]
      *   xs[8] i_hold: hold current, the running average of the current over the samples whose reading changed [A]
-     *   xs[9] es1: (x - x_u)/x_scale
-     *   xs[10] es2: v/(w_f x_scale)
-     *   xs[11] es3: F_Oo/(m w_f^2 x_scale)
-     *   xs[12] es4: dF_Oo/(m w_f^3 x_scale)
-     *   xs[13] es5: (x(t_k-1) - x_u)/x_scale
+     *   xs[9] i_change: current of the last sample whose reading changed [A]
+     *   xs[10] es1: (x - x_u)/x_scale
+     *   xs[11] es2: v/(w_f x_scale)
+     *   xs[12] es3: F_Oo/(m w_f^2 x_scale)
+     *   xs[13] es4: dF_Oo/(m w_f^3 x_scale)
+     *   xs[14] es5: (x(t_k-1) - x_u)/x_scale
      */
-    virco_real_t xs[14];
+    virco_real_t xs[15];
     /* Integer state, exact in either real type:
      *   ns[0] n_same: consecutive valid readings equal to the one before
      *   ns[1] n_coast: consecutive samples without a used reading

@@ -46,13 +46,14 @@ void virco_init(virco_t *c, virco_real_t x_meas)
     c->xs[4] = R(0.0);
     c->xs[5] = start;
     c->xs[6] = start;
-    c->xs[7] = H_FREEZE_MEAN_MAX_N;
+    c->xs[7] = H_FREEZE_MEAN_START_N;
     c->xs[8] = R(0.0); /* no hold current learnt yet */
-    c->xs[9] = start; /* the ES-LKF: at rest, no force, one frame of latency */
-    c->xs[10] = R(0.0);
+    c->xs[9] = R(0.0); /* the current at the last change: the bumpless start's */
+    c->xs[10] = start; /* the ES-LKF: at rest, no force, one frame of latency */
     c->xs[11] = R(0.0);
     c->xs[12] = R(0.0);
-    c->xs[13] = start;
+    c->xs[13] = R(0.0);
+    c->xs[14] = start;
     c->ns[0] = H_RUN_START; /* not frozen before the reading first changed */
     c->ns[1] = 0;
     c->ns[2] = 0;
@@ -67,18 +68,33 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     virco_real_t *s = c->xs;
     int32_t *n = c->ns;
     const virco_real_t z0 = s[0], z1 = s[1], z2 = s[2], z3 = s[3], q = s[4];
-    const virco_real_t ys = s[6], mean = s[7], hold = s[8];
-    const virco_real_t e0 = s[9], e1 = s[10], e2 = s[11], e3 = s[12], e4 = s[13];
+    const virco_real_t ys = s[6], mean = s[7], hold = s[8], chg = s[9];
+    const virco_real_t e0 = s[10], e1 = s[11], e2 = s[12], e3 = s[13], e4 = s[14];
     /* Every comparison with NaN is false: NaN and +-inf fail these range tests. */
     const int valid = x_meas >= H_X_MIN && x_meas <= H_X_MAX;
     const virco_real_t dmeas = x_meas * H_INV_X_SCALE;
     const int coasting = n[1] > 0;
+    /* The law's demand first: the state held and the reference are all it needs, and the
+     * frozen-camera detector reads it. Blind in the previous sample (or an impossible
+     * reference): hold the reference. */
+    const int ref_ok = x_ref >= H_X_MIN && x_ref <= H_X_MAX;
+    const virco_real_t dref = (ref_ok && !coasting) ? x_ref * H_INV_X_SCALE : s[5];
+    /* Force limit: armed at F_max/2 on the oocyte, the reference capped at the position plus
+     * the force headroom over K_limit (and kept in the field of view). */
+    const virco_real_t cap = (z0 + H_CAP_A) + H_CAP_B * e2;
+    const int limited = e2 <= H_ARM_S && cap < dref;
+    const virco_real_t deff = limited ? (cap < H_DX_MIN ? H_DX_MIN : cap) : dref;
+    const virco_real_t u = (H_KFF_S * deff + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
+    const virco_real_t lim = u > H_I_MAX ? H_I_MAX : (u < -H_I_MAX ? -H_I_MAX : u);
     const int same = valid && dmeas == ys;
     const virco_real_t run = (virco_real_t)n[0] + R(1.0);
-    /* Frozen: a run of identical readings far longer than the recent intervals. */
+    /* Frozen: a run of identical readings far longer than the recent intervals, or, once it is
+     * freeze_min_run long, along which the law's current grew more than a still indenter
+     * allows. */
     const virco_real_t threshold = H_FREEZE_MIN_N + H_FREEZE_FACTOR
                                    * (mean < H_FREEZE_MEAN_MAX_N ? mean : H_FREEZE_MEAN_MAX_N);
-    const int frozen = same && threshold <= run;
+    const int frozen = same && (threshold <= run
+                                || (H_FREEZE_MIN_N <= run && lim - chg > H_FREEZE_PUSH_I));
     /* Frozen in the previous sample: the safe state (the observer was misled by the run). */
     const int off_frozen = threshold <= (virco_real_t)n[0];
     const int fresh = valid && !frozen;
@@ -92,17 +108,9 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const int bad_limit = valid && !consistent && n[3] >= H_MAX_REJECTED_1;
     const int fault = n[4] > 0 || (!use && n[1] >= H_MAX_DROPOUT_N) || bad_limit;
     const int off = fault || off_frozen; /* the safe state */
-    const int ref_ok = x_ref >= H_X_MIN && x_ref <= H_X_MAX;
-    virco_real_t dref, cap, deff, u, i, e, qn, y, ye, p0, p2;
-    int saturated, limited;
+    virco_real_t i, e, qn, y, ye, p0, p2;
+    int saturated;
 
-    dref = (ref_ok && !coasting) ? x_ref * H_INV_X_SCALE : s[5];
-    /* Force limit: armed at F_max/2 on the oocyte, the reference capped at the position plus
-     * the force headroom over K_limit (and kept in the field of view). */
-    cap = (z0 + H_CAP_A) + H_CAP_B * e2;
-    limited = e2 <= H_ARM_S && cap < dref;
-    deff = limited ? (cap < H_DX_MIN ? H_DX_MIN : cap) : dref;
-    u = (H_KFF_S * deff + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
     saturated = !off;
     if (off) {
         /* The safe state: from the hold current to -i_retract; the observer keeps estimating. */
@@ -143,28 +151,34 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     /* The ES-LKF: corrected by a near reading, coasting otherwise; a re-seed moves its
      * positions to the reading. */
     ye = near ? dmeas : e4;
-    s[9] = reseed ? dmeas
+    s[10] = reseed ? dmeas
                   : ((((H_AE_00 * e0 + H_AE_01 * e1) + H_AE_02 * e2) + H_AE_03 * e3) + H_AE_04 * e4)
                     + (H_BE_00 * i + H_BE_01 * ye);
-    s[10] = ((((H_AE_10 * e0 + H_AE_11 * e1) + H_AE_12 * e2) + H_AE_13 * e3) + H_AE_14 * e4)
+    s[11] = ((((H_AE_10 * e0 + H_AE_11 * e1) + H_AE_12 * e2) + H_AE_13 * e3) + H_AE_14 * e4)
            + (H_BE_10 * i + H_BE_11 * ye);
-    s[11] = ((H_AE_22 * e2 + H_AE_23 * e3) + H_AE_24 * e4) + H_BE_21 * ye;
-    s[12] = (H_AE_33 * e3 + H_AE_34 * e4) + H_BE_31 * ye;
-    s[13] = reseed ? dmeas : (H_AE_40 * e0 + H_AE_44 * e4) + H_BE_41 * ye;
-    if (valid && !same && !off) {
-        s[8] = hold + H_HOLD_BETA * (i - hold); /* learnt where the reading changed */
+    s[12] = ((H_AE_22 * e2 + H_AE_23 * e3) + H_AE_24 * e4) + H_BE_21 * ye;
+    s[13] = (H_AE_33 * e3 + H_AE_34 * e4) + H_BE_31 * ye;
+    s[14] = reseed ? dmeas : (H_AE_40 * e0 + H_AE_44 * e4) + H_BE_41 * ye;
+    if (valid && !same && n[0] >= 0 && !off) {
+        /* learnt where the reading changed, over time: weighted by the run it ended */
+        s[8] = hold + (H_HOLD_BETA * (run < H_HOLD_N ? run : H_HOLD_N)) * (i - hold);
+    }
+    if (valid && !same) {
+        s[9] = i;
     }
     if (valid) {
         s[6] = dmeas;
         s[7] = (same || n[0] < 0) ? mean : mean + H_FREEZE_ALPHA * (run - mean);
-        n[0] = same ? (n[0] >= H_RUN_MAX ? H_RUN_MAX : n[0] + 1) : 0;
+        /* A frozen run counts the most (past every threshold) until the reading changes. */
+        n[0] = same ? (frozen ? H_RUN_MAX : n[0] + 1) : 0;
         n[3] = consistent ? 0 : (n[3] >= H_MAX_REJECTED_1 ? n[3] : n[3] + 1);
     }
     n[1] = use ? 0 : (n[1] > H_MAX_DROPOUT_N ? n[1] : n[1] + 1);
     n[2] = fresh ? (consistent ? (n[2] >= H_RESEED_FRAMES ? H_RESEED_FRAMES : n[2] + 1) : 1)
                  : 0;
     n[4] = fault ? 1 : 0;
-    n[5] = off ? (n[5] >= H_RETRACT_RAMP_N ? H_RETRACT_RAMP_N : n[5] + 1) : 0;
+    /* No oocyte held back (ES-LKF force below F_free): the ramp ends after its first sample. */
+    n[5] = off ? ((e2 > H_FREE_S || n[5] >= H_RETRACT_RAMP_N) ? H_RETRACT_RAMP_N : n[5] + 1) : 0;
     c->status = (saturated ? VIRCO_STATUS_SATURATED : 0u)
                 | (use ? 0u : VIRCO_STATUS_MEAS_REJECTED)
                 | (ref_ok ? 0u : VIRCO_STATUS_REF_REJECTED)
@@ -192,7 +206,7 @@ virco_real_t virco_force_estimate(const virco_t *c)
 
 virco_real_t virco_force_eslkf(const virco_t *c)
 {
-    return H_F_SCALE_E * c->xs[11];
+    return H_F_SCALE_E * c->xs[12];
 }
 
 uint32_t virco_status(const virco_t *c)

@@ -27,11 +27,12 @@ EXPECTED = frozenset(
     + [f"Bd_{r}{c}" for r in range(4) for c in range(2)]
     + ["x_u", "inv_x_scale", "x_scale", "Kff_s", "K_i_s", "i_max", "Ts", "cI_02", "cF_00",
        "cF_01", "cF_02", "x_min", "x_max", "max_jump_s", "qs_max", "freeze_min_n",
-       "freeze_factor", "freeze_mean_max_n", "freeze_alpha", "reseed_z3",
+       "freeze_factor", "freeze_mean_max_n", "freeze_alpha", "freeze_mean_start_n",
+       "freeze_push_i", "reseed_z3",
        # The force limit and the ES-LKF with one frame of latency (its structural zeros).
        "cap_a", "cap_b", "dx_min", "arm_s", "F_scale_e",
        # The safe state's ramp.
-       "inv_retract_ramp_n", "i_retract_end", "hold_beta"]
+       "inv_retract_ramp_n", "i_retract_end", "hold_beta", "hold_n", "free_s"]
     + [f"Ae_{r}{c}" for r, c in ((0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (1, 0), (1, 1), (1, 2),
                                  (1, 3), (1, 4), (2, 2), (2, 3), (2, 4), (3, 3), (3, 4), (4, 0),
                                  (4, 4))]
