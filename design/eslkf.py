@@ -31,6 +31,7 @@ of order ``w_f`` or ``K_m/(m w_f)``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import casadi as ca
 import numpy as np
@@ -115,6 +116,13 @@ class ESLKF:
     B_s: np.ndarray
     poles: np.ndarray
 
+    def __post_init__(self):
+        # One filter serves every caller of make_eslkf with the same device: read-only.
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+
     @property
     def n(self) -> int:
         return self.A.shape[0]
@@ -141,7 +149,37 @@ class ESLKF:
 
 
 def make_eslkf(device: Device) -> ESLKF:
-    """Design the steady-state ES-LKF of a validated device (its ``[force]`` section)."""
+    """Design the steady-state ES-LKF of a validated device (its ``[force]`` section).
+
+    A generate needs the filter three times (the firmware's law, the force-limited loop's
+    check, the hold check's law): it is designed once per device and process, and the same
+    (read-only) :class:`ESLKF` returned for a device of the same values, every one of them
+    compared by its ``repr`` (so ``-0.0`` is not ``0.0``, nor ``1`` ``1.0``).
+    """
+    return _designed(_DeviceKey(device))
+
+
+class _DeviceKey:
+    """A device, hashed and compared by the exact values of all its keys."""
+
+    def __init__(self, device: Device):
+        self.device = device
+        self._key = tuple(sorted((k, repr(v)) for k, v in device.values.items()))
+        self._hash = hash(self._key)
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _DeviceKey) and self._key == other._key
+
+
+@functools.lru_cache(maxsize=8)
+def _designed(key: _DeviceKey) -> ESLKF:
+    return _design(key.device)
+
+
+def _design(device: Device) -> ESLKF:
     sym = model.symbols()
     A_c, B_c, G_c = continuous_model(sym)
     A_c = model.numeric(A_c, sym, device)
