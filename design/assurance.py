@@ -27,6 +27,7 @@ import math
 from .certificate import Certificate, CertificateError, start_certify
 from .control_law import ControlLaw, make_control_law
 from .eslkf import ESLKF, make_eslkf
+from .force_law import limit_values
 from .force_limit import LimitCheck, LimitError, start_check_limited_loop
 from .hold import DEPTH as HOLD_DEPTH
 from .hold import HoldError, HoldResult, hold_check
@@ -212,8 +213,22 @@ def _hold(design: Design, law: ControlLaw | None) -> HoldResult:
         # hold check is of the current, so it runs with the limit out of the way.
         # (The device as it is, the limit alone moved: nothing else is validated again.)
         unlimited = dataclasses.replace(dev, values={**dev.values, "safety.F_max": 1e-4})
-        hold_law = make_control_law(make_design(unlimited))
+        hold_law = _limit_moved(hold_law, unlimited, make_eslkf(dev))
     return hold_check(design, hold_law)
+
+
+def _limit_moved(law: ControlLaw, device, eslkf: ESLKF) -> ControlLaw:
+    """``make_control_law(make_design(device))``, from ``law``: the law of a device that
+    differs from ``device`` in its force limit alone, and ``eslkf``, that device's filter (the
+    filter and the design do not depend on the limit). The same functions, the limit's
+    entries of the parameter table recomputed (:func:`virco.design.force_law.limit_values`);
+    a law without those entries is built again."""
+    values = limit_values(device, eslkf)
+    if not set(values) <= {c.name for c in law.constants}:
+        return make_control_law(make_design(device))
+    constants = tuple(dataclasses.replace(c, value=values[c.name]) if c.name in values else c
+                      for c in law.constants)
+    return dataclasses.replace(law, constants=constants)
 
 
 def _rounded(obj):

@@ -21,7 +21,8 @@ import casadi as ca
 from .eslkf import ESLKF
 from .synthesis import X_SCALE
 
-__all__ = ["eslkf_state_names", "eslkf_update", "eslkf_force", "force_limit", "eslkf_step"]
+__all__ = ["eslkf_state_names", "eslkf_update", "eslkf_force", "force_limit", "limit_values",
+           "eslkf_step"]
 
 
 def eslkf_state_names(eslkf: ESLKF) -> tuple[str, ...]:
@@ -55,18 +56,27 @@ def force_limit(t, device, eslkf: ESLKF, zs0: ca.SX, ss: ca.SX, dref: ca.SX, x_l
     ``cap = zs0 + a + b ss_2`` with ``a = F_max/(K_limit x_scale)``, ``b = S_2/(K_limit x_scale)``:
     the GeLESO's position plus the force headroom ``(F_max - P_hat)/K_limit``, ``P_hat = -F_hat``.
     """
-    a = t.scalar("cap_a", device.F_max / (device.K_limit * X_SCALE),
+    v = limit_values(device, eslkf)
+    a = t.scalar("cap_a", v["cap_a"],
                  "F_max/(K_limit x_scale): the cap's headroom at zero force [um]")
-    b = t.scalar("cap_b", eslkf.S[2] / (device.K_limit * X_SCALE),
-                 "ES-LKF force per es3 over K_limit x_scale [um]")
+    b = t.scalar("cap_b", v["cap_b"], "ES-LKF force per es3 over K_limit x_scale [um]")
     lo = t.scalar("dx_min", (x_lo - device.x_u) / X_SCALE,
                   "(x_min - x_u)/x_scale: the capped reference stays in the field of view [um]")
-    arm = t.scalar("arm_s", -0.5 * device.F_max / eslkf.S[2],
+    arm = t.scalar("arm_s", v["arm_s"],
                    "es3 at which the limit arms: a force of F_max/2 on the oocyte")
     cap = zs0 + a + b * ss[2]
     limited = ca.logic_and(ss[2] <= arm, dref > cap)
     capped = ca.if_else(cap < lo, lo, cap)
     return ca.if_else(limited, capped, dref), limited
+
+
+def limit_values(device, eslkf: ESLKF) -> dict[str, float]:
+    """The parameter table's entries of :func:`force_limit` that follow ``F_max`` and
+    ``K_limit``, by name: all of the law that depends on them (a law's limit can be moved by
+    these values alone, :mod:`virco.design.assurance`)."""
+    return {"cap_a": float(device.F_max / (device.K_limit * X_SCALE)),
+            "cap_b": float(eslkf.S[2] / (device.K_limit * X_SCALE)),
+            "arm_s": float(-0.5 * device.F_max / eslkf.S[2])}
 
 
 def eslkf_step(t, eslkf: ESLKF, x_u: ca.SX, inv_x_scale: ca.SX) -> tuple[list, ca.SX]:

@@ -167,6 +167,30 @@ def test_the_run_in_chunks_is_the_run_in_one_mapaccum():
     assert got.shape == (1, inputs.shape[1]) and np.array_equal(got, np.array(whole))
 
 
+def test_the_hold_checks_law_with_the_limit_moved_is_the_law_built_for_it(default_device):
+    """The hold check runs with the force limit out of its way: assess() moves the limit of the
+    law it is given by its parameter table's entries alone. The constants are those of the law
+    built anew for the device with the limit moved, and so is the check's every figure."""
+    import dataclasses
+
+    from virco.design import assurance
+    from virco.design.control_law import make_control_law
+    from virco.design.eslkf import make_eslkf
+    from virco.design.hold import hold_check
+    from virco.design.synthesis import make_design
+
+    device = default_device.with_overrides(F_max=3e-7)  # would stop the check short of depth
+    unlimited = dataclasses.replace(device, values={**device.values, "safety.F_max": 1e-4})
+    design = make_design(device)
+    law = make_control_law(design)
+    moved = assurance._limit_moved(law, unlimited, make_eslkf(device))
+    built = make_control_law(make_design(unlimited))
+    assert moved.constants == built.constants and moved.int_constants == built.int_constants
+    assert moved.constants != law.constants
+    assert hold_check(design, moved) == hold_check(design, built)
+    assert assurance._hold(design, law) == hold_check(design, built)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("overrides,needle", [
     ({"i_max": 1.0}, "the coils must give 1.31 A, more than i_max = 1 A"),
