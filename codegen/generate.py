@@ -16,7 +16,6 @@ import json
 from pathlib import Path
 
 import casadi as ca
-import jinja2
 
 from .. import __version__
 from ..outputs import replace_folder
@@ -46,7 +45,9 @@ LAWS = {
 _TEMPLATES = Path(__file__).with_name("templates")
 
 
-def _environment() -> jinja2.Environment:
+def _environment() -> "jinja2.Environment":
+    import jinja2  # here, not at import: render imports it while the radii are computed
+
     # StrictUndefined: a misspelt variable is an error, not an empty string in shipped C.
     # The bytecode cache (Jinja's own, a private per-user folder in the temporary directory,
     # keyed by each template's checksum) spares every generate compiling the templates again:
@@ -158,6 +159,7 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
     # while the firmware functions are built and printed (design/spectral.py).
     pending = start_assessment(design) if certified else None
     try:
+        env = _environment()
         law = make_law(design)
         core = Attempt(generate_core, law, config.core)
         # Refuses (CertificateError, HoldError, LimitError: ValueErrors) before anything is
@@ -169,7 +171,6 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
     core = core.value()
     design_json = _design_json(design, law, config, assurance)
     sha = hashlib.sha256(design_json.encode()).hexdigest()
-    env = _environment()
     context = {
         "title": title,
         "controller": config.controller,

@@ -35,7 +35,6 @@ import functools
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
 from . import model
 from .device import Device
@@ -216,6 +215,10 @@ def _design(device: Device) -> ESLKF:
     C[0 if L == 0 else 3 + L] = 1.0
     C_s = C * S / X_SCALE                           # reads (y - x_u)/x_scale
     R_s = (sigma / X_SCALE) ** 2
+    # Imported here: a generate imports scipy.linalg (a fifth of a second) while the
+    # certificate's radii, started before the filter is designed, are computed.
+    import scipy.linalg
+
     with one_blas_thread():  # its trsm would wake OpenBLAS's threads (design/threads.py)
         P_s = scipy.linalg.solve_discrete_are(A_s.T, C_s[:, None], Q_s, np.array([[R_s]]))
     K_s = P_s @ C_s / (C_s @ P_s @ C_s + R_s)

@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import scipy.linalg
 
 from .loop import PLANT_PARAMETERS, closed_loop
 from .synthesis import Design
@@ -99,6 +98,8 @@ def noise_figures(design: Design, K_Oo: float = 0.0, factors=None, latency: int 
     if np.abs(np.linalg.eigvals(F)).max() >= 1.0:
         return NoiseFigures(current=np.inf, position=np.inf, estimate=np.inf, stable=False,
                             **case)
+    import scipy.linalg  # not at import: see make_eslkf (design/eslkf.py)
+
     G = loop.G_noise * PER           # 1 µm of noise, on the scaled state (entries near 1)
     P = scipy.linalg.solve_discrete_lyapunov(F, np.outer(G, G))
     P = 0.5 * (P + P.T)

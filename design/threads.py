@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 
 __all__ = ["workers", "one_blas_thread"]
 
@@ -40,16 +41,20 @@ def one_blas_thread():
     small problems (the radii's threads call LAPACK on matrices too small to thread anyway).
     """
     global _blas
-    if _blas is None:  # finds the loaded libraries once (~2 ms)
+    # Finds the loaded libraries (~2 ms) once, and again once scipy.linalg (imported only where
+    # it is used) has brought its own.
+    scipy_loaded = "scipy.linalg" in sys.modules
+    if _blas is None or _blas[0] != scipy_loaded:
         from threadpoolctl import ThreadpoolController
 
-        _blas = [lib for lib in ThreadpoolController().lib_controllers
-                 if lib.user_api == "blas"]
-    before = [lib.get_num_threads() for lib in _blas]
-    for lib in _blas:
+        _blas = (scipy_loaded, [lib for lib in ThreadpoolController().lib_controllers
+                                if lib.user_api == "blas"])
+    libs = _blas[1]
+    before = [lib.get_num_threads() for lib in libs]
+    for lib in libs:
         lib.set_num_threads(1)
     try:
         yield
     finally:
-        for lib, n in zip(_blas, before):
+        for lib, n in zip(libs, before):
             lib.set_num_threads(n)
