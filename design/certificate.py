@@ -68,14 +68,17 @@ def spectral_radius(design: Design, K_Oo, factors=None, latency=0,
 def _start_radius(design: Design, K_Oo, factors, latency, latency_max) -> Deferred:
     """:func:`spectral_radius`, computing in threads until its ``result()`` is asked for."""
     loop = closed_loop(design, K_Oo, factors, latency, latency_max)
-    F = loop.F
+    # loop.F, summed in the place of the loop's own A_open (the loop is not used again): one
+    # copy of the batch less to allocate.
+    F = loop.A_open
+    F += loop.B_plant[..., :, None] * loop.H_current
     shape = F.shape[:-2]
     F = F.reshape((-1,) + F.shape[-2:])
     lat = np.broadcast_to(np.asarray(latency, dtype=int), shape).ravel()
     # Without latency the exposure register feeds nothing back (its eigenvalues are 0): leave
     # it out of those matrices, which saves a sixth of the eigenvalue work.
     core = loop.n - (int(lat.max(initial=0)) if latency_max is None else latency_max)
-    parts = [(sel, RadiiJob(F[sel][:, :size, :size]))
+    parts = [(sel, RadiiJob(F[sel, :size, :size]))
              for sel, size in ((lat == 0, core), (lat != 0, loop.n)) if sel.any()]
 
     def finish(radii):

@@ -30,7 +30,7 @@ import numpy as np
 
 from .certificate import corners
 from .eslkf import ESLKF
-from .loop import PLANT_PARAMETERS, closed_loop
+from .loop import PLANT_PARAMETERS, closed_loop, latencies
 from .spectral import Deferred, RadiiJob
 from .synthesis import X_SCALE, Design
 
@@ -51,22 +51,31 @@ def limited_loop(design: Design, eslkf: ESLKF, K_Oo, factors=None, latency=0,
     ``r_k = z1_k + F_hat_k / K_limit`` (its constant part ``F_max/K_limit`` moves the
     equilibrium, not the modes). Arguments broadcast as for ``closed_loop``.
     """
-    latency = np.asarray(latency, dtype=int)
-    if latency_max is None:
-        latency_max = int(latency.max(initial=0))
-    loop = closed_loop(design, K_Oo, factors, latency, latency_max)
-    shape = loop.A_open.shape[:-2]
-    # Only the plant's two rows differ between cases of one latency: the other rows come from
-    # one loop per latency (the nominal plant, no oocyte), gathered for the batch.
-    per_latency = np.arange(latency_max + 1)
-    M = _matrices(design, eslkf, closed_loop(design, 0.0, None, per_latency, latency_max),
-                  per_latency, latency_max)[np.broadcast_to(latency, shape)]
+    latency, latency_max = latencies(latency, latency_max)
+    per_latency, rows = _parts(design, eslkf, K_Oo, factors, latency_max)
+    shape = np.broadcast_shapes(rows.shape[:-2], latency.shape)
+    M = np.take(per_latency, np.broadcast_to(latency, shape), axis=0)
+    M[..., 0:2, :] = rows
+    return M
+
+
+def _parts(design: Design, eslkf: ESLKF, K_Oo, factors, latency_max: int
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """``(per_latency, rows)``: the capped loop's matrix of every latency ``0 .. latency_max``
+    (the nominal plant, no oocyte), and the plant's two rows of every case of ``K_Oo`` and
+    ``factors``. Only the plant's rows differ between the cases of one latency, and they do
+    not depend on the latency: a batch's matrix is its latency's with its case's rows."""
+    latency = np.arange(latency_max + 1)
+    per_latency = _matrices(design, eslkf, closed_loop(design, 0.0, None, latency, latency_max),
+                            latency, latency_max)
+    loop = closed_loop(design, K_Oo, factors, 0, latency_max)
     n = loop.n
     H_r, _ = _feedback(design, eslkf, loop)
     F_plant = loop.A_open[..., 0:2, :] + loop.B_plant[..., 0:2, None] * loop.H_current
-    M[..., 0:2, :n] = F_plant + loop.G_ref[..., 0:2, None] * H_r[:n]
-    M[..., 0:2, n:] = loop.G_ref[..., 0:2, None] * H_r[n:]
-    return M
+    rows = np.empty(F_plant.shape[:-1] + (per_latency.shape[-1],))
+    rows[..., :n] = F_plant + loop.G_ref[..., 0:2, None] * H_r[:n]
+    rows[..., n:] = loop.G_ref[..., 0:2, None] * H_r[n:]
+    return per_latency, rows
 
 
 def _feedback(design: Design, eslkf: ESLKF, loop) -> tuple[np.ndarray, np.ndarray]:
@@ -187,18 +196,26 @@ def start_check_limited_loop(design: Design, eslkf: ESLKF) -> Deferred:
         K = np.array([max(dev.K_Oo_max, K_reach)])
     f = corners(dev.uncertainty)
     lat = np.arange(dev.latency_max + 1)
-    M = limited_loop(design, eslkf, K[None, :, None], f[:, None, None, :], lat[None, None, :],
-                     dev.latency_max)
+    # The stacks are built as limited_loop builds them, one per group of latencies, each
+    # matrix in its place: the loops of every latency (its matrix, the case's rows).
+    per_latency, rows = _parts(design, eslkf, K[None, :], f[:, None, :], dev.latency_max)
+
+    def stack(latency, keep):
+        M = np.empty(rows.shape[:-2] + (latency.size, keep.size, keep.size))
+        M[...] = per_latency[latency[:, None, None], keep[:, None], keep]
+        M[..., 0:2, :] = rows[..., None, :, keep]
+        return M
+
     # Without latency the exposure register is read by nothing (its column is 0, an eigenvalue
     # 0): those matrices go without its row and column, as in the certificate.
-    M0 = M[:, :, 0]
-    reg = M.shape[-1] - eslkf.n - dev.latency_max  # the register's first entry, y_{k-1}
-    if dev.latency_max and not M0[..., :, reg].any():
-        keep = np.delete(np.arange(M.shape[-1]), reg)
-        M0 = M0[..., keep[:, None], keep]
-    jobs = [RadiiJob(M0)]
+    size = per_latency.shape[-1]
+    keep = np.arange(size)
+    reg = size - eslkf.n - dev.latency_max  # the register's first entry, y_{k-1}
+    if dev.latency_max and not (per_latency[0, 2:, reg].any() or rows[..., reg].any()):
+        keep = np.delete(keep, reg)
+    jobs = [RadiiJob(stack(lat[:1], keep)[:, :, 0])]
     if lat.size > 1:
-        jobs.append(RadiiJob(M[:, :, 1:]))
+        jobs.append(RadiiJob(stack(lat[1:], np.arange(size))))
 
     def finish(radii):
         rho = np.concatenate([radii[0][..., None], *radii[1:]], axis=-1)

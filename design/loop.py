@@ -39,7 +39,7 @@ import numpy as np
 from .discretize import expm
 from .synthesis import X_SCALE, Design
 
-__all__ = ["PLANT_PARAMETERS", "Loop", "plant_zoh", "closed_loop"]
+__all__ = ["PLANT_PARAMETERS", "Loop", "plant_zoh", "closed_loop", "latencies"]
 
 #: The plant parameters a loop may perturb, in the order of the ``factors`` argument.
 PLANT_PARAMETERS = ("m", "K_v", "K_m", "K_e")
@@ -135,6 +135,17 @@ def plant_zoh(m, K_v, K_m, K_e, K_Oo, Ts: float) -> tuple[np.ndarray, np.ndarray
     return E[..., :2, :2], E[..., :2, 2]
 
 
+def latencies(latency, latency_max: int | None = None) -> tuple[np.ndarray, int]:
+    """``(latency, latency_max)`` as :func:`closed_loop` takes them: integers, the register's
+    length by default the largest latency; a latency outside ``[0, latency_max]`` is refused."""
+    latency = np.asarray(latency, dtype=int)
+    if latency_max is None:
+        latency_max = int(latency.max(initial=0))
+    if latency.min(initial=0) < 0 or latency.max(initial=0) > latency_max:
+        raise ValueError(f"latency {latency!r}: must lie in [0, {latency_max}]")
+    return latency, latency_max
+
+
 def closed_loop(design: Design, K_Oo=0.0, factors=None, latency=0,
                 latency_max: int | None = None) -> Loop:
     """The firmware's closed loop with the indenter on an elastic oocyte, for a batch of cases.
@@ -162,11 +173,7 @@ def closed_loop(design: Design, K_Oo=0.0, factors=None, latency=0,
     Ts = dev.Ts
     nominal = np.array([getattr(dev, k) for k in PLANT_PARAMETERS])
     factors = np.ones(4) if factors is None else np.asarray(factors, dtype=float)
-    latency = np.asarray(latency, dtype=int)
-    if latency_max is None:
-        latency_max = int(latency.max(initial=0))
-    if latency.min(initial=0) < 0 or latency.max(initial=0) > latency_max:
-        raise ValueError(f"latency {latency!r}: must lie in [0, {latency_max}]")
+    latency, latency_max = latencies(latency, latency_max)
     shape = np.broadcast_shapes(np.shape(K_Oo), factors.shape[:-1], latency.shape)
     p = nominal * factors
     # The plant does not depend on the latency: discretise before broadcasting over it.
