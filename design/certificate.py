@@ -68,21 +68,25 @@ def spectral_radius(design: Design, K_Oo, factors=None, latency=0,
 def _start_radius(design: Design, K_Oo, factors, latency, latency_max) -> Deferred:
     """:func:`spectral_radius`, computing in threads until its ``result()`` is asked for."""
     loop = closed_loop(design, K_Oo, factors, latency, latency_max)
-    # loop.F, summed in the place of the loop's own A_open (the loop is not used again): one
-    # copy of the batch less to allocate.
-    F = loop.A_open
-    F += loop.B_plant[..., :, None] * loop.H_current
-    shape = F.shape[:-2]
-    F = F.reshape((-1,) + F.shape[-2:])
+    shape = loop.A_open.shape[:-2]
+    A = loop.A_open.reshape((-1, loop.n, loop.n))
+    B = loop.B_plant.reshape((-1, loop.n))
     lat = np.broadcast_to(np.asarray(latency, dtype=int), shape).ravel()
     # Without latency the exposure register feeds nothing back (its eigenvalues are 0): leave
     # it out of those matrices, which saves a sixth of the eigenvalue work.
     core = loop.n - (int(lat.max(initial=0)) if latency_max is None else latency_max)
-    parts = [(sel, RadiiJob(F[sel, :size, :size]))
+
+    def F(sel, size):
+        # loop.F of the cases selected, its leading block alone: the same sums, entry by entry.
+        M = A[sel, :size, :size]
+        M += B[sel, :size, None] * loop.H_current[:size]
+        return M
+
+    parts = [(sel, RadiiJob(F(sel, size)))
              for sel, size in ((lat == 0, core), (lat != 0, loop.n)) if sel.any()]
 
     def finish(radii):
-        rho = np.empty(F.shape[0])
+        rho = np.empty(A.shape[0])
         for (sel, _), r in zip(parts, radii):
             rho[sel] = r
         return rho.reshape(shape)
