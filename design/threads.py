@@ -11,7 +11,9 @@ The design's matrices are small (at most 13 x 13). Two things follow:
   frequencies by 8 states; the woken threads then spin for about 0.1 s of CPU waiting for more
   work: a core taken from the design's own threads. Within the block the BLAS libraries loaded
   (numpy's and scipy's OpenBLAS) use one thread, so none is woken; every entry of the result
-  is computed as before.
+  is computed as before. ``virco generate`` goes further: it starts OpenBLAS with one thread
+  (``OPENBLAS_NUM_THREADS=1`` before numpy is loaded, unless the environment sets a count;
+  ``virco/cli.py``), so that no pool spins at all, and the block has nothing to do.
 """
 
 from __future__ import annotations
@@ -41,6 +43,11 @@ def one_blas_thread():
     small problems (the radii's threads call LAPACK on matrices too small to thread anyway).
     """
     global _blas
+    if os.environ.get("OPENBLAS_NUM_THREADS") == "1":
+        # OpenBLAS read it when it loaded (virco generate sets it before numpy is imported):
+        # every library runs one thread already, and threadpoolctl (~5 ms) is not needed.
+        yield
+        return
     # Finds the loaded libraries (~2 ms) once, and again once scipy.linalg (imported only where
     # it is used) has brought its own.
     scipy_loaded = "scipy.linalg" in sys.modules

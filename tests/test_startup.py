@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -28,3 +29,21 @@ def test_generate_imports_nothing_it_does_not_use(tmp_path):
                                         for bad in NOT_FOR_GENERATE)]
     assert loaded == []
     assert "casadi" in modules and "jinja2" in modules  # what it does use
+
+
+@pytest.mark.slow
+def test_generate_runs_one_blas_thread_unless_the_environment_says(tmp_path):
+    """Its linear algebra is on small matrices, in threads of its own: OpenBLAS's pools (numpy's
+    and scipy's) are started with one thread; a count the user sets is kept."""
+    code = ("import json\n"
+            "from virco.cli import main\n"
+            f"assert main(['generate', '--out', {str(tmp_path / 'out')!r}]) == 0\n"
+            "from threadpoolctl import threadpool_info\n"
+            "print(json.dumps(sorted(i['num_threads'] for i in threadpool_info()\n"
+            "                        if i['user_api'] == 'blas')))\n")
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
+    for extra, threads in (({}, [1, 1]), ({"OPENBLAS_NUM_THREADS": "2"}, [2, 2])):
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              check=True, env={**env, **extra})
+        assert json.loads(proc.stdout.splitlines()[-1]) == threads, extra

@@ -27,6 +27,20 @@ COMMANDS = {
 }
 
 
+#: Commands whose linear algebra is on small matrices (at most 13 x 13) and runs in threads of
+#: its own (design/spectral.py): OpenBLAS's thread pools (numpy's and scipy's) would only spin
+#: on the cores those threads need (design/threads.py), so they are not started. A thread count
+#: the user's environment sets is kept.
+ONE_BLAS_THREAD = ("generate",)
+_BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def _one_blas_thread() -> None:
+    """One OpenBLAS thread, if numpy is not loaded yet (OpenBLAS reads it when it loads)."""
+    if "numpy" not in sys.modules and not any(v in os.environ for v in _BLAS_THREADS):
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+
 class UsageError(Exception):
     """An error in what the user asked for: printed without a traceback, exit status 2."""
 
@@ -91,10 +105,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run one command; a user's error is one line on stderr and exit status 2, never a
     traceback."""
+    words = sys.argv[1:] if argv is None else argv
+    if words and words[0] in ONE_BLAS_THREAD:
+        _one_blas_thread()
     from .design.device import DeviceError
     from .outputs import OutputError
 
-    words = sys.argv[1:] if argv is None else argv
     parser = build_parser(words[0] if words and words[0] in COMMANDS else None)
     args, extra = parser.parse_known_args(argv)
     if extra:  # named by the subcommand's parser, as its other errors are
