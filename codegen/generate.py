@@ -21,7 +21,6 @@ from .. import __version__
 from ..outputs import replace_folder
 from ..design.control_law import ControlLaw, make_control_law
 from ..design.device import Device, device_from_mapping
-from ..design.pid import make_pid_law
 from ..design.assurance import Assurance, Attempt, start_assessment
 from ..design.synthesis import Design, make_design
 from .c_text import UserText, install_filters
@@ -37,9 +36,15 @@ __all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "generate", "dev
 #: baseline for simulation, neither certified nor refused, and its files say it is not for
 #: flashing. A device section named after a law (``[pid]``) configures that law alone and is left
 #: out of every other law's files, so retuning a baseline never changes the product's firmware.
+def _make_pid_law(design: Design) -> ControlLaw:
+    from ..design.pid import make_pid_law  # imported by the baseline's generate alone
+
+    return make_pid_law(design)
+
+
 LAWS = {
     "virco": ("VIRCO position controller", make_control_law, True),
-    "pid": ("PID baseline position controller (simulation only)", make_pid_law, False),
+    "pid": ("PID baseline position controller (simulation only)", _make_pid_law, False),
 }
 
 _TEMPLATES = Path(__file__).with_name("templates")

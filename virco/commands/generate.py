@@ -10,7 +10,6 @@ import argparse
 
 from ..codegen.config import CoreConfig, FirmwareConfig
 from ..codegen.generate import LAWS, render
-from ..design.pid import pid_design
 from ..codegen.numbers import REAL_TYPES
 from ..outputs import claim_folder
 from .device_options import add_device_arguments, device_from_args, override_words
@@ -40,6 +39,8 @@ def run(args: argparse.Namespace) -> int:
         folder = render(device, config, command=" ".join(words + ["--out", "DIR"]))
         claim.write(folder.files)
     if folder.assurance is None:  # an uncertified baseline
+        from ..design.pid import pid_design
+
         pid = pid_design(device)
         print(f"wrote {args.out}: {', '.join(sorted(folder.files))} (device {device.name}, "
               f"{args.controller} baseline, {args.real}; Kp = {pid.Kp:.6g} A/m, "
