@@ -30,18 +30,19 @@ from .numbers import c_literal, round_to
 
 __all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "generate", "device_of"]
 
-#: Control laws that can be generated: name -> (title for the file banners, law builder,
-#: certified). Every law has the same C ABI, so the harness runs any of them. Only a certified
-#: law goes through the robust-stability certificate (``assess``); an uncertified one is a
-#: baseline for simulation, neither certified nor refused, and its files say it is not for
-#: flashing. A device section named after a law (``[pid]``) configures that law alone and is left
-#: out of every other law's files, so retuning a baseline never changes the product's firmware.
+
 def _make_pid_law(design: Design) -> ControlLaw:
     from ..design.pid import make_pid_law  # imported by the baseline's generate alone
 
     return make_pid_law(design)
 
 
+#: Control laws that can be generated: name -> (title for the file banners, law builder,
+#: certified). Every law has the same C ABI, so the harness runs any of them. Only a certified
+#: law goes through the robust-stability certificate (``assess``); an uncertified one is a
+#: baseline for simulation, neither certified nor refused, and its files say it is not for
+#: flashing. A device section named after a law (``[pid]``) configures that law alone and is left
+#: out of every other law's files, so retuning a baseline never changes the product's firmware.
 LAWS = {
     "virco": ("VIRCO position controller", make_control_law, True),
     "pid": ("PID baseline position controller (simulation only)", _make_pid_law, False),

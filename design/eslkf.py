@@ -150,8 +150,8 @@ class ESLKF:
 def make_eslkf(device: Device) -> ESLKF:
     """Design the steady-state ES-LKF of a validated device (its ``[force]`` section).
 
-    A generate needs the filter three times (the firmware's law, the force-limited loop's
-    check, the hold check's law): it is designed once per device and process, and the same
+    A generate needs the filter more than once (the firmware's law, the force-limited loop's
+    check, the hold check): it is designed once per device and process, and the same
     (read-only) :class:`ESLKF` returned for a device of the same values, every one of them
     compared by its ``repr`` (so ``-0.0`` is not ``0.0``, nor ``1`` ``1.0``).
     """
