@@ -16,13 +16,11 @@ import json
 from pathlib import Path
 
 import casadi as ca
-import jinja2
 
 from .. import __version__
 from ..outputs import replace_folder
 from ..design.control_law import ControlLaw, make_control_law
 from ..design.device import Device, device_from_mapping
-from ..design.pid import make_pid_law
 from ..design.assurance import Assurance, Attempt, start_assessment
 from ..design.synthesis import Design, make_design
 from .c_text import UserText, install_filters
@@ -32,6 +30,13 @@ from .numbers import c_literal, round_to
 
 __all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "generate", "device_of"]
 
+
+def _make_pid_law(design: Design) -> ControlLaw:
+    from ..design.pid import make_pid_law  # imported by the baseline's generate alone
+
+    return make_pid_law(design)
+
+
 #: Control laws that can be generated: name -> (title for the file banners, law builder,
 #: certified). Every law has the same C ABI, so the harness runs any of them. Only a certified
 #: law goes through the robust-stability certificate (``assess``); an uncertified one is a
@@ -40,13 +45,15 @@ __all__ = ["GeneratedFolder", "LAWS", "render", "write_folder", "generate", "dev
 #: out of every other law's files, so retuning a baseline never changes the product's firmware.
 LAWS = {
     "virco": ("VIRCO position controller", make_control_law, True),
-    "pid": ("PID baseline position controller (simulation only)", make_pid_law, False),
+    "pid": ("PID baseline position controller (simulation only)", _make_pid_law, False),
 }
 
 _TEMPLATES = Path(__file__).with_name("templates")
 
 
-def _environment() -> jinja2.Environment:
+def _environment() -> "jinja2.Environment":
+    import jinja2  # here, not at import: render imports it while the radii are computed
+
     # StrictUndefined: a misspelt variable is an error, not an empty string in shipped C.
     # The bytecode cache (Jinja's own, a private per-user folder in the temporary directory,
     # keyed by each template's checksum) spares every generate compiling the templates again:
@@ -158,6 +165,7 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
     # while the firmware functions are built and printed (design/spectral.py).
     pending = start_assessment(design) if certified else None
     try:
+        env = _environment()
         law = make_law(design)
         core = Attempt(generate_core, law, config.core)
         # Refuses (CertificateError, HoldError, LimitError: ValueErrors) before anything is
@@ -169,7 +177,6 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
     core = core.value()
     design_json = _design_json(design, law, config, assurance)
     sha = hashlib.sha256(design_json.encode()).hexdigest()
-    env = _environment()
     context = {
         "title": title,
         "controller": config.controller,

@@ -31,10 +31,10 @@ of order ``w_f`` or ``K_m/(m w_f)``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
 from . import model
 from .device import Device
@@ -115,6 +115,13 @@ class ESLKF:
     B_s: np.ndarray
     poles: np.ndarray
 
+    def __post_init__(self):
+        # One filter serves every caller of make_eslkf with the same device: read-only.
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+
     @property
     def n(self) -> int:
         return self.A.shape[0]
@@ -141,7 +148,37 @@ class ESLKF:
 
 
 def make_eslkf(device: Device) -> ESLKF:
-    """Design the steady-state ES-LKF of a validated device (its ``[force]`` section)."""
+    """Design the steady-state ES-LKF of a validated device (its ``[force]`` section).
+
+    A generate needs the filter more than once (the firmware's law, the force-limited loop's
+    check, the hold check): it is designed once per device and process, and the same
+    (read-only) :class:`ESLKF` returned for a device of the same values, every one of them
+    compared by its ``repr`` (so ``-0.0`` is not ``0.0``, nor ``1`` ``1.0``).
+    """
+    return _designed(_DeviceKey(device))
+
+
+class _DeviceKey:
+    """A device, hashed and compared by the exact values of all its keys."""
+
+    def __init__(self, device: Device):
+        self.device = device
+        self._key = tuple(sorted((k, repr(v)) for k, v in device.values.items()))
+        self._hash = hash(self._key)
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _DeviceKey) and self._key == other._key
+
+
+@functools.lru_cache(maxsize=8)
+def _designed(key: _DeviceKey) -> ESLKF:
+    return _design(key.device)
+
+
+def _design(device: Device) -> ESLKF:
     sym = model.symbols()
     A_c, B_c, G_c = continuous_model(sym)
     A_c = model.numeric(A_c, sym, device)
@@ -178,6 +215,10 @@ def make_eslkf(device: Device) -> ESLKF:
     C[0 if L == 0 else 3 + L] = 1.0
     C_s = C * S / X_SCALE                           # reads (y - x_u)/x_scale
     R_s = (sigma / X_SCALE) ** 2
+    # Imported here: a generate imports scipy.linalg (a fifth of a second) while the
+    # certificate's radii, started before the filter is designed, are computed.
+    import scipy.linalg
+
     with one_blas_thread():  # its trsm would wake OpenBLAS's threads (design/threads.py)
         P_s = scipy.linalg.solve_discrete_are(A_s.T, C_s[:, None], Q_s, np.array([[R_s]]))
     K_s = P_s @ C_s / (C_s @ P_s @ C_s + R_s)
