@@ -28,6 +28,9 @@ SOFT, STIFF = 0.006, 0.05
 PIXEL = 0.05e-6
 #: Moments of the load/unload test (5.7 s) at which the camera freezes [s]: every 0.5 s.
 MOMENTS = np.arange(0.1, 5.6, 0.5)
+#: For the quiet camera also the worst moments of a scan every 50 ms: the loading ramp's start,
+#: the hold at depth and the last hold [s].
+QUIET_MOMENTS = np.union1d(MOMENTS, [0.35, 0.4, 2.75, 4.4, 5.5, 5.55, 5.6, 5.65])
 #: Out of contact, loading, at full depth, unloading.
 PHASES = (0.1, 1.3, 2.8, 4.1)
 
@@ -42,10 +45,11 @@ def camera(noise: float = 0.02e-6, faults=()) -> Camera:
     return Camera(pixel=PIXEL, noise_rms=noise, quantum="pixel", latency=1, faults=faults)
 
 
-def run(fw, device, model, K, cam):
+def run(fw, device, model, K, cam, extend: int = 0):
     """The load/unload test of harness/experiments/scenarios.py (surface at x_u, start and end 2 µm before
-    it), once, with this camera."""
+    it), once, with this camera; ``extend`` more samples of its last hold."""
     _, x_ref = load_unload_reference(device.x_u, device.Ts)
+    x_ref = np.r_[x_ref, np.full(extend, x_ref[-1])]
     plant = Indenter(device, make_oocyte(model, K, device.x_u), x0=x_ref[0])
     return run_closed_loop(fw, plant, x_ref, camera=cam, Ts=device.Ts)
 
@@ -54,7 +58,7 @@ def run(fw, device, model, K, cam):
 @pytest.mark.parametrize("model", OOCYTE_MODELS)
 def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_safe_state_entered(
         fw, default_device, model, K):
-    """Measured: detection 32-47 ms after the freeze (threshold about 36 samples for a camera
+    """Measured: detection 27-47 ms after the freeze (threshold about 36 samples for a camera
     whose reading changes every ~1.3 frames)."""
     held_back = []  # per phase: was an oocyte held back when the safe state began (a ramp)
     for t0 in PHASES:
@@ -81,10 +85,10 @@ def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_safe_state_ente
     assert not held_back[0] and held_back[2], held_back
 
 
-def _harm(fw, device, model, K, noise):
+def _harm(fw, device, model, K, noise, moments=MOMENTS, extend=0):
     worst = -np.inf
-    for t0 in MOMENTS:
-        tr = run(fw, device, model, K, camera(noise, faults=[("freeze", t0, 1.0)]))
+    for t0 in moments:
+        tr = run(fw, device, model, K, camera(noise, faults=[("freeze", t0, 1.0)]), extend)
         k0 = int(round(t0 / device.Ts))
         worst = max(worst, float(np.max((tr["x_true"] - tr["x_ref"])[k0:k0 + 1000])))
     return worst
@@ -95,8 +99,8 @@ def _harm(fw, device, model, K, noise):
 def test_a_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
         fw, default_device, model, K):
     """Noisy camera (0.02 µm RMS), frozen for 1 s at any moment of the test; the safe state
-    retracts the indenter once the fault has latched. Measured worst: elastic 1.36 / 0.70 µm,
-    Hertz 1.63 / 1.05 µm, viscoelastic 1.38 / 0.71 µm (soft / stiff)."""
+    retracts the indenter once the fault has latched. Measured worst: elastic 0.73 / 0.43 µm,
+    Hertz 0.66 / 0.43 µm, viscoelastic 0.77 / 0.39 µm (soft / stiff)."""
     assert _harm(fw, default_device, model, K, 0.02e-6) <= 2e-6
 
 
@@ -105,11 +109,12 @@ def test_a_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference
 def test_a_quiet_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
         fw, default_device, model, K):
     """A camera without noise, whose readings repeat pixel for pixel for up to 90 frames in
-    normal use: on the ramps the law's current grows along the frozen run and judges it frozen
-    22-38 ms after the freeze; at the start-up hold the run's length does, after 87 ms.
-    Measured worst: elastic 1.38 / 1.38 µm, Hertz 1.81 / 1.38 µm, viscoelastic 1.38 / 1.53 µm
-    (soft / stiff)."""
-    assert _harm(fw, default_device, model, K, 0.0) <= 2e-6
+    normal use. On the ramps the law's push grows along the frozen run and judges it frozen,
+    at start-up the run's length does; out of contact the safe state skips its ramp. Besides
+    the moments every 0.5 s, the worst ones of a scan every 50 ms: the ramp's start and the
+    last hold, held 1 s longer so that the freeze has its whole second. Measured worst:
+    elastic 1.45 / 1.65 µm, Hertz 0.90 / 1.02 µm, viscoelastic 1.41 / 1.53 µm (soft / stiff)."""
+    assert _harm(fw, default_device, model, K, 0.0, QUIET_MOMENTS, extend=1000) <= 2e-6
 
 
 @pytest.mark.parametrize("K", [SOFT, STIFF])
@@ -132,15 +137,16 @@ def test_a_50_ms_dropout_is_ridden_through(fw, default_device, model, K, t0):
 @pytest.mark.parametrize("model", OOCYTE_MODELS)
 def test_a_50_ms_freeze_is_re_acquired_like_a_dropout(fw, default_device, model, K):
     """Out of contact, loading, at depth, unloading. The safe state starts from the hold current,
-    so a stiff oocyte does not throw the indenter out. Measured: peak 0.28-1.00 µm; 0.21-0.38 µm
-    0.5 s after the camera returns, no fault."""
+    so a stiff oocyte does not throw the indenter out; where no oocyte is held back it retracts
+    at once, away from the oocyte. Measured: peak 0.28-1.94 µm; 0.21-0.41 µm 0.5 s after the
+    camera returns, no fault."""
     for t0 in PHASES:
         tr = run(fw, default_device, model, K, camera(faults=[("freeze", t0, 0.05)]))
         k0, k1 = int(round(t0 / default_device.Ts)), int(round((t0 + 0.05) / default_device.Ts))
         err = np.abs(tr["x_true"] - tr["x_ref"])
         assert np.any(tr["status"][k0:k1] & STATUS_FROZEN), t0
         assert not np.any(tr["status"] & STATUS_FAULT), t0
-        assert np.max(err[k0:k1 + 500]) <= 1.2e-6, t0
+        assert np.max(err[k0:k1 + 500]) <= 2.1e-6, t0
         assert np.max(err[k1 + 500:]) <= 0.45e-6, t0
 
 

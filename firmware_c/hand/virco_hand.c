@@ -152,10 +152,10 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
      * positions to the reading. */
     ye = near ? dmeas : e4;
     s[10] = reseed ? dmeas
-                  : ((((H_AE_00 * e0 + H_AE_01 * e1) + H_AE_02 * e2) + H_AE_03 * e3) + H_AE_04 * e4)
-                    + (H_BE_00 * i + H_BE_01 * ye);
+                   : ((((H_AE_00 * e0 + H_AE_01 * e1) + H_AE_02 * e2) + H_AE_03 * e3) + H_AE_04 * e4)
+                     + (H_BE_00 * i + H_BE_01 * ye);
     s[11] = ((((H_AE_10 * e0 + H_AE_11 * e1) + H_AE_12 * e2) + H_AE_13 * e3) + H_AE_14 * e4)
-           + (H_BE_10 * i + H_BE_11 * ye);
+            + (H_BE_10 * i + H_BE_11 * ye);
     s[12] = ((H_AE_22 * e2 + H_AE_23 * e3) + H_AE_24 * e4) + H_BE_21 * ye;
     s[13] = (H_AE_33 * e3 + H_AE_34 * e4) + H_BE_31 * ye;
     s[14] = reseed ? dmeas : (H_AE_40 * e0 + H_AE_44 * e4) + H_BE_41 * ye;
