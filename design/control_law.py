@@ -95,7 +95,8 @@ STATUS_LIMITED = 1 << 6
 VIEW_RADIUS = 1.0
 #: Largest count of the integer state (int32, with room for the increment).
 COUNT_MAX = 2 ** 30
-#: The run of identical readings is counted up to this (exact in a float comparison).
+#: Bound of the run counts (exact in a float comparison): the run of identical readings starts
+#: at -RUN_MAX at init, and the longest threshold is kept below RUN_MAX/2.
 RUN_MAX = 2 ** 24
 
 #: Name -> (bit, meaning), for virco.h and design.json.
@@ -295,9 +296,8 @@ def make_control_law(design: Design) -> ControlLaw:
     # K_i = 0 the integrator has no effect and is pinned at 0.
     qs_max = t.scalar("qs_max", dev.i_max / (dev.K_i * X_SCALE) if dev.K_i > 0 else 0.0,
                       "integrator bound i_max/(K_i x_scale) [µm s]")
-    # Bounded so that the threshold stays below RUN_MAX/2 (a run is counted up to RUN_MAX, and
-    # a run marked frozen by the current's growth is counted as RUN_MAX: frozen whatever the
-    # device file says).
+    # Bounded so that the longest threshold stays below RUN_MAX/2, whatever the device file
+    # says: a run's count (up to run_max, one past it, below) stays exact in a float comparison.
     mean_max_n = min(dev.freeze_mean_max / dev.Ts, float(RUN_MAX))
     run_min_n = min(dev.freeze_min_run / dev.Ts, RUN_MAX / 4.0)
     factor = min(dev.freeze_factor, RUN_MAX / (4.0 * mean_max_n))

@@ -77,7 +77,8 @@ LIMITED = 64
 VIEW_RADIUS = 1.0
 #: Largest count the firmware holds (int32, with room for one increment).
 COUNT_MAX = 2 ** 30
-#: The run of identical readings is counted up to this.
+#: Bound of the run counts: a run starts at -RUN_MAX at init, and the longest threshold is kept
+#: below RUN_MAX/2 (a run is counted to one past it, ``run_max``).
 RUN_MAX = 2 ** 24
 
 
@@ -321,8 +322,7 @@ def reference_design(device) -> ReferenceDesign:
     p["max_rejected"] = _count(device.max_rejected)
     p["max_dropout_n"] = _count(round(float(device.max_dropout) / p["Ts"]))
     p["reseed_frames"] = min(_count(device.reseed_frames), RUN_MAX)
-    # Bounded so the detector's threshold stays below RUN_MAX/2: a run counted RUN_MAX (the
-    # most counted, and the count of a pushed run) is frozen whatever the device file says.
+    # Bounded so the longest threshold stays below RUN_MAX/2, whatever the device file says.
     p["freeze_mean_max_n"] = min(float(device.freeze_mean_max) / p["Ts"], float(RUN_MAX))
     p["freeze_min_n"] = min(float(device.freeze_min_run) / p["Ts"], RUN_MAX / 4)
     p["freeze_factor"] = min(float(device.freeze_factor), RUN_MAX / (4 * p["freeze_mean_max_n"]))
