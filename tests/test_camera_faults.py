@@ -45,11 +45,12 @@ def camera(noise: float = 0.02e-6, faults=()) -> Camera:
     return Camera(pixel=PIXEL, noise_rms=noise, quantum="pixel", latency=1, faults=faults)
 
 
-def run(fw, device, model, K, cam, extend: int = 0):
+def run(fw, device, model, K, cam, extend: int = 0, stop: int | None = None):
     """The load/unload test of harness/experiments/scenarios.py (surface at x_u, start and end 2 µm before
-    it), once, with this camera; ``extend`` more samples of its last hold."""
+    it), once, with this camera; ``extend`` more samples of its last hold; its first ``stop``
+    samples only, when given (what follows them is not looked at)."""
     _, x_ref = load_unload_reference(device.x_u, device.Ts)
-    x_ref = np.r_[x_ref, np.full(extend, x_ref[-1])]
+    x_ref = np.r_[x_ref, np.full(extend, x_ref[-1])][:stop]
     plant = Indenter(device, make_oocyte(model, K, device.x_u), x0=x_ref[0])
     return run_closed_loop(fw, plant, x_ref, camera=cam, Ts=device.Ts)
 
@@ -62,8 +63,9 @@ def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_safe_state_ente
     whose reading changes every ~1.3 frames)."""
     held_back = []  # per phase: was an oocyte held back when the safe state began (a ramp)
     for t0 in PHASES:
-        tr = run(fw, default_device, model, K, camera(faults=[("freeze", t0, 1.0)]))
         k0 = int(round(t0 / default_device.Ts))
+        tr = run(fw, default_device, model, K, camera(faults=[("freeze", t0, 1.0)]),
+                 stop=k0 + 1000)
         st = tr["status"][k0:k0 + 1000]
         detected = int(np.flatnonzero(st & STATUS_FROZEN)[0])
         assert detected <= 60, (t0, detected)
@@ -88,8 +90,9 @@ def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_safe_state_ente
 def _harm(fw, device, model, K, noise, moments=MOMENTS, extend=0):
     worst = -np.inf
     for t0 in moments:
-        tr = run(fw, device, model, K, camera(noise, faults=[("freeze", t0, 1.0)]), extend)
         k0 = int(round(t0 / device.Ts))
+        tr = run(fw, device, model, K, camera(noise, faults=[("freeze", t0, 1.0)]), extend,
+                 stop=k0 + 1000)
         worst = max(worst, float(np.max((tr["x_true"] - tr["x_ref"])[k0:k0 + 1000])))
     return worst
 
