@@ -131,8 +131,7 @@ class ImportFigures:
 
 
 #: Modules a generate must not load (tests/test_startup.py checks the same).
-FORBIDDEN = ("matplotlib", "scipy.optimize", "scipy.stats", "scipy.integrate", "scipy.signal",
-             "multiprocessing", "tqdm", "virco.harness")
+FORBIDDEN = ("matplotlib", "scipy", "multiprocessing", "tqdm", "control", "virco.harness")
 
 
 def _importtime(code: list[str]) -> dict[str, tuple[float, float]]:

@@ -18,7 +18,7 @@ and the filter runs in predictor form, like the GeLESO (docs/firmware.md, "Timin
 
 ``A, B`` the exact zero-order hold of the continuous model, ``Q`` its sampled process noise
 (Van Loan), ``K`` the steady-state Kalman gain from the discrete algebraic Riccati equation
-(:func:`scipy.linalg.solve_discrete_are`). A rejected reading is replaced by the prediction
+(:func:`virco.design.matrix_equations.solve_discrete_are`). A rejected reading is replaced by the prediction
 ``x_u + C s_k``: the filter coasts on ``A s_k + B i_k``.
 
 Scaling (docs/design.md, "Scaling"): the firmware holds ``ss = S^-1 s`` with
@@ -39,6 +39,7 @@ import numpy as np
 from . import model
 from .device import Device
 from .discretize import discretize, expm
+from .matrix_equations import solve_discrete_are
 from .synthesis import X_SCALE
 from .threads import one_blas_thread
 
@@ -215,12 +216,8 @@ def _design(device: Device) -> ESLKF:
     C[0 if L == 0 else 3 + L] = 1.0
     C_s = C * S / X_SCALE                           # reads (y - x_u)/x_scale
     R_s = (sigma / X_SCALE) ** 2
-    # Imported here: a generate imports scipy.linalg (a fifth of a second) while the
-    # certificate's radii, started before the filter is designed, are computed.
-    import scipy.linalg
-
-    with one_blas_thread():  # its trsm would wake OpenBLAS's threads (design/threads.py)
-        P_s = scipy.linalg.solve_discrete_are(A_s.T, C_s[:, None], Q_s, np.array([[R_s]]))
+    with one_blas_thread():  # a solve's trsm would wake OpenBLAS's threads (design/threads.py)
+        P_s = solve_discrete_are(A_s.T, C_s[:, None], Q_s, np.array([[R_s]]))
     K_s = P_s @ C_s / (C_s @ P_s @ C_s + R_s)
     K_s = np.array([float(f"{k:.{GAIN_DIGITS}g}") for k in K_s])
     # A K in CasADi (plain loops, no BLAS): the constants are deterministic from here on.

@@ -24,6 +24,7 @@ import dataclasses
 import numpy as np
 
 from .loop import PLANT_PARAMETERS, closed_loop
+from .matrix_equations import solve_discrete_lyapunov
 from .synthesis import Design
 
 __all__ = ["NoiseFigures", "noise_figures"]
@@ -98,10 +99,8 @@ def noise_figures(design: Design, K_Oo: float = 0.0, factors=None, latency: int 
     if np.abs(np.linalg.eigvals(F)).max() >= 1.0:
         return NoiseFigures(current=np.inf, position=np.inf, estimate=np.inf, stable=False,
                             **case)
-    import scipy.linalg  # not at import: see make_eslkf (design/eslkf.py)
-
     G = loop.G_noise * PER           # 1 µm of noise, on the scaled state (entries near 1)
-    P = scipy.linalg.solve_discrete_lyapunov(F, np.outer(G, G))
+    P = solve_discrete_lyapunov(F, np.outer(G, G))
     P = 0.5 * (P + P.T)
 
     def rms(H):

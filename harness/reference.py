@@ -94,7 +94,7 @@ __all__ = [
     "ReferenceDesign",
     "reference_design",
     "ReferenceController",
-    "eslkf_model", "riccati_doubling", "ReferenceESLKF",
+    "eslkf_model", "ReferenceESLKF",
 ]
 
 
@@ -637,8 +637,9 @@ class ReferenceController:
 # Like the controller above, the force measurement shares nothing with the CasADi design path
 # (``design/eslkf.py``, ``design/force_limit.py``): it reads the physical parameters from a
 # device and derives the filter on its own, with :func:`scipy.linalg.expm` for the exact
-# discretisation and a structure-preserving doubling iteration for the Riccati equation (the
-# design solves it with :func:`scipy.linalg.solve_discrete_are`).
+# discretisation and :func:`scipy.linalg.solve_discrete_are` (generalised Schur vectors) for the
+# Riccati equation (the design solves it by a doubling iteration of its own,
+# ``design/matrix_equations.py``).
 #
 # The ES-LKF (extended-state linear Kalman filter)
 # ------------------------------------------------
@@ -740,31 +741,6 @@ def eslkf_model(m: float, K_v: float, K_m: float, K_e: float, Ts: float, q: floa
     return A, B, Q, C
 
 
-def riccati_doubling(A: np.ndarray, C: np.ndarray, Q: np.ndarray, R: float,
-                     tol: float = 1e-15, max_iter: int = 100) -> np.ndarray:
-    """A-priori steady-state covariance ``P = A P A' - A P C' (C P C' + R)^-1 C P A' + Q``.
-
-    The structure-preserving doubling algorithm (Chu, Fan, Lin, Wang 2004): each iteration
-    doubles the horizon of the Riccati recursion started at ``P = Q``, so it converges
-    quadratically where the plain recursion converges at the rate of the filter's poles.
-    """
-    C = np.atleast_2d(C)
-    Ak = A.T.copy()
-    Gk = C.T @ C / R
-    Hk = Q.copy()
-    n = A.shape[0]
-    for _ in range(max_iter):
-        W = np.linalg.solve(np.eye(n) + Gk @ Hk, np.eye(n))
-        A_next = Ak @ W @ Ak
-        G_next = Gk + Ak @ W @ Gk @ Ak.T
-        H_next = Hk + Ak.T @ Hk @ W @ Ak
-        done = np.max(np.abs(H_next - Hk)) <= tol * np.max(np.abs(H_next))
-        Ak, Gk, Hk = A_next, G_next, H_next
-        if done:
-            return 0.5 * (Hk + Hk.T)
-    raise RuntimeError("Riccati doubling did not converge")
-
-
 class ReferenceESLKF:
     """The ES-LKF, step by step, in float64 (the firmware's ``virco_force_eslkf``).
 
@@ -789,7 +765,8 @@ class ReferenceESLKF:
         As = self.A * u[None, :] / u[:, None]
         Qs = self.Q / u[:, None] / u[None, :]
         Cs = self.C * u / 1e-6
-        Ps = riccati_doubling(As, Cs, Qs, (self.sigma / 1e-6) ** 2)
+        Ps = scipy.linalg.solve_discrete_are(As.T, Cs[:, None], Qs,
+                                             np.array([[(self.sigma / 1e-6) ** 2]]))
         self.P = Ps * u[:, None] * u[None, :]
         S = float(self.C @ self.P @ self.C) + self.sigma**2
         self.K = self.P @ self.C / S

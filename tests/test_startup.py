@@ -9,10 +9,10 @@ import sys
 
 import pytest
 
-#: What a generate must not load: plotting, root finders and statistics, ODE solvers, process
-#: pools, the progress bar, the simulated instrument.
-NOT_FOR_GENERATE = ("matplotlib", "scipy.optimize", "scipy.stats", "scipy.integrate",
-                    "scipy.signal", "multiprocessing", "tqdm", "control", "virco.harness")
+#: What a generate must not load: plotting, scipy (its matrix equations are numpy's,
+#: design/matrix_equations.py), process pools, the progress bar, the simulated instrument.
+NOT_FOR_GENERATE = ("matplotlib", "scipy", "multiprocessing", "tqdm", "control",
+                    "virco.harness")
 
 
 @pytest.mark.slow
@@ -33,8 +33,8 @@ def test_generate_imports_nothing_it_does_not_use(tmp_path):
 
 @pytest.mark.slow
 def test_generate_runs_one_blas_thread_unless_the_environment_says(tmp_path):
-    """Its linear algebra is on small matrices, in threads of its own: OpenBLAS's pools (numpy's
-    and scipy's) are started with one thread; a count the user sets is kept."""
+    """Its linear algebra is on small matrices, in threads of its own: OpenBLAS's pool (numpy's,
+    the one BLAS a generate loads) is started with one thread; a count the user sets is kept."""
     code = ("import json\n"
             "from virco.cli import main\n"
             f"assert main(['generate', '--out', {str(tmp_path / 'out')!r}]) == 0\n"
@@ -43,7 +43,7 @@ def test_generate_runs_one_blas_thread_unless_the_environment_says(tmp_path):
             "                        if i['user_api'] == 'blas')))\n")
     env = {k: v for k, v in os.environ.items()
            if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
-    for extra, threads in (({}, [1, 1]), ({"OPENBLAS_NUM_THREADS": "2"}, [2, 2])):
+    for extra, threads in (({}, [1]), ({"OPENBLAS_NUM_THREADS": "2"}, [2])):
         proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                               check=True, env={**env, **extra})
         assert json.loads(proc.stdout.splitlines()[-1]) == threads, extra
