@@ -18,8 +18,8 @@ and the filter runs in predictor form, like the GeLESO (docs/firmware.md, "Timin
 
 ``A, B`` the exact zero-order hold of the continuous model, ``Q`` its sampled process noise
 (Van Loan), ``K`` the steady-state Kalman gain from the discrete algebraic Riccati equation
-(:func:`virco.design.matrix_equations.solve_discrete_are`). A rejected reading is replaced by the prediction
-``x_u + C s_k``: the filter coasts on ``A s_k + B i_k``.
+(:func:`virco.design.matrix_equations.solve_discrete_are`). A rejected reading is replaced by
+the prediction ``x_u + C s_k``: the filter coasts on ``A s_k + B i_k``.
 
 Scaling (docs/design.md, "Scaling"): the firmware holds ``ss = S^-1 s`` with
 ``S = x_scale diag(1, w_f, m w_f^2, m w_f^3, 1, ...)`` and ``w_f = (q / (m^2 sigma^2 Ts))^(1/8)``,
