@@ -1,8 +1,9 @@
 """The ES-LKF force estimate (design/eslkf.py; reference harness/reference.py).
 
 The design (CasADi, Taylor expm, a doubling iteration of the Riccati equation) is checked against
-the independent reference (scipy's expm and Riccati solver, by generalised Schur vectors), against the Riccati equation itself
-and, in closed loop on the project's plant, against the plant's true force.
+the independent reference (scipy's expm and Riccati solver, by generalised Schur vectors),
+against the Riccati equation itself and, in closed loop on the project's plant, against the
+plant's true force.
 """
 
 from __future__ import annotations

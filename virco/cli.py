@@ -28,9 +28,9 @@ COMMANDS = {
 
 
 #: Commands whose linear algebra is on small matrices (at most 13 x 13) and runs in threads of
-#: its own (design/spectral.py): OpenBLAS's thread pool (numpy's) would only spin
-#: on the cores those threads need (design/threads.py), so they are not started. A thread count
-#: the user's environment sets is kept.
+#: its own (design/spectral.py): OpenBLAS's thread pool (numpy's) would only spin on the cores
+#: those threads need (design/threads.py), so it is not started. A thread count the user's
+#: environment sets is kept.
 ONE_BLAS_THREAD = ("generate",)
 _BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
 
