@@ -500,14 +500,23 @@ def _tamper_symlink(folder):
 
 
 def _tamper_serial(folder):
-    """Another serial in the header, with the manifest's hash forged to match: only the serial
-    cross-check can see it."""
+    """Another serial in the header, with every hash forged to match (the manifest's, the
+    folder's records'): only the serial cross-check can see it."""
     p = folder / "float" / "virco.h"
     text = p.read_text().replace('VIRCO_SERIAL "SN0001"', 'VIRCO_SERIAL "SN0002"')
     p.write_text(text)
+    record = json.loads((folder / "float" / RECORD).read_text())
+    record["files"]["virco.h"] = {"bytes": len(text.encode()), "sha256": sha(text.encode())}
+    (folder / "float" / RECORD).write_text(json.dumps(record))
     m = json.loads((folder / "manifest.json").read_text())
     m["files"]["float/virco.h"] = sha(text.encode())
+    m["files"][f"float/{RECORD}"] = sha((folder / "float" / RECORD).read_bytes())
     (folder / "manifest.json").write_text(json.dumps(m))
+    top = json.loads((folder / RECORD).read_text())
+    for name in top["files"]:
+        data = (folder / name).read_bytes()
+        top["files"][name] = {"bytes": len(data), "sha256": sha(data)}
+    (folder / RECORD).write_text(json.dumps(top))
     return "serial: float/virco.h has VIRCO_SERIAL 'SN0002'"
 
 

@@ -44,7 +44,6 @@ import json
 import math
 import os
 import platform
-import re
 import shutil
 import subprocess
 import tempfile
@@ -57,10 +56,10 @@ from .check import Check
 from .codegen.config import CoreConfig, FirmwareConfig
 from .codegen.generate import GeneratedFolder, render
 from .design.device import SERIAL_RULE, Device, DeviceError
-from .outputs import RECORD, FolderClaim, claim_folder, write_tree
+from .outputs import FolderClaim, claim_folder, write_tree
 
 __all__ = ["Check", "BuildFailed", "BuildResult", "build", "manifest", "toolchain_info",
-           "verdict", "verify", "Verification", "PASSED", "INCOMPLETE", "STIFFNESSES", "REL_TOL", "RMS_BOUND", "FLOAT_CURRENT_FRACTION", "FLOAT_POSITION_BOUND",
+           "verdict", "PASSED", "INCOMPLETE", "STIFFNESSES", "REL_TOL", "RMS_BOUND", "FLOAT_CURRENT_FRACTION", "FLOAT_POSITION_BOUND",
            "CAMERA_SEED", "MANIFEST", "DIGITS"]
 
 #: Oocyte stiffnesses of the load-unload checks [N/m]: the paper's measured range (Section II).
@@ -511,7 +510,7 @@ def manifest(folder: Path, device: dict, inputs: dict, folders: dict[str, Genera
 
 def build(device: Device, device_text: str, device_file: str, out: str | Path,
           allow_skip: bool = False, identification=None, records: dict | None = None,
-          log=None) -> BuildResult:
+          log=None, sign_key=None) -> BuildResult:
     """Build, check and document the firmware of one device into ``out``.
 
     Parameters
@@ -535,6 +534,9 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
         The identification's records by role (names and hashes go into the manifest).
     log : callable, optional
         ``log(line)`` for progress.
+    sign_key : Ed25519PrivateKey, optional
+        Signs ``manifest.json`` (:mod:`virco.signing`): the signature goes beside it, and
+        ``virco verify --trust`` checks it.
 
     Raises
     ------
@@ -555,11 +557,11 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
                           f"[device] serial = \"...\"")
     with claim_folder(out, "--out") as claim:
         return _build(claim, device, device_text, device_file, allow_skip, identification,
-                      records, log)
+                      records, log, sign_key)
 
 
 def _build(claim: FolderClaim, device: Device, device_text: str, device_file: str,
-           allow_skip: bool, identification, records, log) -> BuildResult:
+           allow_skip: bool, identification, records, log, sign_key=None) -> BuildResult:
     from .report import write_report
 
     copy = f"{device.name}.toml"  # the device's name is its file's stem: keep it
@@ -626,130 +628,13 @@ def _build(claim: FolderClaim, device: Device, device_text: str, device_file: st
                       for role, r in (records or {}).items()}
         doc = manifest(tmp, dev_entry, inputs, folders, checks, target, toolchain_info(),
                        result)
-        (tmp / MANIFEST).write_text(json.dumps(doc, indent=2, sort_keys=True, allow_nan=False)
-                                    + "\n", encoding="utf-8")
+        text = json.dumps(doc, indent=2, sort_keys=True, allow_nan=False) + "\n"
+        (tmp / MANIFEST).write_text(text, encoding="utf-8")
+        if sign_key is not None:
+            from .signing import SIGNATURE, sign, signature_text
+            (tmp / SIGNATURE).write_text(signature_text(sign(sign_key, text.encode("utf-8"))),
+                                         encoding="utf-8")
         out = claim.commit(tmp)
         return BuildResult(out=out, manifest=doc, checks=checks)
     finally:
         shutil.rmtree(work, ignore_errors=True)
-
-
-# -- verification ----------------------------------------------------------------------------
-
-
-@dataclasses.dataclass
-class Verification:
-    """What :func:`verify` found in a build folder.
-
-    Attributes
-    ----------
-    manifest : dict
-        The folder's manifest.
-    manifest_sha256 : str
-        SHA-256 of ``manifest.json`` itself (for the factory's log).
-    problems : list of str
-        One line per difference: ``modified``, ``missing``, ``extra``, ``not a regular file``,
-        or a header whose ``VIRCO_SERIAL`` is not the manifest's serial. Empty when the folder
-        is exactly what the build wrote.
-    """
-
-    manifest: dict
-    manifest_sha256: str
-    problems: list[str]
-
-    @property
-    def result(self) -> str:
-        return self.manifest.get("result")
-
-
-def _read_manifest(folder: Path) -> tuple[dict, str]:
-    path = folder / MANIFEST
-    if not folder.is_dir():
-        raise ValueError(f"{folder}: not a folder (give the build folder, which holds "
-                         f"{MANIFEST})")
-    if path.is_symlink() or not path.is_file():
-        raise ValueError(f"{path}: no {MANIFEST} (a regular file) here: not a virco build folder")
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        doc = json.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
-    files = doc.get("files") if isinstance(doc, dict) else None
-    if not isinstance(files, dict) or not files or not all(
-            isinstance(k, str) and isinstance(v, str) and len(v) == 64 for k, v in files.items()):
-        raise ValueError(f"{path}: not a virco build manifest (no 'files' table of SHA-256 "
-                         f"digests)")
-    return doc, hashlib.sha256(data).hexdigest()
-
-
-def verify(folder: str | Path) -> Verification:
-    """Re-hash every file of a build folder against its manifest.
-
-    Every file the manifest lists must be there, a regular file (not a symbolic link), with its
-    SHA-256; no other file or folder may be there; the headers' ``VIRCO_SERIAL`` must be the
-    manifest's serial.
-
-    Raises
-    ------
-    ValueError
-        If ``folder`` is not a build folder (no readable manifest): nothing can be verified.
-    """
-    from .codegen.c_text import unstring
-
-    folder = Path(folder)
-    doc, digest = _read_manifest(folder)
-    want: dict[str, str] = doc["files"]
-    problems = []
-    seen_files, seen_dirs = set(), set()
-    for dirpath, dirnames, filenames in os.walk(folder):  # does not follow symbolic links
-        base = Path(dirpath)
-        for name in dirnames + filenames:
-            p = base / name
-            rel = p.relative_to(folder).as_posix()
-            if p.is_symlink():
-                problems.append(f"not a regular file: {rel} (a symbolic link)")
-                seen_files.add(rel)
-            elif name in dirnames:
-                seen_dirs.add(rel)
-            elif rel not in (MANIFEST, RECORD):  # virco's record of the folder: docs/outputs.md
-                seen_files.add(rel)
-                if not p.is_file():
-                    problems.append(f"not a regular file: {rel}")
-                elif rel not in want:
-                    problems.append(f"extra: {rel} (not in {MANIFEST})")
-                else:
-                    try:
-                        got = _sha256(p)
-                    except OSError as exc:
-                        problems.append(f"unreadable: {rel} ({exc.strerror})")
-                        continue
-                    if got != want[rel]:
-                        problems.append(f"modified: {rel} (SHA-256 {got}, the manifest "
-                                        f"records {want[rel]})")
-        dirnames[:] = [d for d in dirnames if not (base / d).is_symlink()]
-    for rel in sorted(set(want) - seen_files):
-        problems.append(f"missing: {rel}")
-    parents = {"/".join(r.split("/")[:k]) for r in want for k in range(1, r.count("/") + 1)}
-    problems += [f"extra: {d}/ (a folder not in {MANIFEST})" for d in sorted(seen_dirs - parents)]
-    serial = (doc.get("device") or {}).get("serial")
-    for real in ("double", "float"):
-        header = folder / real / "virco.h"
-        if f"{real}/virco.h" not in want or not header.is_file() or header.is_symlink():
-            continue
-        try:
-            text = header.read_text(encoding="utf-8", errors="replace")
-        except OSError:
-            continue  # named above as unreadable
-        m = re.search(r'^#define VIRCO_SERIAL (".*")$', text, re.M)
-        try:
-            got = unstring(m.group(1)) if m else None
-        except ValueError:  # not a literal virco writes (the hash check names the file too)
-            got = m.group(1)
-        if got != serial:
-            problems.append(f"serial: {real}/virco.h has VIRCO_SERIAL {got!r}, the manifest's "
-                            f"device.serial is {serial!r}")
-    problems.sort(key=lambda line: line.split(": ", 1)[1])
-    return Verification(manifest=doc, manifest_sha256=digest, problems=problems)

@@ -24,6 +24,7 @@ COMMANDS = {
     "identify": "identify",
     "build": "build",
     "verify": "verify",
+    "keygen": "keygen",
 }
 
 

@@ -628,9 +628,19 @@ class FileClaim(_Claim):
         """A path for the new file beside the output, ending in the output's suffix."""
         return self._temporary_name(self.path.suffix)
 
-    def write(self, data: str | bytes) -> Path:
+    def write(self, data: str | bytes, mode: int | None = None) -> Path:
+        """Write ``data`` as the new file; with ``mode``, with exactly these permission bits
+        (0o600 for a secret: the file never exists with wider ones), else the umask's."""
         tmp = self.temporary()
-        tmp.write_bytes(data.encode("utf-8") if isinstance(data, str) else data)
+        raw = data.encode("utf-8") if isinstance(data, str) else data
+        if mode is None:
+            tmp.write_bytes(raw)
+        else:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW
+                         | os.O_CLOEXEC, mode & 0o700)
+            with os.fdopen(fd, "wb") as f:
+                os.fchmod(f.fileno(), mode)
+                f.write(raw)
         return self.commit(tmp)
 
     def commit(self, tmp: Path) -> Path:

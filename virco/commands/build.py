@@ -16,7 +16,9 @@ Verdict: any failed check, and any check that could not run (a tool missing), ex
 it, with nothing written. With --allow-skip a check that could not run is recorded as skipped
 with its reason and the build is written with the result "incomplete": not for flashing
 (virco verify refuses it). "passed" means every check ran and passed. The same inputs give the
-same bytes, manifest included. Before flashing, `virco verify DIR`.
+same bytes, manifest included. --sign KEY signs manifest.json with an Ed25519 key (virco
+keygen makes one; the signature is DIR/manifest.json.sig). Before flashing, `virco verify DIR`
+(with --trust KEY.pub for a signed build).
 """
 
 from __future__ import annotations
@@ -56,6 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output folder; replaced only if it holds exactly the files an "
                              "earlier virco run wrote there (docs/outputs.md)")
+    parser.add_argument("--sign", metavar="KEY",
+                        help="sign manifest.json with this Ed25519 private key (virco keygen "
+                             "makes one); virco verify --trust KEY.pub then checks it")
     parser.add_argument("--allow-skip", action="store_true",
                         help="write the build even if a check could not run (a tool missing): "
                              "its result is then 'incomplete', not for flashing (default: such "
@@ -68,6 +73,10 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     # The output folder and the options first: never a refusal after the work.
     check_folder(args.out, "--out")
+    sign_key = None
+    if args.sign is not None:
+        from ..signing import load_private_key
+        sign_key = load_private_key(args.sign, "--sign")
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}", args.name):
         raise UsageError(f"--name {args.name!r}: a device name is 1-100 letters, digits, '_', "
                          f"'.' or '-', starting with a letter or digit (it names the device "
@@ -101,14 +110,18 @@ def run(args: argparse.Namespace) -> int:
         name = f"{device.name}.toml"
     try:
         result = build(device, text, name, args.out, allow_skip=args.allow_skip,
-                       identification=ident, records=records, log=lambda s: print("  " + s))
+                       identification=ident, records=records, log=lambda s: print("  " + s),
+                       sign_key=sign_key)
     except BuildFailed as exc:
         print(f"virco build: {exc}", file=sys.stderr)
         return 1
+    from ..signing import fingerprint
     files = result.manifest["files"]
     verdict = result.manifest["result"]
     print(f"wrote {args.out}: {len(files)} files (device {device.name}, serial {device.serial}; "
-          f"flash float/), report/report.md, manifest.json; result {verdict}; "
+          f"flash float/), report/report.md, manifest.json"
+          f"{' signed by ' + fingerprint(sign_key.public_key()) if sign_key else ''}; "
+          f"result {verdict}; "
           f"{time.perf_counter() - start:.1f} s")
     if verdict != "passed":
         skipped = ", ".join(result.manifest["skipped"])
