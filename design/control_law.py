@@ -62,7 +62,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from . import model
+from . import exact, model
 from .eslkf import make_eslkf
 from .force_law import eslkf_force, eslkf_state_names, eslkf_step, force_limit
 from .synthesis import X_SCALE, Design
@@ -263,7 +263,10 @@ def make_control_law(design: Design) -> ControlLaw:
     x_u = t.scalar("x_u", dev.x_u, "unstable equilibrium in the camera frame [m]")
     inv_x_scale = t.scalar("inv_x_scale", 1.0 / X_SCALE, "1/x_scale [1/m]")
     x_scale = t.scalar("x_scale", X_SCALE, "internal position unit [m]")
-    kff = t.scalar("Kff_s", design.Kff * X_SCALE, "Kff*x_scale, feedforward [A per µm]")
+    # Constants of more than one operation are computed exactly and rounded once
+    # (design/exact.py): the same bits on every machine, the correctly rounded value.
+    kff_exact = lambda mp: mp.mpf(dev.K_m_c) / mp.mpf(dev.K_e) * mp.mpf(X_SCALE)  # noqa: E731
+    kff = t.scalar("Kff_s", exact.scalar(kff_exact), "Kff*x_scale, feedforward [A per µm]")
     ki = t.scalar("K_i_s", dev.K_i * X_SCALE, "K_i*x_scale, integral gain [A/(µm s)]")
     i_max = t.scalar("i_max", dev.i_max, "coil current limit [A]")
     Ts = t.scalar("Ts", dev.Ts, "sample period [s]")
@@ -273,11 +276,12 @@ def make_control_law(design: Design) -> ControlLaw:
     sym = model.symbols()
     zs_sym = ca.SX.sym("zs", 4)
     z_si = ca.diag(ca.DM(design.S)) @ zs_sym
-    dI = model.numeric(ca.jacobian(model.virtual_input(sym, z_si), zs_sym), sym, dev)
+    dI_expr = ca.jacobian(model.virtual_input(sym, z_si), zs_sym)
+    dI = model.numeric(dI_expr, sym, dev)
     dF = model.numeric(ca.jacobian(model.force_estimate(sym, z_si), zs_sym), sym, dev)
     # Eq. (11)'s first coefficient, K_m_c x_scale / K_e, is the feedforward gain itself: sharing
     # the constant makes the init bumpless exactly (u = Kff dref - Kff zs0 = 0), not to rounding.
-    if not np.isclose(dI[0, 0], design.Kff * X_SCALE, rtol=1e-14, atol=0.0):
+    if dI[0, 0] != exact.scalar(kff_exact):
         raise AssertionError(f"dI_hat/dzs0 = {dI[0, 0]!r} differs from Kff*x_scale")
     dI[0, 0] = 0.0
     cI = t.matrix("cI", dI, "virtual input estimate per scaled state [A]")
@@ -294,7 +298,8 @@ def make_control_law(design: Design) -> ControlLaw:
                     "largest plausible |reading - prediction| and |reading - previous| [µm]")
     # |K_i q| <= i_max: the integrator alone never asks for more than the full current. With
     # K_i = 0 the integrator has no effect and is pinned at 0.
-    qs_max = t.scalar("qs_max", dev.i_max / (dev.K_i * X_SCALE) if dev.K_i > 0 else 0.0,
+    qs_max = t.scalar("qs_max", exact.scalar(
+        lambda mp: mp.mpf(dev.i_max) / (mp.mpf(dev.K_i) * mp.mpf(X_SCALE))) if dev.K_i > 0 else 0.0,
                       "integrator bound i_max/(K_i x_scale) [µm s]")
     # Bounded so that the longest threshold stays below RUN_MAX/2, whatever the device file
     # says: a run's count (up to run_max, one past it, below) stays exact in a float comparison.
@@ -313,7 +318,8 @@ def make_control_law(design: Design) -> ControlLaw:
                       "freeze_force/K_e [A]")
     alpha = t.scalar("freeze_alpha", 1.0 / dev.freeze_memory,
                      "weight of the newest interval in the running mean")
-    z3_per_z1 = t.scalar("reseed_z3", -design.Kff * X_SCALE / dI[0, 2] if dI[0, 2] else 0.0,
+    z3_per_z1 = t.scalar("reseed_z3", exact.scalar(
+        lambda mp: -kff_exact(mp) / model.numeric_exact(dI_expr, sym, dev)[0, 2]) if dI[0, 2] else 0.0,
                          "change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed)")
 
     def count(value):

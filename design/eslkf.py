@@ -18,7 +18,8 @@ and the filter runs in predictor form, like the GeLESO (docs/firmware.md, "Timin
 
 ``A, B`` the exact zero-order hold of the continuous model, ``Q`` its sampled process noise
 (Van Loan), ``K`` the steady-state Kalman gain from the discrete algebraic Riccati equation
-(:func:`virco.design.matrix_equations.solve_discrete_are`). A rejected reading is replaced by
+(:func:`virco.design.exact.solve_dare`), all of it in high precision and rounded once
+(docs/design.md, "Reproducible constants"). A rejected reading is replaced by
 the prediction ``x_u + C s_k``: the filter coasts on ``A s_k + B i_k``.
 
 Scaling (docs/design.md, "Scaling"): the firmware holds ``ss = S^-1 s`` with
@@ -38,18 +39,10 @@ import numpy as np
 
 from . import model
 from .device import Device
-from .discretize import discretize, expm
-from .matrix_equations import solve_discrete_are
+from . import exact
 from .synthesis import X_SCALE
-from .threads import one_blas_thread
 
-__all__ = ["ESLKF", "continuous_model", "make_eslkf", "GAIN_DIGITS"]
-
-#: Significant digits of the Kalman gain. The Riccati solution comes from LAPACK, whose last
-#: bits may differ between builds; the rounded gain (far more digits than optimality needs)
-#: keeps the firmware's constants, and so its bytes, the same everywhere.
-GAIN_DIGITS = 12
-
+__all__ = ["ESLKF", "continuous_model", "make_eslkf"]
 
 def continuous_model(sym: dict[str, ca.SX]) -> tuple[ca.SX, ca.SX, ca.SX]:
     """``(A_c, B_c, G_c)`` of the extended model, state ``[x - x_u, v, F_Oo, dF_Oo/dt]``.
@@ -180,59 +173,89 @@ def _designed(key: _DeviceKey) -> ESLKF:
 
 
 def _design(device: Device) -> ESLKF:
+    # Every number in high precision from the device's values, rounded once
+    # (design/exact.py): the firmware's constants are the same bits on every machine.
     sym = model.symbols()
-    A_c, B_c, G_c = continuous_model(sym)
-    A_c = model.numeric(A_c, sym, device)
-    B_c = model.numeric(B_c, sym, device).ravel()
-    G_c = model.numeric(G_c, sym, device).ravel()
-    m, Ts = device.m, device.Ts
+    A_sym, B_sym, G_sym = continuous_model(sym)
+    m, Ts = float(device.m), float(device.Ts)
     sigma, q, L = float(device.sigma_camera), float(device.q_force_rate), int(device.latency)
-
-    w_f = (q / (m * m * sigma * sigma * Ts)) ** 0.125
-    S4 = X_SCALE * np.array([1.0, w_f, m * w_f**2, m * w_f**3])
-    As = A_c * S4[None, :] / S4[:, None]
-    Bs = B_c / S4
-    Gs = G_c / S4
-    Ad4, Bd4 = discretize(As, Bs[:, None], Ts, "zoh")
-    # Van Loan: exp([[-A, G q G'], [0, A']] Ts) = [[., F12], [0, F22]], Q = F22' F12.
-    V = np.zeros((8, 8))
-    V[:4, :4] = -As * Ts
-    V[:4, 4:] = np.outer(Gs, Gs) * q * Ts
-    V[4:, 4:] = As.T * Ts
-    E = expm(V)
-    Qd4 = E[4:, 4:].T @ E[:4, 4:]
-
+    w_f = exact.scalar(lambda mp: (mp.mpf(q) / (mp.mpf(m) ** 2 * mp.mpf(sigma) ** 2
+                                                 * mp.mpf(Ts))) ** (mp.mpf(1) / 8))
     n = 4 + L
-    S = np.concatenate([S4, np.full(L, X_SCALE)])
-    A_s = np.zeros((n, n))
-    A_s[:4, :4] = Ad4
-    for j in range(L):
-        A_s[4 + j, 0 if j == 0 else 3 + j] = 1.0   # the delay line of positions
-    B_s = np.zeros(n)
-    B_s[:4] = Bd4[:, 0]
-    Q_s = np.zeros((n, n))
-    Q_s[:4, :4] = 0.5 * (Qd4 + Qd4.T)
+    S = np.concatenate([exact.rounded(lambda: [exact.mp().mpf(X_SCALE) * f for f in (
+        1, w_f, exact.mp().mpf(m) * exact.mp().mpf(w_f) ** 2,
+        exact.mp().mpf(m) * exact.mp().mpf(w_f) ** 3)]), np.full(L, X_SCALE)])
     C = np.zeros(n)
     C[0 if L == 0 else 3 + L] = 1.0
-    C_s = C * S / X_SCALE                           # reads (y - x_u)/x_scale
-    R_s = (sigma / X_SCALE) ** 2
-    with one_blas_thread():  # a solve's trsm would wake OpenBLAS's threads (design/threads.py)
-        P_s = solve_discrete_are(A_s.T, C_s[:, None], Q_s, np.array([[R_s]]))
-    K_s = P_s @ C_s / (C_s @ P_s @ C_s + R_s)
-    K_s = np.array([float(f"{k:.{GAIN_DIGITS}g}") for k in K_s])
-    # A K in CasADi (plain loops, no BLAS): the constants are deterministic from here on.
-    AK = np.array(ca.DM(A_s) @ ca.DM(K_s), dtype=float).ravel()
-    Ad_s = A_s - np.outer(AK, C_s)
-    Bd_s = np.column_stack([B_s, AK])
+    C_s = C * S / X_SCALE                           # reads (y - x_u)/x_scale: 0 or 1
+    in_scale = (1.0, X_SCALE)
 
-    def si(M):
-        return M * S[:, None] / S[None, :]
-    in_scale = np.array([1.0, X_SCALE])
+    def compute():
+        mp = exact.mp()
+        A_c = model.numeric_exact(A_sym, sym, device)
+        B_c = model.numeric_exact(B_sym, sym, device)
+        G_c = model.numeric_exact(G_sym, sym, device)
+        Sm = [mp.mpf(v) for v in S]
+        As = mp.matrix(4, 4)
+        Bs = mp.matrix(4, 1)
+        Gs = mp.matrix(4, 1)
+        for r in range(4):
+            for c in range(4):
+                As[r, c] = A_c[r, c] * Sm[c] / Sm[r]
+            Bs[r, 0] = B_c[r, 0] / Sm[r]
+            Gs[r, 0] = G_c[r, 0] / Sm[r]
+        Ad4, Bd4 = exact.zoh(As, Bs, Ts)
+        # Van Loan: exp([[-A, G q G'], [0, A']] Ts) = [[., F12], [0, F22]], Q = F22' F12.
+        V = mp.zeros(8, 8)
+        GqG = Gs * Gs.T * (mp.mpf(q) * Ts)
+        for r in range(4):
+            for c in range(4):
+                V[r, c] = -As[r, c] * Ts
+                V[r, 4 + c] = GqG[r, c]
+                V[4 + r, 4 + c] = As[c, r] * Ts
+        E = exact.expm(V)
+        Qd4 = E[4:, 4:].T * E[:4, 4:]
+        A_s = mp.zeros(n, n)
+        B_s = mp.zeros(n, 1)
+        Q_s = mp.zeros(n, n)
+        for r in range(4):
+            for c in range(4):
+                A_s[r, c] = Ad4[r, c]
+                Q_s[r, c] = (Qd4[r, c] + Qd4[c, r]) / 2
+            B_s[r, 0] = Bd4[r, 0]
+        for j in range(L):
+            A_s[4 + j, 0 if j == 0 else 3 + j] = 1     # the delay line of positions
+        Cm = exact.matrix(C_s)
+        R_s = (mp.mpf(sigma) / X_SCALE) ** 2
+        P_s = exact.solve_dare(A_s.T, Cm, Q_s, exact.matrix(R_s))
+        K_s = P_s * Cm / ((Cm.T * P_s * Cm)[0, 0] + R_s)
+        AK = A_s * K_s
+        Ad_s = A_s - AK * Cm.T
+        Bd_s = mp.zeros(n, 2)
+        for r in range(n):
+            Bd_s[r, 0] = B_s[r, 0]
+            Bd_s[r, 1] = AK[r, 0]
+
+        def si(M, right):
+            out = mp.matrix(M.rows, M.cols)
+            for r in range(M.rows):
+                for c in range(M.cols):
+                    out[r, c] = M[r, c] * Sm[r] / right[c]
+            return out
+        Sm_n = [mp.mpf(v) for v in S]
+        return {"A_s": A_s, "B_s": B_s, "Q_s": Q_s, "P_s": P_s, "K_s": K_s, "Ad_s": Ad_s,
+                "Bd_s": Bd_s, "A": si(A_s, Sm_n), "B": si(B_s, [mp.mpf(1)]),
+                "Q": si(Q_s.T, [mp.mpf(1) / v for v in Sm_n]).T,
+                "P": si(P_s.T, [mp.mpf(1) / v for v in Sm_n]).T,
+                "K": si(K_s, [mp.mpf(X_SCALE)]),
+                "Ad": si(Ad_s, Sm_n), "Bd": si(Bd_s, [mp.mpf(v) for v in in_scale]),
+                "poles": exact.eigvals(Ad_s)}
+
+    e = exact.rounded(compute)
     return ESLKF(
         latency=L, sigma=sigma, q=q,
-        A=si(A_s), B=B_s * S, Q=Q_s * S[:, None] * S[None, :], C=C,
-        P=P_s * S[:, None] * S[None, :], K=K_s * S / X_SCALE,
-        Ad=si(Ad_s), Bd=Bd_s * S[:, None] / in_scale[None, :],
-        S=S, w_f=float(w_f), Ad_s=Ad_s, Bd_s=Bd_s, A_s=A_s, B_s=B_s,
-        poles=np.array(sorted(np.linalg.eigvals(Ad_s), key=lambda c: (abs(c), c.imag))),
+        A=e["A"], B=e["B"].ravel(), Q=e["Q"], C=C, P=e["P"], K=e["K"].ravel(),
+        Ad=e["Ad"], Bd=e["Bd"], S=S, w_f=w_f, Ad_s=e["Ad_s"], Bd_s=e["Bd_s"],
+        A_s=e["A_s"], B_s=e["B_s"].ravel(),
+        poles=np.array(sorted(e["poles"], key=lambda c: (abs(c), c.imag))),
     )

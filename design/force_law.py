@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import casadi as ca
 
+from . import exact
 from .eslkf import ESLKF
 from .synthesis import X_SCALE
 
@@ -60,7 +61,8 @@ def force_limit(t, device, eslkf: ESLKF, zs0: ca.SX, ss: ca.SX, dref: ca.SX, x_l
     a = t.scalar("cap_a", v["cap_a"],
                  "F_max/(K_limit x_scale): the cap's headroom at zero force [um]")
     b = t.scalar("cap_b", v["cap_b"], "ES-LKF force per es3 over K_limit x_scale [um]")
-    lo = t.scalar("dx_min", (x_lo - device.x_u) / X_SCALE,
+    lo = t.scalar("dx_min", exact.scalar(
+                      lambda mp: (mp.mpf(x_lo) - mp.mpf(device.x_u)) / X_SCALE),
                   "(x_min - x_u)/x_scale: the capped reference stays in the field of view [um]")
     arm = t.scalar("arm_s", v["arm_s"],
                    "es3 at which the limit arms: a force of F_max/2 on the oocyte")
@@ -74,9 +76,10 @@ def limit_values(device, eslkf: ESLKF) -> dict[str, float]:
     """The parameter table's entries of :func:`force_limit` that follow ``F_max`` and
     ``K_limit``, by name: all of the law that depends on them (a law's limit can be moved by
     these values alone, :mod:`virco.design.assurance`)."""
-    return {"cap_a": float(device.F_max / (device.K_limit * X_SCALE)),
-            "cap_b": float(eslkf.S[2] / (device.K_limit * X_SCALE)),
-            "arm_s": float(-0.5 * device.F_max / eslkf.S[2])}
+    F_max, K_limit, S2 = float(device.F_max), float(device.K_limit), float(eslkf.S[2])
+    return {"cap_a": exact.scalar(lambda mp: mp.mpf(F_max) / (mp.mpf(K_limit) * X_SCALE)),
+            "cap_b": exact.scalar(lambda mp: mp.mpf(S2) / (mp.mpf(K_limit) * X_SCALE)),
+            "arm_s": exact.scalar(lambda mp: -mp.mpf(F_max) / 2 / mp.mpf(S2))}
 
 
 def eslkf_step(t, eslkf: ESLKF, x_u: ca.SX, inv_x_scale: ca.SX) -> tuple[list, ca.SX]:

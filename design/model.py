@@ -18,12 +18,14 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from . import exact
 from .device import Device
 
 __all__ = [
     "PARAMETERS",
     "symbols",
     "numeric",
+    "numeric_exact",
     "plant_rhs",
     "plant_matrices",
     "target_matrices",
@@ -44,7 +46,12 @@ def symbols() -> dict[str, ca.SX]:
 
 def numeric(expr: ca.SX, sym: dict[str, ca.SX], device: Device, **extra: tuple[ca.SX, float]
             ) -> np.ndarray:
-    """Evaluate a symbolic expression at a device's values.
+    """Evaluate a symbolic expression at a device's values, correctly rounded.
+
+    The expression is evaluated exactly (:func:`virco.design.exact.evaluate`, in high
+    precision) at the device's binary64 values and each entry rounded once to the nearest
+    binary64, so the result is the same on every machine (docs/design.md, "Reproducible
+    constants").
 
     Parameters
     ----------
@@ -57,11 +64,23 @@ def numeric(expr: ca.SX, sym: dict[str, ca.SX], device: Device, **extra: tuple[c
     **extra
         Further ``name=(symbol, value)`` pairs, e.g. ``K_Oo=(K_Oo_sym, 0.05)``.
     """
+    syms, vals = _bindings(sym, device, extra)
+    return exact.rounded(lambda: exact.evaluate(expr, syms, vals))
+
+
+def numeric_exact(expr: ca.SX, sym: dict[str, ca.SX], device: Device,
+                  **extra: tuple[ca.SX, float]):
+    """:func:`numeric` unrounded: an :class:`mpmath.matrix` in the precision in force (for a
+    computation that goes on exactly, inside :func:`virco.design.exact.rounded`)."""
+    syms, vals = _bindings(sym, device, extra)
+    return exact.evaluate(expr, syms, vals)
+
+
+def _bindings(sym, device, extra):
     names = list(sym)
     syms = [sym[n] for n in names] + [s for s, _ in extra.values()]
-    vals = [getattr(device, n) for n in names] + [v for _, v in extra.values()]
-    f = ca.Function("numeric", [ca.vertcat(*syms)], [expr])
-    return np.array(f(ca.DM(vals)), dtype=float)
+    vals = [float(getattr(device, n)) for n in names] + [float(v) for _, v in extra.values()]
+    return syms, vals
 
 
 def plant_rhs(sym: dict[str, ca.SX]) -> ca.Function:

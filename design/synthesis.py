@@ -15,18 +15,13 @@ import dataclasses
 
 import numpy as np
 
-from . import model
+from . import exact, model
 from .device import Device
-from .discretize import discretize
 
 __all__ = ["X_SCALE", "Design", "make_design"]
 
 #: Internal position unit of the firmware [m]: observer and integrator states are held in µm.
 X_SCALE = 1.0e-6
-
-
-def _sorted_poles(p: np.ndarray) -> np.ndarray:
-    return np.array(sorted(np.asarray(p, dtype=complex), key=lambda c: (c.real, c.imag)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,40 +96,73 @@ def _plant_poles(device: Device, K_Oo: float) -> np.ndarray:
     sym = model.symbols()
     k = model.ca.SX.sym("K_Oo")
     A, _ = model.plant_matrices(sym, k)
-    return _sorted_poles(np.linalg.eigvals(model.numeric(A, sym, device, K_Oo=(k, K_Oo))))
+    return exact.sorted_poles(exact.rounded(
+        lambda: exact.eigvals(model.numeric_exact(A, sym, device, K_Oo=(k, K_Oo)))))
 
 
 def make_design(device: Device) -> Design:
-    """Compute the discrete VIRCO design of a validated device."""
+    """Compute the discrete VIRCO design of a validated device.
+
+    Every number is computed in high precision from the device's values and rounded once
+    (:mod:`virco.design.exact`): the same on every machine.
+    """
     sym = model.symbols()
     geleso = model.geleso_matrices(sym, device.gains)
-    L = model.numeric(geleso["L"], sym, device).ravel()
-    A_obs = model.numeric(geleso["A_obs"], sym, device)
-    B_g = model.numeric(geleso["B_g"], sym, device)
-
-    w0 = device.w0
-    S = X_SCALE * np.array([1.0, w0, w0**2, w0**3])
-    in_scale = np.array([1.0, X_SCALE])
-    A_s = A_obs * S[None, :] / S[:, None]
-    B_s = B_g * in_scale[None, :] / S[:, None]
-    Ad_s, Bd_s = discretize(A_s, B_s, device.Ts, device.method)
-    Ad = Ad_s * S[:, None] / S[None, :]
-    Bd = Bd_s * S[:, None] / in_scale[None, :]
-
     A_t, _ = model.target_matrices(sym)
+    w0 = device.w0
+    in_scale = [1.0, X_SCALE]
+
+    def compute():
+        mp = exact.mp()
+        L = model.numeric_exact(geleso["L"], sym, device)
+        A_obs = model.numeric_exact(geleso["A_obs"], sym, device)
+        B_g = model.numeric_exact(geleso["B_g"], sym, device)
+        S = [mp.mpf(X_SCALE) * mp.mpf(w0) ** k for k in range(4)]
+        return {"L": L, "A_obs": A_obs, "B_g": B_g, "S": S,
+                "poles_c": exact.eigvals(A_obs),
+                "target": exact.eigvals(model.numeric_exact(A_t, sym, device))}
+
+    first = exact.rounded(compute)
+    S = np.array(first["S"])
+
+    def discrete():
+        # On the state scaled by the rounded S (the firmware's own scaling), exactly.
+        mp = exact.mp()
+        A_obs = model.numeric_exact(geleso["A_obs"], sym, device)
+        B_g = model.numeric_exact(geleso["B_g"], sym, device)
+        A_s = mp.matrix(4, 4)
+        B_s = mp.matrix(4, 2)
+        for r in range(4):
+            for c in range(4):
+                A_s[r, c] = A_obs[r, c] * mp.mpf(S[c]) / mp.mpf(S[r])
+            for c in range(2):
+                B_s[r, c] = B_g[r, c] * mp.mpf(in_scale[c]) / mp.mpf(S[r])
+        Ad_s, Bd_s = exact.zoh(A_s, B_s, device.Ts, device.method)
+        Ad = mp.matrix(4, 4)
+        Bd = mp.matrix(4, 2)
+        for r in range(4):
+            for c in range(4):
+                Ad[r, c] = Ad_s[r, c] * mp.mpf(S[r]) / mp.mpf(S[c])
+            for c in range(2):
+                Bd[r, c] = Bd_s[r, c] * mp.mpf(S[r]) / mp.mpf(in_scale[c])
+        return {"Ad_s": Ad_s, "Bd_s": Bd_s, "Ad": Ad, "Bd": Bd}
+
+    d = exact.rounded(discrete)
+    # The discrete poles are those of the matrix the firmware holds (its rounded entries).
+    poles_d = exact.rounded(lambda: exact.eigvals(exact.matrix(d["Ad_s"])))
     return Design(
         device=device,
-        L=L,
-        A_obs=A_obs,
-        B_g=B_g,
-        Ad=Ad,
-        Bd=Bd,
+        L=first["L"].ravel(),
+        A_obs=first["A_obs"],
+        B_g=first["B_g"],
+        Ad=d["Ad"],
+        Bd=d["Bd"],
         S=S,
-        Ad_s=Ad_s,
-        Bd_s=Bd_s,
+        Ad_s=d["Ad_s"],
+        Bd_s=d["Bd_s"],
         Kff=device.K_m_c / device.K_e,
-        observer_poles=_sorted_poles(np.linalg.eigvals(A_obs)),
-        observer_poles_d=_sorted_poles(np.linalg.eigvals(Ad_s)),
+        observer_poles=exact.sorted_poles(first["poles_c"]),
+        observer_poles_d=exact.sorted_poles(poles_d),
         plant_poles=_plant_poles(device, 0.0),
-        target_poles=_sorted_poles(np.linalg.eigvals(model.numeric(A_t, sym, device))),
+        target_poles=exact.sorted_poles(first["target"]),
     )

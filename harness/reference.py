@@ -68,6 +68,50 @@ import math
 import numpy as np
 import scipy.linalg
 
+
+# Reproducible arithmetic (docs/design.md, "Reproducible constants"): a matrix product through
+# BLAS, scipy's expm or a LAPACK solve ends in the last bits on the processor's BLAS kernel, so
+# the reference takes its exponentials from mpmath (its own Pade-free Taylor code, not the
+# design's) rounded once to the nearest double, and forms its products in a fixed order.
+_MP_DIGITS = 40
+
+
+def _mp_round(x) -> float:
+    import mpmath
+
+    return mpmath.libmp.to_float(mpmath.mpf(x)._mpf_, rnd=mpmath.libmp.round_nearest)
+
+
+def _expm(M: np.ndarray) -> np.ndarray:
+    """exp(M), computed by :func:`mpmath.expm` at 40 digits and rounded to the nearest double."""
+    import mpmath
+
+    with mpmath.workdps(_MP_DIGITS):
+        E = mpmath.expm(mpmath.matrix(np.asarray(M, dtype=float).tolist()))
+        return np.array([[_mp_round(E[r, c]) for c in range(E.cols)] for r in range(E.rows)])
+
+
+def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``A @ x`` summed column by column in a fixed order (no BLAS)."""
+    x = np.asarray(x, dtype=float)
+    out = A[:, 0] * x[0]
+    for k in range(1, A.shape[1]):
+        out = out + A[:, k] * x[k]
+    return out
+
+
+def _vv(a: np.ndarray, b: np.ndarray) -> float:
+    """``a @ b`` summed in a fixed order."""
+    total = 0.0
+    for u, v in zip(np.asarray(a, dtype=float), np.asarray(b, dtype=float)):
+        total += float(u) * float(v)
+    return total
+
+
+def _mm(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A @ B`` of 2-D arrays, each column by :func:`_mv`."""
+    return np.column_stack([_mv(A, B[:, j]) for j in range(B.shape[1])])
+
 #: Status bits of the ABI (virco.h's VIRCO_STATUS_*; a test compares them with the header).
 SATURATED, MEAS_REJECTED, REF_REJECTED, FAULT, FROZEN, RESEEDED = 1, 2, 4, 8, 16, 32
 #: The force limit capped the reference (ReferenceESLKF and the cap, below).
@@ -205,7 +249,7 @@ def discretise(A: np.ndarray, B: np.ndarray, Ts: float,
         M = np.zeros((n + p, n + p))
         M[:n, :n] = As * Ts
         M[:n, n:] = Bs * Ts
-        E = scipy.linalg.expm(M)
+        E = _expm(M)
         Ads, Bds = E[:n, :n], E[:n, n:]
     elif method == "tustin":
         left = np.eye(n) - As * (Ts / 2.0)
@@ -543,7 +587,7 @@ class ReferenceController:
         # Not a near reading: the observer coasts on its prediction and sets the virtual
         # input's rate z4 to 0 (no reading, no evidence that the disturbance is changing).
         y_obs = x_meas if near else x_hat
-        z_next = d.Ad @ z + d.Bd @ np.array([i, y_obs - d.x_u])
+        z_next = _mv(d.Ad, z) + _mv(d.Bd, np.array([i, y_obs - d.x_u]))
         if not near:
             z_next[3] = 0.0
         if reseed:
@@ -716,14 +760,14 @@ def eslkf_model(m: float, K_v: float, K_m: float, K_e: float, Ts: float, q: floa
     M = np.zeros((5, 5))
     M[:4, :4] = As * Ts
     M[:4, 4] = Bs * Ts
-    E = scipy.linalg.expm(M)
+    E = _expm(M)
     Ad, Bd = E[:4, :4], E[:4, 4]
     V = np.zeros((8, 8))
     V[:4, :4] = -As * Ts
     V[:4, 4:] = np.outer(Gs, Gs) * q * Ts
     V[4:, 4:] = As.T * Ts
-    W = scipy.linalg.expm(V)
-    Qd = Ad @ W[:4, 4:]
+    W = _expm(V)
+    Qd = _mm(Ad, W[:4, 4:])
     Qd = 0.5 * (Qd + Qd.T)
     n = 4 + L
     A = np.zeros((n, n))
@@ -739,6 +783,57 @@ def eslkf_model(m: float, K_v: float, K_m: float, K_e: float, Ts: float, q: floa
     C = np.zeros(n)
     C[0 if L == 0 else 3 + L] = 1.0
     return A, B, Q, C
+
+
+def _refined_dare(A: np.ndarray, C: np.ndarray, Q: np.ndarray, R: float, P0: np.ndarray
+                  ) -> np.ndarray:
+    """The filter's Riccati solution, scipy's (QZ) refined by Newton's method in mpmath.
+
+    ``P = A P A' - A P C' (C P C' + R)^-1 C P A' + Q``. From scipy's solution (exact to ~1e-15,
+    in its last bits a function of the BLAS kernel) each Newton step solves the Stein equation
+    ``P = F P F' + Q + A K R K' A'`` of the gain ``K = P C'/(C P C' + R)``, ``F = A (I - K C)``,
+    by its Kronecker form; two steps reach the working precision, and the result, rounded to
+    the nearest double, no longer depends on the starting point's last bits. (Cached by the
+    problem's bytes: a test builds many references of one device.)
+    """
+    key = (A.tobytes(), C.tobytes(), Q.tobytes(), float(R), A.shape)
+    if key not in _DARE_CACHE:
+        _DARE_CACHE[key] = _newton_dare(A, C, Q, R, P0)
+        _DARE_CACHE[key].setflags(write=False)
+    return _DARE_CACHE[key]
+
+
+_DARE_CACHE: dict = {}
+
+
+def _newton_dare(A, C, Q, R, P0):
+    import mpmath
+
+    n = A.shape[0]
+    with mpmath.workdps(_MP_DIGITS):
+        Am, Qm = mpmath.matrix(A.tolist()), mpmath.matrix(Q.tolist())
+        Cm = mpmath.matrix([[float(c)] for c in C])
+        P = mpmath.matrix(P0.tolist())
+        I = mpmath.eye(n)
+        for _ in range(2):
+            K = P * Cm / ((Cm.T * P * Cm)[0, 0] + R)
+            F = Am * (I - K * Cm.T)
+            rhs = Qm + Am * K * K.T * Am.T * R
+            # vec(P) = (I - F kron F)^-1 vec(rhs)
+            big = mpmath.matrix(n * n, n * n)
+            for a in range(n):
+                for b in range(n):
+                    for c in range(n):
+                        for d in range(n):
+                            big[a * n + b, c * n + d] = ((1 if (a, b) == (c, d) else 0)
+                                                         - F[a, c] * F[b, d])
+            vec = mpmath.lu_solve(big, mpmath.matrix([rhs[a, b] for a in range(n)
+                                                      for b in range(n)]))
+            P = mpmath.matrix(n, n)
+            for a in range(n):
+                for b in range(n):
+                    P[a, b] = (vec[a * n + b] + vec[b * n + a]) / 2
+        return np.array([[_mp_round(P[a, b]) for b in range(n)] for a in range(n)])
 
 
 class ReferenceESLKF:
@@ -765,11 +860,12 @@ class ReferenceESLKF:
         As = self.A * u[None, :] / u[:, None]
         Qs = self.Q / u[:, None] / u[None, :]
         Cs = self.C * u / 1e-6
-        Ps = scipy.linalg.solve_discrete_are(As.T, Cs[:, None], Qs,
-                                             np.array([[(self.sigma / 1e-6) ** 2]]))
+        Ps = _refined_dare(As, Cs, Qs, (self.sigma / 1e-6) ** 2,
+                           scipy.linalg.solve_discrete_are(
+                               As.T, Cs[:, None], Qs, np.array([[(self.sigma / 1e-6) ** 2]])))
         self.P = Ps * u[:, None] * u[None, :]
-        S = float(self.C @ self.P @ self.C) + self.sigma**2
-        self.K = self.P @ self.C / S
+        S = _vv(self.C, _mv(self.P, self.C)) + self.sigma**2
+        self.K = _mv(self.P, self.C) / S
         self.n = self.A.shape[0]
         self.s = np.zeros(self.n)
 
@@ -785,8 +881,8 @@ class ReferenceESLKF:
         predict with the current ``i`` [A] held over the sample."""
         s = self.s
         if y is not None:
-            s = s + self.K * (float(y) - self.x_u - float(self.C @ s))
-        self.s = self.A @ s + self.B * float(i)
+            s = s + self.K * (float(y) - self.x_u - _vv(self.C, s))
+        self.s = _mv(self.A, s) + self.B * float(i)
 
     def force(self) -> float:
         """F_hat_Oo [N] of the state now held (eq. (3)'s sign: <= 0 pressing an oocyte)."""

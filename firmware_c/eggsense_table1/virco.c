@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 2a2c4e1d7056b90fdff290e9698e0ffb77804d4da6d0184c20bc2afa968f57c9
+ * design.json SHA-256: 873950696cea3eee02f1c7dcc4ce05cfc7da18f4f4c1e1e755aaa43ac0830990
  * Real type: double
  *
  * Parameters (SI units):
@@ -64,30 +64,30 @@
 
 /* Parameter table of the numeric core, printed to round-trip exactly in double. */
 static const virco_real_t virco_p[80] = {
-    0.5298046039070492, /* [0] Ad_00: discrete observer matrix on the scaled state, row 0 column 0 */
-    0.10349087955825223, /* [1] Ad_01: discrete observer matrix on the scaled state, row 0 column 1 */
-    0.008044567305108736, /* [2] Ad_02: discrete observer matrix on the scaled state, row 0 column 2 */
-    0.0003947881113000757, /* [3] Ad_03: discrete observer matrix on the scaled state, row 0 column 3 */
-    -0.6535183346812483, /* [4] Ad_10: discrete observer matrix on the scaled state, row 1 column 0 */
-    0.9231830333204186, /* [5] Ad_11: discrete observer matrix on the scaled state, row 1 column 1 */
-    0.13566914877868733, /* [6] Ad_12: discrete observer matrix on the scaled state, row 1 column 2 */
-    0.009623719750309043, /* [7] Ad_13: discrete observer matrix on the scaled state, row 1 column 3 */
-    -0.4268672255040884, /* [8] Ad_20: discrete observer matrix on the scaled state, row 2 column 0 */
+    0.5298046039070504, /* [0] Ad_00: discrete observer matrix on the scaled state, row 0 column 0 */
+    0.10349087955825231, /* [1] Ad_01: discrete observer matrix on the scaled state, row 0 column 1 */
+    0.008044567305108738, /* [2] Ad_02: discrete observer matrix on the scaled state, row 0 column 2 */
+    0.0003947881113000758, /* [3] Ad_03: discrete observer matrix on the scaled state, row 0 column 3 */
+    -0.653518334681249, /* [4] Ad_10: discrete observer matrix on the scaled state, row 1 column 0 */
+    0.9231830333204187, /* [5] Ad_11: discrete observer matrix on the scaled state, row 1 column 1 */
+    0.13566914877868727, /* [6] Ad_12: discrete observer matrix on the scaled state, row 1 column 2 */
+    0.00962371975030904, /* [7] Ad_13: discrete observer matrix on the scaled state, row 1 column 3 */
+    -0.4268672255040885, /* [8] Ad_20: discrete observer matrix on the scaled state, row 2 column 0 */
     -0.036899241922892144, /* [9] Ad_21: discrete observer matrix on the scaled state, row 2 column 1 */
-    0.9980997342325995, /* [10] Ad_22: discrete observer matrix on the scaled state, row 2 column 2 */
-    0.1399282509688699, /* [11] Ad_23: discrete observer matrix on the scaled state, row 2 column 3 */
-    -0.10508365132836615, /* [12] Ad_30: discrete observer matrix on the scaled state, row 3 column 0 */
+    0.998099734232599, /* [10] Ad_22: discrete observer matrix on the scaled state, row 2 column 2 */
+    0.13992825096886985, /* [11] Ad_23: discrete observer matrix on the scaled state, row 2 column 3 */
+    -0.10508365132836617, /* [12] Ad_30: discrete observer matrix on the scaled state, row 3 column 0 */
     -0.008044567305108738, /* [13] Ad_31: discrete observer matrix on the scaled state, row 3 column 1 */
-    -0.000394788111300076, /* [14] Ad_32: discrete observer matrix on the scaled state, row 3 column 2 */
-    0.9999857654963683, /* [15] Ad_33: discrete observer matrix on the scaled state, row 3 column 3 */
-    0.0191366301326885, /* [16] Bd_00: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
-    0.4701953960929493, /* [17] Bd_01: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
-    0.32273337050032114, /* [18] Bd_10: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
+    -0.00039478811130007585, /* [14] Ad_32: discrete observer matrix on the scaled state, row 3 column 2 */
+    0.9999857654963678, /* [15] Ad_33: discrete observer matrix on the scaled state, row 3 column 3 */
+    0.019136630132688515, /* [16] Bd_00: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
+    0.4701953960929496, /* [17] Bd_01: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
+    0.3227333705003212, /* [18] Bd_10: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
     0.653518334681249, /* [19] Bd_11: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
     -0.004520402622707824, /* [20] Bd_20: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 0 */
-    0.42686722550408884, /* [21] Bd_21: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
-    -0.0009391324331309204, /* [22] Bd_30: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 0 */
-    0.10508365132836622, /* [23] Bd_31: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
+    0.4268672255040885, /* [21] Bd_21: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
+    -0.0009391324331309203, /* [22] Bd_30: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 0 */
+    0.10508365132836617, /* [23] Bd_31: discrete observer input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
     0.0, /* [24] x_u: unstable equilibrium in the camera frame [m] */
     1000000.0, /* [25] inv_x_scale: 1/x_scale [1/m] */
     1e-06, /* [26] x_scale: internal position unit [m] */
@@ -95,7 +95,7 @@ static const virco_real_t virco_p[80] = {
     0.06999999999999999, /* [28] K_i_s: K_i*x_scale, integral gain [A/(µm s)] */
     2.0, /* [29] i_max: coil current limit [A] */
     0.001, /* [30] Ts: sample period [s] */
-    0.42037533512064335, /* [31] cI_02: virtual input estimate per scaled state [A], row 0 column 2 */
+    0.4203753351206434, /* [31] cI_02: virtual input estimate per scaled state [A], row 0 column 2 */
     -9.79e-10, /* [32] cF_00: force estimate per scaled state [N], row 0 column 0 */
     -2.0551999999999998e-08, /* [33] cF_01: force estimate per scaled state [N], row 0 column 1 */
     1.5679999999999997e-07, /* [34] cF_02: force estimate per scaled state [N], row 0 column 2 */
@@ -114,36 +114,36 @@ static const virco_real_t virco_p[80] = {
     -0.05, /* [47] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */
     0.05, /* [48] hold_beta: weight per sample of the newest current in the hold current, Ts/hold_tau */
     20.0, /* [49] hold_n: samples after which the newest current is the whole hold current, hold_tau/Ts */
-    -0.7476743906106104, /* [50] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
+    -0.7476743906106103, /* [50] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
     20.0, /* [51] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
     0.5349922439811376, /* [52] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
     -1000.0000000000001, /* [53] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
     -18.691859765265256, /* [54] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
-    1.0000610019259517, /* [55] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
-    0.057562179193285365, /* [56] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
-    0.0016667802478019882, /* [57] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
-    3.215140029643467e-05, /* [58] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
-    -0.1540005279350701, /* [59] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
+    1.0000610019259515, /* [55] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
+    0.05756217919328537, /* [56] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
+    0.0016667802478019886, /* [57] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
+    3.2151400296434676e-05, /* [58] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
+    -0.1540005279346065, /* [59] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
     0.0021066987069148333, /* [60] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
     0.9909525500191105, /* [61] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
-    0.05756217919328535, /* [62] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
+    0.05756217919328537, /* [62] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
     0.0016667802478019886, /* [63] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
-    -0.18061512548524178, /* [64] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
+    -0.1806151254854094, /* [64] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
     1.0, /* [65] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
-    0.0578247483771621, /* [66] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
-    -0.14759336097141873, /* [67] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
+    0.057824748377162095, /* [66] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
+    -0.1475933609717008, /* [67] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
     1.0, /* [68] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
-    -0.0538132047393, /* [69] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
+    -0.053813204739336616, /* [69] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
     1.0, /* [70] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
-    -0.143763586909, /* [71] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
+    -0.14376358690852714, /* [71] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
     0.023241796097965922, /* [72] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
-    0.1540005279350701, /* [73] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
-    0.8026543592229141, /* [74] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
-    0.18061512548524178, /* [75] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
-    0.14759336097141873, /* [76] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
-    0.0538132047393, /* [77] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
-    0.143763586909, /* [78] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
-    2.674961219905688e-08 /* [79] F_scale_e: ES-LKF force per scaled state es3 [N] */
+    0.1540005279346065, /* [73] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
+    0.802654359222914, /* [74] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
+    0.1806151254854094, /* [75] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
+    0.1475933609717008, /* [76] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
+    0.053813204739336616, /* [77] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
+    0.14376358690852714, /* [78] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
+    2.6749612199056882e-08 /* [79] F_scale_e: ES-LKF force per scaled state es3 [N] */
 };
 
 /* Integer table of the numeric core: the limits of the counts. */

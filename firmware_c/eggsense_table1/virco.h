@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 2a2c4e1d7056b90fdff290e9698e0ffb77804d4da6d0184c20bc2afa968f57c9
+ * design.json SHA-256: 873950696cea3eee02f1c7dcc4ce05cfc7da18f4f4c1e1e755aaa43ac0830990
  * Real type: double
  *
  * Parameters (SI units):

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 9835540f10747370329e728f148c8f89a49f4c00d298f8b586fec6e9a8d50a64
+ * design.json SHA-256: 25f4022f9bba335857e1917c00814593a311d50dc03b2288b8cc79e1d21fcbf0
  * Real type: float
  *
  * Parameters (SI units):
