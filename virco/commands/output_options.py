@@ -31,7 +31,7 @@ def _check_plot(path: str, option: str) -> None:
                           f"(the figure's file type)")
     if importlib.util.find_spec("matplotlib") is None:
         raise OutputError(f"{option} {path}: drawing needs matplotlib, which is not installed "
-                          f"(pip install 'virco[plot]')")
+                          f"(pip install matplotlib)")
 
 
 def claim_outputs(stack: contextlib.ExitStack, args: argparse.Namespace,
