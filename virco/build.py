@@ -13,6 +13,11 @@ Stages, each of which must pass before the next runs:
    budget, processor-in-the-loop on QEMU bit-identical to the host;
 4. the design report (:mod:`virco.report`) and the manifest (:func:`manifest`).
 
+The checks of stage 3 that do not need each other run at once (:func:`_run_checks`): cppcheck
+and the sanitized child process are processes of their own, so they run in threads beside the
+closed-loop checks; each check is logged as it finishes, with its time, and recorded in the
+order of :data:`CHECKS` whatever order they finished in.
+
 The verdict: a check whose tool is missing is *skipped* with the reason, and a skipped check
 fails the build (:class:`BuildFailed`, nothing written) unless ``allow_skip`` is given; then the
 build is written with the manifest's ``result`` ``"incomplete"``, never ``"passed"``, and
@@ -47,6 +52,9 @@ import platform
 import shutil
 import subprocess
 import tempfile
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -355,6 +363,54 @@ def _misra_check(folders: dict[str, Path]) -> Check:
                  f"deviations: " + "; ".join(problems))
 
 
+def _timed(make, log, lock: threading.Lock):
+    """``make()`` -> a check or a list of checks (or a tuple whose first item is one), each
+    given the time ``make`` took and logged (under ``lock``: the checks run in threads)."""
+    start = time.perf_counter()
+    out = make()
+    seconds = time.perf_counter() - start
+    made = out[0] if isinstance(out, tuple) else out
+    for check in made if isinstance(made, list) else [made]:
+        check.seconds = seconds
+        with lock:
+            log(check.line())
+    return out
+
+
+def _run_checks(device: Device, tmp: Path, copy: str, folders: dict, work: Path,
+                log) -> tuple[list[Check], dict, dict | None, Check]:
+    """The checks of the written folders (host build to PIL), concurrently where they can be.
+
+    cppcheck (two processes, one per folder) starts at once; the sanitized builds and their
+    child process once the ordinary host builds are made (the reference runs of the sanitizer
+    check load them); the closed-loop checks, the cross build and PIL run meanwhile in this
+    thread, then the report's figures. Returns the checks in the order of :data:`CHECKS`, the
+    double runs of the closed loop (for the report), the cross build's report and the
+    ``report_figures`` check.
+    """
+    from .report import draw_figures
+
+    dirs = {real: tmp / real for real in ("double", "float")}
+    lock = threading.Lock()
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="virco-check") as pool:
+        misra = pool.submit(_timed, lambda: _misra_check(dirs), log, lock)
+        host, fws = _timed(lambda: _host_check(dirs["double"], dirs["float"]), log, lock)
+        sanitizers = pool.submit(_timed, lambda: _sanitizer_check(device, tmp / copy, dirs), log,
+                                 lock)
+        loop_checks, runs = [], {}
+        if fws is not None:
+            loop_checks, runs = _timed(lambda: _closed_loop_checks(device, *fws), log, lock)
+        cross, target = _timed(lambda: _cross_check(dirs["float"]), log, lock)
+        pil_check = _timed(lambda: _pil_check(device, dirs["float"], work / "pil"), log, lock)
+        # The report's figures need no check's outcome: drawn while cppcheck finishes (logged
+        # after the verdict, as the report's own check).
+        start = time.perf_counter()
+        figures = draw_figures(tmp / "report", device, folders, runs)
+        figures.seconds = time.perf_counter() - start
+        checks = [host, *loop_checks, sanitizers.result(), misra.result(), cross, pil_check]
+    return checks, runs, target, figures
+
+
 # -- provenance ------------------------------------------------------------------------------
 
 #: What the toolchain is made of: its packages (with their data) and, of virco.firmware_c, the
@@ -562,10 +618,11 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
 
 def _build(claim: FolderClaim, device: Device, device_text: str, device_file: str,
            allow_skip: bool, identification, records, log, sign_key=None) -> BuildResult:
-    from .report import write_report
+    from .report import write_text
 
     copy = f"{device.name}.toml"  # the device's name is its file's stem: keep it
     command = f"virco generate --device {copy}{{real}} --out DIR"
+    start = time.perf_counter()
     folders = {real: render(device, FirmwareConfig(CoreConfig(real)),
                             command=command.format(real="" if real == "double" else
                                                    " --real float"))
@@ -581,6 +638,7 @@ def _build(claim: FolderClaim, device: Device, device_text: str, device_file: st
                     {"worst_spectral_radius": w["spectral_radius"], "bound": cert.bound,
                      "worst_K_Oo": w["K_Oo"], "worst_latency": w["latency"],
                      "cases": int(cert.rho.size)})]
+    checks[0].seconds = time.perf_counter() - start  # both folders rendered, each certified
     log(checks[0].line())
     if identification is not None:
         checks.append(_box_check(identification, device))
@@ -591,29 +649,11 @@ def _build(claim: FolderClaim, device: Device, device_text: str, device_file: st
         (tmp / copy).write_text(device_text, encoding="utf-8")
         for real, folder in folders.items():
             write_tree(tmp / real, folder.files)
-        host, fws = _host_check(tmp / "double", tmp / "float")
-        checks.append(host)
-        log(host.line())
-        runs = {}
-        if fws is not None:
-            loop_checks, runs = _closed_loop_checks(device, *fws)
-            checks += loop_checks
-            for c in loop_checks:
-                log(c.line())
-        dirs = {real: tmp / real for real in folders}
-        for run_check in (lambda: _sanitizer_check(device, tmp / copy, dirs),
-                          lambda: _misra_check(dirs)):
-            checks.append(run_check())
-            log(checks[-1].line())
-        cross, target = _cross_check(tmp / "float")
-        checks.append(cross)
-        log(cross.line())
-        pil_check = _pil_check(device, tmp / "float", work / "pil")
-        checks.append(pil_check)
-        log(pil_check.line())
-        verdict(checks, allow_skip)  # raises BuildFailed before the report is drawn
+        made, runs, target, figures = _run_checks(device, tmp, copy, folders, work, log)
+        checks += made
+        verdict(checks, allow_skip)  # raises BuildFailed before the report is written
         # The report comes last: it shows every check, its own (the figures) included.
-        figures = write_report(tmp / "report", device, folders, checks, runs, identification)
+        write_text(tmp / "report", device, folders, checks, runs, identification, figures)
         checks.append(figures)
         log(figures.line())
         result = verdict(checks, allow_skip)

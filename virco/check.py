@@ -25,6 +25,9 @@ class Check:
         The numbers measured (SI units; keys say what).
     reason : str or None
         Why it failed or was skipped.
+    seconds : float or None
+        How long the check took (wall time), shown on its line as it finishes; never in the
+        manifest or the report, which two builds of the same inputs write byte for byte.
     """
 
     name: str
@@ -32,11 +35,13 @@ class Check:
     requirement: str
     measured: dict = dataclasses.field(default_factory=dict)
     reason: str | None = None
+    seconds: float | None = dataclasses.field(default=None, compare=False)
 
     def to_json(self) -> dict:
         return {"status": self.status, "requirement": self.requirement,
                 "measured": self.measured, "reason": self.reason}
 
     def line(self) -> str:
+        took = f" ({self.seconds:.1f} s)" if self.seconds is not None else ""
         tail = f": {self.reason}" if self.reason else ""
-        return f"{self.status.upper():7} {self.name}{tail}"
+        return f"{self.status.upper():7} {self.name}{took}{tail}"

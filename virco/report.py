@@ -26,7 +26,7 @@ from .harness.experiments.plots import figure, save
 from .codegen.generate import LAWS
 from .design.device import SCHEMA
 
-__all__ = ["write_report", "FIGURES"]
+__all__ = ["write_report", "draw_figures", "write_text", "FIGURES"]
 
 #: The figures of a report.
 FIGURES = ("poles.png", "certificate.png", "load_unload.png")
@@ -264,7 +264,11 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
     L += [f"Serial number: `{device.serial}` (`VIRCO_SERIAL` in `float/virco.h` and "
           f"`double/virco.h`).", "",
           f"**Result: {result}.** " + (
-              "Every check ran and passed." if not skipped else
+              (f"All {len(checks)} checks ran and passed." if "identification_within_box" in by
+               else f"All {len(checks)} checks that apply ran and passed "
+                    f"(`identification_within_box` does not apply: the device file records no "
+                    f"identification, so the certificate's box is taken as given).")
+              if not skipped else
               f"{len(skipped)} check(s) could not run ({', '.join(c.name for c in skipped)}): "
               "this build was written with `--allow-skip`, it is **not for flashing**, and "
               "`virco verify` refuses it."), ""]
@@ -436,11 +440,11 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
     return "\n".join(L)
 
 
-def write_report(folder: Path, device, folders: dict, checks: list, runs: dict,
-                 identification=None):
-    """Write ``report.md`` and its figures into ``folder``; returns the ``report_figures`` check.
+def draw_figures(folder: Path, device, folders: dict, runs: dict) -> Check:
+    """Draw the report's figures into ``folder``; returns the ``report_figures`` check.
 
-    Without matplotlib the text is written without figures and the check is skipped.
+    The figures need no check's outcome, so a build draws them while its last checks run.
+    Without matplotlib nothing is drawn and the check is skipped.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -448,17 +452,31 @@ def write_report(folder: Path, device, folders: dict, checks: list, runs: dict,
     try:
         import matplotlib  # noqa: F401
     except ImportError:
-        check = Check("report_figures", "skipped", req,
-                      reason="matplotlib not installed (pip install 'virco[plot]')")
-        figures = False
-    else:
-        _plot_poles(folder / "poles.png", folders["float"].design)
-        _plot_certificate(folder / "certificate.png", folders["float"].assurance.certificate)
-        if runs:
-            _plot_load_unload(folder / "load_unload.png", runs, device)
-        check = Check("report_figures", "passed", req,
-                      {"figures": [f for f in FIGURES if (folder / f).is_file()]})
-        figures = True
-    text = _markdown(device, folders, checks + [check], runs, identification, figures)
-    (folder / "report.md").write_text(text, encoding="utf-8")
+        return Check("report_figures", "skipped", req,
+                     reason="matplotlib not installed (pip install matplotlib)")
+    _plot_poles(folder / "poles.png", folders["float"].design)
+    _plot_certificate(folder / "certificate.png", folders["float"].assurance.certificate)
+    if runs:
+        _plot_load_unload(folder / "load_unload.png", runs, device)
+    return Check("report_figures", "passed", req,
+                 {"figures": [f for f in FIGURES if (folder / f).is_file()]})
+
+
+def write_text(folder: Path, device, folders: dict, checks: list, runs: dict,
+               identification, figures: Check) -> None:
+    """Write ``report.md`` into ``folder``: every check, ``figures`` (of :func:`draw_figures`)
+    last."""
+    text = _markdown(device, folders, checks + [figures], runs, identification,
+                     figures.status == "passed")
+    (Path(folder) / "report.md").write_text(text, encoding="utf-8")
+
+
+def write_report(folder: Path, device, folders: dict, checks: list, runs: dict,
+                 identification=None):
+    """Write ``report.md`` and its figures into ``folder``; returns the ``report_figures`` check.
+
+    Without matplotlib the text is written without figures and the check is skipped.
+    """
+    check = draw_figures(folder, device, folders, runs)
+    write_text(folder, device, folders, checks, runs, identification, check)
     return check

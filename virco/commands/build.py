@@ -29,9 +29,10 @@ import sys
 import time
 from pathlib import Path
 
-from ..build import BuildFailed, build
+from ..build import CHECKS, BuildFailed, build
 from ..design.device import SERIAL_RULE, load_device
 from ..outputs import check_folder
+from ..progress import bar, emit
 from .identify import check_options, identify_device
 
 
@@ -108,14 +109,23 @@ def run(args: argparse.Namespace) -> int:
         ident, device, text, records = identify_device(args, args.name)
         print(ident.format())
         name = f"{device.name}.toml"
+    # Each check's line as it finishes, with its time; a bar on stderr in a terminal.
+    progress = bar(len(CHECKS) - (ident is None), "virco build", unit="check")
+
+    def log(line: str) -> None:
+        emit("  " + line)
+        progress.update(1)
+
     try:
         result = build(device, text, name, args.out, allow_skip=args.allow_skip,
-                       identification=ident, records=records, log=lambda s: print("  " + s),
+                       identification=ident, records=records, log=log,
                        sign_key=sign_key)
     except BuildFailed as exc:
+        progress.close()
         print(f"virco build: {exc}", file=sys.stderr)
         return 1
     from ..signing import fingerprint
+    progress.close()
     files = result.manifest["files"]
     verdict = result.manifest["result"]
     print(f"wrote {args.out}: {len(files)} files (device {device.name}, serial {device.serial}; "
