@@ -292,3 +292,70 @@ def test_the_command_prints_one_line_for_argparse_and_for_virco(hostile):
         r = run(*args, cwd=hostile)
         err = r.stderr.decode()
         assert r.returncode == 2 and err.count("\n") == 1 and needle in err, err
+
+
+# -- nothing of another user runs -----------------------------------------------------------
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    """The build cache at a folder of the test's (as it would be in the shared temp folder)."""
+    from virco.harness.runners import firmware
+
+    path = tmp_path / "cache"
+    monkeypatch.setenv("VIRCO_BUILD_CACHE", str(path))
+    monkeypatch.setattr(firmware, "_fallback", None)
+    return path
+
+
+def _planted(cache: Path, victim: Path) -> bytes:
+    """A library of other code put at the name the victim's would have in the cache."""
+    from virco.harness.runners.firmware import build_shared
+
+    real = build_shared(ROOT / "firmware_c" / "eggsense_table1")  # another controller
+    lib = build_shared(victim)
+    planted = real.read_bytes()
+    lib.write_bytes(planted)
+    return planted
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["writable by others", "another user's", "a link"])
+def test_a_cache_folder_that_is_not_the_users_alone_is_never_loaded_from(cache, tmp_path, how):
+    from virco.harness.runners.firmware import Firmware, build_shared
+
+    planted = _planted(cache, FLOAT_FOLDER)
+    if how == "writable by others":
+        os.chmod(cache, 0o777)
+    elif how == "another user's":
+        if os.getuid() != 0:
+            pytest.skip("making a folder another user's needs root")
+        os.chown(cache, 65534, 65534)
+    else:
+        moved = tmp_path / "elsewhere"
+        cache.rename(moved)
+        cache.symlink_to(moved)
+    lib = build_shared(FLOAT_FOLDER)
+    assert cache not in lib.parents and lib.read_bytes() != planted
+    st = os.stat(lib.parent)
+    assert st.st_uid == os.getuid() and st.st_mode & 0o077 == 0
+    assert Firmware(FLOAT_FOLDER, library=lib).real == "float"
+    assert Firmware(FLOAT_FOLDER).library == lib  # the fresh folder, again
+
+
+@pytest.mark.slow
+def test_a_cached_library_is_used_only_with_its_recorded_hash(cache):
+    from virco.harness.runners.firmware import build_shared
+
+    lib = build_shared(FLOAT_FOLDER)
+    assert stat_mode(cache) == 0o700
+    good = lib.read_bytes()
+    planted = _planted(cache, FLOAT_FOLDER)
+    assert planted != good
+    again = build_shared(FLOAT_FOLDER)
+    assert again == lib and again.read_bytes() == good  # compiled anew, not loaded
+
+
+def stat_mode(path: Path) -> int:
+    import stat
+    return stat.S_IMODE(os.lstat(path).st_mode)

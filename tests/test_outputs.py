@@ -437,3 +437,125 @@ def test_two_concurrent_generates_end_with_one_complete_result(tmp_path):
     w0 = json.loads((out / "design.json").read_text())["device"]["observer"]["w0"]
     assert w0 in (100.0, 200.0)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fw"]
+
+
+# -- what is saved into an output while a run works -----------------------------------------
+
+
+@pytest.mark.parametrize("fallback", [False, True], ids=["renameat2", "fallback"])
+def test_a_note_saved_into_the_folder_during_the_work_is_kept(tmp_path, monkeypatch, fallback):
+    """Saved before the swap (seen by the check repeated there) or at the very instant of it
+    (seen on the old folder once moved off its name, which is then put back): either way the
+    command refuses and the folder, the note in it, is as the user left it."""
+    if fallback:
+        monkeypatch.setattr(outputs, "_renameat2", None)
+    elif not exchange_works(tmp_path):
+        pytest.skip("renameat2(RENAME_EXCHANGE) is not available here")
+    for when in ("during the work", "at the swap"):
+        out = tmp_path / when.replace(" ", "_") / "fw"
+        outputs.replace_folder(out, OLD)
+
+        def note(step, out=out, when=when):
+            if when == "at the swap" and step in ("exchange", "aside"):
+                (out / "notes.txt").write_text("the user's note")
+
+        monkeypatch.setattr(outputs, "_checkpoint", note)
+        with pytest.raises(OutputError, match="changed while this run worked.*notes.txt was not "
+                                              "written by virco"):
+            with outputs.claim_folder(out) as claim:
+                tmp = claim.temporary()
+                outputs.write_tree(tmp, NEW)
+                if when == "during the work":
+                    (out / "notes.txt").write_text("the user's note")
+                claim.commit(tmp)
+        monkeypatch.setattr(outputs, "_checkpoint", lambda step: None)
+        assert contents(out) == {**written(OLD), "notes.txt": b"the user's note"}, when
+        assert sorted(p.name for p in out.parent.iterdir()) == ["fw"], when
+
+
+def test_virco_generate_keeps_a_note_saved_at_the_instant_of_the_swap(tmp_path):
+    out = tmp_path / "fw"
+    assert subprocess.run([sys.executable, "-m", "virco", "generate", "--w0", "100", "--out",
+                           out], capture_output=True).returncode == 0
+    old = tree(out)
+    hook = textwrap.dedent("""
+        import sys
+        from pathlib import Path
+        from virco import cli, outputs
+        def checkpoint(step):
+            if step in ("exchange", "aside"):
+                Path(sys.argv[1], "notes.txt").write_text("saved while generate ran")
+        outputs._checkpoint = checkpoint
+        sys.exit(cli.main(["generate", "--out", sys.argv[1]]))
+    """)
+    r = subprocess.run([sys.executable, "-c", hook, out], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert f"--out {out}: changed while this run worked" in r.stderr
+    assert tree(out) == {**old, "notes.txt": b"saved while generate ran"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fw"]
+
+
+def test_an_output_that_appears_during_the_work_is_not_replaced(tmp_path):
+    folder, file = tmp_path / "fw", tmp_path / "run.json"
+    with pytest.raises(OutputError, match="--out .*fw: changed while this run worked.*did not "
+                                          "exist when the run began"):
+        with outputs.claim_folder(folder) as claim:
+            folder.write_text("made by someone else meanwhile")
+            claim.write(NEW)
+    assert folder.read_text() == "made by someone else meanwhile"
+    for force in (False, True):
+        with pytest.raises(OutputError, match="--json .*run.json: changed while this run "
+                                              "worked.*did not exist"):
+            with outputs.claim_file(file, "--json", force=force) as claim:
+                file.write_text("the user's")
+                claim.write("{}\n")
+        assert file.read_text() == "the user's"
+        assert not outputs.file_record_path(file).exists()
+        file.unlink()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fw"]
+
+
+@pytest.mark.parametrize("when", ["during the work", "at the swap"])
+def test_an_earlier_json_edited_during_the_run_is_kept(tmp_path, monkeypatch, when):
+    f = tmp_path / "run.json"
+    outputs.write_file(f, '{"old": 1}\n', "--json")
+    record = outputs.file_record_path(f).read_bytes()
+
+    def edit(step):
+        if when == "at the swap" and step == "rename":
+            f.write_text('{"old": 1, "the user\'s": 2}\n')
+
+    monkeypatch.setattr(outputs, "_checkpoint", edit)
+    if when == "at the swap" and not outputs.atomic_exchange_available():
+        pytest.skip("renameat2 is not available here")
+    with pytest.raises(OutputError, match="--json .*run.json: changed while this run worked.*"
+                                          "modified"):
+        with outputs.claim_file(f, "--json") as claim:
+            if when == "during the work":
+                f.write_text('{"old": 1, "the user\'s": 2}\n')
+            claim.write('{"new": 1}\n')
+    assert f.read_text() == '{"old": 1, "the user\'s": 2}\n'
+    assert outputs.file_record_path(f).read_bytes() == record
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".run.json.virco-owned.json",
+                                                          "run.json"]
+
+
+def test_a_lock_file_virco_did_not_make_is_never_removed(tmp_path):
+    out = tmp_path / "fw"
+    lock = tmp_path / ".fw.virco-lock"
+    lock.write_text("the user's file, by an unlucky name")
+    outputs.replace_folder(out, NEW)
+    assert contents(out) == written(NEW)
+    assert lock.read_text() == "the user's file, by an unlucky name"
+    f = tmp_path / "a.csv"
+    flock = tmp_path / ".a.csv.virco-lock"
+    flock.write_bytes(b"")
+    outputs.write_file(f, "x\n", "--csv")
+    assert flock.exists() and flock.read_bytes() == b""
+    # A lock file a killed run of virco left (its mark, this user's) is removed.
+    flock.write_bytes(outputs._LOCK_MARK)
+    outputs.write_file(f, "y\n", "--csv")
+    assert not flock.exists()
+    # And a run's own lock is gone when it ends.
+    outputs.replace_folder(tmp_path / "g", NEW)
+    assert not (tmp_path / ".g.virco-lock").exists()

@@ -67,6 +67,8 @@ FILE_RECORD_SUFFIX = ".virco-owned.json"
 _TMP = ".virco-tmp-"
 _OLD = ".virco-old-"
 _LOCK = ".virco-lock"
+#: What a lock file virco made holds (a file at that name holding anything else is not virco's).
+_LOCK_MARK = b"virco: lock of a run writing the output beside it (docs/outputs.md)\n"
 _TOKEN = re.compile(r"\d+-[0-9a-f]{8}")
 #: Longest name the temporaries add around an output's name (``.`` + NAME + the longest suffix
 #: + a token of up to 20 digits, ``-`` and 8 hex digits, + the output's own suffix).
@@ -224,6 +226,17 @@ def _first_foreign(folder: Path) -> str | None:
     except OSError as exc:
         return f"{exc.filename or folder} cannot be read to check it ({exc.strerror})"
     return None
+
+
+def _is_lock_mark(fd: int) -> bool:
+    """Whether the open file ``fd`` is a lock file virco made: this user's, holding its mark."""
+    try:
+        st = os.fstat(fd)
+        return (stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid()
+                and st.st_size == len(_LOCK_MARK) and os.pread(fd, len(_LOCK_MARK) + 1, 0)
+                == _LOCK_MARK)
+    except OSError:
+        return False
 
 
 def file_record_path(path: str | Path) -> Path:
@@ -408,17 +421,46 @@ class _Claim:
         self._created = created
         self._temps: list[Path] = []
         self._lock_fd: int | None = None
+        self._lock_owned = False
+        self._existed = False
         self._lock_path = full.with_name(f".{full.name}{_LOCK}")
         self.committed = False
 
+    def _open_lock(self) -> tuple[int, bool] | None:
+        """The lock file, opened: (fd, whether this run created it); None if it vanished."""
+        try:
+            fd = os.open(self._lock_path, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW
+                         | os.O_CLOEXEC, 0o644)
+        except FileExistsError:
+            pass
+        except OSError as exc:
+            raise OutputError(f"{self.option} {self.text}: cannot write in "
+                              f"{self.path.parent}: {exc.strerror}") from None
+        else:
+            with contextlib.suppress(OSError):
+                os.write(fd, _LOCK_MARK)
+            return fd, True
+        try:  # read only: a file virco did not make is never changed, and never removed
+            fd = os.open(self._lock_path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK
+                         | os.O_CLOEXEC)
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            raise OutputError(f"{self.option} {self.text}: cannot use the lock file "
+                              f"{self._lock_path.name}: {exc.strerror} (not one virco made; "
+                              f"move it away)") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise OutputError(f"{self.option} {self.text}: the lock file {self._lock_path.name} "
+                              f"is not a regular file virco made; move it away")
+        return fd, False
+
     def _lock(self) -> None:
         while True:
-            try:
-                fd = os.open(self._lock_path,
-                             os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
-            except OSError as exc:
-                raise OutputError(f"{self.option} {self.text}: cannot write in "
-                                  f"{self.path.parent}: {exc.strerror}") from None
+            opened = self._open_lock()
+            if opened is None:
+                continue
+            fd, created = opened
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:
@@ -438,13 +480,17 @@ class _Claim:
                 same = False
             if same:
                 self._lock_fd = fd
+                # Removed at the end only if virco made it: this run, or a killed one (its mark).
+                self._lock_owned = created or _is_lock_mark(fd)
                 return
             os.close(fd)
 
     def _unlock(self) -> None:
         if self._lock_fd is not None:
             with contextlib.suppress(OSError):
-                os.unlink(self._lock_path)
+                if self._lock_owned and os.stat(self._lock_path, follow_symlinks=False
+                                                ).st_ino == os.fstat(self._lock_fd).st_ino:
+                    os.unlink(self._lock_path)
             os.close(self._lock_fd)
             self._lock_fd = None
 
@@ -562,6 +608,23 @@ class FolderClaim(_Claim):
     def _recheck(self) -> None:
         # Under the lock (and with leftovers restored) the folder is what we will replace.
         _check_folder_contents(self.path, self.option, self.text)
+        self._existed = os.path.lexists(self.path)
+
+    def _changed(self, why: str) -> OutputError:
+        return OutputError(f"{self.option} {self.text}: changed while this run worked, so "
+                           f"nothing was replaced and nothing of it is lost: {why}")
+
+    def _still_ours(self, folder: Path) -> str | None:
+        """Why ``folder`` (the output, or the old output just moved away from its name) is no
+        longer what this claim checked before the work, or None."""
+        if not self._existed:
+            return "it did not exist when the run began, and now it does"
+        try:
+            if not stat.S_ISDIR(os.lstat(folder).st_mode):
+                return "it is no longer a folder"
+        except OSError as exc:
+            return f"it cannot be read ({exc.strerror})"
+        return _first_foreign(folder)
 
     def temporary(self) -> Path:
         """A new, empty temporary folder beside the output (removed unless committed)."""
@@ -583,25 +646,50 @@ class FolderClaim(_Claim):
         os.chmod(tmp, 0o755)
         _fsync_tree(tmp)
         out = self.path
+        # The check of the work's start, again: files may have been saved into the output while
+        # the run worked. It is repeated on the old folder once it has left its name (an
+        # exchange is undone, a move aside moved back), so that nothing written up to the
+        # instant of the swap is lost.
         if os.path.lexists(out):
+            why = self._still_ours(out)
+            if why is not None:
+                raise self._changed(why)
             if _renameat2 is not None:
                 _checkpoint("exchange")
             if _rename2(tmp, out, _RENAME_EXCHANGE):
                 _checkpoint("exchanged")
                 # tmp now holds the old folder: removed below, with the other temporaries.
+                why = self._still_ours(tmp)
+                if why is not None:
+                    _rename2(tmp, out, _RENAME_EXCHANGE)  # the old folder back, as it is now
+                    raise self._changed(why)
             else:
                 old = out.with_name(f".{out.name}{_OLD}{_token()}")
                 _checkpoint("aside")
                 os.rename(out, old)
                 self._temps.append(old)
                 _checkpoint("moved aside")
+                why = self._still_ours(old)
+                if why is not None:
+                    if not _rename2(old, out, _RENAME_NOREPLACE):
+                        os.rename(old, out)
+                    self._temps.remove(old)
+                    raise self._changed(why)
                 os.rename(tmp, out)
                 self._temps.remove(tmp)
                 _checkpoint("renamed")
         else:
+            if self._existed:
+                raise self._changed("it was removed while the run worked")
             _checkpoint("rename")
-            if not _rename2(tmp, out, _RENAME_NOREPLACE):
-                os.rename(tmp, out)
+            try:
+                if not _rename2(tmp, out, _RENAME_NOREPLACE):
+                    if os.path.lexists(out):
+                        raise FileExistsError(errno.EEXIST, "File exists", str(out))
+                    os.rename(tmp, out)
+            except FileExistsError:
+                raise self._changed("it did not exist when the run began, and now it does"
+                                    ) from None
             self._temps.remove(tmp)
             _checkpoint("renamed")
         self.committed = True
@@ -623,6 +711,30 @@ class FileClaim(_Claim):
 
     def _recheck(self) -> None:
         _check_file_contents(self.path, self.option, self.text, self.force)
+        self._existed = os.path.lexists(self.path)
+
+    def _still_ours(self, path: Path, hashes: list[str] | None) -> str | None:
+        """Why the file at ``path`` (the output, or the old output just moved off its name) is
+        no longer one this claim may replace, or None. ``hashes``: those of its record."""
+        if not self._existed:
+            return "it did not exist when the run began, and now it does"
+        try:
+            st = os.lstat(path)
+        except OSError as exc:
+            return f"it cannot be read ({exc.strerror})"
+        if not stat.S_ISREG(st.st_mode):
+            return "it is no longer a regular file"
+        if self.force:
+            return None
+        try:
+            ok = _sha256_file(path) in (hashes or [])
+        except OSError as exc:
+            return f"it cannot be read ({exc.strerror})"
+        return None if ok else "it was modified after virco wrote it"
+
+    def _changed(self, why: str) -> OutputError:
+        return OutputError(f"{self.option} {self.text}: changed while this run worked, so it "
+                           f"was not replaced and nothing of it is lost: {why}")
 
     def temporary(self) -> Path:
         """A path for the new file beside the output, ending in the output's suffix."""
@@ -648,8 +760,18 @@ class FileClaim(_Claim):
             raise ValueError(f"{tmp}: not a finished temporary of this claim")
         out = self.path
         new = _sha256_file(tmp)
-        old = _sha256_file(out) if out.is_file() else None
         record = file_record_path(out)
+        hashes = _file_hashes(out)
+        exists = os.path.lexists(out)
+        if exists or self._existed:  # the check of the work's start, again (see FolderClaim)
+            why = self._still_ours(out, hashes) if exists else "it was removed while the run worked"
+            if why is not None:
+                raise self._changed(why)
+        old = _sha256_file(out) if exists else None
+        try:
+            old_record = record.read_bytes() if os.path.lexists(record) else None
+        except OSError:
+            old_record = None
         pending = self._temporary_name(".json")
         fd = os.open(tmp, os.O_RDONLY)
         try:
@@ -662,16 +784,47 @@ class FileClaim(_Claim):
         _checkpoint("record")
         os.replace(pending, record)
         _checkpoint("rename")
-        os.replace(tmp, out)
-        self._temps.remove(tmp)
+        if exists and _rename2(tmp, out, _RENAME_EXCHANGE):
+            # tmp holds the old file now: still the bytes checked above? Else put it back.
+            if _sha256_file(tmp) != old or self._still_ours(tmp, hashes + [old]) is not None:
+                _rename2(tmp, out, _RENAME_EXCHANGE)
+                self._restore_record(record, old_record)
+                raise self._changed("it was modified while this run replaced it")
+        elif not exists:
+            try:
+                if not _rename2(tmp, out, _RENAME_NOREPLACE):
+                    if os.path.lexists(out):
+                        raise FileExistsError(errno.EEXIST, "File exists", str(out))
+                    os.replace(tmp, out)
+            except FileExistsError:
+                self._restore_record(record, old_record)
+                raise self._changed("it did not exist when the run began, and now it does"
+                                    ) from None
+            self._temps.remove(tmp)
+        else:
+            os.replace(tmp, out)
+            self._temps.remove(tmp)
         _checkpoint("renamed")
         final = self._temporary_name(".json")
         final.write_text(_file_record_text(out.name, [new]), encoding="utf-8")
         os.replace(final, record)
         _fsync_dir(out.parent)
         self.committed = True
+        for p in list(self._temps):  # the old file, after an exchange
+            if os.path.lexists(p):
+                _remove(p)
         _checkpoint("cleaned")
         return out
+
+    def _restore_record(self, record: Path, old_record: bytes | None) -> None:
+        """The record beside the output as it was before this commit."""
+        if old_record is None:
+            with contextlib.suppress(OSError):
+                os.unlink(record)
+            return
+        back = self._temporary_name(".json")
+        back.write_bytes(old_record)
+        os.replace(back, record)
 
 
 def claim_folder(path: str | Path, option: str = "--out") -> FolderClaim:

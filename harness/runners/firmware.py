@@ -6,10 +6,13 @@
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import hashlib
 import json
 import os
+import shutil
+import stat
 import subprocess
 import tempfile
 from pathlib import Path
@@ -30,11 +33,66 @@ class BuildError(RuntimeError):
     """The C compiler rejected the generated code; the message holds its diagnostics."""
 
 
+#: The fresh private cache of this process, when the usual one cannot be trusted.
+_fallback: Path | None = None
+
+
+def _private(path: Path) -> bool:
+    """Whether ``path`` is a folder of this user alone: not a link, owned by this user, no
+    permission for the group or others (what is in it then came from this user's processes)."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return False
+    return stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid() and not st.st_mode & 0o077
+
+
 def _cache_dir() -> Path:
+    """The folder of compiled libraries: ``$VIRCO_BUILD_CACHE``, or one per user in the
+    temporary folder (``virco-build-cache-UID``), made with mode 0700.
+
+    The folder is used only if it is this user's alone (:func:`_private`): a folder another user
+    made at that name, or one others may write in, could hold a library planted to be loaded.
+    Then this process makes a fresh private folder of its own instead (removed at exit), and
+    never loads from the other.
+    """
+    global _fallback
     base = os.environ.get("VIRCO_BUILD_CACHE")
-    path = Path(base) if base else Path(tempfile.gettempdir()) / "virco-build-cache"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+    path = Path(base) if base else Path(tempfile.gettempdir()) / f"virco-build-cache-{os.getuid()}"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        os.mkdir(path, 0o700)
+    except FileExistsError:
+        pass
+    except OSError:
+        pass  # not ours to make: the fallback below
+    if _private(path):
+        return path
+    if _fallback is None or not _private(_fallback):
+        _fallback = Path(tempfile.mkdtemp(prefix="virco-build-cache-"))  # mode 0700
+        atexit.register(shutil.rmtree, _fallback, True)
+    return _fallback
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _cached(lib: Path) -> bool:
+    """A cached library is used only as this user's regular file whose bytes have the hash
+    recorded beside it when it was compiled (a truncated or replaced file is compiled anew)."""
+    record = lib.with_name(lib.name + ".sha256")
+    try:
+        st = os.lstat(lib)
+        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o022:
+            return False
+        return record.read_text(encoding="ascii").strip() == _sha256(lib)
+    except (OSError, UnicodeDecodeError):
+        return False
 
 
 def build_shared(folder: str | Path, extra_sources: tuple[Path, ...] = (_HARNESS_C,),
@@ -43,7 +101,9 @@ def build_shared(folder: str | Path, extra_sources: tuple[Path, ...] = (_HARNESS
     """Compile ``folder/*.c`` (plus ``extra_sources``) into a shared library, cached by content.
 
     Returns the path of the library. The cache key covers every source byte, the flags and the
-    compiler, so a stale library is never loaded.
+    compiler, so a stale library is never loaded; the cache is this user's alone
+    (:func:`_cache_dir`), and a library in it is used only if its bytes have the hash recorded
+    when it was compiled.
     """
     folder = Path(folder)
     compiler = compiler or os.environ.get("CC", "cc")
@@ -56,14 +116,17 @@ def build_shared(folder: str | Path, extra_sources: tuple[Path, ...] = (_HARNESS
     for path in sources + sorted(folder.glob("*.h")):
         key.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     lib = _cache_dir() / f"virco-{key.hexdigest()[:24]}.so"
-    if lib.exists():
+    if _cached(lib):
         return lib
     tmp = lib.with_suffix(f".{os.getpid()}.tmp")
     cmd = [compiler, *flags, "-I", str(folder), *map(str, sources), "-o", str(tmp), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise BuildError(f"{' '.join(cmd)}\n{proc.stderr}")
+    record = lib.with_name(f"{lib.name}.sha256.{os.getpid()}.tmp")
+    record.write_text(_sha256(tmp) + "\n", encoding="ascii")
     os.replace(tmp, lib)
+    os.replace(record, lib.with_name(lib.name + ".sha256"))
     return lib
 
 
