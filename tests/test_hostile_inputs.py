@@ -359,3 +359,23 @@ def test_a_cached_library_is_used_only_with_its_recorded_hash(cache):
 def stat_mode(path: Path) -> int:
     import stat
     return stat.S_IMODE(os.lstat(path).st_mode)
+
+
+@pytest.mark.parametrize("name", ['free\n[device]\nserial = "SN9999"\n.csv', "free\r.csv",
+                                  "free\u202e.vsc.csv", os.fsdecode(b"free\xe9.csv")])
+def test_identify_refuses_a_record_name_that_would_write_lines_into_the_device_file(
+        hostile, capsys, name):
+    """The records' names go into the device file's comments: a newline in one would add
+    [device] tables to the file."""
+    (hostile / name).write_bytes((ROOT / "examples" / "SN0042_free.csv").read_bytes())
+    before = snapshot(hostile)
+    for argv in (["identify", "--free-response", name, "--mass", "8.1e-6", "--out", "d.toml"],
+                 ["identify", "--free-response", "free_latin1.csv", "--steps", name, "--mass",
+                  "8.1e-6", "--out", "d.toml"],
+                 ["build", "--free-response", name, "--mass", "8.1e-6", "--serial", "SN1",
+                  "--out", "b"]):
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "the file's name holds" in err, err
+        assert ascii(name) in err and "written into the device file's comments" in err
+        assert snapshot(hostile) == before

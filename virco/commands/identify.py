@@ -49,10 +49,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_force_argument(parser)
 
 
-def check_options(args: argparse.Namespace) -> None:
-    """Mass and x_u as numbers the identification can use (shared with ``virco build``)."""
+def _check_names(args: argparse.Namespace) -> None:
+    """The records' and the base file's names go into the device file's comments: a name with
+    a control, format or line-separator character (a newline would start a line of TOML of its
+    own), or bytes that are not UTF-8, is refused before any work."""
+    import unicodedata
+
     from ..cli import UsageError
 
+    for option, attr in (("--free-response", "free_response"), ("--steps", "steps"),
+                         ("--base", "base")):
+        path = getattr(args, attr, None)
+        if path is None:
+            continue
+        name = Path(path).name
+        bad = next((ch for ch in name if unicodedata.category(ch) in ("Cc", "Cf", "Cs", "Zl",
+                                                                      "Zp")), None)
+        if bad is not None:
+            what = "a byte that is not UTF-8" if unicodedata.category(bad) == "Cs" else \
+                f"the character U+{ord(bad):04X}"
+            raise UsageError(f"{option} {ascii(path)}: the file's name holds {what}, and the "
+                             f"name is written into the device file's comments; rename the "
+                             f"file")
+
+
+def check_options(args: argparse.Namespace) -> None:
+    """Mass and x_u as numbers the identification can use (shared with ``virco build``); the
+    files' names as text the device file can hold."""
+    from ..cli import UsageError
+
+    _check_names(args)
     from ..design.device import DeviceError, check_value, field
 
     try:  # the device file's rule and plausible range for m, with its unit-slip hint
