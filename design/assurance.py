@@ -82,15 +82,15 @@ class Assurance:
             lines.append(f"margins ({name}, K_Oo = {m.K_Oo:.4g} N/m, latency {m.latency}): "
                          f"{m.summary()}")
         for name, n in self.noise.items():
-            lines.append(f"noise (K_Oo = {n.K_Oo:.4g} N/m), per um RMS of camera noise: "
-                         f"{n.current * 1e3:.1f} mA RMS coil current, {n.position:.3f} um RMS "
-                         f"position (at 0.05 um: {n.current * 0.05e3:.1f} mA, "
-                         f"{n.position * 0.05:.4f} um)")
+            lines.append(f"noise (K_Oo = {n.K_Oo:.4g} N/m), per µm RMS of camera noise: "
+                         f"{n.current * 1e3:.1f} mA RMS coil current, {n.position:.3f} µm RMS "
+                         f"position (at 0.05 µm: {n.current * 0.05e3:.1f} mA, "
+                         f"{n.position * 0.05:.4f} µm)")
         if self.hold is not None:
             lines.append(self.hold.summary())
         if self.eslkf is not None:
             e = self.eslkf
-            lines.append(f"ES-LKF: camera noise {e.sigma * 1e6:g} um, force-rate intensity "
+            lines.append(f"ES-LKF: camera noise {e.sigma * 1e6:g} µm, force-rate intensity "
                          f"{e.q:g} N^2/s^3, latency {e.latency}: bandwidth {e.w_f:.1f} rad/s, "
                          f"poles |z| <= {max(abs(e.poles)):.4f}, force error "
                          f"{e.force_std * 1e9:.2f} nN RMS (model)")

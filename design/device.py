@@ -202,28 +202,30 @@ SCHEMA: tuple[Field, ...] = (
            "prediction", "a whole number in [1, 1000]", lambda v: 1 <= v <= 1000, 5,
            span=(1, 1000)),
     _num("faults", "freeze_min_run", "s",
-         "frozen-camera detector: the shortest run of identical readings ever judged frozen",
+         "shortest run of identical readings the frozen-camera detector ever judges frozen",
          POSITIVE, _positive, 0.03, span=(1e-3, 60.0)),
     _num("faults", "freeze_factor", "-",
-         "frozen-camera detector: a run of identical readings longer than freeze_min_run plus "
-         "freeze_factor times the recent mean interval between changing readings is frozen",
+         "how many recent mean intervals between changing readings a run of identical "
+         "readings may last beyond freeze_min_run before the frozen-camera detector judges it "
+         "frozen",
          NONNEGATIVE, _nonnegative, 5.0, span=(0.0, 100.0)),
     _num("faults", "freeze_mean_max", "s",
-         "frozen-camera detector: the recent mean interval between changing readings is "
-         "counted at most this long (bounds the detection time of a quiet camera)",
+         "longest the frozen-camera detector counts the recent mean interval between "
+         "changing readings (bounds the detection time of a quiet camera)",
          POSITIVE, _positive, 0.025, span=(1e-3, 10.0)),
     _num("faults", "freeze_memory", "-",
-         "frozen-camera detector: the mean interval is a running average over about this many "
-         "changes of the reading", "finite and >= 1", lambda v: math.isfinite(v) and v >= 1.0,
+         "how many changes of the reading the frozen-camera detector's mean interval between "
+         "them averages over (a running average)", "finite and >= 1", lambda v: math.isfinite(v) and v >= 1.0,
          8.0, span=(1.0, 1e4)),
     _num("faults", "freeze_mean_start", "s",
-         "frozen-camera detector: the mean interval between changing readings assumed at init, "
+         "mean interval between changing readings the frozen-camera detector assumes at init, "
          "before the camera has shown its own", POSITIVE, _positive, 0.005, span=(1e-3, 10.0)),
     _num("faults", "freeze_force", "N",
-         "frozen-camera detector: a run of identical readings at least freeze_min_run long over "
-         "which the coil's push towards the oocyte (K_e times the current) has grown by more "
-         "than this since the reading last changed is frozen: holding a still indenter needs "
-         "the oocyte to push back as much harder, and a creeping oocyte's force only relaxes",
+         "growth of the coil's push towards the oocyte (K_e times the current) since the "
+         "reading last changed beyond which the frozen-camera detector judges a run of "
+         "identical readings at least freeze_min_run long frozen (holding a still indenter "
+         "needs the oocyte to push back as much harder, and a creeping oocyte's force only "
+         "relaxes)",
          POSITIVE, _positive, 6.0e-9, span=(1e-11, 1e-5)),
     # Robust-stability certificate (design/certificate.py): the range it must hold over.
     _num("certificate", "K_Oo_min", "N/m",

@@ -24,6 +24,7 @@ COMMANDS = {
     "identify": "identify",
     "build": "build",
     "verify": "verify",
+    "device": "device",
     "keygen": "keygen",
 }
 
@@ -40,6 +41,11 @@ def _one_blas_thread() -> None:
     """One OpenBLAS thread, if numpy is not loaded yet (OpenBLAS reads it when it loads)."""
     if "numpy" not in sys.modules and not any(v in os.environ for v in _BLAS_THREADS):
         os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+
+#: What ``virco --help`` says first (plain text: the module's docstring is the code's).
+DESCRIPTION = ("virco: a device file of the EggSense indenter to checked firmware of its coil "
+               "driver. One subcommand per step; virco COMMAND --help tells each.")
 
 
 class UsageError(Exception):
@@ -86,7 +92,7 @@ def _check_finite(parser: argparse.ArgumentParser, args: argparse.Namespace) -> 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The parser of every subcommand; with ``only``, the other subcommands' modules are not
     imported (each pulls in its own dependencies: scipy.stats alone costs ~0.6 s of start-up)."""
-    parser = _Parser(prog="virco", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="virco", description=DESCRIPTION)
     parser.add_argument("--version", action="version", version=f"virco {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module_name in COMMANDS.items():

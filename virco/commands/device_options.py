@@ -7,13 +7,35 @@ import math
 
 from ..design.device import SCHEMA, Device, DeviceError, default_device_path, load_device
 
-__all__ = ["add_device_arguments", "device_from_args", "override_words"]
+__all__ = ["add_device_arguments", "bundled_devices", "device_file", "device_from_args",
+           "override_words"]
+
+
+def bundled_devices() -> dict:
+    """Name -> path of the device files installed with virco (the paper's Table I first)."""
+    folder = default_device_path().parent
+    paths = sorted(folder.glob("*.toml"), key=lambda p: (p != default_device_path(), p.name))
+    return {p.stem: p for p in paths}
+
+
+def device_file(text: str):
+    """The device file a ``--device`` value names: a path, or the name of a bundled device
+    (``eggsense_table1``) when no file of that name is there."""
+    from pathlib import Path
+
+    path = Path(text)
+    if not path.exists() and "/" not in text and path.suffix != ".toml":
+        bundled = bundled_devices().get(text)
+        if bundled is not None:
+            return bundled
+    return path
 
 
 def add_device_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", metavar="FILE",
-                        help="device file (TOML, SI units); default: the paper's Table I "
-                             f"({default_device_path().name})")
+                        help="device file (TOML, SI units), or the name of a bundled one "
+                             "(virco device list); default: the paper's Table I "
+                             f"({default_device_path().stem})")
     parser.add_argument("--w0", type=float, metavar="W",
                         help="override observer.w0, the GeLESO setting parameter [rad/s]")
     keys = ", ".join(f.key for f in SCHEMA)
@@ -45,11 +67,35 @@ def _parse_override(text: str) -> tuple[str, object]:
 
 def device_from_args(args: argparse.Namespace) -> Device:
     """The device of ``--device`` (or the default) with ``--set`` and ``--w0`` applied."""
-    device = load_device(args.device or default_device_path())
+    device = load_device(device_file(args.device) if args.device else default_device_path())
+    given = {}  # key -> the option that set it, as typed
+    for text in args.set:
+        key, _ = _parse_override(text)
+        given[key] = f"--set {text}"
     overrides = dict(_parse_override(t) for t in args.set)
     if args.w0 is not None:
         overrides["w0"] = args.w0
-    return device.with_overrides(**overrides) if overrides else device
+        given["w0"] = f"--w0 {args.w0!r}"
+    try:
+        return device.with_overrides(**overrides) if overrides else device
+    except DeviceError as exc:
+        raise override_error(exc, device, given) from None
+
+
+def override_error(exc: DeviceError, device: Device, given: dict[str, str]) -> DeviceError:
+    """A device rule broken by an override, named by the option that set the value (not by the
+    device file, which holds another value): ``--set i_max=2000: controller.i_max = ...``."""
+    import re
+
+    text = str(exc)
+    prefix = f"{device.source} (overridden): "
+    if not text.startswith(prefix):
+        return exc
+    rest = text[len(prefix):]
+    m = re.match(r"(?:\w+\.)?(\w+) ", rest)
+    if m and m.group(1) in given:
+        return DeviceError(f"{given[m.group(1)]}: {rest}")
+    return DeviceError(f"{device.source} with {', '.join(given.values())}: {rest}")
 
 
 def override_words(args: argparse.Namespace) -> list[str]:

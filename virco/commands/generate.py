@@ -2,17 +2,21 @@
 
 The folder builds with `cc -std=c99 -O2 -shared -fPIC DIR/*.c -lm` and nothing else. The same
 device and options give byte-identical files. Nothing is written if any check fails.
+--json FILE also writes what it printed for scripts: the folder, its files and its design.json
+(SI units; keys in docs/results.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 
 from ..codegen.config import CoreConfig, FirmwareConfig
 from ..codegen.generate import LAWS, render
 from ..codegen.numbers import REAL_TYPES
 from ..outputs import claim_folder
 from .device_options import add_device_arguments, device_from_args, override_words
+from .output_options import add_force_argument, claim_outputs
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,10 +29,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", choices=tuple(LAWS), default="virco",
                         help="control law (default: virco, the product; pid is the paper's "
                              "Section III baseline, for simulation only, not certified)")
+    parser.add_argument("--json", metavar="FILE",
+                        help="also write the folder's files and design figures as JSON (SI "
+                             "units; keys in docs/results.md)")
+    add_force_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    with claim_folder(args.out, "--out") as claim:  # checked and locked before the work
+    with contextlib.ExitStack() as stack:
+        return _run(args, stack)
+
+
+def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
+    # The outputs are checked and locked before the work.
+    outputs = claim_outputs(stack, args, {"--json": "json"})
+    with claim_folder(args.out, "--out") as claim:
         device = device_from_args(args)
         config = FirmwareConfig(core=CoreConfig(real=args.real), controller=args.controller)
         words = ["virco", "generate", *override_words(args)]
@@ -38,6 +53,13 @@ def run(args: argparse.Namespace) -> int:
             words += ["--controller", args.controller]
         folder = render(device, config, command=" ".join(words + ["--out", "DIR"]))
         claim.write(folder.files)
+    if args.json:
+        from ..results import document, json_text
+
+        outputs["--json"].write(json_text(document(
+            "generate", folder=args.out, files=sorted(folder.files), controller=args.controller,
+            real=args.real, certified=folder.assurance is not None,
+            device={"name": device.name, **device.sections()}, design=folder.design_json)))
     if folder.assurance is None:  # an uncertified baseline
         from ..design.pid import pid_design
 

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from ..design.device import SERIAL_RULE
 from ..design.identification import identify_files
+from .aliases import hidden_alias, spelled
 from .output_options import add_force_argument, claim_outputs
 
 
@@ -32,8 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", metavar="STEPS.csv",
                         help="constant-current steps: columns t [s], x [m], i [A]; gives K_e "
                              "(without it K_e is the base device's)")
-    parser.add_argument("--x_u", type=float, metavar="X",
+    parser.add_argument("--x-u", dest="x_u", type=float, metavar="X",
                         help="known unstable equilibrium [m] (default: fitted)")
+    hidden_alias(parser, "--x_u", dest="x_u", type=float)
     parser.add_argument("--base", metavar="DEVICE.toml",
                         help="device file for the target, observer, controller, ... sections "
                              "(default: the paper's Table I)")
@@ -86,7 +88,8 @@ def check_options(args: argparse.Namespace) -> None:
     except DeviceError as exc:
         raise UsageError(str(exc)) from None
     if args.x_u is not None and not math.isfinite(args.x_u):
-        raise UsageError(f"--x_u {args.x_u!r}: must be a finite position [m]")
+        raise UsageError(f"{spelled(args, 'x_u', '--x-u')} {args.x_u!r}: must be a finite "
+                         f"position [m]")
 
 
 def identify_device(args: argparse.Namespace, name: str):

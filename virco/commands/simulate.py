@@ -4,8 +4,7 @@ The firmware is generated for the device (or taken from --firmware DIR), built w
 C compiler and loaded with ctypes, and run against the simulated indenter. --firmware DIR
 simulates that firmware's own device (plant and tuning, from DIR/design.json); --device FILE or
 --set on a plant key (m, K_v, K_m, K_e, x_u) beside it makes a plant-mismatch study: the firmware
-as generated, on the plant of FILE, and the output says so. Scenarios
-(harness/experiments/scenarios.py):
+as generated, on the plant of FILE, and the output says so. Scenarios:
 
   load-unload        Fig. 5 (default): 2 µm before an oocyte, loaded 10 µm over 2 s, unloaded
                      back out of contact; one row per stiffness
@@ -15,9 +14,12 @@ as generated, on the plant of FILE, and the output says so. Scenarios
                      linear and Hertz stiffness fits
   contact-loss       the oocyte is withdrawn mid-test and brought back
   stiffness-sweep    load-unload over a grid of stiffnesses and the three oocyte models
+  camera-faults      not the paper's: load-unload with the camera dropping out and freezing;
+                     the firmware coasts, re-acquires or enters its safe state
 
 force-indentation and stiffness-sweep report both force estimates against the plant's true
-force: the GeLESO's (F RMS) and the ES-LKF's (design/eslkf.py), the latter raw, unaveraged.
+force: the GeLESO's (F RMS) and the ES-LKF's (the extended-state Kalman filter of the force),
+the latter raw, unaveraged.
 
 --controller pid runs the Section III PID baseline (a simulation-only, uncertified law);
 --controller both runs VIRCO and the PID and plots them together. --json FILE writes the
@@ -51,6 +53,15 @@ CONTROLLERS = ("virco", "pid", "both")
 _NAMES = {"virco": "VIRCO", "pid": "PID"}
 
 
+def _float_list(text: str) -> list[float]:
+    """``0.006,0.02`` -> [0.006, 0.02]; argparse names the option beside the message."""
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected numbers [N/m], "
+                                         f"comma-separated") from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_device_arguments(parser)
     parser.add_argument("--scenario", choices=tuple(SCENARIOS), default="load-unload",
@@ -64,8 +75,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "law it is")
     parser.add_argument("--real", choices=REAL_TYPES, default="double",
                         help="real type of the firmware generated when --firmware is not given")
-    parser.add_argument("--stiffness", type=float, action="append", metavar="K",
-                        help="oocyte stiffness K_Oo [N/m] (repeatable; default 0.006, 0.02, "
+    parser.add_argument("--stiffness", type=_float_list, action="extend", metavar="K[,K...]",
+                        help="oocyte stiffnesses K_Oo [N/m], comma-separated or repeated "
+                             "(default 0.006, 0.02, "
                              "0.05 for load-unload, 0.006, 0.01, 0.02, 0.035, 0.05 for "
                              "stiffness-sweep, 0.02 otherwise)")
     parser.add_argument("--model", choices=OOCYTE_MODELS, action="append",
@@ -246,7 +258,10 @@ def _load_unload_table(args, device, fw, label: str, name: str, progress) -> tup
                 else f", in contact from {args.start_depth * 1e6:g} µm")
     models = "" if model == "elastic" else f", {model} oocyte"
     emit(f"load-unload on {name} firmware ({fw.real}), device {device.name}, "
-         f"w0 = {device.w0!r} rad/s, camera noise {args.noise * 1e6:g} µm RMS, "
+         # w0 tunes VIRCO's observer; the PID baseline has none
+         + (f"w0 = {device.w0!r} rad/s, " if fw.design.get("controller", "virco") == "virco"
+            else "")
+         + f"camera noise {args.noise * 1e6:g} µm RMS, "
          f"latency {args.latency} frame(s){models}{protocol}")
     emit(f"{'K_Oo [N/m]':>11} {'RMS err [µm]':>13} {'max err [µm]':>13} "
          f"{'peak i [A]':>11} {'i noise [mA]':>13} {'max |F| [nN]':>13} "

@@ -26,6 +26,7 @@ from ..design.device import SCHEMA, Device
 from ..design.noise import noise_figures
 from ..design.synthesis import make_design
 from ..progress import bar, emit
+from .aliases import hidden_alias, spelled
 from .device_options import device_from_args
 from .output_options import add_force_argument, claim_outputs, write_claimed
 
@@ -45,12 +46,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--w0", default="80:300:20", metavar="SPEC",
                         help="w0 values [rad/s]: START:STOP:STEP (STOP included) or a "
                              "comma-separated list (default 80:300:20)")
-    parser.add_argument("--K_i", default=None, metavar="LIST",
+    parser.add_argument("--k-i", dest="K_i", default=None, metavar="LIST",
                         help="integral gains K_i [A/(m*s)], comma-separated (default: the "
                              "device's)")
-    parser.add_argument("--stiffness", default=None, metavar="LIST",
+    hidden_alias(parser, "--K_i", dest="K_i")
+    parser.add_argument("--stiffness", action="append", default=None, metavar="K[,K...]",
                         help="oocyte stiffnesses K_Oo [N/m] of the tracking test, "
-                             "comma-separated (default 0.006,0.02,0.05)")
+                             "comma-separated or repeated (default 0.006,0.02,0.05)")
     parser.add_argument("--no-tracking", action="store_true",
                         help="skip the load-unload simulations (the other columns are fast)")
     parser.add_argument("--plot", metavar="FILE.png",
@@ -220,7 +222,7 @@ def format_header() -> list[str]:
     head = (f"{'w0':>6} {'K_i':>8} {'observer poles [rad/s]':>28} {'I_hat 1%':>9} "
             f"{'slowest':>8} {'i noise':>8} {'x noise':>8} {'worst':>9} {'track':>7}  status")
     units = (f"{'rad/s':>6} {'A/(m s)':>8} {'':>28} {'[ms]':>9} {'[ms]':>8} "
-             f"{'[mA/um]':>8} {'[um/um]':>8} {'rho':>9} {'[um]':>7}")
+             f"{'[mA/µm]':>8} {'[µm/µm]':>8} {'rho':>9} {'[µm]':>7}")
     return [head, units]
 
 
@@ -247,7 +249,7 @@ def format_footer(rows: list[TuneRow], device: Device) -> str:
         f"certificate: refused when worst rho > {bound:.6f} = exp(-Ts/tau_max), over K_Oo in "
         f"[{device.K_Oo_min:g}, {device.K_Oo_max:g}] N/m ({device.n_K_Oo} points), latency "
         f"0..{device.latency_max}, ±{device.uncertainty * 100:g} % on m, K_v, K_m, K_e. "
-        f"Noise per um RMS of camera noise (x0.05 for the paper's tracker), worst of K_Oo_min "
+        f"Noise per µm RMS of camera noise (x0.05 for the paper's tracker), worst of K_Oo_min "
         f"and K_Oo_max.")
 
 
@@ -297,16 +299,17 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     w0s = parse_values(args.w0, "--w0")
-    K_is = parse_values(args.K_i, "--K_i") if args.K_i else None
-    stiff = (parse_values(args.stiffness, "--stiffness") if args.stiffness
-             else TRACKING_STIFFNESSES)
+    k_i = spelled(args, "K_i", "--k-i")
+    K_is = parse_values(args.K_i, k_i) if args.K_i else None
+    stiffness = ",".join(args.stiffness) if args.stiffness else None
+    stiff = parse_values(stiffness, "--stiffness") if stiffness else TRACKING_STIFFNESSES
     if any(w <= 0 for w in w0s):
         raise ValueError(f"--w0 {args.w0!r}: w0 must be > 0")
     if len(w0s) * len(K_is or [None]) > MAX_VALUES:
-        raise ValueError(f"--w0 {args.w0!r} with --K_i {args.K_i!r}: "
+        raise ValueError(f"--w0 {args.w0!r} with {k_i} {args.K_i!r}: "
                          f"{len(w0s) * len(K_is or [None])} designs; at most {MAX_VALUES}")
     if any(k > 1.0 for k in stiff):
-        raise ValueError(f"--stiffness {args.stiffness!r}: K_Oo must be <= 1 N/m (the paper's "
+        raise ValueError(f"--stiffness {stiffness!r}: K_Oo must be <= 1 N/m (the paper's "
                          f"oocytes: 0.006-0.05 N/m)")
     # Options and the output paths first: never a refusal after the sweep.
     outputs = claim_outputs(stack, args, {"--plot": "plot", "--json": "json"}, plots=("--plot",))
