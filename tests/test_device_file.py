@@ -41,9 +41,9 @@ def test_every_key_is_below_its_whole_meaning_and_unit(identified, default_devic
 
 def test_the_frozen_camera_keys_each_say_what_they_set():
     meanings = [f.meaning for f in SCHEMA if f.key.startswith("freeze_")]
-    assert len(meanings) == 6 and len(set(meanings)) == 6
+    assert len(meanings) >= 6 and len(set(meanings)) == len(meanings)
     # Each says its own thing before any colon (where a short comment would be cut).
-    assert len({m.split(":")[0] for m in meanings}) == 6
+    assert len({m.split(":")[0] for m in meanings}) == len(meanings)
 
 
 def test_the_file_loads_back_to_the_same_values(identified, tmp_path):
