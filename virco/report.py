@@ -383,9 +383,12 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
     # -- hold check --
     hold = folders["float"].assurance.hold
     if hold is not None:
+        from .design.hold import CAMERA_NOISE
+
         L += ["## Hold check", "",
               "The firmware's own arithmetic in a nonlinear closed loop on the nominal plant: the "
-              "coil current saturating at i_max, readings on the camera's pixels, the loading "
+              "coil current saturating at i_max, readings from the paper's sub-pixel tracker "
+              f"(white noise of {CAMERA_NOISE * 1e6:g} µm RMS, not rounded to pixels), the loading "
               "test into the stiffest certified oocyte (design/hold.py).", "",
               hold.summary() + ".", ""]
 
