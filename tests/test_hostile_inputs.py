@@ -379,3 +379,140 @@ def test_identify_refuses_a_record_name_that_would_write_lines_into_the_device_f
         assert err.count("\n") == 1 and "the file's name holds" in err, err
         assert ascii(name) in err and "written into the device file's comments" in err
         assert snapshot(hostile) == before
+
+
+# -- refused before the work, in one line -----------------------------------------------------
+
+
+def _one_line_exit_2(capsys, argv) -> tuple[str, str]:
+    try:
+        status = cli.main(argv)
+    except SystemExit as exc:
+        status = exc.code
+    out, err = capsys.readouterr()
+    assert status == 2 and err.count("\n") == 1 and "Traceback" not in err, (status, err)
+    return out, err
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["tune", "--w0", "140,150,1e9", "--no-tracking"],
+     "--w0 '140,150,1e9': the value 1e+09: observer.w0 = 1000000000.0 rad/s is outside the "
+     "plausible range"),
+    (["tune", "--k-i", "7e4,1e12", "--no-tracking"], "--k-i '7e4,1e12': the value 1e+12"),
+    (["tune", "--w0", "100:300:1", "--stiffness", "0.001:0.02:0.001"],
+     "--stiffness 0.001:0.02:0.001: 20 stiffnesses x 201 designs = 4020 tracking runs; at most "
+     "3000"),
+])
+def test_tune_refuses_its_whole_grid_before_the_first_row(hostile, capsys, argv, needle):
+    out, err = _one_line_exit_2(capsys, argv)
+    assert needle in err, err
+    assert out == "", out  # no row was computed, no header printed
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["generate", "--set", "i_max=2000", "--out", "fw"],
+     "--set i_max=2000: controller.i_max = 2000.0 A is outside the plausible range"),
+    (["generate", "--set", "w0=-1", "--out", "fw"], "--set w0=-1: observer.w0 = -1.0"),
+    (["generate", "--w0", "1e9", "--out", "fw"], "--w0 1000000000.0: observer.w0"),
+])
+def test_an_override_error_names_the_option_not_the_default_device_file(hostile, capsys, argv,
+                                                                      needle):
+    _, err = _one_line_exit_2(capsys, argv)
+    assert needle in err and default_device_path().name not in err, err
+
+
+def test_a_file_output_whose_temporaries_would_be_too_long_is_refused_first(hostile, capsys):
+    """A long suffix: the temporary ``.NAME.virco-tmp-TOKEN.SUFFIX`` holds it twice."""
+    name = "a." + "j" * 150
+    _, err = _one_line_exit_2(capsys, ["simulate", "--json", name])
+    assert f"--json {name[:60]}...: name" in err and "its temporaries add" in err, err
+    assert not [p for p in hostile.iterdir() if "virco-tmp" in p.name]
+
+
+@pytest.fixture
+def mounts(tmp_path):
+    """tmpfs mounts made for a test (root only; skipped elsewhere), unmounted after it."""
+    made = []
+
+    def mount(name: str, options: str) -> Path:
+        if os.getuid() != 0:
+            pytest.skip("mounting a file system needs root")
+        point = tmp_path / name
+        point.mkdir()
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(point)],
+                           capture_output=True)
+        if r.returncode != 0:
+            pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
+        made.append(point)
+        return point
+
+    yield mount
+    for point in reversed(made):
+        subprocess.run(["umount", "-l", str(point)], capture_output=True)
+
+
+def test_an_out_that_is_a_mount_point_is_refused_before_the_work(hostile, capsys, mounts):
+    point = mounts("m", "size=1m")
+    out, err = _one_line_exit_2(capsys, ["generate", "--out", str(point)])
+    assert f"--out {point}: is a mount point" in err and out == "", err
+    assert list(point.iterdir()) == []
+
+
+def test_a_read_only_file_system_is_named_so(hostile, capsys, mounts):
+    point = mounts("ro", "size=1m,ro")
+    for argv, option in ((["generate", "--out", str(point / "fw")], "--out"),
+                         (["simulate", "--json", str(point / "r.json")], "--json")):
+        _, err = _one_line_exit_2(capsys, argv)
+        assert f"{option} {point}/" in err and "read-only file system" in err, err
+        assert "permission denied" not in err
+
+
+def test_a_full_disk_names_the_output_and_writes_nothing(hostile, capsys, mounts):
+    point = mounts("full", "size=16k")
+    _, err = _one_line_exit_2(capsys, ["generate", "--out", str(point / "fw")])
+    assert f"--out {point / 'fw'}: cannot write it in {point}: No space left on device" in err
+    assert "nothing of it was replaced" in err
+    assert list(point.iterdir()) == []
+
+
+def test_an_old_folder_that_cannot_be_removed_is_left_with_a_note_not_a_failure(
+        hostile, capsys, mounts):
+    """The new folder is in place: the run succeeded (exit 0), and says what it left."""
+    from virco import outputs as out_module
+
+    mounts("probe", "size=64k")  # skips where nothing can be mounted
+
+    assert cli.main(["generate", "--w0", "100", "--out", "fw"]) == 0
+    capsys.readouterr()
+    blocked = []
+
+    def block(step):
+        """The old folder, off its name, made undeletable and still virco's: its virco.c
+        bind-mounted over by a copy of the same bytes (a mount point cannot be unlinked)."""
+        if step in ("exchanged", "moved aside") and not blocked:
+            old = next(p for p in hostile.iterdir() if p.is_dir() and p.name.startswith(
+                (".fw.virco-tmp-", ".fw.virco-old-")))
+            copy = hostile.parent / "virco.c.copy"
+            copy.write_bytes((old / "virco.c").read_bytes())
+            subprocess.run(["mount", "--bind", str(copy), str(old / "virco.c")], check=True)
+            blocked.append(old / "virco.c")
+
+    if os.getuid() != 0:
+        pytest.skip("making a folder undeletable here needs root (a mount inside it)")
+    saved = out_module._checkpoint
+    out_module._checkpoint = block
+    try:
+        status = cli.main(["generate", "--out", "fw"])
+    finally:
+        out_module._checkpoint = saved
+        for sub in blocked:
+            subprocess.run(["umount", "-l", str(sub)], capture_output=True)
+    _, err = capsys.readouterr()
+    assert status == 0, err
+    assert err.count("\n") == 1 and err.startswith("virco: note: --out fw: the old output, "
+                                                   "now at .fw.virco-tmp-"), err
+    import json
+    assert json.loads((hostile / "fw" / "design.json").read_text())["device"]["observer"][
+        "w0"] == 140.0
+    assert cli.main(["generate", "--out", "fw"]) == 0  # the next run removes the leftover
+    assert not [p for p in hostile.iterdir() if p.name.startswith(".fw.virco-")]

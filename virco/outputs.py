@@ -295,12 +295,14 @@ def _check_path(path: str | Path, option: str) -> Path:
         raise OutputError(f"{option} {text}: is the current folder or holds it; give the "
                           f"output its own name")
     limit = _name_max(parent if parent.is_dir() else Path("/"))
+    # A file's temporaries end in its suffix too (``.NAME.virco-tmp-TOKEN.SUFFIX``).
+    overhead = _OVERHEAD + len(os.fsencode(p.suffix))
     for part in p.parts:
         n = len(os.fsencode(part))
-        if n > limit - (_OVERHEAD if part == p.name else 0):
+        if n > limit - (overhead if part == p.name else 0):
             raise OutputError(f"{option} {text[:60]}...: name {part[:40]!r}... is {n} bytes; at "
-                              f"most {limit - _OVERHEAD} for the output's name and {limit} for a "
-                              f"folder on the way")
+                              f"most {limit - overhead} for the output's name (its temporaries "
+                              f"add {overhead}) and {limit} for a folder on the way")
     if os.path.islink(p):
         raise OutputError(f"{option} {text}: is a symbolic link (to {os.readlink(p)}); virco "
                           f"writes no output through or over a link: give the real path")
@@ -319,7 +321,17 @@ def _existing_ancestor(folder: Path, option: str, text: str) -> tuple[Path, list
     return p, list(reversed(missing))
 
 
+def _read_only(folder: Path) -> bool:
+    try:
+        return bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):
+        return False
+
+
 def _check_writable(folder: Path, option: str, text: str) -> None:
+    if _read_only(folder):
+        raise OutputError(f"{option} {text}: cannot write in {folder}: it is on a read-only "
+                          f"file system")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise OutputError(f"{option} {text}: cannot write in {folder}: permission denied")
 
@@ -338,6 +350,10 @@ def _check_folder_contents(full: Path, option: str, text: str) -> None:
         if not full.is_dir():
             raise OutputError(f"{option} {text}: exists and is not a folder; virco replaces "
                               f"only a folder it wrote")
+        if os.path.ismount(full):
+            raise OutputError(f"{option} {text}: is a mount point; virco puts a new folder in "
+                              f"place by renaming, which a mount point cannot be: give a "
+                              f"folder inside it")
         if not os.access(full, os.R_OK | os.X_OK):
             raise OutputError(f"{option} {text}: cannot read the folder to check it is "
                               f"virco's: permission denied")
@@ -559,15 +575,57 @@ class _Claim:
                 os.rmdir(d)
         self._created = []
 
-    def __exit__(self, *exc) -> None:
-        try:
-            for p in self._temps:
+    def _remove_temporaries(self) -> None:
+        """Remove the temporaries (the old output, once replaced). One that cannot be removed
+        is left for the next run on the path (its leftovers), with a note: the output is
+        written, and the command is not failed for it."""
+        for p in list(self._temps):
+            try:
                 if os.path.lexists(p):
                     _remove(p)
+                self._temps.remove(p)
+            except OSError as exc:
+                self._temps.remove(p)
+                what = "the old output, now at" if self.committed else "the temporary"
+                _note(f"{self.option} {self.text}: {what} {p.name} could not be removed "
+                      f"({exc.strerror or exc}); the next virco run on {self.path.name} "
+                      f"removes it")
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self._remove_temporaries()
         finally:
             self._unlock()
             if not self.committed:
                 self._remove_created()
+
+
+#: Errors of the disk, not of the path: named with the output (the system names no file).
+_DISK_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EFBIG)
+
+
+def _named_errors(method):
+    """A claim's writing method whose disk errors (a full disk, a quota) name the output."""
+    def wrapper(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except OSError as exc:
+            if isinstance(exc, OutputError) or exc.errno not in _DISK_ERRORS:
+                raise
+            kept = "" if self.committed else "; nothing of it was replaced"
+            raise OutputError(f"{self.option} {self.text}: cannot write it in "
+                              f"{self.path.parent}: {os.strerror(exc.errno)}{kept}") from None
+    wrapper.__name__, wrapper.__doc__ = method.__name__, method.__doc__
+    return wrapper
+
+
+def _note(line: str) -> None:
+    """One line on stderr about something left behind, not an error."""
+    import sys
+
+    with contextlib.suppress(OSError, ValueError):
+        sys.stderr.write(f"virco: note: {line}\n")
+        sys.stderr.flush()
 
 
 def _remove(p: Path) -> None:
@@ -632,12 +690,14 @@ class FolderClaim(_Claim):
         os.mkdir(p, 0o755)
         return p
 
+    @_named_errors
     def write(self, files: Mapping[str, str | bytes]) -> Path:
         """Write ``files`` (relative name -> text or bytes) as the new folder and commit it."""
         tmp = self.temporary()
         write_tree(tmp, files)
         return self.commit(tmp)
 
+    @_named_errors
     def commit(self, tmp: Path) -> Path:
         """Record every file of ``tmp`` (a :meth:`temporary`) and put it in the output's place."""
         if tmp not in self._temps:
@@ -694,9 +754,7 @@ class FolderClaim(_Claim):
             _checkpoint("renamed")
         self.committed = True
         _fsync_dir(out.parent)
-        for p in list(self._temps):
-            if os.path.lexists(p):
-                _remove(p)
+        self._remove_temporaries()
         _checkpoint("cleaned")
         return out
 
@@ -740,6 +798,7 @@ class FileClaim(_Claim):
         """A path for the new file beside the output, ending in the output's suffix."""
         return self._temporary_name(self.path.suffix)
 
+    @_named_errors
     def write(self, data: str | bytes, mode: int | None = None) -> Path:
         """Write ``data`` as the new file; with ``mode``, with exactly these permission bits
         (0o600 for a secret: the file never exists with wider ones), else the umask's."""
@@ -755,6 +814,7 @@ class FileClaim(_Claim):
                 f.write(raw)
         return self.commit(tmp)
 
+    @_named_errors
     def commit(self, tmp: Path) -> Path:
         if tmp not in self._temps or not tmp.is_file():
             raise ValueError(f"{tmp}: not a finished temporary of this claim")
@@ -810,9 +870,7 @@ class FileClaim(_Claim):
         os.replace(final, record)
         _fsync_dir(out.parent)
         self.committed = True
-        for p in list(self._temps):  # the old file, after an exchange
-            if os.path.lexists(p):
-                _remove(p)
+        self._remove_temporaries()  # the old file, after an exchange
         _checkpoint("cleaned")
         return out
 

@@ -292,6 +292,33 @@ def plot(rows: list[TuneRow], path: str) -> None:
     save(fig, path)
 
 
+#: Most load-unload tracking runs one tune may ask for (designs x stiffnesses): 1000 designs at
+#: the three default stiffnesses.
+MAX_TRACKING_RUNS = 3 * MAX_VALUES
+
+
+def _check_grid(args: argparse.Namespace, device: Device, w0s, K_is, stiff) -> None:
+    """Every value of the grid a design the device file's rules accept, and the grid within the
+    work limit: refused before the first row, not after some."""
+    from ..design.device import DeviceError
+
+    for option, key, values in (("--w0", "w0", w0s), (spelled(args, "K_i", "--k-i"), "K_i",
+                                                      K_is or [])):
+        for v in values:
+            try:
+                device.with_overrides(**{key: float(v)})
+            except DeviceError as exc:
+                rest = str(exc).split(" (overridden): ", 1)[-1]
+                raise ValueError(f"{option} {getattr(args, key)!r}: the value {float(v):g}: "
+                                 f"{rest}") from None
+    runs = len(w0s) * len(K_is or [None]) * len(stiff)
+    if not args.no_tracking and runs > MAX_TRACKING_RUNS:
+        shown = ",".join(args.stiffness) if isinstance(args.stiffness, list) else args.stiffness
+        raise ValueError(f"--stiffness {shown}: {len(stiff)} stiffnesses x "
+                         f"{len(w0s) * len(K_is or [None])} designs = {runs} tracking runs; at "
+                         f"most {MAX_TRACKING_RUNS} (fewer values, or --no-tracking)")
+
+
 def run(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:
         return _run(args, stack)
@@ -314,6 +341,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     # Options and the output paths first: never a refusal after the sweep.
     outputs = claim_outputs(stack, args, {"--plot": "plot", "--json": "json"}, plots=("--plot",))
     device = device_from_args(argparse.Namespace(device=args.device, set=args.set, w0=None))
+    _check_grid(args, device, w0s, K_is, stiff)
     emit(f"virco tune: device {device.name}, {device.gains} gains, {device.method}, "
          f"Ts = {device.Ts:g} s")
     for line in format_header():
