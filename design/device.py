@@ -331,6 +331,16 @@ CROSS_RULES: list[tuple[tuple[str, ...], Callable[[Mapping[str, Any]], bool], st
     (("certificate.K_Oo_min", "certificate.K_Oo_max"),
      lambda v: v["certificate.K_Oo_min"] <= v["certificate.K_Oo_max"],
      "certificate.K_Oo_min <= certificate.K_Oo_max"),
+    # A re-seed that needs more frames than the coasting may last could never happen: the
+    # fault would latch first.
+    (("faults.reseed_frames", "sampling.Ts", "faults.max_dropout"),
+     lambda v: v["faults.reseed_frames"] * v["sampling.Ts"] <= v["faults.max_dropout"],
+     "faults.reseed_frames * sampling.Ts <= faults.max_dropout (a coasting observer re-seeds "
+     "before the fault latches)"),
+    # Retracting at once is for an indenter that holds no oocyte back: a force below the limit.
+    (("safety.F_free", "safety.F_max"), lambda v: v["safety.F_free"] <= v["safety.F_max"],
+     "safety.F_free <= safety.F_max (the safe state retracts at once only below the force "
+     "limit)"),
     # The certificate's cost grows with the grid and, roughly squared, with the latencies (each
     # adds a state and a case): at this limit it takes about 5 s on one core.
     (("certificate.n_K_Oo", "certificate.latency_max"),
@@ -467,11 +477,11 @@ def check_value(field: Field, value: Any, where: str) -> None:
     ``where`` names the source: the file, or the option (``--mass``).
     """
     if not field.check(value):
-        raise DeviceError(f"{where}: {field.name} = {value!r} [{field.unit}] breaks the rule: "
-                          f"must be {field.rule}{_hint(field, value)}")
+        raise DeviceError(f"{where}: {field.name} = {_plain(value)!r} [{field.unit}] "
+                          f"breaks the rule: must be {field.rule}{_hint(field, value)}")
     problem = plausibility(field, value)
     if problem:
-        raise DeviceError(f"{where}: {field.name} = {value!r} {field.unit} {problem}")
+        raise DeviceError(f"{where}: {field.name} = {_plain(value)!r} {field.unit} {problem}")
 
 
 def field(key: str) -> Field:
@@ -496,6 +506,14 @@ _SHOW = reprlib.Repr()
 _SHOW.maxstring = _SHOW.maxother = 60
 _SHOW.maxlevel = 2
 _SHOW.maxlist = _SHOW.maxdict = 4
+
+
+def _plain(value: Any) -> Any:
+    """A numpy scalar as the Python number it holds (its repr is then a plain number, not
+    ``np.float64(...)``); anything else as it is."""
+    if type(value).__module__ == "numpy" and hasattr(value, "item"):
+        return value.item()
+    return value
 
 
 def _show(value: Any) -> str:
@@ -526,8 +544,8 @@ def _coerce(field: Field, value: Any, where: str) -> Any:
                           f"(must be {field.rule})")
     if field.integer:
         if not (math.isfinite(value) and float(value).is_integer()):
-            raise DeviceError(f"{where}: {field.name} = {value!r} must be a whole number "
-                              f"({field.rule})")
+            raise DeviceError(f"{where}: {field.name} = {_plain(value)!r} must be a "
+                              f"whole number ({field.rule})")
         return int(value)
     return float(value)
 
@@ -566,7 +584,7 @@ def device_from_mapping(data: Mapping[str, Any], name: str = "device",
             values[field.name] = field.default
     for keys, check, rule in CROSS_RULES:
         if not check(values):
-            shown = ", ".join(f"{k} = {values[k]!r}" for k in keys)
+            shown = ", ".join(f"{k} = {_plain(values[k])!r}" for k in keys)
             raise DeviceError(f"{source}: {shown} breaks the rule: {rule}")
     return Device(name=name, values=values, source=source)
 
@@ -582,8 +600,8 @@ def load_device(path: str | Path) -> Device:
     """
     path = Path(path)
     text, _ = read_user_text(path, MAX_FILE_BYTES, "device file", DeviceError)
-    try:
-        data = tomllib.loads(text)
+    try:  # a UTF-8 byte-order mark (some editors write one) is not part of the text
+        data = tomllib.loads(text.removeprefix("\ufeff"))
     except tomllib.TOMLDecodeError as exc:
         raise DeviceError(f"{path}: not valid TOML: {exc}") from None
     except RecursionError:

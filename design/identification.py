@@ -185,6 +185,35 @@ def identify(free: Record, m: float, steps: Record | None = None, x_u: float | N
                           steps=sfit, warnings=warnings)
 
 
+#: A record's mean frame interval may differ from the device's sampling period by this factor
+#: at most (a camera run at another rate); beyond it the times are in another unit.
+FRAME_INTERVAL_FACTOR = 10.0
+
+
+def check_frame_interval(record, Ts: float) -> None:
+    """Refuse a record whose frames are not about ``Ts`` (the camera's frame interval) apart:
+    its times are in another unit than seconds, and every value identified from it would be
+    wrong by a power of that factor.
+
+    Raises
+    ------
+    RecordError
+        Naming the record, its interval, the device's and the unit its times look to be in.
+    """
+    from .records import RecordError
+
+    ratio = record.Ts / Ts
+    if 1 / FRAME_INTERVAL_FACTOR <= ratio <= FRAME_INTERVAL_FACTOR:
+        return
+    units = {1e3: "ms", 1e6: "µs", 1e-3: "ks"}
+    unit = next((u for f, u in units.items() if f / 3 <= ratio <= f * 3), None)
+    hint = (f": are its times in {unit}? (t is in s)" if unit else
+            ": the record and the device are of different cameras")
+    raise RecordError(f"{record.source}: frames {record.Ts:.3g} s apart, {ratio:.3g} times the "
+                      f"device's sampling.Ts = {Ts:g} s (the camera's frame interval; at most "
+                      f"{FRAME_INTERVAL_FACTOR:g} times more or less){hint}")
+
+
 def identify_files(free_response, mass: float, steps=None, x_u: float | None = None,
                    base=None, name: str = "identified"):
     """Read the records, identify, and make the device and its file text.
@@ -220,6 +249,8 @@ def identify_files(free_response, mass: float, steps=None, x_u: float | None = N
     records = {"free response": read_record(free_response, ("t", "x"), MIN_FREE_SAMPLES)}
     if steps is not None:
         records["steps"] = read_record(steps, ("t", "x", "i"), 2 * MIN_SEGMENT)
+    for r in records.values():
+        check_frame_interval(r, base_dev.Ts)
     ident = identify(records["free response"], mass, records.get("steps"), x_u, base_dev)
     device = ident.device(base_dev, name)
     return ident, device, device_file_text(ident, base_dev, records), records

@@ -516,3 +516,93 @@ def test_an_old_folder_that_cannot_be_removed_is_left_with_a_note_not_a_failure(
         "w0"] == 140.0
     assert cli.main(["generate", "--out", "fw"]) == 0  # the next run removes the leftover
     assert not [p for p in hostile.iterdir() if p.name.startswith(".fw.virco-")]
+
+
+@pytest.fixture
+def records(hostile):
+    """The example free response three ways: as recorded, its times in ms, scaled by 1e300."""
+    rows = (ROOT / "examples" / "SN0042_free.csv").read_text().splitlines()
+    t_x = [tuple(map(float, r.split(",")[:2])) for r in rows[1:]]
+    (hostile / "free_ms.csv").write_text("t,x\n" + "".join(f"{t * 1e3!r},{x!r}\n"
+                                                           for t, x in t_x))
+    (hostile / "free_1e300.csv").write_text("t,x\n" + "".join(f"{t!r},{x * 1e300!r}\n"
+                                                              for t, x in t_x))
+    return hostile
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["identify", "--free-response", "free_ms.csv", "--mass", "8.1e-6", "--out", "d.toml"],
+     "free_ms.csv: frames 1 s apart, 1e+03 times the device's sampling.Ts = 0.001 s (the "
+     "camera's frame interval; at most 10 times more or less): are its times in ms?"),
+    (["identify", "--free-response", "free_1e300.csv", "--mass", "8.1e-6", "--out", "d.toml"],
+     "free_1e300.csv: identified plant.x_u = "),
+    (["build", "--free-response", "free_ms.csv", "--mass", "8.1e-6", "--serial", "SN1",
+      "--out", "b"], "are its times in ms?"),
+])
+def test_a_record_in_other_units_is_one_line_even_when_numpy_warns(records, capsys, argv,
+                                                                   needle):
+    before = snapshot(records)
+    _, err = _one_line_exit_2(capsys, argv)
+    assert needle in err and "Warning" not in err, err
+    assert snapshot(records) == before
+
+
+@pytest.mark.parametrize("setting, needle", [
+    ("reseed_frames=500", "--set reseed_frames=500: faults.reseed_frames = 500, sampling.Ts = "
+                          "0.001, faults.max_dropout = 0.2 breaks the rule: "
+                          "faults.reseed_frames * sampling.Ts <= faults.max_dropout"),
+    ("F_free=2e-6", "--set F_free=2e-6: safety.F_free = 2e-06, safety.F_max = 1e-06 breaks the "
+                    "rule: safety.F_free <= safety.F_max"),
+])
+def test_implausible_combinations_of_keys_are_refused(hostile, capsys, setting, needle):
+    out, err = _one_line_exit_2(capsys, ["generate", "--set", setting, "--out", "fw"])
+    assert needle in err and out == "", err
+    assert not (hostile / "fw").exists()
+
+
+def test_a_device_file_with_a_byte_order_mark_is_read(hostile, capsys):
+    (hostile / "bom.toml").write_bytes(b"\xef\xbb\xbf" + (hostile / "dev.toml").read_bytes())
+    assert cli.main(["generate", "--device", "bom.toml", "--out", "fw"]) == 0, \
+        capsys.readouterr().err
+    import json
+    design = json.loads((hostile / "fw" / "design.json").read_text())
+    assert design["device"]["name"] == "bom"
+
+
+def test_a_build_of_a_device_file_whose_name_is_not_utf8_is_refused_first(hostile, capsys):
+    name = os.fsdecode(b"caf\xe9.toml")
+    (hostile / name).write_text(
+        (hostile / "dev.toml").read_text().replace("[plant]", '[device]\nserial = "SN1"\n\n'
+                                                   "[plant]", 1))
+    out, err = _one_line_exit_2(capsys, ["build", "--device", name, "--out", "b"])
+    assert "--device 'caf\\udce9.toml': the file's name is not UTF-8 text" in err, err
+    assert out == "" and not (hostile / "b").exists()
+
+
+def test_simulate_firmware_that_does_not_compile_is_one_line_naming_the_first_error(hostile,
+                                                                                   capsys):
+    import shutil
+    bad = hostile / "bad"
+    shutil.copytree(ROOT / "firmware_c" / "eggsense_table1", bad)
+    c = bad / "virco.c"
+    lines = c.read_text().splitlines(keepends=True)
+    k = next(i for i, line in enumerate(lines) if line.startswith("virco_real_t virco_step("))
+    lines[k] = lines[k].replace("virco_step(", "virco_step(int oops ")
+    c.write_text("".join(lines))
+    _, err = _one_line_exit_2(capsys, ["simulate", "--firmware", "bad"])
+    assert err.startswith(f"virco simulate: error: --firmware bad: does not compile: "
+                          f"bad/virco.c:{k + 1}:"), err
+    assert " error: " in err and "more error" in err
+
+
+def test_messages_print_plain_numbers_not_numpy_reprs(default_device):
+    import numpy as np
+
+    from virco.design.device import DeviceError
+    for override in ({"K_m": np.float64(5.0)}, {"max_rejected": np.float64(2.5)},
+                     {"i_retract": np.float64(3.0)}):
+        with pytest.raises(DeviceError) as info:
+            default_device.with_overrides(**override)
+        message = str(info.value)
+        assert "np." not in message and "float64" not in message, message
+        assert f"= {float(next(iter(override.values())))!r}" in message, message

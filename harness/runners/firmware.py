@@ -11,6 +11,7 @@ import ctypes
 import hashlib
 import json
 import os
+import re
 import shutil
 import stat
 import subprocess
@@ -30,7 +31,21 @@ WARNING_FLAGS = ("-Wall", "-Wextra", "-Werror", "-pedantic")
 
 
 class BuildError(RuntimeError):
-    """The C compiler rejected the generated code; the message holds its diagnostics."""
+    """The C compiler rejected the generated code; the message holds its diagnostics (the
+    command, then everything the compiler wrote)."""
+
+    def summary(self) -> str:
+        """One line: the compiler's first error (file, line, column and what), or its first
+        line of output when it names none."""
+        lines = str(self).splitlines()[1:]
+        first = next((line for line in lines if re.search(r":\d+(:\d+)?: (fatal )?error: ",
+                                                          line)), None)
+        if first is None:
+            first = next((line for line in lines if line.strip()), "no diagnostics")
+            return f"the C compiler failed: {first.strip()}"
+        more = sum(1 for line in lines if re.search(r": (fatal )?error: ", line)) - 1
+        return (f"does not compile: {first.strip()}"
+                + (f" (and {more} more error{'s' if more > 1 else ''})" if more > 0 else ""))
 
 
 #: The fresh private cache of this process, when the usual one cannot be trusted.

@@ -111,6 +111,12 @@ def _run(args: argparse.Namespace) -> int:
             raise UsageError(f"{', '.join(given)}: only with --free-response (identify first), "
                              f"not with --device")
         args.device = str(device_file(args.device))  # a path, or a bundled device's name
+        try:  # the name goes into the manifest (JSON, UTF-8) and names the build's copy
+            Path(args.device).name.encode("utf-8")
+        except UnicodeEncodeError:
+            raise UsageError(f"--device {ascii(args.device)}: the file's name is not UTF-8 "
+                             f"text, and it names the device and its copy in the build; "
+                             f"rename the file") from None
         device = load_device(args.device)
         if device.serial is None:
             raise UsageError(f"{args.device}: missing key device.serial, which virco build "

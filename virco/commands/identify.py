@@ -106,8 +106,16 @@ def identify_device(args: argparse.Namespace, name: str):
         if "device.serial" not in str(exc):
             raise
         raise UsageError(f"--serial {args.serial!r}: must be {SERIAL_RULE}") from None
-    ident, _, _, records = identify_files(args.free_response, args.mass, args.steps, args.x_u,
-                                          args.base, name=name)
+    import warnings
+
+    import numpy as np
+
+    # A record of absurd values (a column scaled by 1e300) overflows in the fits: numpy's
+    # warnings would come before the one line that refuses the result.
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ident, _, _, records = identify_files(args.free_response, args.mass, args.steps,
+                                              args.x_u, args.base, name=name)
     device = ident.device(base, name)
     text = device_file_text(ident, base, records)
     return ident, device, text, records

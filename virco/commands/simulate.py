@@ -41,7 +41,7 @@ from ..codegen.generate import device_of, generate
 from ..codegen.numbers import REAL_TYPES
 from ..design.device import Device
 from ..harness.world.camera import Camera
-from ..harness.runners.firmware import Firmware
+from ..harness.runners.firmware import BuildError, Firmware
 from ..harness.experiments.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
 from ..progress import bar, emit
 from .device_options import _parse_override, add_device_arguments, device_from_args
@@ -370,7 +370,10 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace, outputs: dict) -> int:
     loaded = None
     if args.firmware:
-        loaded = Firmware(args.firmware)
+        try:
+            loaded = Firmware(args.firmware)
+        except BuildError as exc:
+            raise ValueError(f"--firmware {args.firmware}: {exc.summary()}") from None
         what = setup(args, device_of(loaded.design, str(loaded.folder / "design.json")))
         if what.plant_source != _OWN:  # the own device is named in every table's header
             print(what.banner(args.firmware))
