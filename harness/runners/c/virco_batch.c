@@ -22,6 +22,13 @@
  * seeded per trial (ziggurat method): its random stream differs from numpy's. A scenario run
  * (virco_batch_scenario) takes the camera's own numpy draws as an array instead, so that its
  * readings are those of the Python closed loop, and records the whole trajectory.
+ *
+ * A trial may carry one camera fault, injected as Camera.measure injects its faults (a freeze
+ * repeats the reading last delivered, a dropout delivers NaN), an offset of every reading after
+ * it, and a host that calls virco_init once the camera is back after a latched FAULT. Envelope
+ * runs (virco_batch_envelope, traces, and any trial with a fault) add the figures of the
+ * camera-fault envelope (harness/experiments/envelope.py), computed sample by sample; the
+ * Monte Carlo's loop (virco_batch_run, no fault) compiles without them.
  */
 #include <math.h>
 #include <stddef.h>
@@ -30,6 +37,25 @@
 #include "virco.h"
 
 enum { ELASTIC = 0, HERTZ = 1, VISCOELASTIC = 2 };
+enum { FAULT_NONE = 0, FAULT_FREEZE = 1, FAULT_DROPOUT = 2 };
+#define GRACE_TIME 0.5 /* [s] after a fault's end in which a status bit is no false alarm */
+
+/* Status bits a law may lack (the PID baseline has neither detector nor limit): 0 then. */
+#ifdef VIRCO_STATUS_FAULT
+#define BIT_FAULT VIRCO_STATUS_FAULT
+#else
+#define BIT_FAULT 0u
+#endif
+#ifdef VIRCO_STATUS_FROZEN
+#define BIT_FROZEN VIRCO_STATUS_FROZEN
+#else
+#define BIT_FROZEN 0u
+#endif
+#ifdef VIRCO_STATUS_LIMITED
+#define BIT_LIMITED VIRCO_STATUS_LIMITED
+#else
+#define BIT_LIMITED 0u
+#endif
 enum { MAX_LATENCY = 16, RING = 32 }; /* RING: the camera's frames, a power of two > MAX_LATENCY */
 
 /* A trial's sample is inlined into loops that know the trial's model, so that the model's
@@ -53,6 +79,14 @@ typedef struct {
     uint64_t seed;                 /* camera noise */
     double v0;                     /* initial velocity [m/s] */
     double u0;                     /* viscoelastic: initial dashpot extension [m] */
+    /* One camera fault (all 0: none). During samples [fault_start, fault_start + fault_length)
+     * a freeze delivers the last reading delivered before it, a dropout NaN; from the fault's
+     * end on every reading is offset by fault_offset (a bumped camera). */
+    int32_t fault_kind;            /* FAULT_NONE, FAULT_FREEZE, FAULT_DROPOUT */
+    int32_t reinit_after_latch;    /* the host calls virco_init at the first returned frame
+                                    * (a sample from the fault's end on) after a latched FAULT */
+    int64_t fault_start, fault_length; /* [samples] */
+    double fault_offset;           /* [m] */
 } virco_trial_t;
 
 /* What a scenario run records, one entry per sample (virco_batch_scenario). */
@@ -68,10 +102,27 @@ typedef struct {
     double *end; /* the plant after the run: x, v, u */
 } trace_t;
 
-/* Figures of one trial, as harness/experiments/scenarios.py's tracking_figures computes them. */
+/* Figures of one trial, as harness/experiments/scenarios.py's tracking_figures computes them,
+ * and (envelope runs, `envelope` = 1) those of the camera-fault envelope
+ * (harness/experiments/envelope.py); x_true and the force are the plant's before each sample. */
 typedef struct {
     double rms_error, max_error, peak_current;
     int64_t saturated, rejected, faulted, finite;
+    int64_t envelope;            /* 1: the figures below were computed (else all 0) */
+    double past_reference;       /* max of x_true - x_ref from the fault's start on [m] */
+    double peak_force;           /* max of -F_Oo from the fault's start on [N] */
+    double forward_after_latch;  /* max of x_true - x_true(latch) after the first FAULT, up to
+                                  * the host's virco_init (0 without a latch) [m] */
+    int64_t detection;           /* samples from the fault's start to the first FROZEN or FAULT
+                                  * bit at or after it (-1: none) */
+    int64_t latched;             /* the sample of the first FAULT bit (-1: none) */
+    int64_t reinit;              /* the sample at which the host called virco_init (-1: none) */
+    int64_t false_alarms;        /* OR of the status bits outside [fault start, fault end +
+                                  * 0.5 s] (every sample without a fault) */
+    int64_t limited_switches;    /* samples whose LIMITED bit is on after one with it off */
+    int64_t accessors_finite;    /* the current and every accessor finite at every sample */
+    int64_t status_or;           /* OR of every sample's status */
+    int64_t bit_samples[8];      /* samples with status bit b (1 << b) set */
 } virco_trial_result_t;
 
 /* ---- random numbers ----------------------------------------------------------------------- */
@@ -809,6 +860,13 @@ typedef struct {
     int L, noisy;
     double sum2, emax, imax; /* emax, imax: the largest |e|, |i| that are not NaN */
     int64_t sat, rej, flt;
+    /* The camera fault and the envelope's figures (envelope runs only). */
+    double last;            /* the reading last delivered (what a freeze repeats) */
+    int64_t f0, f1, f2;     /* the fault's first sample, the first after it, the window's last */
+    double past, peak, x_latch, forward;
+    int64_t detect, latch, reinit, limited_on, bits[8];
+    uint32_t prev_st, st_or, alarms;
+    int finite;
 } trial_state_t;
 
 /* The surface has moved to the trial's x_c: the plant's constants that depend on it. */
@@ -821,9 +879,17 @@ static void plant_surface_moved(plant_t *pl)
     }
 }
 
+/* Whether a trial carries a camera fault (or a host that re-initialises): it then runs as an
+ * envelope run whatever the caller asked. */
+static int has_fault(const virco_trial_t *p)
+{
+    return p->fault_kind != FAULT_NONE || p->reinit_after_latch != 0 || p->fault_offset != 0.0;
+}
+
 static void trial_begin(trial_state_t *s, const virco_trial_t *trial, double Ts, int substeps)
 {
     const virco_trial_t *p = &s->q;
+    int b;
     s->q = *trial;
     s->L = p->latency < 0 ? 0 : (p->latency > MAX_LATENCY ? MAX_LATENCY : p->latency);
     s->noisy = p->noise_rms > 0.0;
@@ -846,12 +912,75 @@ static void trial_begin(trial_state_t *s, const virco_trial_t *trial, double Ts,
     if (!zig_ready) {
         zig_init();
     }
+    s->last = NAN; /* nothing delivered yet */
+    s->f0 = p->fault_start > 0 ? p->fault_start : 0;
+    s->f1 = s->f0 + (p->fault_length > 0 ? p->fault_length : 0);
+    /* The window in which status bits are expected: none without a fault. */
+    s->f2 = p->fault_kind != FAULT_NONE ? s->f1 + (int64_t)floor(GRACE_TIME / Ts + 0.5)
+                                        : s->f0 - 1;
+    s->past = s->peak = -INFINITY;
+    s->x_latch = s->forward = 0.0;
+    s->detect = s->latch = s->reinit = -1;
+    s->limited_on = 0;
+    for (b = 0; b < 8; ++b) {
+        s->bits[b] = 0;
+    }
+    s->prev_st = s->st_or = s->alarms = 0u;
+    s->finite = 1;
+}
+
+/* The larger of a and b, NaN once either is NaN (a running worst that a NaN cannot hide in). */
+static INLINE double worst(double a, double b)
+{
+    if (a != a) {
+        return a;
+    }
+    return b > a || b != b ? b : a;
+}
+
+/* The envelope's figures of sample k (status st, current i; x_true and F before the sample). */
+static INLINE void envelope_sample(trial_state_t *s, int64_t k, double x_true, double x_ref,
+                                   double i, uint32_t st)
+{
+    int contact, b;
+    const double F = plant_force(&s->pl, &contact);
+    if (k >= s->f0) {
+        s->past = worst(s->past, x_true - x_ref);
+        s->peak = worst(s->peak, -F);
+        if (s->detect < 0 && (st & (BIT_FROZEN | BIT_FAULT)) != 0u) {
+            s->detect = k - s->f0;
+        }
+    }
+    if (s->latch >= 0 && (s->reinit < 0 || k <= s->reinit)) {
+        /* after the latch, up to the sample the host re-initialised at (its position is still
+         * the safe state's doing) */
+        const double d = x_true - s->x_latch;
+        s->forward = worst(s->forward, d);
+    }
+    if (s->latch < 0 && (st & BIT_FAULT) != 0u) {
+        s->latch = k;
+        s->x_latch = x_true;
+    }
+    if (k < s->f0 || k > s->f2) {
+        s->alarms |= st;
+    }
+    s->limited_on += (st & BIT_LIMITED) != 0u && (s->prev_st & BIT_LIMITED) == 0u;
+    for (b = 0; b < 8; ++b) {
+        s->bits[b] += (st >> b) & 1u;
+    }
+    s->st_or |= st;
+    s->finite &= isfinite(i) && isfinite((double)virco_virtual_input(&s->c))
+                 && isfinite((double)virco_position_estimate(&s->c))
+                 && isfinite((double)virco_force_estimate(&s->c))
+                 && isfinite((double)virco_force_eslkf(&s->c));
+    s->prev_st = st;
 }
 
 /* Sample k: the camera reads the plant, the controller steps, the plant advances Ts. `model`
- * is the trial's (a constant where the caller knows it). */
+ * is the trial's (a constant where the caller knows it); `env`: an envelope run (the camera's
+ * fault, the host's re-initialisation and the envelope's figures; a constant there too). */
 static INLINE void trial_step(trial_state_t *s, size_t k, const double *x_ref, double Ts,
-                              const trace_t *tr, int model)
+                              const trace_t *tr, int model, int env)
 {
     const virco_trial_t *p = &s->q;
     double x_true, x_exposed, x_meas, i, e, normal = 0.0;
@@ -875,8 +1004,21 @@ static INLINE void trial_step(trial_state_t *s, size_t k, const double *x_ref, d
     }
     s->frames[k & (RING - 1)] = x_exposed;
     x_meas = s->frames[(k - (size_t)s->L) & (RING - 1)];
+    if (env) { /* as harness/world/camera.py's Camera.measure injects a fault */
+        const int64_t kk = (int64_t)k;
+        if (kk >= s->f0 && kk < s->f1 && p->fault_kind != FAULT_NONE) {
+            x_meas = p->fault_kind == FAULT_FREEZE ? s->last : NAN;
+        } else if (kk >= s->f1 && p->fault_offset != 0.0) {
+            x_meas += p->fault_offset;
+        }
+        s->last = x_meas;
+    }
     if (k == 0) {
         virco_init(&s->c, (virco_real_t)x_meas);
+    } else if (env && p->reinit_after_latch != 0 && s->reinit < 0 && (int64_t)k >= s->f1
+               && (s->prev_st & BIT_FAULT) != 0u) {
+        virco_init(&s->c, (virco_real_t)x_meas); /* the host clears the latch */
+        s->reinit = (int64_t)k;
     }
     i = (double)virco_step(&s->c, (virco_real_t)x_meas, (virco_real_t)x_ref[k]);
     st = virco_status(&s->c);
@@ -886,9 +1028,10 @@ static INLINE void trial_step(trial_state_t *s, size_t k, const double *x_ref, d
     s->imax = fabs(i) > s->imax ? fabs(i) : s->imax;
     s->sat += (st & VIRCO_STATUS_SATURATED) != 0;
     s->rej += (st & VIRCO_STATUS_MEAS_REJECTED) != 0;
-#ifdef VIRCO_STATUS_FAULT /* a law without the fault latch (the PID baseline) has no bit */
-    s->flt += (st & VIRCO_STATUS_FAULT) != 0;
-#endif
+    s->flt += (st & BIT_FAULT) != 0u;
+    if (env) {
+        envelope_sample(s, (int64_t)k, x_true, x_ref[k], i, st);
+    }
     if (tr != NULL) {
         record(tr, k, &s->pl, &s->c, x_true, x_meas, i, st);
     }
@@ -900,10 +1043,11 @@ static INLINE void trial_step(trial_state_t *s, size_t k, const double *x_ref, d
 }
 
 /* The figures after k samples. */
-static void trial_end(const trial_state_t *s, size_t k, virco_trial_result_t *out)
+static void trial_end(const trial_state_t *s, size_t k, int env, virco_trial_result_t *out)
 {
     /* A sum of squares is NaN exactly when one of its terms is: an error was NaN. */
     const int nan = s->sum2 != s->sum2;
+    int b;
     out->rms_error = k ? sqrt(s->sum2 / (double)k) : 0.0;
     out->max_error = nan ? INFINITY : s->emax;
     out->peak_current = s->imax;
@@ -911,17 +1055,33 @@ static void trial_end(const trial_state_t *s, size_t k, virco_trial_result_t *ou
     out->rejected = s->rej;
     out->faulted = s->flt;
     out->finite = !nan && isfinite(s->emax);
+    out->envelope = env != 0;
+    out->past_reference = env ? s->past : 0.0;
+    out->peak_force = env ? s->peak : 0.0;
+    out->forward_after_latch = env ? s->forward : 0.0;
+    out->detection = env ? s->detect : 0;
+    out->latched = env ? s->latch : 0;
+    out->reinit = env ? s->reinit : 0;
+    out->false_alarms = env ? (int64_t)s->alarms : 0;
+    out->limited_switches = env ? s->limited_on : 0;
+    out->accessors_finite = env ? s->finite : 0;
+    out->status_or = env ? (int64_t)s->st_or : 0;
+    for (b = 0; b < 8; ++b) {
+        out->bit_samples[b] = env ? s->bits[b] : 0;
+    }
 }
 
-/* Samples run: n, or fewer when a trace's chunk ended with the indenter out of view. */
+/* Samples run: n, or fewer when a trace's chunk ended with the indenter out of view. `env`: an
+ * envelope run (a trial with a fault is one anyway). */
 static size_t run_trial(const virco_trial_t *trial, size_t n, const double *x_ref, double Ts,
-                        int substeps, virco_trial_result_t *out, const trace_t *tr)
+                        int substeps, virco_trial_result_t *out, const trace_t *tr, int env)
 {
     trial_state_t s;
     size_t k, to_check = tr != NULL ? tr->chunk : 0; /* samples left in the chunk (0: none) */
+    env = env || has_fault(trial);
     trial_begin(&s, trial, Ts, substeps);
     for (k = 0; k < n; ++k) {
-        trial_step(&s, k, x_ref, Ts, tr, s.q.model);
+        trial_step(&s, k, x_ref, Ts, tr, s.q.model, env);
         if (to_check > 0 && (--to_check == 0 || k + 1 == n)) {
             if (!(s.pl.x >= tr->x_min && s.pl.x <= tr->x_max)) {
                 ++k;
@@ -935,7 +1095,7 @@ static size_t run_trial(const virco_trial_t *trial, size_t n, const double *x_re
         tr->end[1] = s.pl.v;
         tr->end[2] = s.pl.u;
     }
-    trial_end(&s, k, out);
+    trial_end(&s, k, env, out);
     return k;
 }
 
@@ -944,53 +1104,56 @@ static size_t run_trial(const virco_trial_t *trial, size_t n, const double *x_re
  * processor busy while either waits. */
 static INLINE void run_pair(const virco_trial_t *ta, const virco_trial_t *tb, size_t n,
                             const double *x_ref, double Ts, int substeps,
-                            virco_trial_result_t *oa, virco_trial_result_t *ob, int model)
+                            virco_trial_result_t *oa, virco_trial_result_t *ob, int model,
+                            int env, int requested)
 {
     trial_state_t a, b;
     size_t k;
     trial_begin(&a, ta, Ts, substeps);
     trial_begin(&b, tb, Ts, substeps);
     for (k = 0; k < n; ++k) {
-        trial_step(&a, k, x_ref, Ts, NULL, model);
-        trial_step(&b, k, x_ref, Ts, NULL, model);
+        trial_step(&a, k, x_ref, Ts, NULL, model, env);
+        trial_step(&b, k, x_ref, Ts, NULL, model, env);
     }
-    trial_end(&a, n, oa);
-    trial_end(&b, n, ob);
+    /* Each trial's figures are its own: the envelope's only where asked for or faulted, as if
+     * it had run alone (its partner's fault changes nothing of it). */
+    trial_end(&a, n, env && (requested || has_fault(ta)), oa);
+    trial_end(&b, n, env && (requested || has_fault(tb)), ob);
 }
 
-static void run_pair_elastic(const virco_trial_t *ta, const virco_trial_t *tb, size_t n,
-                             const double *x_ref, double Ts, int substeps,
-                             virco_trial_result_t *oa, virco_trial_result_t *ob)
-{
-    run_pair(ta, tb, n, x_ref, Ts, substeps, oa, ob, ELASTIC);
-}
-
-static void run_pair_hertz(const virco_trial_t *ta, const virco_trial_t *tb, size_t n,
-                           const double *x_ref, double Ts, int substeps,
-                           virco_trial_result_t *oa, virco_trial_result_t *ob)
-{
-    run_pair(ta, tb, n, x_ref, Ts, substeps, oa, ob, HERTZ);
-}
-
-static void run_pair_viscoelastic(const virco_trial_t *ta, const virco_trial_t *tb, size_t n,
-                                  const double *x_ref, double Ts, int substeps,
-                                  virco_trial_result_t *oa, virco_trial_result_t *ob)
-{
-    run_pair(ta, tb, n, x_ref, Ts, substeps, oa, ob, VISCOELASTIC);
-}
+/* A pair's loop specialised for its model and for envelope runs or not (`env`; `requested`:
+ * the caller asked for the envelope's figures of every trial). */
+#define PAIR_RUNNER(name, model)                                                                \
+    static void name(const virco_trial_t *ta, const virco_trial_t *tb, size_t n,               \
+                     const double *x_ref, double Ts, int substeps, virco_trial_result_t *oa,   \
+                     virco_trial_result_t *ob, int env, int requested)                         \
+    {                                                                                          \
+        if (env) {                                                                             \
+            run_pair(ta, tb, n, x_ref, Ts, substeps, oa, ob, model, 1, requested);             \
+        } else {                                                                               \
+            run_pair(ta, tb, n, x_ref, Ts, substeps, oa, ob, model, 0, requested);             \
+        }                                                                                      \
+    }
+PAIR_RUNNER(run_pair_elastic, ELASTIC)
+PAIR_RUNNER(run_pair_hertz, HERTZ)
+PAIR_RUNNER(run_pair_viscoelastic, VISCOELASTIC)
 
 /* Run n_trials trials of n samples each on the reference x_ref (figures only): the trials of
  * each model in pairs (run_pair, in the order they come), a model's odd one out alone. Every
  * trial's arithmetic is its own, so the results are those of one trial at a time, in any order
- * and whatever the trials beside it. */
-void virco_batch_run(size_t n_trials, const virco_trial_t *trials, size_t n, const double *x_ref,
-                     double Ts, int substeps, virco_trial_result_t *out)
+ * and whatever the trials beside it. `env`: envelope runs (a trial with a fault is one anyway;
+ * a pair's loop is one when either of its trials is, which changes neither's trajectory nor,
+ * run_pair, its figures). */
+static void batch_run(size_t n_trials, const virco_trial_t *trials, size_t n,
+                      const double *x_ref, double Ts, int substeps, virco_trial_result_t *out,
+                      int env)
 {
     int model;
     size_t t;
     for (model = ELASTIC; model <= VISCOELASTIC; ++model) {
         size_t waiting = n_trials; /* a trial of this model without a partner yet */
         for (t = 0; t < n_trials; ++t) {
+            int pair_env;
             if (trials[t].model != model) {
                 continue;
             }
@@ -998,30 +1161,49 @@ void virco_batch_run(size_t n_trials, const virco_trial_t *trials, size_t n, con
                 waiting = t;
                 continue;
             }
+            pair_env = env || has_fault(&trials[waiting]) || has_fault(&trials[t]);
             if (model == ELASTIC) {
                 run_pair_elastic(&trials[waiting], &trials[t], n, x_ref, Ts, substeps,
-                                 &out[waiting], &out[t]);
+                                 &out[waiting], &out[t], pair_env, env);
             } else if (model == HERTZ) {
                 run_pair_hertz(&trials[waiting], &trials[t], n, x_ref, Ts, substeps,
-                               &out[waiting], &out[t]);
+                               &out[waiting], &out[t], pair_env, env);
             } else {
                 run_pair_viscoelastic(&trials[waiting], &trials[t], n, x_ref, Ts, substeps,
-                                      &out[waiting], &out[t]);
+                                      &out[waiting], &out[t], pair_env, env);
             }
             waiting = n_trials;
         }
         if (waiting < n_trials) {
-            (void)run_trial(&trials[waiting], n, x_ref, Ts, substeps, &out[waiting], NULL);
+            (void)run_trial(&trials[waiting], n, x_ref, Ts, substeps, &out[waiting], NULL, env);
         }
     }
     for (t = 0; t < n_trials; ++t) { /* a model number the C does not know: as run_trial does */
         if (trials[t].model < ELASTIC || trials[t].model > VISCOELASTIC) {
-            (void)run_trial(&trials[t], n, x_ref, Ts, substeps, &out[t], NULL);
+            (void)run_trial(&trials[t], n, x_ref, Ts, substeps, &out[t], NULL, env);
         }
     }
 }
 
-/* One trial with its trajectory: the true position before each sample and the current. */
+/* The trials' figures (the Monte Carlo of virco sweep): the envelope's only for trials with a
+ * camera fault. */
+void virco_batch_run(size_t n_trials, const virco_trial_t *trials, size_t n, const double *x_ref,
+                     double Ts, int substeps, virco_trial_result_t *out)
+{
+    batch_run(n_trials, trials, n, x_ref, Ts, substeps, out, 0);
+}
+
+/* The trials' figures with the envelope's for every trial (a trial without a fault: the
+ * status bits of a false-alarm run). */
+void virco_batch_envelope(size_t n_trials, const virco_trial_t *trials, size_t n,
+                          const double *x_ref, double Ts, int substeps,
+                          virco_trial_result_t *out)
+{
+    batch_run(n_trials, trials, n, x_ref, Ts, substeps, out, 1);
+}
+
+/* One trial with its trajectory: the true position before each sample and the current (the
+ * envelope's figures as virco_batch_run computes them: for a trial with a fault). */
 void virco_batch_trace(const virco_trial_t *trial, size_t n, const double *x_ref, double Ts,
                        int substeps, virco_trial_result_t *out, double *x_true,
                        double *current)
@@ -1029,7 +1211,7 @@ void virco_batch_trace(const virco_trial_t *trial, size_t n, const double *x_ref
     trace_t tr = {0};
     tr.x_true = x_true;
     tr.current = current;
-    (void)run_trial(trial, n, x_ref, Ts, substeps, out, &tr);
+    (void)run_trial(trial, n, x_ref, Ts, substeps, out, &tr, 0);
 }
 
 /* A scenario run (harness/experiments/scenarios.py): the camera's draws `noise` (NULL without noise) and
@@ -1037,7 +1219,8 @@ void virco_batch_trace(const virco_trial_t *trial, size_t n, const double *x_ref
  * per sample, as harness/experiments/closed_loop.py's run_closed_loop returns them. The run ends early, as
  * the Python loop run in chunks does, after a chunk of `chunk` samples that leaves the indenter
  * outside [x_min, x_max]. Returns the number of samples run; `end` receives the plant's final
- * position, velocity and dashpot extension. */
+ * position, velocity and dashpot extension. `envelope`: an envelope run (a trial with a fault
+ * is one anyway). */
 size_t virco_batch_scenario(const virco_trial_t *trial, size_t n, const double *x_ref, double Ts,
                             int substeps, const double *noise, const double *x_c, double x_min,
                             double x_max, size_t chunk, virco_trial_result_t *out,
@@ -1045,7 +1228,7 @@ size_t virco_batch_scenario(const virco_trial_t *trial, size_t n, const double *
                             double *force_true, double *force_estimate,
                             double *position_estimate, double *virtual_input,
                             double *force_eslkf, uint32_t *status, uint8_t *in_contact,
-                            double *end)
+                            double *end, int envelope)
 {
     trace_t tr;
     tr.noise = noise;
@@ -1064,5 +1247,5 @@ size_t virco_batch_scenario(const virco_trial_t *trial, size_t n, const double *
     tr.status = status;
     tr.in_contact = in_contact;
     tr.end = end;
-    return run_trial(trial, n, x_ref, Ts, substeps, out, &tr);
+    return run_trial(trial, n, x_ref, Ts, substeps, out, &tr, envelope);
 }
