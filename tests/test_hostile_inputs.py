@@ -606,3 +606,37 @@ def test_messages_print_plain_numbers_not_numpy_reprs(default_device):
         message = str(info.value)
         assert "np." not in message and "float64" not in message, message
         assert f"= {float(next(iter(override.values())))!r}" in message, message
+
+
+def test_the_regeneration_command_in_the_headers_is_shell_quoted(hostile, capsys):
+    import shlex
+    name = "my dev's.toml"
+    (hostile / name).write_text((hostile / "dev.toml").read_text())
+    assert cli.main(["generate", "--device", name, "--set", "method=zoh", "--out", "fw"]) == 0
+    capsys.readouterr()
+    for header in ("virco.h", "virco.c"):
+        lines = (hostile / "fw" / header).read_text().splitlines()
+        k = next(i for i, line in enumerate(lines) if line.endswith("regenerate with"))
+        command = lines[k + 1].removeprefix(" *   ")
+        assert shlex.split(command) == ["virco", "generate", "--device", name, "--set",
+                                        "method=zoh", "--out", "DIR"], command
+
+
+@pytest.mark.parametrize("name", ["SN*bold*", "a`b``c", "`start", "x_[link](http://e.x)_",
+                                  "# heading", "pipe|cell", "<b>html</b>", "back\\slash"])
+def test_names_in_the_report_cannot_make_markdown(name):
+    """CommonMark's rules, checked on what the report writes: an inline code span closes at the
+    first backtick run as long as its opening one, so none may be inside; in text, every
+    character with a meaning must be backslash-escaped (an odd run of backslashes before it)."""
+    import re
+
+    from virco.report import _code, _text
+    code = _code(name)
+    fence = re.match(r"`+", code).group()
+    inner = code[len(fence):-len(fence)]
+    assert code.endswith(fence) and fence not in re.findall(r"`+", inner)
+    assert (inner[1:-1] if inner.startswith(" ") and inner.endswith(" ") else inner) == name
+    text = _text(name)
+    unescaped = re.findall(r"(?<!\\)(?:\\\\)*[`*_\[\]<>()#|!]", text)
+    assert not unescaped, (text, unescaped)
+    assert re.sub(r"\\(.)", r"\1", text) == name

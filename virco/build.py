@@ -49,6 +49,7 @@ import json
 import math
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -621,11 +622,10 @@ def _build(claim: FolderClaim, device: Device, device_text: str, device_file: st
     from .report import write_text
 
     copy = f"{device.name}.toml"  # the device's name is its file's stem: keep it
-    command = f"virco generate --device {copy}{{real}} --out DIR"
     start = time.perf_counter()
-    folders = {real: render(device, FirmwareConfig(CoreConfig(real)),
-                            command=command.format(real="" if real == "double" else
-                                                   " --real float"))
+    folders = {real: render(device, FirmwareConfig(CoreConfig(real)), command=shlex.join(
+        ["virco", "generate", "--device", copy] + ([] if real == "double" else
+                                                   ["--real", "float"]) + ["--out", "DIR"]))
                for real in ("double", "float")}  # the certificate runs in render()
     assurance = folders["float"].assurance
     cert = assurance.certificate

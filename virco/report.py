@@ -17,6 +17,7 @@ formatted to fixed digits. matplotlib is imported only here, and only when a rep
 from __future__ import annotations
 
 import math
+import shlex
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,25 @@ from .check import Check
 from .harness.experiments.plots import figure, save
 from .codegen.generate import LAWS
 from .design.device import SCHEMA
+
+
+def _code(text) -> str:
+    """``text`` as Markdown inline code, verbatim: fenced by more backticks than any run of
+    them in it, line breaks as spaces (not for a table's cell, where a pipe splits it)."""
+    import re
+
+    text = " ".join(str(text).splitlines())
+    fence = "`" * (max((len(run) for run in re.findall(r"`+", text)), default=0) + 1)
+    pad = " " if text.startswith("`") or text.endswith("`") else ""
+    return f"{fence}{pad}{text}{pad}{fence}"
+
+
+def _text(text) -> str:
+    """``text`` (a name a user chose: a device, a record file) as plain Markdown text: every
+    character Markdown gives a meaning backslash-escaped, line breaks as spaces."""
+    import re
+
+    return re.sub(r"([\\`*_{}\[\]<>()#+\-.!|~&])", r"\\\1", " ".join(str(text).splitlines()))
 
 __all__ = ["write_report", "draw_figures", "write_text", "FIGURES"]
 
@@ -256,7 +276,7 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
     cert = folders["float"].assurance.certificate
     w = cert.worst_case()
     by = {c.name: c for c in checks}
-    L = [f"# Design report: VIRCO firmware for device `{device.name}`", ""]
+    L = [f"# Design report: VIRCO firmware for device {_code(device.name)}", ""]
     passed = [c.name for c in checks if c.status == "passed"]
     skipped = [c for c in checks if c.status == "skipped"]
     # The verdict as the manifest records it (a failed build writes no report).
@@ -310,7 +330,8 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
                  f"±{worst_rel * 100:.2f} %, inside the certificate's ±{cert.uncertainty * 100:g}"
                  f" % box ({box.status if box else 'not checked'}).")
     else:
-        L.append(f"3. **The plant is the device file's** (`{device.name}.toml`, SHA-256 in the "
+        L.append(f"3. **The plant is the device file's** ({_code(device.name + '.toml')}, "
+                 f"SHA-256 in the "
                  f"manifest); the certificate covers deviations of the true plant of up to "
                  f"±{cert.uncertainty * 100:g} % on m, K_v, K_m, K_e.")
     code = [by[n] for n in ("double_vs_reference", "float_vs_reference", "sanitizers", "misra",
@@ -326,7 +347,8 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
 
     # -- parameters --
     copy = f"{device.name}.toml"
-    L += ["## Parameters", "", f"The device file as built (`{copy}`)."
+    generate = ["virco", "generate", "--device", copy]
+    L += ["## Parameters", "", f"The device file as built ({_code(copy)})."
           + (" Plant values identified with 95 % confidence intervals." if identification
              else "") + " Sections of the simulation-only baselines (" + ", ".join(
               f"`[{law}]`" for law in LAWS if law != "virco") + ") are not part of this "
@@ -340,8 +362,8 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
         e = est.get(f.key)
         ci = ""
         if e is not None:
-            ci = (f"[{e.interval[0]:.5g}, {e.interval[1]:.5g}] ({e.source})" if e.std > 0
-                  else e.source)
+            ci = (f"[{e.interval[0]:.5g}, {e.interval[1]:.5g}] ({_text(e.source)})"
+                  if e.std > 0 else _text(e.source))
         rows.append([f"`{f.name}`", v if isinstance(v, str) else _g(v, 6), f.unit,
                      f.meaning] + ([ci] if identification else []))
     L += _table(["key", "value", "unit", "meaning"] + (["95 % CI / source"] if identification
@@ -437,8 +459,9 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
                 [[f"`{c.name}`", c.status, _check_numbers(c) or (c.reason or ""),
                   c.requirement] for c in checks])
     L += ["", "## Reproduce", "",
-          f"In the build folder, `virco generate --device {copy} --out double` and "
-          f"`virco generate --device {copy} --real float --out float` regenerate the "
+          f"In the build folder, {_code(shlex.join([*generate, '--out', 'double']))} and "
+          f"{_code(shlex.join([*generate, '--real', 'float', '--out', 'float']))} "
+          f"regenerate the "
           "firmware byte for byte with the toolchain recorded in `manifest.json`.", ""]
     return "\n".join(L)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import shlex
 
 from ..codegen.config import CoreConfig, FirmwareConfig
 from ..codegen.generate import LAWS, render
@@ -51,7 +52,8 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
             words += ["--real", args.real]
         if args.controller != "virco":
             words += ["--controller", args.controller]
-        folder = render(device, config, command=" ".join(words + ["--out", "DIR"]))
+        # Shell-quoted: the command in the headers can be pasted as it is.
+        folder = render(device, config, command=shlex.join(words + ["--out", "DIR"]))
         claim.write(folder.files)
     if args.json:
         from ..results import document, json_text
