@@ -1,1 +1,2 @@
-"""The performance figures of the README's "Performance" section; run them all with ``python -m benchmarks``."""
+"""The performance figures of the README's "Performance" section; run them all with ``python -m
+benchmarks``."""

@@ -129,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
                                          for k, v in th.model_ns.items()) + ir + "]")
         lines.append(f"  (figure 3 ratios: ns per closed-loop step / the hand-written C step; "
                      f"Monte Carlo: {th.trials} trials, per core: CPU time in one process, "
-                     f"per-round ratio quartiles {th.ratio_spread[0]:.2f}-{th.ratio_spread[1]:.2f}x; "
+                     f"per-round ratio quartiles "
+                     f"{th.ratio_spread[0]:.2f}-{th.ratio_spread[1]:.2f}x; "
                      f"{th.mc_ns:.1f} ns per step of wall time on {th.jobs} processes)")
         # 4. Tool latency.
         cert = tool_latency.measure_certificate(rounds=3 if args.quick else 7)

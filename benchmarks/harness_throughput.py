@@ -5,7 +5,8 @@
 * one call per trajectory: the open-loop trajectory API (``Firmware.run``: C loop over a
   recorded input, four accessors per step), and a closed-loop trial in C on the realistic plant
   (``virco_batch_trace``), both in this process;
-* batched Monte Carlo: ``virco sweep``'s path (:func:`virco.harness.runners.batch.run_parallel`), the
+* batched Monte Carlo: ``virco sweep``'s path (:func:`virco.harness.runners.batch.run_parallel`),
+the
   realistic plant (elastic, Hertz, viscoelastic drawn per trial), every core.
 
 The baseline is the hand-written controller's closed-loop C step on a linear plant

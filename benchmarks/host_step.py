@@ -12,7 +12,8 @@ turn, round after round, on a closed loop with a linear plant:
 
 Timing is the median over rounds of each round's ratio to the baseline: many short rounds
 (20 000 steps, under a millisecond per side), so that a round another process interrupts is an
-outlier the median ignores, and the machine's drift cancels within a round. ``valgrind --tool=callgrind``, when installed, adds
+outlier the median ignores, and the machine's drift cancels within a round. ``valgrind
+--tool=callgrind``, when installed, adds
 the instructions per step, which do not drift at all.
 """
 

@@ -2,7 +2,8 @@
 against the hand-written float controller, with flash and stack of both.
 
 The measurement is the processor-in-the-loop benchmark of the microcontroller work
-(:mod:`benchmarks.target_instructions`, :mod:`virco.harness.runners.pil`); this module only picks the
+(:mod:`benchmarks.target_instructions`, :mod:`virco.harness.runners.pil`); this module only picks
+the
 rows figure 2 compares. It needs ``arm-none-eabi-gcc`` and ``qemu-system-arm``.
 """
 

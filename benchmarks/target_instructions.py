@@ -7,11 +7,13 @@ the same bare-metal image (``firmware_c/pil/``) built with the factory flags:
 * generated float, the default typed core printer (what ships);
 * generated float with CasADi's own printer (``CoreConfig(printer='casadi')``), the "before";
 * the hand-written controller ``firmware_c/hand/virco_hand.c`` in float (with the constants
-  :mod:`virco.harness.runners.hand` writes for it), the baseline: the shortest code the semantics allow;
+  :mod:`virco.harness.runners.hand` writes for it), the baseline: the shortest code the semantics
+  allow;
 * generated double, to show what software double costs on this FPU.
 
 Counts are guest instructions from the entry of ``virco_step`` to its return, including any
-libgcc helper it calls (``harness/runners/pil.py``), and the static shortest/longest path of the function
+libgcc helper it calls (``harness/runners/pil.py``), and the static shortest/longest path of the
+function
 where it calls nothing. Instructions are not cycles: on a Cortex-M4F most FPU and integer
 instructions take one cycle, loads two, and a taken branch two to four.
 
@@ -45,7 +47,8 @@ BASELINE = "hand-written float"
 
 
 def _controller_bytes(folder: Path, sources: tuple[Path, ...] | None, work: Path) -> int:
-    """Flash of the controller alone, as ``virco cross`` measures it (harness/runners/target.py): for
+    """Flash of the controller alone, as ``virco cross`` measures it (harness/runners/target.py):
+    for
     the hand-written one, its source stands in for virco.c next to the same virco.h."""
     if sources:
         alt = work / "hand_folder"
@@ -65,7 +68,9 @@ def variants(work: Path, device) -> dict[str, tuple[Path, tuple[Path, ...] | Non
         folder = work / name.replace(" ", "_").replace(",", "")
         generate(device, folder, config)
         out[name] = (folder, None)
-    try:  # the yardstick of the benchmarks (harness/runners/hand.py writes its constants from design.json)
+    # The yardstick of the benchmarks (harness/runners/hand.py writes its constants from
+    # design.json).
+    try:
         from virco.harness.runners.hand import hand_folder
     except ImportError:
         hand_folder = None

@@ -14,8 +14,12 @@ import dataclasses
 import hashlib
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import casadi as ca
+
+if TYPE_CHECKING:  # for the annotations; imported where used (see _environment)
+    import jinja2
 
 from .. import __version__
 from ..outputs import replace_folder
@@ -51,7 +55,7 @@ LAWS = {
 _TEMPLATES = Path(__file__).with_name("templates")
 
 
-def _environment() -> "jinja2.Environment":
+def _environment() -> jinja2.Environment:
     import jinja2  # here, not at import: render imports it while the radii are computed
 
     # StrictUndefined: a misspelt variable is an error, not an empty string in shipped C.

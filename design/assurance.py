@@ -81,7 +81,7 @@ class Assurance:
         for name, m in self.margins.items():
             lines.append(f"margins ({name}, K_Oo = {m.K_Oo:.4g} N/m, latency {m.latency}): "
                          f"{m.summary()}")
-        for name, n in self.noise.items():
+        for n in self.noise.values():
             lines.append(f"noise (K_Oo = {n.K_Oo:.4g} N/m), per µm RMS of camera noise: "
                          f"{n.current * 1e3:.1f} mA RMS coil current, {n.position:.3f} µm RMS "
                          f"position (at 0.05 µm: {n.current * 0.05e3:.1f} mA, "

@@ -14,7 +14,8 @@ spectral radius ``rho`` of all these loops satisfies ``rho <= exp(-Ts/tau_max)``
 closed-loop mode must decay with a time constant of at most ``tau_max``, not merely be stable.
 
 Checking corners is a necessary condition on the box, not a proof over its interior; the
-stiffness axis, along which the loop changes most (docs/design.md, "The integral gain"), is gridded densely.
+stiffness axis, along which the loop changes most (docs/design.md, "The integral gain"), is gridded
+densely.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ _UNITS = {"m": "kg", "K_v": "N*s/m", "K_m": "N/m", "K_e": "N/A"}
 class CertificateError(ValueError):
     """A design the certificate refuses; ``certificate`` holds the evidence."""
 
-    def __init__(self, certificate: "Certificate"):
+    def __init__(self, certificate: Certificate):
         super().__init__(certificate.message())
         self.certificate = certificate
 

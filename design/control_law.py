@@ -42,8 +42,8 @@ Semantics at sample k (the reference :mod:`virco.harness.reference` implements t
 
 Init: ``z = [x^m - x_u, 0, 0, 0]``, ``q = 0``, every count 0 but the run of identical readings,
 which starts at ``-RUN_MAX`` (no reading is judged frozen before the reading first changed), so at
-rest with ``x_ref = x^m`` the first current is exactly 0 (bumpless). A reading outside the field of view at init starts
-the controller faulted.
+rest with ``x_ref = x^m`` the first current is exactly 0 (bumpless). A reading outside the field
+of view at init starts the controller faulted.
 
 The functions work on the scaled state of :mod:`virco.design.synthesis`, plus an integer state
 (the counts and flags, exact in either real type). No numeric literal is put into the real
@@ -69,8 +69,8 @@ from .synthesis import X_SCALE, Design
 
 __all__ = ["Constant", "ControlLaw", "make_control_law", "STATUS_BITS", "STATE_NAMES",
            "STATUS_SATURATED", "STATUS_MEAS_REJECTED", "STATUS_REF_REJECTED", "STATUS_FAULT",
-           "STATUS_FROZEN", "STATUS_RESEEDED", "STATUS_LIMITED", "INT_STATE_NAMES", "VIEW_RADIUS", "COUNT_MAX",
-           "RUN_MAX", "INT_INPUTS", "INT_OUTPUTS"]
+           "STATUS_FROZEN", "STATUS_RESEEDED", "STATUS_LIMITED", "INT_STATE_NAMES", "VIEW_RADIUS",
+           "COUNT_MAX", "RUN_MAX", "INT_INPUTS", "INT_OUTPUTS"]
 
 #: The last step's command exceeded ``i_max`` and was clamped.
 STATUS_SATURATED = 1 << 0
@@ -259,7 +259,8 @@ def make_control_law(design: Design) -> ControlLaw:
     dev = design.device
     t = _Table()
     Ad = t.matrix("Ad", design.Ad_s, "discrete observer matrix on the scaled state")
-    Bd = t.matrix("Bd", design.Bd_s, "discrete observer input matrix, input [i, (x^m - x_u)/x_scale]")
+    Bd = t.matrix("Bd", design.Bd_s,
+                  "discrete observer input matrix, input [i, (x^m - x_u)/x_scale]")
     x_u = t.scalar("x_u", dev.x_u, "unstable equilibrium in the camera frame [m]")
     inv_x_scale = t.scalar("inv_x_scale", 1.0 / X_SCALE, "1/x_scale [1/m]")
     x_scale = t.scalar("x_scale", X_SCALE, "internal position unit [m]")
@@ -319,7 +320,8 @@ def make_control_law(design: Design) -> ControlLaw:
     alpha = t.scalar("freeze_alpha", 1.0 / dev.freeze_memory,
                      "weight of the newest interval in the running mean")
     z3_per_z1 = t.scalar("reseed_z3", exact.scalar(
-        lambda mp: -kff_exact(mp) / model.numeric_exact(dI_expr, sym, dev)[0, 2]) if dI[0, 2] else 0.0,
+        lambda mp: -kff_exact(mp) / model.numeric_exact(dI_expr, sym, dev)[0, 2])
+        if dI[0, 2] else 0.0,
                          "change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed)")
 
     def count(value):

@@ -16,7 +16,8 @@ import re
 import reprlib
 import tomllib
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 from .user_file import read_user_text
 
@@ -215,8 +216,8 @@ SCHEMA: tuple[Field, ...] = (
          POSITIVE, _positive, 0.025, span=(1e-3, 10.0)),
     _num("faults", "freeze_memory", "-",
          "how many changes of the reading the frozen-camera detector's mean interval between "
-         "them averages over (a running average)", "finite and >= 1", lambda v: math.isfinite(v) and v >= 1.0,
-         8.0, span=(1.0, 1e4)),
+         "them averages over (a running average)", "finite and >= 1",
+         lambda v: math.isfinite(v) and v >= 1.0, 8.0, span=(1.0, 1e4)),
     _num("faults", "freeze_mean_start", "s",
          "mean interval between changing readings the frozen-camera detector assumes at init, "
          "before the camera has shown its own", POSITIVE, _positive, 0.005, span=(1e-3, 10.0)),
@@ -387,7 +388,7 @@ class Device:
             out.setdefault(f.section, {})[f.key] = self.values[f.name]
         return out
 
-    def with_overrides(self, **overrides: Any) -> "Device":
+    def with_overrides(self, **overrides: Any) -> Device:
         """A copy with some keys replaced (by bare key name), validated by the same rules."""
         data = self.sections()
         for key, value in overrides.items():

@@ -112,7 +112,8 @@ def recorded_identification(text: str, device: Device) -> RecordedIdentification
                          source=str(row["source"]))
         except (ValueError, KeyError, TypeError):
             raise ValueError(f"{where}: not an identification line as virco identify writes "
-                             f"it ({IDENTIFIED.strip()} {{\"name\": ..., \"value\": ...}})") from None
+                             f"it ({IDENTIFIED.strip()} {{\"name\": ..., \"value\": ...}})"
+                             ) from None
         if e.name not in _PLANT or e.name in found:
             raise ValueError(f"{where}: identified {e.name!r}: expected each of "
                              f"{', '.join(_PLANT)} once")

@@ -70,7 +70,8 @@ class ESLKF:
     sigma, q : float
         Camera noise RMS [m] and force-rate intensity [N²/s³].
     A, B, Q, C : ndarray
-        Discrete model: ``s_{k+1} = A s_k + B i_k + w_k``, ``E[w w'] = Q``, ``y_k - x_u = C s_k + n_k``.
+        Discrete model: ``s_{k+1} = A s_k + B i_k + w_k``, ``E[w w'] = Q``, ``y_k - x_u = C s_k +
+        n_k``.
     P : ndarray
         A-priori steady-state covariance (Riccati solution) [SI].
     K : ndarray

@@ -25,9 +25,15 @@ The building blocks work on :class:`mpmath.matrix` under the precision in force:
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # for the annotations; mpmath is imported where it computes
+    from types import ModuleType
+
+    import mpmath
 
 __all__ = ["DIGITS", "CHECK_DIGITS", "mp", "rounded", "to_float", "to_array", "evaluate",
            "scalar", "matrix", "expm", "zoh", "solve_dare", "eigvals", "sorted_poles"]
@@ -121,7 +127,7 @@ def rounded(compute: Callable[[], object]):
                           f"between {precisions[-2]} and {precisions[-1]} digits")
 
 
-def scalar(formula: Callable[["module"], object]) -> float:
+def scalar(formula: Callable[[ModuleType], object]) -> float:
     """``formula(mpmath)`` (a number from mpmath arithmetic on binary64 inputs), correctly
     rounded: for a constant computed by more than one operation.
 
@@ -133,7 +139,7 @@ def scalar(formula: Callable[["module"], object]) -> float:
     return rounded(lambda: formula(mp()))
 
 
-def matrix(values) -> "mpmath.matrix":
+def matrix(values) -> mpmath.matrix:
     """An :class:`mpmath.matrix` of the exact values of ``values`` (numbers, a 1-D array as a
     column, a 2-D array, or an mpmath matrix, copied)."""
     m = mp()
@@ -177,7 +183,7 @@ def _ops():
     }
 
 
-def evaluate(expr, symbols, values) -> "mpmath.matrix":
+def evaluate(expr, symbols, values) -> mpmath.matrix:
     """The CasADi SX expression ``expr`` (any shape) at ``symbols = values``, exactly.
 
     The expression's algorithm is interpreted one operation at a time in the precision in force,
@@ -218,11 +224,11 @@ def evaluate(expr, symbols, values) -> "mpmath.matrix":
 
 # -- linear algebra -------------------------------------------------------------------------------
 
-def _norm1_rows(M) -> "mpmath.mpf":
+def _norm1_rows(M) -> mpmath.mpf:
     return max(sum(abs(M[r, c]) for c in range(M.cols)) for r in range(M.rows))
 
 
-def expm(M) -> "mpmath.matrix":
+def expm(M) -> mpmath.matrix:
     """``exp(M)`` of a square :class:`mpmath.matrix`, to the working precision.
 
     Scaled by ``2^-s`` to a norm below ``2^-8``, summed as a Taylor series until a term no
@@ -251,7 +257,7 @@ def expm(M) -> "mpmath.matrix":
     return total
 
 
-def zoh(A, B, Ts, method: str = "zoh") -> tuple["mpmath.matrix", "mpmath.matrix"]:
+def zoh(A, B, Ts, method: str = "zoh") -> tuple[mpmath.matrix, mpmath.matrix]:
     """``(Ad, Bd)`` of ``x' = A x + B u`` with ``u`` held over ``Ts``, exactly.
 
     ``method``: ``'zoh'``, ``[[Ad, Bd], [0, I]] = exp([[A, B], [0, 0]] Ts)``; ``'tustin'``,
@@ -279,7 +285,7 @@ def zoh(A, B, Ts, method: str = "zoh") -> tuple["mpmath.matrix", "mpmath.matrix"
     raise ValueError(f"sampling.method = {method!r}: must be one of zoh, tustin, euler")
 
 
-def _solve(A, B) -> "mpmath.matrix":
+def _solve(A, B) -> mpmath.matrix:
     """``A^-1 B`` for a matrix ``B``, column by column (LU with partial pivoting)."""
     m = mp()
     out = m.matrix(A.rows, B.cols)
@@ -290,7 +296,7 @@ def _solve(A, B) -> "mpmath.matrix":
     return out
 
 
-def solve_dare(a, b, q, r) -> "mpmath.matrix":
+def solve_dare(a, b, q, r) -> mpmath.matrix:
     """The stabilising ``X`` of ``X = a' X a - a' X b (r + b' X b)^-1 b' X a + q``, exactly.
 
     The structure-preserving doubling algorithm (Chu, Fan, Lin and Wang, 2004): with

@@ -87,8 +87,8 @@ def eslkf_step(t, eslkf: ESLKF, x_u: ca.SX, inv_x_scale: ca.SX) -> tuple[list, c
 
     The firmware runs it right after the control law's step (the wrapper passes the current
     applied and, as the integer ``flags``, 1 when the observer used the reading without a
-    re-seed, -1 when it re-seeded, 0 when it coasted), so that the law's values are no longer live while the
-    filter is computed. ``(x_meas - x_u) * inv_x_scale`` is the law's own scaled reading.
+    re-seed, -1 when it re-seeded, 0 when it coasted), so that the law's values are no longer live
+    while the filter is computed. ``(x_meas - x_u) * inv_x_scale`` is the law's own scaled reading.
     """
     es = ca.SX.sym("es", eslkf.n)
     i = ca.SX.sym("i")

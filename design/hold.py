@@ -65,7 +65,7 @@ CAMERA_SEED = 0
 class HoldError(ValueError):
     """The nonlinear closed loop on the nominal plant does not hold the indenter."""
 
-    def __init__(self, result: "HoldResult"):
+    def __init__(self, result: HoldResult):
         self.result = result
         super().__init__(result.refusal())
 

@@ -108,7 +108,7 @@ class Deferred:
     def result(self):
         return self._finish([job.result() for job in self._jobs])
 
-    def then(self, fn) -> "Deferred":
+    def then(self, fn) -> Deferred:
         """The same work, its result passed through ``fn``."""
         return Deferred(self._jobs, lambda radii: fn(self._finish(radii)))
 

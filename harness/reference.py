@@ -375,7 +375,8 @@ def reference_design(device) -> ReferenceDesign:
     p["freeze_push_i"] = float(device.freeze_force) / p["K_e"]
     # Runs are counted to one past the longest threshold: frozen from there on, whatever the
     # mean; a pushed run jumps to it; no frozen run weighs more in the mean.
-    p["run_max"] = int(math.ceil(p["freeze_min_n"] + p["freeze_factor"] * p["freeze_mean_max_n"])) + 1
+    p["run_max"] = int(math.ceil(p["freeze_min_n"]
+                                 + p["freeze_factor"] * p["freeze_mean_max_n"])) + 1
     p["i_retract"] = float(device.i_retract)
     p["retract_ramp_n"] = _count(round(float(device.retract_ramp) / p["Ts"]))
     p["hold_beta"] = min(1.0, p["Ts"] / float(device.hold_tau))
@@ -718,9 +719,10 @@ class ReferenceController:
 #     x_eff_k = min(x_ref_k, x_cap_k)        (LIMITED when x_cap_k < x_ref_k)
 #
 # ``x_ref_k`` is the reference after validation (a rejected one, or any while the observer
-# coasted, is replaced by the last one, which the cap never changes), ``x_hat_k`` the GeLESO's position estimate, ``P_hat_k`` the
-# ES-LKF's prediction, both held before the sample, ``K_limit`` the stiffest oocyte the limit is
-# for; the capped reference is kept inside the field of view, ``x_eff_k >= x_min``. On an
+# coasted, is replaced by the last one, which the cap never changes), ``x_hat_k`` the GeLESO's
+# position estimate, ``P_hat_k`` the ES-LKF's prediction, both held before the sample,
+# ``K_limit`` the stiffest oocyte the limit is for; the capped reference is kept inside the field
+# of view, ``x_eff_k >= x_min``. On an
 # elastic oocyte no stiffer than ``K_limit`` a reference at the cap asks for at most ``F_max``;
 # while limited the integrator integrates ``(F_max - P_hat)/K_limit``, so the force settles at
 # ``F_max`` exactly. The filter coasts when the observer does not use a reading, and a re-seed

@@ -29,7 +29,8 @@ from virco import cli
 from virco.design.device import load_device
 from virco.design.identification import identify_files
 from virco.design.records import write_record
-from virco.harness.experiments.simulated_records import free_response_record, pixel_camera, steps_record
+from virco.harness.experiments.simulated_records import (free_response_record, pixel_camera,
+                                                         steps_record)
 from virco.outputs import RECORD, OutputError
 from virco.harness.runners.target import BUDGET
 

@@ -1,6 +1,7 @@
 """Outcomes of a failing camera on the simulated instrument: frozen, dropping out, returning.
 
-The generated firmware (double, checked in) runs the load/unload test (harness/experiments/scenarios.py) on
+The generated firmware (double, checked in) runs the load/unload test
+(harness/experiments/scenarios.py) on
 the project's plant with the three oocyte models, soft (0.006 N/m) and stiff (0.05 N/m), and a
 camera of 0.05 µm pixels, one frame of latency and 0.02 µm (or no) noise, whose link fails as
 harness/world/camera.py injects it. docs/firmware.md, "Safety envelope", gives the rules and the
@@ -46,7 +47,8 @@ def camera(noise: float = 0.02e-6, faults=()) -> Camera:
 
 
 def run(fw, device, model, K, cam, extend: int = 0, stop: int | None = None):
-    """The load/unload test of harness/experiments/scenarios.py (surface at x_u, start and end 2 µm before
+    """The load/unload test of harness/experiments/scenarios.py (surface at x_u, start and end 2 µm
+    before
     it), once, with this camera; ``extend`` more samples of its last hold; its first ``stop``
     samples only, when given (what follows them is not looked at)."""
     _, x_ref = load_unload_reference(device.x_u, device.Ts)

@@ -29,7 +29,8 @@ def nominal_max(device, latency: int) -> float:
     return float(spectral_radius(make_design(device), K_GRID, None, latency, 1).max())
 
 
-# -- the reference points (docs/design.md, "The integral gain") --------------------------------------
+# -- the reference points (docs/design.md, "The integral gain")
+# --------------------------------------
 
 def test_default_design_passes_with_the_issue_worst_radius(default_device, device_ki_1e5):
     default = certify(make_design(default_device))

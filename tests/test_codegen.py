@@ -104,7 +104,7 @@ def test_parameter_table_in_c_equals_the_design_to_the_bit(default_device, tmp_p
         assert re.findall(r"^    (-?\d+),? /\* \[\d+\] (\w+):", ints, flags=re.M) == [
             (str(c.value), c.name) for c in folder.law.int_constants]
         assert len(literals) == len(folder.law.constants)
-        for (lit, index, name), const in zip(literals, folder.law.constants):
+        for (lit, _index, name), const in zip(literals, folder.law.constants):
             assert name == const.name
             if config.real == "float":
                 # C rounds the 9-digit decimal to binary32 once, as np.float32 does.

@@ -1,7 +1,9 @@
 """The compiled scenario path against the Python closed loop it replaces.
 
-:func:`virco.harness.experiments.closed_loop.run_compiled` runs a scenario's closed loop in one C call
-(``Firmware.run_compiled``, ``harness/runners/c/virco_batch.c``: the generated firmware, the C plant, the
+:func:`virco.harness.experiments.closed_loop.run_compiled` runs a scenario's closed loop in one C
+call
+(``Firmware.run_compiled``, ``harness/runners/c/virco_batch.c``: the generated firmware, the C
+plant, the
 camera's own numpy draws).
 Every check here runs the same scenario twice, compiled and with the Python closed loop
 (``harness/experiments/closed_loop.py`` on ``harness/world/plant.py``), independently, and compares:
@@ -28,7 +30,8 @@ from virco.harness.experiments import scenarios
 from virco.harness.experiments import monte_carlo
 from virco.harness.runners import batch
 from virco.harness.world.camera import Camera, CoilDriver
-from virco.harness.experiments.closed_loop import load_unload_reference, run_closed_loop, run_compiled
+from virco.harness.experiments.closed_loop import (load_unload_reference, run_closed_loop,
+                                                   run_compiled)
 from virco.harness.runners.firmware import Firmware
 from virco.harness.world.oocyte import ViscoelasticOocyte
 from virco.harness.world.plant import Indenter

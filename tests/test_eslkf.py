@@ -41,7 +41,8 @@ def test_gain_solves_the_riccati_equation_and_filter_is_stable(default_device):
     A, C, Q, P, R = e.A, e.C[None, :], e.Q, e.P, e.sigma**2
     rhs = A @ P @ A.T - A @ P @ C.T @ np.linalg.inv(C @ P @ C.T + R) @ C @ P @ A.T + Q
     assert np.max(np.abs(rhs - P)) <= 1e-10 * np.max(np.abs(P))
-    assert np.allclose(e.Ad, A @ (np.eye(e.n) - np.outer(e.K, e.C)), rtol=0, atol=1e-9 * np.abs(e.Ad).max())
+    assert np.allclose(e.Ad, A @ (np.eye(e.n) - np.outer(e.K, e.C)), rtol=0,
+                       atol=1e-9 * np.abs(e.Ad).max())
     assert np.abs(e.poles).max() < 0.98
     assert np.abs(e.Ad_s).max() < 2.0 and np.abs(e.Bd_s).max() < 2.0
     # The measurement update is P C'/(C P C' + R): scipy's own gain formula.

@@ -4,7 +4,8 @@ Tolerance: relative deviation <= 1e-9 on every ABI output, where the deviation o
 ``max |c - ref| / max |ref|`` over the trajectory (a pointwise ratio is meaningless where a signal
 crosses zero). The two implementations differ only in rounding (scaled vs SI state, Taylor vs
 Pade matrix exponential: ~1e-15 relative in Ad, Bd), and the integrator eigenvalues at 1
-(docs/design.md, "The rejection integrates") let rounding accumulate linearly at most: 1e-9 leaves a margin of
+(docs/design.md, "The rejection integrates") let rounding accumulate linearly at most: 1e-9 leaves a
+margin of
 ~1e4 over what 2000 steps can accumulate, while a real semantic difference (order of update,
 x_u handling, anti-windup, a sign) shows up at 1e-3 or more.
 """
@@ -19,7 +20,8 @@ from virco.harness.reference import ReferenceController
 REL_TOL = 1e-9
 OUTPUTS = ("i", "virtual_input", "position_estimate", "force_estimate", "force_eslkf")
 
-# Devices that exercise every branch of the design: retuned, exact gains, x_u != 0 (docs/design.md, "x_u in the output injection"),
+# Devices that exercise every branch of the design: retuned, exact gains, x_u != 0 (docs/design.md,
+# "x_u in the output injection"),
 # the other discretisations, no integral action.
 VARIANTS = {
     "default": {},

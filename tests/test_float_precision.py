@@ -1,6 +1,7 @@
 """Single precision: the float firmware against the float64 reference, and why the bound holds.
 
-The bound (README, "On the microcontroller"), for the float firmware closing the loop on the simulated indenter, against
+The bound (README, "On the microcontroller"), for the float firmware closing the loop on the
+simulated indenter, against
 the reference closing the loop on its own copy of the plant with an identically seeded camera:
 
 * coil current within ``CURRENT_BOUND = 1e-3 * i_max`` (2 mA),
@@ -10,17 +11,20 @@ Why these numbers: they are what the instrument cannot resolve anyway. The camer
 tracking noise already moves the coil current by about 12 mA RMS (docs/design.md, "Noise"), so 2 mA
 is a sixth of the current noise, and 0.01 µm is a fifth of the position noise.
 
-Why float meets them, a priori: with the state scaled to µm (docs/design.md, "Scaling") every quantity
+Why float meets them, a priori: with the state scaled to µm (docs/design.md, "Scaling") every
+quantity
 the step rounds is of the size of the current or of the position, so one step's rounding is a
 perturbation of about ``eps_f * |i|`` (``eps_f = 2**-24``) on the current and ``eps_f * |x|`` on the
 position. In a stable loop whose slowest mode has modulus ``rho`` a persistent perturbation
 accumulates at most by ``1 / (1 - rho)``; ``rho`` is computed here from the closed-loop matrix
-(0.9980 over K_Oo in [0, 0.05] N/m, docs/design.md, "The integral gain"). That predicts ~2e-5 A and ~4e-10 m, two
+(0.9980 over K_Oo in [0, 0.05] N/m, docs/design.md, "The integral gain"). That predicts ~2e-5 A and
+~4e-10 m, two
 decades below the bound; the tests check that the measured error is near that prediction (so the
 scaling works as intended) and below the bound.
 
 Open loop (replaying recorded measurements) the comparison is different: with no plant the
-controller has eigenvalues at 1 (docs/design.md, "The rejection integrates"), and rounding drifts along that mode, where
+controller has eigenvalues at 1 (docs/design.md, "The rejection integrates"), and rounding drifts
+along that mode, where
 the virtual-input estimate and the current move together. The replay test shows the drift is that
 mode and nothing else.
 """
@@ -52,7 +56,11 @@ def current_bound(device) -> float:
     return CURRENT_BOUND_FRACTION * device.i_max
 
 
-def closed_loop_rho(device, stiffnesses=np.linspace(0.0, 0.05, 26)) -> float:
+#: The stiffnesses over which closed_loop_rho takes its largest modulus [N/m].
+RHO_STIFFNESSES = np.linspace(0.0, 0.05, 26)
+
+
+def closed_loop_rho(device, stiffnesses=RHO_STIFFNESSES) -> float:
     """Largest modulus of the discrete closed-loop eigenvalues over the stiffness range.
 
     Built here from the reference's matrices and an exact ZOH of the plant (eq. 3 with an elastic
@@ -119,7 +127,7 @@ def closed_loop_runs(make_firmware):
 def test_float_tracks_in_closed_loop(closed_loop_runs):
     """The tracking requirement (RMS <= 0.5 µm, never lost) holds for the float firmware, with noise
     and latency too, and nothing is rejected or saturated on the way."""
-    for key, (device, got, _) in closed_loop_runs.items():
+    for key, (_device, got, _) in closed_loop_runs.items():
         f = got.figures
         assert f["rms_error"] <= RMS_BOUND and not f["lost"], (key, got.format())
         assert f["max_error"] < LOST_DISTANCE
@@ -173,7 +181,8 @@ def test_double_firmware_error_is_rounding_free_by_comparison(closed_loop_runs, 
 
 def test_replay_drift_is_the_marginal_mode(closed_loop_runs, make_firmware):
     """Replaying recorded measurements open loop, float and double drift apart along the
-    controller's eigenvalue at 1 (docs/design.md, "The rejection integrates"): the current and the virtual-input
+    controller's eigenvalue at 1 (docs/design.md, "The rejection integrates"): the current and the
+    virtual-input
     estimate move together (i + I_hat stays close), the position estimate does not move."""
     device, fw = make_firmware(real="float")
     _, got, _ = closed_loop_runs[("default", 0.02, "ideal")]
@@ -222,7 +231,7 @@ def test_float_eslkf_within_a_tenth_of_a_nanonewton_of_double(closed_loop_runs):
     requirement is 0.1 nN RMS; measured 0.1-1.0 pN RMS (3.5 pN max), so the bound is 5 pN:
     single precision costs nothing next to the filter's own 0.5-1.2 nN against the plant."""
     worst = 0.0
-    for key, (device, got, want) in closed_loop_runs.items():
+    for key, (_device, got, want) in closed_loop_runs.items():
         d = got.trace["force_eslkf"] - want.trace["force_eslkf"]
         rms = float(np.sqrt(np.mean(d**2)))
         worst = max(worst, rms)

@@ -1,6 +1,7 @@
 """Identification (``virco identify``): the plant recovered from simulated records.
 
-Records are simulated by the harness (:mod:`virco.harness.experiments.simulated_records`): the harness plant
+Records are simulated by the harness (:mod:`virco.harness.experiments.simulated_records`): the
+harness plant
 with the device's values as the truth, seen by the paper's camera (0.05 µm RMS sub-pixel noise,
 readings rounded to 0.5 µm pixels), the reference controller holding the indenter where the
 procedure holds it. The truth is therefore known exactly, and independent of the fit: the plant
@@ -334,9 +335,10 @@ def test_identify_command_writes_nothing_on_error(tmp_path, record_files, truth)
     assert not out.exists()
 
 
-@pytest.mark.parametrize("noise,quantum,want", [(0.05e-6, "pixel", np.hypot(0.05, 0.5 / np.sqrt(12))),
-                                                (0.05e-6, 0.05e-6, np.hypot(0.05, 0.05 / np.sqrt(12))),
-                                                (0.2e-6, None, 0.2)])
+@pytest.mark.parametrize("noise,quantum,want", [
+    (0.05e-6, "pixel", np.hypot(0.05, 0.5 / np.sqrt(12))),
+    (0.05e-6, 0.05e-6, np.hypot(0.05, 0.05 / np.sqrt(12))),
+    (0.2e-6, None, 0.2)])
 def test_camera_noise_is_reported_from_the_free_response(truth, noise, quantum, want):
     """The camera noise sigma of the free response's residual, with its interval, against the
     camera's own: its sub-pixel noise and its rounding, sqrt(noise² + step²/12) [µm]; within

@@ -1,4 +1,5 @@
-"""Noise figures: about 12 mA of current noise (docs/design.md), and the Lyapunov solution against Monte Carlo."""
+"""Noise figures: about 12 mA of current noise (docs/design.md), and the Lyapunov solution against
+Monte Carlo."""
 
 from __future__ import annotations
 

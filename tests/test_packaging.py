@@ -84,7 +84,8 @@ out = {"virco": virco.__file__, "pil": str(pil.PIL_DIR), "hand": str(hand.HAND_C
        "misra": str(misra.MISRA_DIR), "deviations": len(misra.deviations()),
        "source_sha256": toolchain_info()["git"]["source_sha256"]}
 if sys.argv[1] == "link":
-    fw = generate(load_device(default_device_path()), Path("fw"), FirmwareConfig(CoreConfig("float")))
+    fw = generate(load_device(default_device_path()), Path("fw"),
+                  FirmwareConfig(CoreConfig("float")))
     out["elf"] = str(pil.build_image(Path("fw"), Path("pil")))
 print(json.dumps(out))
 """

@@ -24,7 +24,8 @@ from virco.codegen.config import FirmwareConfig
 from virco.codegen.generate import render
 from virco.design.pid import pid_design
 from virco.harness.world.camera import Camera
-from virco.harness.experiments.scenarios import (free_response, load_unload_test, minimum_contact_depth)
+from virco.harness.experiments.scenarios import (free_response, load_unload_test,
+                                                 minimum_contact_depth)
 
 RMS_BOUND = 0.5e-6  # m: the tracking bound for VIRCO over the whole range, with one tuning
 

@@ -32,7 +32,8 @@ def dev():
 def test_free_poles(dev):
     p = Indenter(dev)
     poles = np.sort(np.linalg.eigvals(p.free.A).real)
-    # Recomputed values to 3 decimals (docs/design.md): half a unit of the last digit. (Paper: -16.5, 7.3.)
+    # Recomputed values to 3 decimals (docs/design.md): half a unit of the last digit. (Paper:
+    # -16.5, 7.3.)
     np.testing.assert_allclose(poles, [-16.546, 7.396], atol=5e-4)
     np.testing.assert_allclose(np.sort(p.free.poles.real), poles, rtol=1e-12)
 
@@ -91,7 +92,7 @@ def _piecewise_ivp(d, K, x_c, x0, v0, currents, dt, rtol=1e-10):
     for i in currents:
         t, contact = 0.0, (y[0] > x_c or (y[0] == x_c and y[1] > 0))
         while True:
-            def f(_t, y, c=contact):
+            def f(_t, y, c=contact, i=i):
                 F = -K * (y[0] - x_c) if c else 0.0
                 return [y[1], (K_e * i - K_v * y[1] - K_m * (y[0] - x_u) + F) / m]
 
@@ -343,7 +344,8 @@ def test_closed_loop_load_unload(dev, K_Oo):
 
 
 def test_closed_loop_noise_gives_design_note_current_noise(dev):
-    """docs/design.md, "Noise": 0.05 um RMS camera noise -> ~12 mA RMS coil current at w0 = 140, K_i = 1e5."""
+    """docs/design.md, "Noise": 0.05 um RMS camera noise -> ~12 mA RMS coil current at w0 = 140, K_i
+    = 1e5."""
     dev = dev.with_overrides(K_i=1e5)
     plant = Indenter(dev, ElasticOocyte(0.02, 0.0), x0=3e-6)
     out = run_closed_loop(ReferenceController(dev), plant, np.full(8000, 3e-6),
@@ -405,7 +407,8 @@ def _probed_closed_loop_matrix(d, K_Oo):
 
 @pytest.mark.slow
 def test_probed_closed_loop_spectrum_matches_the_certificate_figures(dev):
-    """docs/design.md, "The integral gain", from the implementations: max |eig| over K_Oo in [0, 0.05] (attained at 0.05)
+    """docs/design.md, "The integral gain", from the implementations: max |eig| over K_Oo in [0,
+    0.05] (attained at 0.05)
     is 0.9980 for K_i = 1e5, 0.99997 for 2e5, 1.0011 for 3e5. Checked with x_u != 0 too."""
     for K_i, expected, tol in ((1e5, 0.9980, 5e-5), (2e5, 0.99997, 5e-6), (3e5, 1.0011, 5e-5)):
         # tol: half a unit in the last digit docs/design.md quotes.

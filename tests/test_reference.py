@@ -135,7 +135,8 @@ def test_init_state(dev):
 
 
 def test_step_uses_state_before_measurement(dev):
-    """Update order (docs/firmware.md): i_k depends on z_k, not on x_meas_k; x_meas_k shows up in i_{k+1}."""
+    """Update order (docs/firmware.md): i_k depends on z_k, not on x_meas_k; x_meas_k shows up in
+    i_{k+1}."""
     a, b = ReferenceController(dev), ReferenceController(dev)
     a.init(0.0)
     b.init(0.0)
@@ -215,13 +216,15 @@ def test_run_matches_step_by_step(dev):
         assert out["position_estimate"][k] == b.position_estimate()
         assert out["force_estimate"][k] == b.force_estimate()
         assert out["status"][k] == b.status()
-    # Open loop the measurements ignore the current, so saturation recurs later too (the rejection integrates);
+    # Open loop the measurements ignore the current, so saturation recurs later too (the rejection
+    # integrates);
     # only the forced window is certain.
     assert out["status"][100:110].all()
 
 
 def test_x_u_shift_invariance(dev):
-    """x_u in the output injection: shifting x_u, x_meas and x_ref together leaves the current unchanged."""
+    """x_u in the output injection: shifting x_u, x_meas and x_ref together leaves the current
+    unchanged."""
     rng = np.random.default_rng(7)
     n = 2000
     xm = 2e-6 * rng.standard_normal(n)

@@ -35,7 +35,7 @@ def table(doc: dict) -> dict[str, float]:
 
 def device_values(doc: dict) -> dict[str, mpmath.mpf]:
     flat = {}
-    for section, keys in doc["device"].items():
+    for keys in doc["device"].values():
         if isinstance(keys, dict):
             flat.update({k: v for k, v in keys.items()})
     return flat
@@ -175,8 +175,9 @@ def test_eslkf_constants_are_the_correctly_rounded_exact_values():
     with mpmath.workdps(50):
         # The filter's bandwidth and scaling (docs/design.md, "Scaling"), each rounded once.
         m = mpmath.mpf(v["m"])
-        w_f = nearest((mpmath.mpf(v["q_force_rate"]) / (m**2 * mpmath.mpf(v["sigma_camera"])**2
-                                                        * mpmath.mpf(v["Ts"]))) ** (1 / mpmath.mpf(8)))
+        w_f = nearest((mpmath.mpf(v["q_force_rate"])
+                       / (m**2 * mpmath.mpf(v["sigma_camera"])**2 * mpmath.mpf(v["Ts"])))
+                      ** (1 / mpmath.mpf(8)))
         S = [1e-6] + [nearest(mpmath.mpf(1e-6) * f) for f in (w_f, m * mpmath.mpf(w_f) ** 2,
                                                              m * mpmath.mpf(w_f) ** 3)] + [1e-6]
         Ad, Bv, AK = eslkf_exact(device_values(doc), S)

@@ -28,7 +28,9 @@ FOLDERS = {g.config.real: str(g.path) for g in GOLDEN if g.config.controller == 
 # Deliberate bugs, to prove a report would be seen: a heap overflow and a signed overflow.
 BUGS_C = r"""
 #include <stdlib.h>
-int bug_heap_overflow(int n) { int *p = malloc(4 * sizeof *p); int r; p[n] = 1; r = p[0]; free(p); return r; }
+int bug_heap_overflow(int n) {
+    int *p = malloc(4 * sizeof *p); int r; p[n] = 1; r = p[0]; free(p); return r;
+}
 int bug_signed_overflow(int x) { return x + 2147483647; }
 """
 

@@ -1,7 +1,8 @@
 """The paper's experiments as scenarios, from the command line and from Python.
 
 Each scenario runs as a user runs it (``python -m virco simulate --scenario ...``, a subprocess)
-and from :data:`virco.harness.experiments.scenarios.SCENARIOS`, with numbers checked against something
+and from :data:`virco.harness.experiments.scenarios.SCENARIOS`, with numbers checked against
+something
 independent: the plant's poles from numpy, the plant's true force and stiffness, the oocyte's
 imposed motion. Runs are kept short (elastic plants, or short ramps on the others).
 """

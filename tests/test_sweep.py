@@ -1,4 +1,5 @@
-"""The batch Monte Carlo path (harness/runners/batch.py, harness/runners/c/virco_batch.c) and `virco sweep`.
+"""The batch Monte Carlo path (harness/runners/batch.py, harness/runners/c/virco_batch.c) and `virco
+sweep`.
 
 * The C plant is the Python plant: on the same controller, reference and ideal camera (with
   latency), the trajectories of all three oocyte models agree to 1e-12 m and the figures to 1e-9

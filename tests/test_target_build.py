@@ -1,6 +1,7 @@
 """Cortex-M4F cross build of the generated firmware: clean, single precision, sized and budgeted.
 
-The figures of :func:`virco.harness.runners.target.cross_build` are checked against other measurements of
+The figures of :func:`virco.harness.runners.target.cross_build` are checked against other
+measurements of
 the same thing: the target's ``sizeof(virco_t)`` against the host's, flash against the symbol
 table, and (in ``test_pil.py``) the static stack figure against the stack the emulated target
 really used.

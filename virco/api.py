@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import dataclasses
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, cast
 
 from .codegen.config import CoreConfig, FirmwareConfig
 from .design.device import Device, DeviceError, default_device_path
@@ -52,8 +54,8 @@ class Certification:
     worst_spectral_radius: float
     bound: float
     reason: str
-    certificate: object
-    hold: object
+    certificate: Any
+    hold: Any  # HoldResult, or None when the certificate refused
 
     def __repr__(self) -> str:
         rho = f"worst spectral radius {self.worst_spectral_radius:.6f} (bound {self.bound:.6f})"
@@ -76,7 +78,7 @@ def certify(device: Device) -> Certification:
     if cert.passed:
         hold = hold_check(design, make_control_law(design))
         reason = hold.refusal()
-    return Certification(passed=cert.passed and hold.passed,
+    return Certification(passed=hold is not None and hold.passed,  # hold: when cert passed
                          worst_spectral_radius=cert.worst_rho, bound=cert.bound, reason=reason,
                          certificate=cert, hold=hold)
 
@@ -174,7 +176,8 @@ def simulate(target, scenario: str = "load-unload", *, device: Device | None = N
         fw = target if isinstance(target, Firmware) else Firmware(target)
     dev = firmware_device(fw) if device is None else device
     camera = Camera(Ts=dev.Ts, noise_rms=noise, latency=latency, seed=seed)
-    res = SCENARIOS[scenario](fw, dev, camera=camera, **options)
+    run = cast(Callable[..., Any], SCENARIOS[scenario])  # each scenario has its own options
+    res = run(fw, dev, camera=camera, **options)
     return Simulation(scenario=scenario, figures=dict(res.figures), rows=list(res.rows),
                       firmware=fw.folder.name, device=dev, trace=res.trace)
 

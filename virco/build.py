@@ -68,8 +68,8 @@ from .design.device import SERIAL_RULE, Device, DeviceError
 from .outputs import FolderClaim, claim_folder, write_tree
 
 __all__ = ["Check", "BuildFailed", "BuildResult", "build", "manifest", "toolchain_info",
-           "verdict", "PASSED", "INCOMPLETE", "STIFFNESSES", "REL_TOL", "RMS_BOUND", "FLOAT_CURRENT_FRACTION", "FLOAT_POSITION_BOUND",
-           "CAMERA_SEED", "MANIFEST", "DIGITS"]
+           "verdict", "PASSED", "INCOMPLETE", "STIFFNESSES", "REL_TOL", "RMS_BOUND",
+           "FLOAT_CURRENT_FRACTION", "FLOAT_POSITION_BOUND", "CAMERA_SEED", "MANIFEST", "DIGITS"]
 
 #: Oocyte stiffnesses of the load-unload checks [N/m]: the paper's measured range (Section II).
 STIFFNESSES = (0.006, 0.02, 0.05)
@@ -174,7 +174,7 @@ def _closed_loop_checks(device: Device, double_fw, float_fw) -> tuple[list[Check
         devs = {k: _rel_dev(got[k], want[k], device.x_u if k in ("x_true", "position_estimate")
                             else 0.0) for k in _OUTPUTS}
         status_same = bool(np.array_equal(got["status"], want["status"]))
-        worst = max(devs, key=devs.get)
+        worst = max(devs, key=devs.__getitem__)
         cmp_rows[key] = {"max_relative_deviation": devs[worst], "worst_output": worst,
                          "status_identical": status_same}
         if devs[worst] > REL_TOL or not status_same:
@@ -428,7 +428,8 @@ _SOURCES = ("virco", "design", "codegen", "harness", "firmware_c/__init__.py", "
 
 
 def _qemu() -> str:
-    """The QEMU command, as :mod:`virco.harness.runners.pil` runs it (environment variable ``QEMU``)."""
+    """The QEMU command, as :mod:`virco.harness.runners.pil` runs it (environment variable
+    ``QEMU``)."""
     from .harness.runners.pil import QEMU
     return os.environ.get("QEMU", QEMU)
 
@@ -492,7 +493,7 @@ def toolchain_info() -> dict:
     digest = hashlib.sha256()
     for name, q in sorted(_source_files().items()):
         digest.update(name.encode() + b"\0" + q.read_bytes() + b"\0")
-    git = {"commit": None, "dirty": None, "source_sha256": digest.hexdigest()}
+    git: dict[str, object] = {"commit": None, "dirty": None, "source_sha256": digest.hexdigest()}
     if shutil.which("git") and (root / ".git").exists():
         head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
                               text=True)
@@ -628,6 +629,7 @@ def _build(claim: FolderClaim, device: Device, device_text: str, device_file: st
                                                    ["--real", "float"]) + ["--out", "DIR"]))
                for real in ("double", "float")}  # the certificate runs in render()
     assurance = folders["float"].assurance
+    assert assurance is not None  # VIRCO's law is certified (a baseline has no assurance)
     cert = assurance.certificate
     w = cert.worst_case()
     checks = [Check("certificate", "passed",

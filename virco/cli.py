@@ -14,7 +14,8 @@ import sys
 
 from . import __version__
 
-#: Subcommand name -> module of virco.commands providing ``add_arguments(parser)`` and ``run(args)``.
+#: Subcommand name -> module of virco.commands providing ``add_arguments(parser)`` and
+#: ``run(args)``.
 COMMANDS = {
     "generate": "generate",
     "cross": "cross",

@@ -54,7 +54,7 @@ import secrets
 import shutil
 import stat
 from pathlib import Path
-from typing import Iterator, Mapping
+from collections.abc import Iterator, Mapping
 
 __all__ = ["OutputError", "RECORD", "FolderClaim", "FileClaim", "claim_folder", "claim_file",
            "replace_folder", "write_file", "write_tree", "check_folder", "check_file",
@@ -202,7 +202,7 @@ def _first_foreign(folder: Path) -> str | None:
     files = _folder_record(folder) if has_record else None
     if has_record and files is None:
         return f"{RECORD} is not a record virco wrote"
-    prefixes = set()
+    prefixes: set[str] = set()
     for rel in files or ():
         parts = rel.split("/")[:-1]
         prefixes.update("/".join(parts[:k]) for k in range(1, len(parts) + 1))
@@ -512,7 +512,7 @@ class _Claim:
 
     def _leftovers(self, kind: str) -> list[Path]:
         prefix = f".{self.path.name}{kind}"
-        out = []
+        out: list[Path] = []
         try:
             names = os.listdir(self.path.parent)
         except OSError:
@@ -637,7 +637,7 @@ def _remove(p: Path) -> None:
 
 
 def _fsync_tree(folder: Path) -> None:
-    for root, dirs, names in os.walk(folder):
+    for root, _dirs, names in os.walk(folder):
         for name in names:
             fd = os.open(Path(root, name), os.O_RDONLY | os.O_NOFOLLOW)
             try:

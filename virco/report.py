@@ -96,7 +96,7 @@ def _plot_poles(path: Path, design) -> None:
     bound = math.exp(-dev.Ts / dev.tau_max)
     theta = np.linspace(0.0, 2.0 * np.pi, 721)
     obs_d = design.observer_poles_d
-    for ax, zoom in ((ax_z, False), (ax_zz, True)):
+    for ax, _zoom in ((ax_z, False), (ax_zz, True)):
         ax.plot(np.cos(theta), np.sin(theta), "k-", lw=0.8, label="unit circle")
         ax.plot(bound * np.cos(theta), bound * np.sin(theta), "r--", lw=0.8,
                 label=f"bound |z| = exp(-Ts/τ_max) = {bound:.4f}")

@@ -60,7 +60,7 @@ def check_json_path(path: str | os.PathLike, option: str = "--json",
     write unless ``force``). Returns it as a Path."""
     from .outputs import check_file
 
-    return check_file(path, option, force)
+    return check_file(os.fspath(path), option, force)
 
 
 def write_json(path: str | os.PathLike, doc: dict, option: str = "--json",
@@ -69,4 +69,4 @@ def write_json(path: str | os.PathLike, doc: dict, option: str = "--json",
     see :func:`virco.outputs.write_file`."""
     from .outputs import write_file
 
-    return write_file(path, json_text(doc), option, force)
+    return write_file(os.fspath(path), json_text(doc), option, force)

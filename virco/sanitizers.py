@@ -23,6 +23,7 @@ import os
 import subprocess
 import sys
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -142,7 +143,7 @@ def check_clean(proc: subprocess.CompletedProcess) -> None:
                               f"\n{proc.stderr[-4000:]}")
 
 
-def sanitized_run(folders: dict[str, str | Path], device_file: str | Path,
+def sanitized_run(folders: Mapping[str, str | Path], device_file: str | Path,
                   fuzz: tuple[np.ndarray, np.ndarray] | None = None,
                   timeout: float = 300.0) -> dict:
     """Build each folder (real type -> path) sanitized and run the closed loop and the fuzz
@@ -168,10 +169,10 @@ def sanitized_run(folders: dict[str, str | Path], device_file: str | Path,
         proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(cfg)], env=env,
                               capture_output=True, text=True, timeout=timeout)
         check_clean(proc)
-        return dict(np.load(cfg["out"]))
+        return dict(np.load(str(cfg["out"])))
 
 
-def reference_run(folders: dict[str, str | Path], device,
+def reference_run(folders: Mapping[str, str | Path], device,
                   fuzz: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """The same runs as :func:`sanitized_run` on the ordinary (uninstrumented) builds,
     in this process."""

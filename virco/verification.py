@@ -99,7 +99,7 @@ class Verification:
     trusted: str | None = None
 
     @property
-    def result(self) -> str:
+    def result(self) -> str | None:
         return self.manifest.get("result")
 
     @property
@@ -365,7 +365,7 @@ def _serials(folder: Path, doc: dict) -> list[str]:
                 try:
                     got = unstring(m.group(1)) if m else None
                 except ValueError:  # not a literal virco writes
-                    got = m.group(1)
+                    got = m.group(1) if m else None
                 differs(f"{real}/virco.h", got, "VIRCO_SERIAL ")
             m = re.search(r"^ \* Serial: (.*)$", text, re.M)
             differs(f"{real}/{name} (its Serial line)", m.group(1) if m else None)

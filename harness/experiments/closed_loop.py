@@ -182,7 +182,8 @@ def run_compiled(controller, plant, x_ref, camera: Camera | None = None,
     firmware of :class:`~virco.harness.runners.firmware.Firmware` against the C plant of
     ``harness/runners/c/virco_batch.c``, elastic exact, Hertz and viscoelastic by RK4 with contact
     location, within ``tests/test_compiled_scenarios.py``'s tolerance of
-    :class:`~virco.harness.world.plant.Indenter`). The camera's readings are its own: the C takes its
+    :class:`~virco.harness.world.plant.Indenter`). The camera's readings are its own: the C takes
+    its
     numpy draws. Afterwards the plant and the camera are where :func:`run_closed_loop` leaves
     them (the controller object is not stepped: the compiled run has its own state).
 

@@ -1,6 +1,7 @@
 """Figures of the scenarios, drawn as the paper draws them (matplotlib, imported lazily).
 
-Every function takes ``results`` (label -> :class:`~virco.harness.experiments.scenarios.ScenarioResult`;
+Every function takes ``results`` (label ->
+:class:`~virco.harness.experiments.scenarios.ScenarioResult`;
 a label starts with the controller's name, ``"VIRCO"`` or ``"PID"``), the device and the path of
 the PNG to write. :data:`PLOTS` maps a scenario name to its function. Axes are in µm, nN, ms or
 s as the paper's figures are; forces are plotted as the force *applied to* the oocyte
@@ -291,10 +292,11 @@ def plot_camera_faults(results: dict, device, path) -> None:
                                transform=a.get_xaxis_transform(), label="camera failing")
             first = False
         name = _controller(label)
-        ax.plot(t, tr["x_true"] * 1e6, color=controller_color(label), lw=1.2, label=f"{name} $x_{{id}}$")
+        ax.plot(t, tr["x_true"] * 1e6, color=controller_color(label), lw=1.2,
+                label=f"{name} $x_{{id}}$")
         ax_e.plot(t, (tr["x_true"] - tr["x_ref"]) * 1e6, color=controller_color(label), lw=0.8,
                   label=name)
-        for k, (bit, what) in enumerate(((16, "frozen"), (2, "not used"), (32, "re-seeded"),
+        for k, (bit, _what) in enumerate(((16, "frozen"), (2, "not used"), (32, "re-seeded"),
                                          (8, "fault"))):
             on = (tr["status"] & bit) != 0
             y = k + 0.3 * row

@@ -32,7 +32,8 @@ LOST_DISTANCE = 20e-6
 
 @dataclasses.dataclass
 class ScenarioResult:
-    """Trajectories (dict of arrays, see :func:`~virco.harness.experiments.closed_loop.run_closed_loop`)
+    """Trajectories (dict of arrays, see
+    :func:`~virco.harness.experiments.closed_loop.run_closed_loop`)
     and figures (name -> SI value)."""
 
     name: str
@@ -407,7 +408,8 @@ def free_response(controller, device, camera: Camera | None = None, offset: floa
 
     Figures: those of the controlled hold (``rms_error``, ``max_error``, ``peak_current``,
     ``current_noise``; ``lost`` when the hold itself failed), ``preload`` and
-    ``residual_indentation`` (0: no oocyte), and the fit (:func:`~virco.design.free_response.fit_free`,
+    ``residual_indentation`` (0: no oocyte), and the fit
+    (:func:`~virco.design.free_response.fit_free`,
     with the device's mass): ``divergence_rate`` and the half-width of its 95 % interval
     ``divergence_rate_ci95``, the stable pole, ``plant_pole`` (eq. (4)), ``rate_relative_error``,
     ``K_m_fit``, ``K_v_fit``; ``divergence_rate_recursion``, the linear recursion fit's rate

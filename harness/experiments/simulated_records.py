@@ -1,7 +1,8 @@
 """Simulated identification records: what the instrument would record for ``virco identify``.
 
 Both experiments run on the simulated indenter (:class:`~virco.harness.world.plant.Indenter`, the
-device's values as the truth) seen through a :class:`~virco.harness.world.camera.Camera` (default: the
+device's values as the truth) seen through a :class:`~virco.harness.world.camera.Camera` (default:
+the
 paper's tracker, 0.05 µm RMS sub-pixel noise, readings rounded to the 0.5 µm pixel), with the
 independent reference controller (:class:`~virco.harness.reference.ReferenceController`) holding
 the indenter where the procedure needs it held. Records are raw camera data: a free response

@@ -4,7 +4,8 @@
 (vector table, FPU-enabling reset handler, linker script, a semihosting ``main``), compiled with
 the factory flags of :mod:`virco.harness.runners.target`. :func:`run_image` runs it under
 ``qemu-system-arm -M mps2-an386`` over a trajectory of ``(x_meas, x_ref)`` pairs and returns the
-same outputs as :meth:`virco.harness.runners.firmware.Firmware.run`, plus the stack the target used per
+same outputs as :meth:`virco.harness.runners.firmware.Firmware.run`, plus the stack the target used
+per
 step. :func:`count_instructions` runs it with one guest instruction per translation block and an
 execution trace, and counts the instructions from each entry of ``virco_step`` to its return.
 
@@ -31,8 +32,8 @@ from .firmware import BuildError, HOST_FLAGS, WARNING_FLAGS
 from .target import CPU_FLAGS, compile_flags, cross_compiler, cross_tool
 
 __all__ = ["PIL_DIR", "QEMU", "HOST_PIL_FLAGS", "PilRun", "build_image", "qemu_command",
-           "run_image", "count_instructions", "static_path_lengths", "bit_identical", "host_library",
-           "OUTPUTS"]
+           "run_image", "count_instructions", "static_path_lengths", "bit_identical",
+           "host_library", "OUTPUTS"]
 
 #: The hand-written bare-metal driver (startup, linker script, semihosting main), shipped as
 #: package data of :mod:`virco.firmware_c`.
@@ -57,7 +58,8 @@ class PilRun:
     Attributes
     ----------
     outputs : dict of ndarray
-        ``'i'``, ``'virtual_input'``, ``'position_estimate'``, ``'force_estimate'``, ``'force_eslkf'``
+        ``'i'``, ``'virtual_input'``, ``'position_estimate'``, ``'force_estimate'``,
+        ``'force_eslkf'``
         holding the target's values exactly) and ``'status'`` (uint32), one entry per step.
     steps, state_bytes, step_stack_bytes : int
         As the target reports them: steps run, ``sizeof(virco_t)`` and the deepest stack one

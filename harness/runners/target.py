@@ -43,7 +43,8 @@ TARGET_FLAGS = CPU_FLAGS + ("-O2", "-std=c99", "-ffp-contract=off", "-ffunction-
                             "-fdata-sections")
 #: A float build must not promote to double anywhere (software double on this FPU).
 FLOAT_WARNINGS = ("-Wdouble-promotion", "-Wfloat-conversion")
-#: The Cortex-M4F budget [bytes] (README, "On the microcontroller"): controller code + constants, state, stack of one step.
+#: The Cortex-M4F budget [bytes] (README, "On the microcontroller"): controller code + constants,
+#: state, stack of one step.
 BUDGET = {"flash": 3072, "state": 96, "step_stack": 100}
 #: The exported functions of the firmware ABI (docs/firmware.md): the roots of the size image.
 ABI = ("virco_size", "virco_init", "virco_step", "virco_virtual_input",

@@ -72,7 +72,7 @@ class Camera:
         self.reset()
 
     @classmethod
-    def ideal(cls, Ts: float = 1e-3) -> "Camera":
+    def ideal(cls, Ts: float = 1e-3) -> Camera:
         """No noise, no quantisation, no latency: reads the true position."""
         return cls(Ts=Ts, noise_rms=0.0, quantum=None, latency=0)
 

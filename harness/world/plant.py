@@ -258,7 +258,8 @@ class Indenter:
                     break
                 continue
             g0 = x_eq - x_c
-            tc = scipy.optimize.brentq(lambda t: g0 + reg.flow(e1, e2, t)[0], *bracket,
+            tc = scipy.optimize.brentq(lambda t, g0=g0, reg=reg, e1=e1, e2=e2:
+                                       g0 + reg.flow(e1, e2, t)[0], *bracket,
                                        xtol=1e-18, rtol=4.0 * np.finfo(float).eps)
             # Land exactly on the surface; the force is continuous there, so a rounding error
             # in tc changes the state only at second order.

@@ -34,7 +34,9 @@ import csv
 import dataclasses
 import json
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, cast
 
 from ..codegen.config import CoreConfig, FirmwareConfig
 from ..codegen.generate import device_of, generate
@@ -128,6 +130,7 @@ class Setup:
 
     def banner(self, folder: str) -> str:
         fw = self.firmware_device
+        assert fw is not None, "a banner is only made for a --firmware folder"
         own = (f"firmware {folder}: designed for device {fw.name} (w0 = {fw.w0!r} rad/s, "
                f"from {Path(folder) / 'design.json'})")
         if not self.mismatch:
@@ -303,7 +306,8 @@ def _sweep_table(args, device, fw, label: str, progress) -> tuple[dict, bool]:
              f"{f['current_noise'] * 1e3:>13.3f} {f['max_force'] * 1e9:>13.1f} "
              f"{f['force_error_rms'] * 1e9:>11.2f} {f['eslkf_error_rms'] * 1e9:>12.2f}  "
              f"{'LOST' if f['lost'] else 'no'}")
-    res = SCENARIOS["stiffness-sweep"](fw, device, stiffnesses, models, _camera(args, device),
+    sweep = cast(Callable[..., Any], SCENARIOS["stiffness-sweep"])
+    res = sweep(fw, device, stiffnesses, models, _camera(args, device),
                                        on_row=row, start_depth=args.start_depth, **_hold(args))
     return {label: res}, res.figures["lost"]
 
@@ -318,7 +322,8 @@ def _single(args, device, fw, label: str, progress) -> tuple[dict, bool]:
     if args.start_depth is not None:
         options["start_depth"] = args.start_depth
     options.update(_hold(args))
-    res = SCENARIOS[args.scenario](fw, device, camera=camera, **options)
+    scenario = cast(Callable[..., Any], SCENARIOS[args.scenario])  # each has its own options
+    res = scenario(fw, device, camera=camera, **options)
     progress.update()
     emit(f"{args.scenario} on {label} firmware ({fw.real}), device {device.name}, camera "
          f"noise {args.noise * 1e6:g} µm RMS, latency {args.latency} frame(s)")
@@ -340,13 +345,13 @@ def _write_csv(path: str, results: dict, sweep: bool) -> None:
             for label, f in rows:
                 out.writerow([label, *(f[k] for k in keys)])
             return
-        keys = None
+        columns: list[str] | None = None
         for label, res in results.items():
             tr = res.trace
-            if keys is None:
-                keys = [k for k in tr if getattr(tr[k], "ndim", 0) == 1]
-                out.writerow(["run", *keys])
-            for row in zip(*(tr[k] for k in keys)):
+            if columns is None:
+                columns = [k for k in tr if getattr(tr[k], "ndim", 0) == 1]
+                out.writerow(["run", *columns])
+            for row in zip(*(tr[k] for k in columns)):
                 out.writerow([label, *(int(v) if v.dtype.kind in "biu" else repr(float(v))
                                        for v in row)])
 

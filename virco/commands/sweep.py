@@ -165,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _columns(table: np.ndarray) -> dict:
-    return {name: table[name].tolist() for name in table.dtype.names}
+    return {name: table[name].tolist() for name in table.dtype.names or ()}
 
 
 def _document(args, device, trials, results, first: int = 0, worst=None, replay=None) -> dict:

@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         if not res.problems:
             print(f"OK {folder}: {len(res.manifest['files'])} files match manifest.json "
                   f"(SHA-256 {res.manifest_sha256}); serial {escape(res.serial)}; result "
-                  f"{escape(res.result)}; flash {escape(res.manifest['flash'])}/"
+                  f"{escape(str(res.result))}; flash {escape(res.manifest['flash'])}/"
                   if status == 0 else f"checked {folder}: {len(res.manifest['files'])} files "
                   f"match manifest.json (SHA-256 {res.manifest_sha256})")
         print(res.proven())
