@@ -179,6 +179,6 @@ def fit_steps(record: Record, m: float, free: FreeFit, x_u: float | None = None)
     return StepsFit(
         K_e=estimate("K_e", K_e, math.sqrt(var_Ke), dof, "N/A", name + " with K_v, K_m"),
         x_u=(estimate("x_u", xu, math.sqrt(var_xu), dof, "m", name) if x_u is None else
-             estimate("x_u", xu, 0.0, dof, "m", "given (--x_u)")),
+             estimate("x_u", xu, 0.0, dof, "m", "given (--x-u)")),
         currents=currents, segments=runs, n=n, dof=dof,
         residual_rms=_UM * math.sqrt(float(r @ r) / r.size), source=name)

@@ -30,7 +30,7 @@ CONFIDENCE = 0.95
 class Estimate:
     """One identified value with its 95 % confidence interval (SI units).
 
-    ``std`` is 0 for a value that was given (mass, ``--x_u``) or taken from the base device.
+    ``std`` is 0 for a value that was given (mass, ``--x-u``) or taken from the base device.
     """
 
     name: str

@@ -27,7 +27,7 @@ Free response (Fig. 2): ``K_v``, ``K_m`` and ``x_u``
     the linear recursion fit of :func:`virco.design.free_response.fit_free_response` (its two poles;
     the linear parameters from a linear least-squares fit at those poles). ``e0`` and ``v0`` are
     fitted, not assumed (the controller leaves the indenter with a small velocity). Given
-    ``x_u`` (``--x_u``, from the paper's current-averaging procedure) and ``i_f = 0``, ``x_eq`` is
+    ``x_u`` (``--x-u``, from the paper's current-averaging procedure) and ``i_f = 0``, ``x_eq`` is
     fixed to it.
 
 Recording a good free response
@@ -340,7 +340,7 @@ def fit_free(record: Record, m: float, x_u: float | None = None) -> FreeFit:
         K_v=estimate("K_v", m * a1, m * sd[0], dof, "N*s/m", name),
         K_m=estimate("K_m", m * a0, m * sd[1], dof, "N/m", name),
         x_eq=(estimate("x_eq", x_eq, _UM * sd[2], dof, "m", name) if fixed is None else
-              estimate("x_eq", x_eq, 0.0, dof, "m", "given (--x_u)")),
+              estimate("x_eq", x_eq, 0.0, dof, "m", "given (--x-u)")),
         poles=np.array([p1, p2]), i_held=i_f, cov=cov_a, e0=float(e0) * _UM,
         v0=float(v0) * _UM, n=record.n, dof=dof, residual_rms=math.sqrt(float(r @ r) / r.size)
         * _UM, start=start, start_method=start_method, source=name,

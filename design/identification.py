@@ -159,7 +159,7 @@ def identify(free: Record, m: float, steps: Record | None = None, x_u: float | N
         K_e = estimate("K_e", base.K_e, 0.0, 1, "N/A", f"base device {base.name} "
                         "(not identified: no steps record)")
     if x_u is not None:
-        xu = estimate("x_u", x_u, 0.0, 1, "m", "given (--x_u)")
+        xu = estimate("x_u", x_u, 0.0, 1, "m", "given (--x-u)")
     elif fit.i_held == 0.0:
         xu = dataclasses.replace(fit.x_eq, name="x_u")
     else:

@@ -21,7 +21,7 @@ from pathlib import Path
 from ..harness.runners.firmware import BuildError
 from ..harness.runners.target import cross_build, cross_compiler, format_report
 from ..harness.runners.target import BUDGET, CPU_FLAGS, CROSS_CC
-from .aliases import hidden_alias, require
+from .aliases import hidden_alias, require, spelled
 from .output_options import add_force_argument, claim_outputs, write_claimed
 
 # The budget and flags as the cross build applies them (harness/runners/target.py).
@@ -51,12 +51,13 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     require(args._parser, args, "firmware", "--firmware")
     folder = Path(args.firmware)
     if not (folder / "design.json").is_file() or not (folder / "virco.c").is_file():
-        raise UsageError(f"--firmware {folder}: not a folder written by virco generate "
+        raise UsageError(f"{spelled(args, 'firmware', '--firmware')} {folder}: not a folder written by virco generate "
                          f"(needs virco.c and design.json)")
     if shutil.which(cross_compiler()) is None:
         raise UsageError(f"{cross_compiler()} not found on PATH (apt-get install "
                          f"gcc-arm-none-eabi libnewlib-arm-none-eabi)")
-    outputs = claim_outputs(stack, args, {"--json": "json"})
+    json_option = spelled(args, "json", "--json")  # an error names the option as typed
+    outputs = claim_outputs(stack, args, {json_option: "json"})
     try:
         report = cross_build(folder)
     except BuildError as exc:
@@ -64,7 +65,7 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
         return 1
     print(format_report(report))
     if args.json:
-        write_claimed(outputs["--json"], lambda path: Path(path).write_text(
+        write_claimed(outputs[json_option], lambda path: Path(path).write_text(
             json.dumps(report, indent=2) + "\n", encoding="utf-8"))
         print(f"wrote {args.json}")
     if args.strict and not all(report["within_budget"].values()):
