@@ -14,7 +14,7 @@ import numpy as np
 
 __all__ = ["DPI", "METADATA", "figure", "save", "controller_color", "PLOTS", "plot_load_unload",
            "plot_free_response", "plot_force_indentation", "plot_contact_loss",
-           "plot_stiffness_sweep"]
+           "plot_stiffness_sweep", "plot_camera_envelope"]
 
 _COLORS = {"VIRCO": "tab:blue", "PID": "tab:red"}
 _STYLES = {"elastic": "-", "hertz": "--", "viscoelastic": ":"}
@@ -325,3 +325,58 @@ PLOTS = {
     "contact-loss": plot_contact_loss,
     "stiffness-sweep": plot_stiffness_sweep,
 }
+
+
+def plot_camera_envelope(result, device, path, past_bound: float = 2e-6,
+                         force_bound: float = 1.0) -> None:
+    """Heat maps of the camera-fault envelope (harness/experiments/envelope.py) over fault
+    duration x phase, one column per fault kind: the worst true position past the reference
+    [µm] (top) and the worst peak force on the oocyte over ``F_max`` (bottom), each cell the
+    worst over the oocytes and noises, annotated with its value and whether a fault latched.
+    Green below the bound, red above it (``past_bound`` [m], ``force_bound`` [F_max]).
+
+    ``result``: an :class:`~virco.harness.experiments.envelope.EnvelopeResult` or its JSON
+    (``to_json()``). Not in :data:`PLOTS`: it draws a matrix, not scenario runs.
+    """
+    from matplotlib.colors import TwoSlopeNorm
+
+    worst = result["worst"] if isinstance(result, dict) else result.worst
+    kinds = list(dict.fromkeys(w["kind"] for w in worst))
+    durations = sorted({w["duration"] for w in worst})
+    phases = list(dict.fromkeys(w["phase"] for w in worst))
+    fig = figure((6.2 * len(kinds) + 1.0, 7.0))
+    axes = fig.subplots(2, len(kinds), squeeze=False)
+    rows = (("past_reference", 1e6, past_bound * 1e6, "worst $x_{id} - x_{ref}$ [µm]"),
+            ("force_ratio", 1.0, force_bound, "worst peak force / $F_{max}$"))
+    for r, (key, scale, bound, label) in enumerate(rows):
+        values = np.full((len(kinds), len(phases), len(durations)), np.nan)
+        latched = np.zeros(values.shape, bool)
+        for w in worst:
+            at = (kinds.index(w["kind"]), phases.index(w["phase"]),
+                  durations.index(w["duration"]))
+            values[at] = np.nan if w[key] is None else w[key] * scale
+            latched[at] = w["latched"] > 0
+        top = np.nanmax(values) if np.isfinite(values).any() else bound
+        norm = TwoSlopeNorm(vmin=min(0.0, float(np.nanmin(values))) if np.isfinite(
+            values).any() else 0.0, vcenter=bound, vmax=max(float(top), 2.0 * bound))
+        for c, kind in enumerate(kinds):
+            ax = axes[r][c]
+            image = ax.imshow(values[c], cmap="RdYlGn_r", norm=norm, aspect="auto")
+            for i in range(len(phases)):
+                for j in range(len(durations)):
+                    v = values[c, i, j]
+                    text = ("" if not np.isfinite(v)
+                            else f"{v:.2f}" if abs(v) < 10 else f"{v:.0f}")
+                    ax.text(j, i, text + ("\nL" if latched[c, i, j] else ""), ha="center",
+                            va="center", fontsize=6.5)
+            ax.set_xticks(range(len(durations)),
+                          [f"{d * 1e3:g}" for d in durations], fontsize=7, rotation=45)
+            ax.set_yticks(range(len(phases)), phases, fontsize=8)
+            ax.set_xlabel("fault duration [ms]")
+            ax.set_title(f"{kind}: {label}" + (" (L: latched)" if r == 0 else ""),
+                         fontsize=9)
+            fig.colorbar(image, ax=ax, shrink=0.85).ax.axhline(bound, color="k", lw=1.0)
+    fig.suptitle(f"camera-fault envelope, worst over oocytes and camera noise "
+                 f"(bounds: {past_bound * 1e6:g} µm, {force_bound:g} $F_{{max}}$)",
+                 fontsize=10)
+    save(fig, path)

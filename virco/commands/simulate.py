@@ -16,6 +16,10 @@ as generated, on the plant of FILE, and the output says so. Scenarios:
   stiffness-sweep    load-unload over a grid of stiffnesses and the three oocyte models
   camera-faults      not the paper's: load-unload with the camera dropping out and freezing;
                      the firmware coasts, re-acquires or enters its safe state
+  camera-envelope    not the paper's: the camera-fault envelope, a matrix of freezes and
+                     dropouts (1 ms to 3 s) in every phase of load-unload, every oocyte model,
+                     stiffness and camera noise, and 60 s runs without a fault for false alarms
+                     (virco/commands/camera_envelope.py)
 
 force-indentation and stiffness-sweep report both force estimates against the plant's true
 force: the GeLESO's (F RMS) and the ES-LKF's (the extended-state Kalman filter of the force),
@@ -47,6 +51,7 @@ from ..harness.runners.firmware import BuildError, Firmware
 from ..harness.experiments.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
 from ..progress import bar, emit
 from .device_options import _parse_override, add_device_arguments, device_from_args
+from .camera_envelope import SCENARIO as ENVELOPE
 from .output_options import add_force_argument, claim_outputs, write_claimed
 
 #: Stiffnesses of the load-unload table when --stiffness is not given [N/m].
@@ -66,7 +71,7 @@ def _float_list(text: str) -> list[float]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_device_arguments(parser)
-    parser.add_argument("--scenario", choices=tuple(SCENARIOS), default="load-unload",
+    parser.add_argument("--scenario", choices=(*SCENARIOS, ENVELOPE), default="load-unload",
                         help="experiment to run (default: load-unload)")
     parser.add_argument("--controller", choices=CONTROLLERS, default="virco",
                         help="control law: virco (default), pid (the Section III baseline) or "
@@ -385,6 +390,9 @@ def _run(args: argparse.Namespace, outputs: dict) -> int:
     else:
         what = setup(args)
     device = what.device
+    if args.scenario == ENVELOPE:  # a matrix of runs, printed and written by its own module
+        from .camera_envelope import run_envelope
+        return run_envelope(args, outputs, what, loaded, _firmware)
     controllers = ["virco", "pid"] if args.controller == "both" else [args.controller]
     results, lost = {}, False
     # The bar counts the firmware of each controller (generated and built) and every run.
