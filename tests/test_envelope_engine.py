@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -327,3 +329,22 @@ def test_the_camera_envelope_command(tmp_path, capsys):
     # the table prints the JSON's worst past-reference, in µm
     assert f"{first['past_reference'] * 1e6:.3f}" in lines[0]
     assert fig.stat().st_size > 20_000
+    # every key is in docs/results.md: its own section, or simulate's (setup, ...)
+    text = (Path(__file__).resolve().parents[1] / "docs" / "results.md").read_text()
+    names = set()
+    for head in ("## `virco simulate --scenario camera-envelope`", "## `virco simulate`"):
+        section = text.split(head, 1)[1].split("\n## ", 1)[0]
+        names |= set(re.findall(r"`([A-Za-z_][A-Za-z0-9_]*)`", section))
+    found: set = set()
+
+    def walk(obj):
+        if isinstance(obj, dict):
+            for key, value in obj.items():
+                found.add(key)
+                if key != "device":  # the device file's keys: docs/device-file.md
+                    walk(value)
+        elif isinstance(obj, list):
+            for value in obj:
+                walk(value)
+    walk(doc)
+    assert found - {"virco", "command", "units"} <= names, found - names
