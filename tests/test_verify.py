@@ -320,6 +320,12 @@ def test_trust_refuses_an_unsigned_build_and_another_signer(plain, signed, keys,
     assert "not by the trusted key" in err and "do not flash" in err
 
 
+def test_a_signature_removed_from_a_signed_build_is_seen_without_trust(signed):
+    (signed / SIGNATURE).unlink()
+    assert problems(signed) == [f"record: .virco-owned.json lists {SIGNATURE}, which "
+                                f"manifest.json does not"]
+
+
 def test_trust_refuses_a_manifest_changed_after_signing(signed, keys):
     """A forger who recomputes every hash still cannot sign: the manifest's signature fails."""
     p = signed / "float" / "virco.c"

@@ -132,8 +132,9 @@ def _sha256(path: Path) -> str:
 
 
 def _manifest_rule(path: Path, key: str, rule: str, value) -> ValueError:
-    shown = type(value).__name__ if not isinstance(value, (str, int, float, bool)) or isinstance(
-        value, str) and len(value) > 40 else repr(value)
+    shown = repr(value)
+    if not isinstance(value, (str, int, float, bool, type(None))) or len(shown) > 40:
+        shown = f"a {type(value).__name__}"
     return ValueError(f"{escape(str(path))}: not a virco build manifest: {key} must be {rule} "
                       f"(it is {escape(shown)})")
 
