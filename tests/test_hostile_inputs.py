@@ -640,3 +640,17 @@ def test_names_in_the_report_cannot_make_markdown(name):
     unescaped = re.findall(r"(?<!\\)(?:\\\\)*[`*_\[\]<>()#|!]", text)
     assert not unescaped, (text, unescaped)
     assert re.sub(r"\\(.)", r"\1", text) == name
+
+
+@pytest.mark.slow
+def test_a_full_disk_during_a_build_names_its_output(hostile, capsys, mounts):
+    point = mounts("full", "size=16k")
+    (hostile / "SN1.toml").write_text(
+        (hostile / "dev.toml").read_text().replace("[plant]", '[device]\nserial = "SN1"\n\n'
+                                                   "[plant]", 1))
+    assert cli.main(["build", "--device", "SN1.toml", "--out", str(point / "b")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert err == (f"virco build: error: --out {point / 'b'}: cannot write: No space left on "
+                   f"device\n")
+    assert list(point.iterdir()) == []

@@ -110,6 +110,15 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _outputs_of(args: argparse.Namespace) -> str:
+    """The outputs a command was given, to name with an error of the disk that names no file (a
+    full disk, a quota): ``--out b: ``."""
+    given = [f"{option} {getattr(args, attr)}" for option, attr in (
+        ("--out", "out"), ("--json", "json"), ("--csv", "csv"), ("--plot", "plot"))
+        if isinstance(getattr(args, attr, None), str)]
+    return f"{', '.join(given)}: cannot write: " if given else ""
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; a user's error is one line on stderr and exit status 2, never a
     traceback."""
@@ -134,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
     except OSError as exc:  # a file the user named cannot be read or written
-        where = f"{exc.filename}: " if exc.filename else ""
+        where = f"{exc.filename}: " if exc.filename else _outputs_of(args)
         _print_error(f"{prefix} {where}{exc.strerror or exc}")
     except RecursionError:
         _print_error(f"{prefix} an input is nested too deeply to read")
