@@ -348,3 +348,21 @@ def test_the_camera_envelope_command(tmp_path, capsys):
                 walk(value)
     walk(doc)
     assert found - {"virco", "command", "units"} <= names, found - names
+
+
+def test_envelope_check_judges_every_cell_against_its_bounds(default_device):
+    """envelope_check: one line per bound with its worst cell; passed exactly when every line
+    is; a bound below the worst cell's figure fails naming that cell."""
+    dev = default_device
+    grid = envelope.Grid(durations=(0.05, 0.3), phases=("dwell",), models=("elastic",),
+                         stiffnesses=(0.02,), noises=(20e-9,))
+    loose = envelope.Bounds(past_reference=1.0, force_ratio=1e3, forward_after_latch=1.0)
+    passed, lines, data = envelope.envelope_check(DOUBLE, dev, loose, grid, jobs=1)
+    assert passed == all(line.startswith("ok") for line in lines)
+    assert len(data["false_alarms"]) == 2 and data["passed"] == passed
+    worst = max(data["cells"]["past_reference"])
+    tight = envelope.Bounds(past_reference=worst * (1 - 1e-9))
+    passed, lines, _ = envelope.envelope_check(DOUBLE, dev, tight, grid, jobs=1)
+    line = next(x for x in lines if "past the reference" in x)
+    assert not passed and line.startswith("FAIL") and f"{worst * 1e6:.3f} µm" in line
+    assert "elastic, 0.02 N/m, 20 nm RMS" in line
