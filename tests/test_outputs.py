@@ -559,3 +559,18 @@ def test_a_lock_file_virco_did_not_make_is_never_removed(tmp_path):
     # And a run's own lock is gone when it ends.
     outputs.replace_folder(tmp_path / "g", NEW)
     assert not (tmp_path / ".g.virco-lock").exists()
+
+
+def test_an_output_removed_during_the_work_is_written_anew(tmp_path):
+    folder, file = tmp_path / "fw", tmp_path / "run.json"
+    outputs.replace_folder(folder, OLD)
+    outputs.write_file(file, "old\n", "--json")
+    with outputs.claim_folder(folder) as claim:
+        import shutil
+        shutil.rmtree(folder)
+        claim.write(NEW)
+    assert contents(folder) == written(NEW)
+    with outputs.claim_file(file, "--json") as claim:
+        file.unlink()
+        claim.write("new\n")
+    assert file.read_text() == "new\n"

@@ -738,9 +738,7 @@ class FolderClaim(_Claim):
                 os.rename(tmp, out)
                 self._temps.remove(tmp)
                 _checkpoint("renamed")
-        else:
-            if self._existed:
-                raise self._changed("it was removed while the run worked")
+        else:  # absent now (removed meanwhile, if it was there): nothing of it to lose
             _checkpoint("rename")
             try:
                 if not _rename2(tmp, out, _RENAME_NOREPLACE):
@@ -823,8 +821,8 @@ class FileClaim(_Claim):
         record = file_record_path(out)
         hashes = _file_hashes(out)
         exists = os.path.lexists(out)
-        if exists or self._existed:  # the check of the work's start, again (see FolderClaim)
-            why = self._still_ours(out, hashes) if exists else "it was removed while the run worked"
+        if exists:  # the check of the work's start, again (see FolderClaim)
+            why = self._still_ours(out, hashes)
             if why is not None:
                 raise self._changed(why)
         old = _sha256_file(out) if exists else None
