@@ -51,8 +51,8 @@ def _run(args: argparse.Namespace, stack: contextlib.ExitStack) -> int:
     require(args._parser, args, "firmware", "--firmware")
     folder = Path(args.firmware)
     if not (folder / "design.json").is_file() or not (folder / "virco.c").is_file():
-        raise UsageError(f"{spelled(args, 'firmware', '--firmware')} {folder}: not a folder written by virco generate "
-                         f"(needs virco.c and design.json)")
+        raise UsageError(f"{spelled(args, 'firmware', '--firmware')} {folder}: not a folder "
+                         f"written by virco generate (needs virco.c and design.json)")
     if shutil.which(cross_compiler()) is None:
         raise UsageError(f"{cross_compiler()} not found on PATH (apt-get install "
                          f"gcc-arm-none-eabi libnewlib-arm-none-eabi)")

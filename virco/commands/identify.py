@@ -22,6 +22,7 @@ from pathlib import Path
 from ..design.device import SERIAL_RULE
 from ..design.identification import identify_files
 from .aliases import hidden_alias, spelled
+from .device_options import device_file
 from .output_options import add_force_argument, claim_outputs
 
 
@@ -99,6 +100,8 @@ def identify_device(args: argparse.Namespace, name: str):
     from ..design.device import DeviceError, default_device_path, load_device
     from ..design.device_file import device_file_text
 
+    if args.base:  # a device file, or a bundled device's name
+        args.base = str(device_file(args.base))
     try:  # serial=None drops a serial the base file may have: it is another indenter's
         base = load_device(args.base or default_device_path())
         base = dataclasses.replace(base, values=base.with_overrides(serial=args.serial).values)

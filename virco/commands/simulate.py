@@ -50,7 +50,7 @@ from ..harness.world.camera import Camera
 from ..harness.runners.firmware import BuildError, Firmware
 from ..harness.experiments.scenarios import OOCYTE_MODELS, SCENARIOS, load_unload_test
 from ..progress import bar, emit
-from .device_options import _parse_override, add_device_arguments, device_from_args
+from .device_options import _parse_override, add_device_arguments, device_file, device_from_args
 from .camera_envelope import SCENARIO as ENVELOPE
 from .output_options import add_force_argument, claim_outputs, write_claimed
 
@@ -186,7 +186,7 @@ def setup(args: argparse.Namespace, firmware_device=None) -> Setup:
                 f"{f.name} = {fw.values[f.name]!r}; a generated firmware's {f.section} cannot "
                 f"change at simulation time (regenerate it with virco generate, or give only "
                 f"plant keys, {', '.join(PLANT_KEYS)}, for a plant-mismatch study)")
-    base = load_device(args.device) if args.device else fw
+    base = load_device(device_file(args.device)) if args.device else fw  # a file or a name
     plant = {k: overrides.get(k, base.values[field(k).name]) for k in PLANT_KEYS}
     device = fw.with_overrides(**plant)
     sources = ([f"--device {args.device}"] if args.device else []) + \
