@@ -314,7 +314,10 @@ def _firmware(folder: Path, doc: dict) -> list[str]:
                         f"'{FLASH}' (the single-precision firmware is the one to flash)")
     for real in REALS:
         design = folder / real / "design.json"
-        design_hash = _sha256(design) if _regular(design) else None
+        try:  # unreadable: named by the files' check
+            design_hash = _sha256(design) if _regular(design) else None
+        except OSError:
+            design_hash = None
         design_doc = _read_json(design) if design_hash else None
         if design_hash and (not isinstance(design_doc, dict) or design_doc.get("real") != real):
             got = design_doc.get("real") if isinstance(design_doc, dict) else None
