@@ -14,6 +14,7 @@ import pytest
 import scipy.linalg
 
 import virco.design.eslkf as eslkf
+import virco.design.exact as exact
 import virco.design.matrix_equations as me
 from virco.design.loop import closed_loop
 from virco.design.synthesis import make_design
@@ -25,11 +26,20 @@ def _residual(A, B, Q, R, X):
 
 
 def _eslkf_problem(device, monkeypatch):
-    """The Riccati equation the ES-LKF's design solves for this device (its arguments)."""
-    seen = []
-    monkeypatch.setattr(eslkf, "solve_discrete_are",
-                        lambda *args: seen.append(args) or me.solve_discrete_are(*args))
+    """The Riccati equation the ES-LKF's design solves for this device, in the filter's dual
+    form ``(A', C, Q, R)`` as :func:`virco.design.exact.solve_dare` receives it, with that
+    solver's solution (all as doubles)."""
+    seen, solve = [], exact.solve_dare
+
+    def spy(*args):
+        X = solve(*args)
+        seen.append([np.array(a.tolist(), dtype=float) for a in (*args, X)])
+        return X
+
+    monkeypatch.setattr(eslkf.exact, "solve_dare", spy)
+    eslkf._designed.cache_clear()
     eslkf._design(device)
+    eslkf._designed.cache_clear()
     return seen[0]
 
 
@@ -39,14 +49,14 @@ def test_the_es_lkf_riccati_equation_agrees_with_scipy(default_device, monkeypat
                                                          sigma, q):
     """The filter's own equations (an unstable spring, a double integrator of the force, delay
     states), over camera noises and force-rate intensities two decades either side of the
-    default. Measured: 1.6e-14 to 3.4e-13 relative to scipy's solution, residual below 6.2e-16
+    default. The design solves it in high precision and rounds once (design/exact.py). Measured:
+    2.0e-14 to 4.0e-13 relative to scipy's solution (scipy's own error), residual below 4.1e-16
     (scipy's own: up to 1e-13)."""
     dev = default_device.with_overrides(latency=latency, sigma_camera=sigma, q_force_rate=q)
-    A, B, Q, R = _eslkf_problem(dev, monkeypatch)
-    X = me.solve_discrete_are(A, B, Q, R)
+    A, B, Q, R, X = _eslkf_problem(dev, monkeypatch)
     X0 = scipy.linalg.solve_discrete_are(A, B, Q, R)
     assert np.max(np.abs(X - X0)) <= 1e-12 * np.max(np.abs(X0))
-    assert _residual(A, B, Q, R, X) <= 2e-15
+    assert _residual(A, B, Q, R, X) <= 1e-15
     # The stabilising solution: the filter A - K C (here A' - B K') has its poles inside.
     K = np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
     assert np.abs(np.linalg.eigvals(A - B @ K)).max() < 1.0
