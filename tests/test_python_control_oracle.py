@@ -26,10 +26,15 @@ def test_gains_and_observer_poles(default_device, gains):
     A_obs, _, L = observer(dev)
     np.testing.assert_allclose(d.L, L, rtol=1e-9)
     want = np.sort_complex(np.linalg.eigvals(A_obs))
-    np.testing.assert_allclose(np.sort_complex(d.observer_poles), want, rtol=1e-6)
     if gains == "exact":
-        # A quadruple root is computed to ~eps^(1/4) relative; its polynomial to rounding.
+        # The analytic result: a quadruple root at -w0. The design computes it in high
+        # precision; numpy's double eigvals finds a quadruple root only to ~eps^(1/4)
+        # relative (1.4e-4 here), its polynomial to rounding.
+        np.testing.assert_allclose(d.observer_poles, -dev.w0, rtol=1e-12)
+        np.testing.assert_allclose(np.sort_complex(d.observer_poles), want, rtol=3e-4)
         np.testing.assert_allclose(np.poly(d.A_obs), np.poly([-dev.w0] * 4), rtol=1e-9)
+    else:
+        np.testing.assert_allclose(np.sort_complex(d.observer_poles), want, rtol=1e-6)
 
 
 @pytest.mark.parametrize("method,c2d", [("zoh", "zoh"), ("tustin", "tustin"), ("euler", "euler")])
