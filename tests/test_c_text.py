@@ -14,6 +14,7 @@ from __future__ import annotations
 import ctypes
 import json
 import os
+import shlex
 import re
 import subprocess
 import sys
@@ -185,7 +186,7 @@ def test_hostile_device_paths_generate_inert_firmware(case, tmp_path, monkeypatc
         assert cli.main(argv) == 0, capsys.readouterr().err
     header = (out / "virco.h").read_text(encoding="utf-8")
     command, name = _banner_lines(header)
-    assert command == f"virco generate --device {given} --out DIR"
+    assert command == f"virco generate --device {shlex.quote(given)} --out DIR"
     assert name == stem
     assert "virco_injected" not in _preprocessed(out)
     symbols, _ = _compile_and_list_symbols(out, tmp_path)
