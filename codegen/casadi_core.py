@@ -50,6 +50,8 @@ def generate_core(law: ControlLaw, config: CoreConfig) -> CoreSource:
     functions = {"step": law.step, "init": law.init, "estimates": law.estimates}
     if law.eslkf is not None:
         functions["eslkf"] = law.eslkf
+    if law.bounds is not None:
+        functions["bounds"] = law.bounds
     if config.printer == "typed":
         for f in functions.values():
             _check_straight_line(f)

@@ -204,6 +204,7 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         "state_names": law.state_names,
         "n_law_state": law.n_law_state,
         "has_eslkf": law.eslkf is not None,
+        "has_bounds": law.bounds is not None,
         "int_state_names": law.int_state_names,
         "int_constants": [{"name": c.name, "meaning": c.meaning, "value": c.value,
                            "literal": c_literal(float(c.value), config.real)}

@@ -64,7 +64,7 @@ import numpy as np
 
 from . import exact, model
 from .eslkf import make_eslkf
-from .force_law import eslkf_force, eslkf_state_names, eslkf_step, force_limit
+from .force_law import eslkf_bounds, eslkf_force, eslkf_state_names, eslkf_step, force_limit
 from .synthesis import X_SCALE, Design
 
 __all__ = ["Constant", "ControlLaw", "make_control_law", "STATUS_BITS", "STATE_NAMES",
@@ -127,7 +127,11 @@ STATE_NAMES = ("zs1: (x_hat - x_u)/x_scale", "zs2: v_hat/(w0 x_scale)",
                "run_mean: running mean interval between changing readings [samples]",
                "i_hold: hold current, the running average of the current over the samples whose "
                "reading changed [A]",
-               "i_change: current of the last sample whose reading changed [A]")
+               "i_change: current of the last sample whose reading changed [A]",
+               "gref: offset of the governed reference from the host's while re-acquiring "
+               "[µm]",
+               "ref_change: the law's reference when the reading last changed, "
+               "(x - x_u)/x_scale")
 
 #: The integer state of VIRCO (int32).
 INT_STATE_NAMES = ("n_same: consecutive valid readings equal to the one before",
@@ -135,7 +139,9 @@ INT_STATE_NAMES = ("n_same: consecutive valid readings equal to the one before",
                    "n_agree: consecutive fresh readings within max_jump of the one before",
                    "n_bad: consecutive valid readings further than max_jump from the one before",
                    "faulted: 1 when the fault is latched",
-                   "n_safe: samples in the safe state, counted up to the retract ramp's length")
+                   "n_safe: samples in the safe state, counted up to the retract ramp's length",
+                   "governing: 1 while the law follows the governed reference (re-acquiring)",
+                   "limited: 1 while the force limit's LIMITED bit is set (its hysteresis)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -220,6 +226,9 @@ class ControlLaw:
     #: re-seed, 0 when the observer coasted.
     eslkf: ca.Function | None = None
     n_law_state: int = 0
+    #: ``bounds(xs[n_law_state], p) -> xs[n_law_state]``: the law's states within their bounds,
+    #: run last (the ES-LKF bounds its own).
+    bounds: ca.Function | None = None
 
     @property
     def n_state(self) -> int:
@@ -233,10 +242,13 @@ class ControlLaw:
         """``step`` then ``eslkf``, as the firmware's ``virco_step`` runs them (symbolic or
         numeric): ``(i, xs_next[n], ns_next, status)`` with the whole state."""
         i, ns_next, status, flags, law_next = self.step(xs, ns, x_meas, x_ref, p, ip)
-        if self.eslkf is None:
-            return i, law_next, ns_next, status
-        es_next = self.eslkf(xs[self.n_law_state:], i, x_meas, flags, p)
-        return i, ca.vertcat(law_next, es_next), ns_next, status
+        if self.eslkf is not None:
+            law_next = ca.vertcat(law_next, self.eslkf(xs[self.n_law_state:], i, x_meas,
+                                                       flags, p))
+        if self.bounds is not None:
+            law_next = ca.vertcat(self.bounds(law_next[:self.n_law_state], p),
+                                  law_next[self.n_law_state:])
+        return i, law_next, ns_next, status
 
     @property
     def ip(self) -> np.ndarray:
@@ -246,6 +258,25 @@ class ControlLaw:
 #: Inputs and outputs of the law's functions that are integers (int32 arrays in C).
 INT_INPUTS = ("ns", "ip", "flags")
 INT_OUTPUTS = ("ns", "ns_next", "status", "flags")
+
+
+#: What each bound of :func:`state_bounds` limits.
+BOUND_MEANING = ("the field of view", "the speed that crosses the field of view in one sample",
+                 "the acceleration that reaches that speed in one sample",
+                 "the acceleration's rate that reaches it in one sample")
+
+
+def state_bounds(dev, x_lo: float, x_hi: float) -> tuple[float, float, float, float]:
+    """Bounds [SI] of a position's distance from x_u, a speed, an acceleration and its rate.
+
+    ``W = x_hi - x_lo`` the field of view (at most 2 m): ``W``, ``W/Ts``, ``W/Ts^2`` and
+    ``W/Ts^3``. Nothing in the field of view moves faster than across it in one sample; the
+    observers' states (velocity, acceleration, its rate; the ES-LKF's force as the mass times
+    that acceleration) are held within them, so that they stay finite whatever the inputs and
+    however long the camera is gone. A working instrument stays below a millionth of each.
+    """
+    W, Ts = float(x_hi - x_lo), float(dev.Ts)
+    return (W, W / Ts, W / Ts**2, W / Ts**3)
 
 
 def run_count_max(run_min_n: float, factor: float, mean_max_n: float) -> int:
@@ -295,6 +326,9 @@ def make_control_law(design: Design) -> ControlLaw:
     x_hi = min(dev.x_max, dev.x_u + VIEW_RADIUS)
     x_min = t.scalar("x_min", x_lo, "lower edge of the field of view [m]")
     x_max = t.scalar("x_max", x_hi, "upper edge of the field of view [m]")
+    big_jump = t.scalar("reseed_jump_s", min(dev.reseed_jump, x_hi - x_lo) / X_SCALE,
+                        "a used reading further than this from the prediction re-seeds the "
+                        "observer [µm]")
     jump = t.scalar("max_jump_s", min(dev.max_jump, x_hi - x_lo) / X_SCALE,
                     "largest plausible |reading - prediction| and |reading - previous| [µm]")
     # |K_i q| <= i_max: the integrator alone never asks for more than the full current. With
@@ -333,6 +367,13 @@ def make_control_law(design: Design) -> ControlLaw:
                          "consistent returning readings that re-seed the observer")
     n_reseed_1 = t.integer("reseed_frames_1", count(dev.reseed_frames) - 1,
                            "reseed_frames minus 1")
+    n_coast_safe = t.integer("max_coast_n", count(round(dev.max_coast / dev.Ts)),
+                             "samples without a used reading coasted on the prediction before "
+                             "the safe state")
+    n_latch = t.integer("latch_n", count(round(dev.max_dropout / dev.Ts))
+                        + count(dev.reseed_frames),
+                        "samples without a used reading that latch the fault while returning "
+                        "readings are being confirmed: max_dropout_n + reseed_frames")
     n_bad_max = t.integer("max_rejected_1", count(dev.max_rejected) - 1,
                           "self-inconsistent readings in a row that latch the fault, minus 1")
     # A run is counted only up to one past the longest threshold: it is frozen from there on
@@ -340,6 +381,14 @@ def make_control_law(design: Design) -> ControlLaw:
     # run weighs no more than that in the mean once the reading changes.
     run_max = t.integer("run_max", run_count_max(run_min_n, factor, mean_max_n),
                         "largest run of identical readings counted")
+    run_max_1 = t.integer("run_max_1", run_count_max(run_min_n, factor, mean_max_n) - 1,
+                          "largest run of identical readings not judged frozen")
+    quiet_n = t.scalar("freeze_quiet_n", min(dev.freeze_quiet_mean / dev.Ts, float(RUN_MAX)),
+                       "mean interval between changes from which the camera is quiet "
+                       "[samples]")
+    ref_move = t.scalar("freeze_ref_move_s", dev.freeze_ref_move / X_SCALE,
+                        "the law's reference moved this far since the reading last changed "
+                        "before a run is judged frozen by its length [µm]")
     # Until the reading first changes after init the run starts this far below 0: an indenter
     # held exactly still from the start, seen by a noise-free camera, is not judged frozen.
     run_start = t.integer("run_start", -RUN_MAX, "run of identical readings at init")
@@ -358,18 +407,44 @@ def make_control_law(design: Design) -> ControlLaw:
                       "samples after which the newest current is the whole hold current, "
                       "hold_tau/Ts")
 
+    # Re-acquisition: the governed reference's largest step and its first-order rate.
+    gov_step = t.scalar("reacquire_step_s", exact.scalar(
+        lambda mp: mp.mpf(dev.reacquire_speed) * mp.mpf(dev.Ts) / X_SCALE),
+        "largest step of the governed reference per sample, reacquire_speed*Ts [µm]")
+    gov_rate = t.scalar("reacquire_rate", min(1.0, dev.Ts / dev.reacquire_tau),
+                        "fraction of the way to the host's reference per sample, "
+                        "Ts/reacquire_tau")
+    # State bounds (docs/firmware.md, "State bounds"): positions within the field of view, a
+    # speed that crosses it in one sample, an acceleration that reaches that speed in one.
+    dx_lo = t.scalar("view_lo_s", exact.scalar(
+        lambda mp: (mp.mpf(x_lo) - mp.mpf(dev.x_u)) / X_SCALE),
+        "lower edge of the field of view, (x_min - x_u)/x_scale [µm]")
+    dx_hi = t.scalar("view_hi_s", exact.scalar(
+        lambda mp: (mp.mpf(x_hi) - mp.mpf(dev.x_u)) / X_SCALE),
+        "upper edge of the field of view, (x_max - x_u)/x_scale [µm]")
+    bounds = state_bounds(dev, x_lo, x_hi)
+    view_w = t.scalar("view_width_s", exact.scalar(
+        lambda mp: (mp.mpf(x_hi) - mp.mpf(x_lo)) / X_SCALE),
+        "width of the field of view, the re-acquisition offset's bound [µm]")
+    zs_hi = [dx_hi] + [t.scalar(f"zs_bound_{j}", exact.scalar(
+        lambda mp, j=j: mp.mpf(bounds[j]) / mp.mpf(design.S[j])),
+        f"bound of |zs{j}|: {BOUND_MEANING[j]}") for j in (1, 2, 3)]
+    zs_lo = [dx_lo] + [-b for b in zs_hi[1:]]
     # The ES-LKF (design/eslkf.py) runs beside the GeLESO; its scaled state follows VIRCO's.
     eslkf = make_eslkf(dev)
+    es_hi = eslkf_bounds(t, eslkf, bounds, dev.m, dx_hi)
+    es_lo = [dx_lo] + [-b for b in es_hi[1:4]] + [dx_lo] * eslkf.latency
     free_s = t.scalar("free_s", -dev.F_free / eslkf.S[2],
                       "es3 below which the safe state ramps: a force of F_free on the oocyte")
     state_names = STATE_NAMES + eslkf_state_names(eslkf)
     n_v = len(STATE_NAMES)
     xs = ca.SX.sym("xs", len(state_names))
-    zs, qs, dref_last, ys_last, run_mean, i_hold, i_change = (xs[:4], xs[4], xs[5], xs[6],
-                                                               xs[7], xs[8], xs[9])
+    zs, qs, dref_last, ys_last, run_mean, i_hold, i_change, gref, ref_change = (
+        xs[:4], xs[4], xs[5], xs[6], xs[7], xs[8], xs[9], xs[10], xs[11])
     es = xs[n_v:]
     ns = ca.SX.sym("ns", len(INT_STATE_NAMES))
-    n_same, n_coast, n_agree, n_bad, faulted, n_safe = (ns[k] for k in range(6))
+    n_same, n_coast, n_agree, n_bad, faulted, n_safe, governing, was_limited = (
+        ns[k] for k in range(8))
     x_meas = ca.SX.sym("x_meas")
     x_ref = ca.SX.sym("x_ref")
 
@@ -384,9 +459,15 @@ def make_control_law(design: Design) -> ControlLaw:
     # Blind in the previous sample (or an impossible reference): hold the reference.
     dref = ca.if_else(ca.logic_and(ref_ok, ca.logic_not(coasting)),
                       (x_ref - x_u) * inv_x_scale, dref_last)
+    # Re-acquisition (docs/firmware.md): after init, a returning reading or the safe state
+    # the law follows the host's reference plus an offset that starts where the indenter is
+    # and decays first-order (reacquire_tau), at most reacquire_speed fast: a moving host
+    # reference is followed without lag, only the offset is removed gently.
+    gov = governing > 0
+    r = ca.if_else(gov, dref + gref, dref)
     # Force limit: the reference capped so that the ES-LKF's force on the oocyte stays below
     # F_max (design/force_limit.py); dref_last keeps the reference asked for.
-    dref_eff, limited = force_limit(t, dev, eslkf, zs[0], es, dref, x_lo)
+    dref_eff, limited = force_limit(t, dev, eslkf, zs[0], es, r, x_lo, was_limited > 0)
     I_hat = (cI @ zs)[0]
     u = kff * dref_eff + ki * qs - I_hat
     high = u > i_max
@@ -402,25 +483,49 @@ def make_control_law(design: Design) -> ControlLaw:
     threshold = run_min + run_factor * ca.if_else(run_mean < mean_max, run_mean, mean_max)
     run = n_same + 1
     pushed = _all(run >= run_min, clamped - i_change > i_push)
-    frozen = ca.logic_and(same, ca.logic_or(run >= threshold, pushed))
+    # By its length only while the law's reference has moved since the reading last changed:
+    # a still indenter read by a quiet camera is not a frozen camera.
+    # By its length only for a noisy camera (a short mean interval makes a long run
+    # improbable alive); for any camera once the law's reference has moved since the reading
+    # last changed (a live camera would have seen the indenter follow): a still indenter read
+    # by a quiet camera is not a frozen camera.
+    moved = r - ref_change
+    ref_moved = _all(run >= run_min, ca.logic_or(moved > ref_move, -moved > ref_move))
+    by_length = _all(run >= threshold, run_mean < quiet_n)
+    # Once judged frozen (run_max), a run stays frozen until the reading changes.
+    frozen = ca.logic_and(same, ca.logic_or(ca.logic_or(n_same >= run_max, by_length),
+                                            ca.logic_or(ref_moved, pushed)))
     fresh = ca.logic_and(valid, ca.logic_not(frozen))
     step_from_last = dmeas - ys_last
     consistent = _all(valid, step_from_last <= jump, -step_from_last <= jump)
     innovation = dmeas - zs[0]
-    near = _all(fresh, innovation <= jump, -innovation <= jump)
+    # A reading near the prediction corrects the observer; after coasting (the camera
+    # returning) a near reading re-seeds it instead, bumplessly, as a confirmed far one does:
+    # corrected through its gains the observer's virtual input would ring on the error the
+    # coasting left.
+    close = _all(fresh, innovation <= jump, -innovation <= jump)
+    # Further than reseed_jump (within max_jump): re-seeded at once, as a returning reading.
+    big = ca.logic_or(innovation > big_jump, -innovation > big_jump)
+    near = _all(close, ca.logic_not(coasting), ca.logic_not(big))
     # Counted up to reseed_frames (all the re-seed needs), compared in integers.
     n_agree_next = ca.if_else(fresh, ca.if_else(consistent, ca.if_else(
         n_agree >= n_reseed, n_reseed, n_agree + 1), 1), 0)
     confirmed = ca.if_else(consistent, n_agree >= n_reseed_1, n_reseed_1 <= 0)
-    reseed = _all(coasting, fresh, ca.logic_not(near), confirmed)
+    reseed = ca.logic_or(_all(coasting, fresh, ca.logic_or(close, confirmed)),
+                         ca.logic_and(close, big))
     use = ca.logic_or(near, reseed)
+    # Latched beyond max_dropout without a used reading; while fresh readings are back and
+    # being confirmed, up to reseed_frames later (a fault shorter than max_dropout never
+    # latches for its confirmation frames).
+    blind_too_long = ca.logic_and(ca.logic_not(use), ca.logic_or(
+        ca.logic_and(n_coast >= n_dropout, ca.logic_not(fresh)), n_coast >= n_latch))
     fault = ca.logic_or(
-        faulted > 0, ca.logic_or(ca.logic_and(ca.logic_not(use), n_coast >= n_dropout),
+        faulted > 0, ca.logic_or(blind_too_long,
                                  _all(valid, ca.logic_not(consistent), n_bad >= n_bad_max)))
-    # (A run that is not frozen is shorter than the threshold, so shorter than run_max.)
-    n_same_next = ca.if_else(valid, ca.if_else(same, ca.if_else(frozen, run_max, n_same + 1), 0),
-                             n_same)
-    n_coast_next = ca.if_else(use, 0, ca.if_else(n_coast > n_dropout, n_coast, n_coast + 1))
+    # A run that is not frozen counts up to run_max - 1: run_max marks a frozen run.
+    n_same_next = ca.if_else(valid, ca.if_else(same, ca.if_else(
+        frozen, run_max, ca.if_else(n_same >= run_max_1, run_max_1, n_same + 1)), 0), n_same)
+    n_coast_next = ca.if_else(use, 0, ca.if_else(n_coast > n_latch, n_coast, n_coast + 1))
     n_bad_next = ca.if_else(valid, ca.if_else(consistent, 0, ca.if_else(
         n_bad >= n_bad_max, n_bad, n_bad + 1)), n_bad)
     changed = ca.logic_and(valid, ca.logic_not(same))
@@ -434,7 +539,10 @@ def make_control_law(design: Design) -> ControlLaw:
     # change, the controller is in the safe state, as it is once the fault has latched. There
     # the current ramps from the hold current (the average before the camera failed, which the
     # frozen run has not touched) to -i_retract, pulling the indenter away from the oocyte.
-    off = ca.logic_or(fault, n_same >= threshold)
+    # Blind beyond max_coast: the safe state too (the prediction of the unstable indenter
+    # drifts; the fault latches at max_dropout only).
+    off = ca.logic_or(ca.logic_or(fault, n_same >= run_max),
+                      ca.logic_and(ca.logic_not(use), n_coast >= n_coast_safe))
     ramp = ca.if_else(n_safe >= n_ramp, n_ramp, n_safe) * inv_n_ramp
     i = ca.if_else(off, i_hold + (i_end - i_hold) * ramp, clamped)
     saturated = ca.logic_and(ca.logic_not(off), ca.logic_or(high, low))
@@ -467,11 +575,28 @@ def make_control_law(design: Design) -> ControlLaw:
     # positions) move to the reading, its velocity and force stay (bumpless, like the GeLESO's).
     # This step writes the law's states only.
     es_inputs, es_next = eslkf_step(t, eslkf, x_u, inv_x_scale)
+    # The ES-LKF's states within their bounds in its own function (its values are live there).
+    es_next = ca.vertcat(*(_clamp(es_next[j], es_lo[j], es_hi[j]) for j in range(eslkf.n)))
+    # The governed reference: to the returning reading, to the estimate in the safe state
+    # (the law takes over from where the indenter is), else on its way to the host's.
+    step_g = gref * gov_rate
+    step_g = ca.if_else(step_g > gov_step, gov_step, ca.if_else(step_g < -gov_step, -gov_step,
+                                                              step_g))
+    arrived = ca.logic_and(gref <= gov_step, -gref <= gov_step)
+    # The first used reading after the observer coasted (a re-seed, or a near reading after a
+    # dropout or a frozen run) starts it at the reading: where the indenter really is.
+    returned = reseed
+    gref_next = ca.if_else(returned, dmeas - dref, ca.if_else(off, zs_next[0] - dref,
+                                                              gref - step_g))
+    governing_next = ca.if_else(ca.logic_or(returned, off), 1,
+                                ca.if_else(ca.logic_and(gov, ca.logic_not(arrived)), 1, 0))
+    ref_change_next = ca.if_else(changed, r, ref_change)
     running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next, i_hold_next,
-                         i_change_next)
+                         i_change_next, gref_next, ref_change_next)
     xs_next = running
     ns_next = ca.vertcat(n_same_next, n_coast_next, n_agree_next, n_bad_next,
-                         ca.if_else(fault, 1, 0), n_safe_next)
+                         ca.if_else(fault, 1, 0), n_safe_next, governing_next,
+                         ca.if_else(limited, 1, 0))
     status = (ca.if_else(saturated, STATUS_SATURATED, 0)
               + ca.if_else(use, 0, STATUS_MEAS_REJECTED)
               + ca.if_else(ref_ok, 0, STATUS_REF_REJECTED)
@@ -494,12 +619,21 @@ def make_control_law(design: Design) -> ControlLaw:
                        ["i", "ns_next", "status", "flags", "xs_next"])
     eslkf_f = ca.Function("virco_core_eslkf", [*es_inputs, p], [es_next],
                           ["es", "i", "x_meas", "flags", "p"], ["es_next"])
+    # Every real state within its bound (docs/firmware.md, "State bounds"), after the law and
+    # the ES-LKF: finite whatever the inputs, for ever, and far beyond anything a working
+    # instrument reaches. A function of its own, run last: the step's values are dead then.
+    lo = list(zs_lo) + [None] * 4 + [-i_max, None, -view_w, None]
+    hi = list(zs_hi) + [None] * 4 + [i_max, None, view_w, None]
+    xb = ca.SX.sym("xs", n_v)
+    bounded = ca.vertcat(*(xb[j] if lo[j] is None else _clamp(xb[j], lo[j], hi[j])
+                           for j in range(n_v)))
+    bounds_f = ca.Function("virco_core_bounds", [xb, p], [bounded], ["xs", "p"], ["xs_bounded"])
     # An impossible first reading starts the controller faulted: the safe state until a new init.
     init_ok = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     start = ca.if_else(init_ok, dmeas, 0)
-    xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_start, 0, 0,
+    xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_start, 0, 0, 0, start,
                          start, 0, 0, 0, *([start] * eslkf.latency))
-    ns_init = ca.vertcat(run_start, 0, 0, 0, ca.if_else(init_ok, 0, 1), 0)
+    ns_init = ca.vertcat(run_start, 0, 0, 0, ca.if_else(init_ok, 0, 1), 0, 1, 0)
     init = ca.Function("virco_core_init", [x_meas, p, ip],
                        [xs_init, ns_init,
                         ca.if_else(init_ok, 0, STATUS_MEAS_REJECTED + STATUS_FAULT)],
@@ -511,7 +645,11 @@ def make_control_law(design: Design) -> ControlLaw:
     return ControlLaw(step=step, init=init, estimates=estimates, constants=tuple(t.constants),
                       state_names=state_names, status_bits=STATUS_BITS,
                       int_constants=tuple(t.int_constants), int_state_names=INT_STATE_NAMES,
-                      eslkf=eslkf_f, n_law_state=n_v)
+                      eslkf=eslkf_f, n_law_state=n_v, bounds=bounds_f)
+
+
+def _clamp(x: ca.SX, lo: ca.SX, hi: ca.SX) -> ca.SX:
+    return ca.if_else(x > hi, hi, ca.if_else(x < lo, lo, x))
 
 
 def _all(*conditions: ca.SX) -> ca.SX:

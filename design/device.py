@@ -197,6 +197,16 @@ SCHEMA: tuple[Field, ...] = (
          "longest time without a usable reading (missing, rejected or frozen) that the "
          "controller coasts through on its prediction, holding the reference; beyond it the "
          "fault latches", POSITIVE, _positive, 0.2, span=(1e-3, 10.0)),
+    _num("faults", "reseed_jump", "m",
+         "a fresh reading further than this from the prediction (and within max_jump) "
+         "re-seeds the observer at once, bumplessly, instead of correcting it through its "
+         "gains, whose virtual input would ring on the error: the camera returning from a "
+         "freeze that was not recognised", POSITIVE, _positive, 1e-6, span=(0.5e-6, 1e-3)),
+    _num("faults", "max_coast", "s",
+         "longest time without a usable reading that the controller coasts on its prediction; "
+         "beyond it, and until a reading is used again, it is in the safe state (the fault "
+         "latches only at max_dropout): the unstable spring makes a blind prediction drift",
+         POSITIVE, _positive, 0.05, span=(1e-3, 10.0)),
     _count("faults", "reseed_frames",
            "consecutive self-consistent returning readings (each within max_jump of the one "
            "before) from which a coasting observer re-seeds itself when they are far from its "
@@ -209,7 +219,7 @@ SCHEMA: tuple[Field, ...] = (
          "how many recent mean intervals between changing readings a run of identical "
          "readings may last beyond freeze_min_run before the frozen-camera detector judges it "
          "frozen",
-         NONNEGATIVE, _nonnegative, 5.0, span=(0.0, 100.0)),
+         NONNEGATIVE, _nonnegative, 15.0, span=(0.0, 100.0)),
     _num("faults", "freeze_mean_max", "s",
          "longest the frozen-camera detector counts the recent mean interval between "
          "changing readings (bounds the detection time of a quiet camera)",
@@ -227,7 +237,19 @@ SCHEMA: tuple[Field, ...] = (
          "identical readings at least freeze_min_run long frozen (holding a still indenter "
          "needs the oocyte to push back as much harder, and a creeping oocyte's force only "
          "relaxes)",
-         POSITIVE, _positive, 6.0e-9, span=(1e-11, 1e-5)),
+         POSITIVE, _positive, 15.0e-9, span=(1e-11, 1e-5)),
+    _num("faults", "freeze_quiet_mean", "s",
+         "a camera whose recent mean interval between changing readings is at least this "
+         "long is quiet (its readings change with the indenter's motion, not with noise): a "
+         "run of its readings is not judged frozen by its length, only by the reference's "
+         "move (freeze_ref_move) or the push (freeze_force)", NONNEGATIVE, _nonnegative, 0.002,
+         span=(0.0, 0.5)),
+    _num("faults", "freeze_ref_move", "m",
+         "a run of identical readings at least freeze_min_run long is judged frozen once the "
+         "law's reference has moved this far since the reading last changed (a live camera "
+         "would have seen the indenter follow); a quiet camera's run only so or by the push, "
+         "since a still indenter read by a quiet camera is not a frozen camera", NONNEGATIVE,
+         _nonnegative, 0.3e-6, span=(0.0, 1e-4)),
     # Robust-stability certificate (design/certificate.py): the range it must hold over.
     _num("certificate", "K_Oo_min", "N/m",
          "softest elastic oocyte of the certified stiffness range (0: no oocyte, the free "
@@ -308,6 +330,21 @@ SCHEMA: tuple[Field, ...] = (
          "time constant of the hold current, the running average of the current over the "
          "samples whose reading changed, from which the safe state's ramp starts",
          POSITIVE, _positive, 0.02, span=(1e-4, 10.0)),
+    # Re-acquisition (docs/firmware.md, "Re-acquisition"): after virco_init, a re-seed or the
+    # safe state, the law follows a reference governed from where the indenter is.
+    _num("safety", "reacquire_speed", "m/s",
+         "after virco_init, a re-seed or the end of the safe state the law's reference starts "
+         "where the indenter is and moves to the host's reference at most this fast",
+         POSITIVE, _positive, 100e-6, span=(1e-7, 1e-2)),
+    _num("safety", "reacquire_tau", "s",
+         "time constant of the governed reference's approach to the host's reference once "
+         "within reacquire_speed*reacquire_tau of it (a first-order approach, so that the "
+         "indenter arrives without overshoot)", POSITIVE, _positive, 0.3, span=(1e-3, 10.0)),
+    _num("safety", "limit_hysteresis", "-",
+         "hysteresis of the force limit's LIMITED bit, a fraction of F_max: once capped it is "
+         "released when the reference falls below the cap by this much force over K_limit, "
+         "or the force below F_max/2 by this much", NONNEGATIVE, _nonnegative, 0.1,
+         span=(0.0, 0.5)),
 )
 
 # The instrument a file describes, first in file order: required by `virco build` (which

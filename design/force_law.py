@@ -22,7 +22,8 @@ from . import exact
 from .eslkf import ESLKF
 from .synthesis import X_SCALE
 
-__all__ = ["eslkf_state_names", "eslkf_update", "eslkf_force", "force_limit", "limit_values",
+__all__ = ["eslkf_state_names", "eslkf_update", "eslkf_force", "eslkf_bounds", "force_limit",
+           "limit_values",
            "eslkf_step"]
 
 
@@ -49,8 +50,8 @@ def eslkf_force(t, eslkf: ESLKF, ss: ca.SX) -> ca.SX:
     return t.scalar("F_scale_e", eslkf.S[2], "ES-LKF force per scaled state es3 [N]") * ss[2]
 
 
-def force_limit(t, device, eslkf: ESLKF, zs0: ca.SX, ss: ca.SX, dref: ca.SX, x_lo: float
-                ) -> tuple[ca.SX, ca.SX]:
+def force_limit(t, device, eslkf: ESLKF, zs0: ca.SX, ss: ca.SX, dref: ca.SX, x_lo: float,
+                was_limited: ca.SX) -> tuple[ca.SX, ca.SX]:
     """The capped reference (scaled) and the LIMITED truth value; ``x_lo`` [m] is the lower
     edge of the field of view the law uses.
 
@@ -66,10 +67,23 @@ def force_limit(t, device, eslkf: ESLKF, zs0: ca.SX, ss: ca.SX, dref: ca.SX, x_l
                   "(x_min - x_u)/x_scale: the capped reference stays in the field of view [um]")
     arm = t.scalar("arm_s", v["arm_s"],
                    "es3 at which the limit arms: a force of F_max/2 on the oocyte")
+    hyst = t.scalar("limit_hyst_s", v["limit_hyst_s"],
+                    "limit_hysteresis*F_max/(K_limit x_scale): LIMITED is released once the "
+                    "reference is this far below the cap [um]")
+    release = t.scalar("release_s", v["release_s"],
+                       "es3 below which LIMITED is released: a force of "
+                       "(1/2 - limit_hysteresis) F_max on the oocyte")
     cap = zs0 + a + b * ss[2]
-    limited = ca.logic_and(ss[2] <= arm, dref > cap)
+    capping = ca.logic_and(ss[2] <= arm, dref > cap)
     capped = ca.if_else(cap < lo, lo, cap)
-    return ca.if_else(limited, capped, dref), limited
+    # The bit with hysteresis (the capped reference is min(dref, cap) either way): once set
+    # it holds while the reference stays within hyst of the cap and the force above release.
+    held = _and3(was_limited, ss[2] <= release, dref > cap - hyst)
+    return ca.if_else(capping, capped, dref), ca.logic_or(capping, held)
+
+
+def _and3(a, b, c):
+    return ca.logic_and(ca.logic_and(a, b), c)
 
 
 def limit_values(device, eslkf: ESLKF) -> dict[str, float]:
@@ -79,7 +93,11 @@ def limit_values(device, eslkf: ESLKF) -> dict[str, float]:
     F_max, K_limit, S2 = float(device.F_max), float(device.K_limit), float(eslkf.S[2])
     return {"cap_a": exact.scalar(lambda mp: mp.mpf(F_max) / (mp.mpf(K_limit) * X_SCALE)),
             "cap_b": exact.scalar(lambda mp: mp.mpf(S2) / (mp.mpf(K_limit) * X_SCALE)),
-            "arm_s": exact.scalar(lambda mp: -mp.mpf(F_max) / 2 / mp.mpf(S2))}
+            "arm_s": exact.scalar(lambda mp: -mp.mpf(F_max) / 2 / mp.mpf(S2)),
+            "limit_hyst_s": exact.scalar(lambda mp: mp.mpf(device.limit_hysteresis)
+                                         * mp.mpf(F_max) / (mp.mpf(K_limit) * X_SCALE)),
+            "release_s": exact.scalar(lambda mp: -(mp.mpf(1) / 2 - mp.mpf(device.limit_hysteresis))
+                                      * mp.mpf(F_max) / mp.mpf(S2))}
 
 
 def eslkf_step(t, eslkf: ESLKF, x_u: ca.SX, inv_x_scale: ca.SX) -> tuple[list, ca.SX]:
@@ -87,8 +105,9 @@ def eslkf_step(t, eslkf: ESLKF, x_u: ca.SX, inv_x_scale: ca.SX) -> tuple[list, c
 
     The firmware runs it right after the control law's step (the wrapper passes the current
     applied and, as the integer ``flags``, 1 when the observer used the reading without a
-    re-seed, -1 when it re-seeded, 0 when it coasted), so that the law's values are no longer live
-    while the filter is computed. ``(x_meas - x_u) * inv_x_scale`` is the law's own scaled reading.
+    re-seed, -1 when it re-seeded, 0 when it coasted), so that the law's values are no longer
+    live while the filter is computed. ``(x_meas - x_u) * inv_x_scale`` is the law's own
+    scaled reading.
     """
     es = ca.SX.sym("es", eslkf.n)
     i = ca.SX.sym("i")
@@ -100,3 +119,21 @@ def eslkf_step(t, eslkf: ESLKF, x_u: ca.SX, inv_x_scale: ca.SX) -> tuple[list, c
     nxt = ca.vertcat(ca.if_else(reseed, dmeas, pred[0]), pred[1:4],
                      *[ca.if_else(reseed, dmeas, pred[4 + j]) for j in range(eslkf.latency)])
     return [es, i, x_meas, flags], nxt
+
+
+def eslkf_bounds(t, eslkf: ESLKF, bounds, m: float, dx_hi: ca.SX) -> list:
+    """Upper bounds of the ES-LKF's scaled states (their lower bounds are the negatives, the
+    positions' the field of view's lower edge), from the state bounds of
+    :func:`virco.design.control_law.state_bounds`: the velocity's, the mass times the
+    acceleration's (a force), the mass times its rate's."""
+    S = eslkf.S
+    hi = [t.scalar("es_bound_1", exact.scalar(lambda mp: mp.mpf(bounds[1]) / mp.mpf(S[1])),
+                   "bound of |es1|: the speed that crosses the field of view in one sample"),
+          t.scalar("es_bound_2", exact.scalar(
+              lambda mp: mp.mpf(m) * mp.mpf(bounds[2]) / mp.mpf(S[2])),
+              "bound of |es2|: the mass times the acceleration bound"),
+          t.scalar("es_bound_3", exact.scalar(
+              lambda mp: mp.mpf(m) * mp.mpf(bounds[3]) / mp.mpf(S[3])),
+              "bound of |es3|: the mass times the acceleration's rate bound")]
+    return [dx_hi, *hi, *([dx_hi] * eslkf.latency)]
+

@@ -25,9 +25,9 @@ With the observer state ``z_k``, integrator ``q_k``, last valid reference, last 
               a frozen run stays frozen until the reading changes
     fresh   = valid and not frozen
     consistent = valid and |x_meas_k - x_u - y_last| <= max_jump
-    near    = fresh and |x_meas_k - x_hat_k| <= max_jump
+    close   = fresh and |x_meas_k - x_hat_k| <= max_jump;  near = close and n_coast == 0
     n_agree = (min(n_agree + 1, reseed_frames) if consistent else 1) if fresh else 0
-    reseed  = n_coast > 0 and fresh and not near and n_agree >= reseed_frames
+    reseed  = n_coast > 0 and fresh and (close or n_agree >= reseed_frames)
     use     = near or reseed;   n_coast = 0 if use else min(n_coast + 1, max_dropout_n + 1)
     n_bad   = consecutive valid, inconsistent readings (counted up to max_rejected - 1)
     fault   = latched before, or n_coast > max_dropout_n, or the max_rejected-th inconsistent
@@ -270,8 +270,9 @@ class ReferenceDesign:
     ----------
     m, K_v, K_m, K_e, x_u, K_m_c, K_v_c, w0, K_i, i_max, Ts : float
         Device values.
-    x_min, x_max, max_jump : float
-        Field of view and largest plausible reading-to-prediction distance [m].
+    x_min, x_max, max_jump, reseed_jump : float
+        Field of view and largest plausible reading-to-prediction distance [m]; a used reading
+        further than ``reseed_jump`` from the prediction re-seeds the observer.
     max_rejected : int
         Consecutive returning readings that are not self-consistent that latch the fault.
     max_dropout_n, reseed_frames : int
@@ -290,7 +291,29 @@ class ReferenceDesign:
         weighted by the samples since the change before, at most ``hold_n = 1/hold_beta``) to
         ``-i_retract`` in ``retract_ramp_n`` samples.
     run_max : int
-        Largest count of a run of identical readings (one past the longest threshold).
+        Largest count of a run of identical readings (one past the longest threshold): it
+        marks a frozen run; a run that is not frozen counts up to ``run_max - 1``.
+    freeze_ref_move, freeze_quiet_n : float
+        A run is judged frozen by its length only when the mean interval is below
+        ``freeze_quiet_n`` [samples] (a noisy camera) or once the law's reference has moved
+        ``freeze_ref_move`` [m] since the reading last changed.
+    latch_n : int
+        ``max_dropout_n + reseed_frames``: while fresh returning readings are being confirmed,
+        the fault latches only after this many samples without a used reading.
+    max_coast_n : int
+        Samples without a used reading coasted on the prediction; beyond, the safe state until
+        a reading is used.
+    reacquire_step, reacquire_rate : float
+        Re-acquisition: the governed reference moves ``clamp(rate * (x_ref - g), +-step)``
+        per sample ([m], and ``Ts/reacquire_tau``).
+    limit_hysteresis : float
+        Fraction of ``F_max``: once set, LIMITED holds while the reference is within
+        ``limit_hysteresis F_max / K_limit`` of the cap and the force above
+        ``(1/2 - limit_hysteresis) F_max``.
+    bounds : tuple of float
+        ``(W, W/Ts, W/Ts^2, W/Ts^3)`` with ``W = x_max - x_min``: every estimate of a position's
+        distance from x_u, a speed, an acceleration (a force per mass) and its rate is held
+        within them.
     gains, method : str
         Gain formula ('paper'|'exact') and discretisation ('zoh'|'tustin'|'euler').
     L : ndarray (4,)
@@ -319,6 +342,7 @@ class ReferenceDesign:
     x_min: float
     x_max: float
     max_jump: float
+    reseed_jump: float
     max_rejected: int
     max_dropout_n: int
     reseed_frames: int
@@ -329,6 +353,14 @@ class ReferenceDesign:
     freeze_mean_start_n: float
     freeze_push_i: float
     run_max: int
+    freeze_ref_move: float
+    freeze_quiet_n: float
+    latch_n: int
+    max_coast_n: int
+    reacquire_step: float
+    reacquire_rate: float
+    limit_hysteresis: float
+    bounds: tuple
     i_retract: float
     retract_ramp_n: int
     hold_beta: float
@@ -363,6 +395,7 @@ def reference_design(device) -> ReferenceDesign:
     p["x_min"] = max(p["x_min"], p["x_u"] - VIEW_RADIUS)
     p["x_max"] = min(p["x_max"], p["x_u"] + VIEW_RADIUS)
     p["max_jump"] = min(p["max_jump"], p["x_max"] - p["x_min"])
+    p["reseed_jump"] = min(float(device.reseed_jump), p["x_max"] - p["x_min"])
     p["max_rejected"] = _count(device.max_rejected)
     p["max_dropout_n"] = _count(round(float(device.max_dropout) / p["Ts"]))
     p["reseed_frames"] = min(_count(device.reseed_frames), RUN_MAX)
@@ -377,6 +410,15 @@ def reference_design(device) -> ReferenceDesign:
     # mean; a pushed run jumps to it; no frozen run weighs more in the mean.
     p["run_max"] = int(math.ceil(p["freeze_min_n"]
                                  + p["freeze_factor"] * p["freeze_mean_max_n"])) + 1
+    p["freeze_ref_move"] = float(device.freeze_ref_move)
+    p["freeze_quiet_n"] = min(float(device.freeze_quiet_mean) / p["Ts"], float(RUN_MAX))
+    p["latch_n"] = p["max_dropout_n"] + _count(device.reseed_frames)
+    p["max_coast_n"] = _count(round(float(device.max_coast) / p["Ts"]))
+    p["reacquire_step"] = float(device.reacquire_speed) * p["Ts"]
+    p["reacquire_rate"] = min(1.0, p["Ts"] / float(device.reacquire_tau))
+    p["limit_hysteresis"] = float(device.limit_hysteresis)
+    W = p["x_max"] - p["x_min"]
+    p["bounds"] = (W, W / p["Ts"], W / p["Ts"] ** 2, W / p["Ts"] ** 3)
     p["i_retract"] = float(device.i_retract)
     p["retract_ramp_n"] = _count(round(float(device.retract_ramp) / p["Ts"]))
     p["hold_beta"] = min(1.0, p["Ts"] / float(device.hold_tau))
@@ -443,6 +485,10 @@ class ReferenceController:
         self._i_hold = 0.0       # hold current: average current where the reading changed [A]
         self._i_change = 0.0     # current of the last sample whose reading changed [A]
         self._n_safe = 0         # samples in the safe state (up to retract_ramp_n)
+        self._governing = False  # following the governed reference (re-acquiring; init)
+        self._gref = 0.0         # offset of the governed reference from the host's [m]
+        self._ref_change = d.x_u  # the law's reference when the reading last changed [m]
+        self._limited = False    # the LIMITED bit of the previous sample (its hysteresis)
 
     @property
     def z(self) -> np.ndarray:
@@ -468,17 +514,22 @@ class ReferenceController:
         # held exactly still from the start, seen by a noise-free camera).
         self._n_same = -RUN_MAX
         self._i_hold, self._i_change, self._n_safe = 0.0, 0.0, 0
+        self._limited = False
+        # Re-acquisition from where the indenter is: the governed reference starts at it.
+        self._governing = True
         if self._in_view(x_meas):
             self._z = np.array([x_meas - d.x_u, 0.0, 0.0, 0.0])
             self._x_ref_last = x_meas
             self._y_last = x_meas - d.x_u
             self._faulted, self._status = False, 0
+            self._gref, self._ref_change = 0.0, x_meas
         else:
             self._z = np.zeros(4)
             self._x_ref_last = d.x_u
             self._y_last = 0.0
             self._faulted = True
             self._status = MEAS_REJECTED | FAULT
+            self._gref, self._ref_change = 0.0, d.x_u
         self.eslkf.init(d.x_u + self._z[0])
 
     def step(self, x_meas: float, x_ref: float) -> float:
@@ -509,14 +560,21 @@ class ReferenceController:
         ref_ok = self._in_view(x_ref)
         if not ref_ok or coasting:
             x_ref = self._x_ref_last
+        # Re-acquiring (after init, a re-seed or the safe state): the law follows the
+        # governed reference instead of the host's.
+        r = x_ref + self._gref if self._governing else x_ref
         # The force limit caps the reference the law sees; the one asked for is kept.
-        x_eff, limited = x_ref, False
+        x_eff, limited = r, False
         # Armed once the force on the oocyte reaches F_max/2: below it the reference passes
         # untouched, whatever its steps.
-        if self.limit and -self.eslkf.force() >= 0.5 * self.F_max:
-            cap = x_hat + (self.F_max + self.eslkf.force()) / self.K_limit
-            if x_ref > cap:
+        if self.limit:
+            P_hat = -self.eslkf.force()
+            cap = x_hat + (self.F_max - P_hat) / self.K_limit
+            if P_hat >= 0.5 * self.F_max and r > cap:
                 x_eff, limited = max(cap, d.x_min), True
+            elif (self._limited and P_hat >= (0.5 - d.limit_hysteresis) * self.F_max
+                  and r > cap - d.limit_hysteresis * self.F_max / self.K_limit):
+                limited = True   # the bit's hysteresis; the reference passes (it is <= cap)
         self.x_ref_effective = x_eff
         I_hat = self._I_hat(z)
         u = d.Kff * (x_eff - d.x_u) + d.K_i * self.q - I_hat
@@ -530,19 +588,34 @@ class ReferenceController:
         threshold = d.freeze_min_n + d.freeze_factor * min(self._mean_run, d.freeze_mean_max_n)
         run = self._n_same + 1  # the run including this reading, if it is the same
         pushed = run >= d.freeze_min_n and clamped - self._i_change > d.freeze_push_i
-        frozen = same and (run >= threshold or pushed)
-        was_frozen = self._n_same >= threshold  # frozen in the previous sample
-        # A frozen run counts run_max (one past the longest threshold) until the reading changes.
-        n_same = ((d.run_max if frozen else run) if same else 0) if valid else self._n_same
+        # By its length only once the law's reference has moved since the reading last
+        # changed: a still indenter read by a quiet camera is not a frozen camera.
+        # (A noisy camera, its mean interval short, makes a long run improbable by itself.)
+        ref_moved = run >= d.freeze_min_n and abs(r - self._ref_change) > d.freeze_ref_move
+        by_length = run >= threshold and self._mean_run < d.freeze_quiet_n
+        # Once judged frozen (run_max), a run stays frozen until the reading changes.
+        frozen = same and (self._n_same >= d.run_max or by_length or ref_moved or pushed)
+        was_frozen = self._n_same >= d.run_max  # frozen in the previous sample
+        # A frozen run counts run_max (one past the longest threshold) until the reading
+        # changes; one that is not frozen counts up to run_max - 1.
+        n_same = ((d.run_max if frozen else min(run, d.run_max - 1)) if same else 0) if valid \
+            else self._n_same
         if valid and not same and self._n_same >= 0:
             self._mean_run += d.freeze_alpha * (run - self._mean_run)
         fresh = valid and not frozen
         consistent = valid and abs(y - self._y_last) <= d.max_jump
-        near = fresh and abs(x_meas - x_hat) <= d.max_jump
+        # After coasting (the camera returning) a reading near the prediction re-seeds the
+        # observer, bumplessly, as confirmed far ones do; otherwise it corrects it.
+        close = fresh and abs(x_meas - x_hat) <= d.max_jump
+        # Further than reseed_jump from the prediction: re-seeded at once too.
+        big = abs(x_meas - x_hat) > d.reseed_jump
+        near = close and not coasting and not big
         n_agree = (min(self._n_agree + 1, d.reseed_frames) if consistent else 1) if fresh else 0
-        reseed = coasting and fresh and not near and n_agree >= d.reseed_frames
+        reseed = ((coasting and fresh and (close or n_agree >= d.reseed_frames))
+                  or (close and big))
         use = near or reseed
-        n_coast = 0 if use else min(self._n_coast + 1, d.max_dropout_n + 1)
+        blind_before = self._n_coast  # samples without a used reading before this one
+        n_coast = 0 if use else min(self._n_coast + 1, d.latch_n + 1)
         # Readings in a row that jump from the one before; the max_rejected-th latches.
         jumped = valid and not consistent
         bad_limit = jumped and self._n_bad >= d.max_rejected - 1
@@ -551,7 +624,10 @@ class ReferenceController:
         self._n_same, self._n_agree, self._n_coast, self._n_bad = n_same, n_agree, n_coast, n_bad
         if valid:
             self._y_last = y
-        fault = self._faulted or n_coast > d.max_dropout_n or bad_limit
+        # Beyond max_dropout without a used reading; up to reseed_frames later while fresh
+        # returning readings are being confirmed.
+        fault = (self._faulted or (n_coast > d.max_dropout_n and not fresh)
+                 or n_coast > d.latch_n or bad_limit)
         self._faulted = fault
         status = ((0 if use else MEAS_REJECTED) | (0 if ref_ok else REF_REJECTED)
                   | (FROZEN if frozen else 0) | (FAULT if fault else 0)
@@ -560,7 +636,9 @@ class ReferenceController:
         # a whole run of frozen readings is not coasted on): the safe state, whose current
         # ramps from the hold current to -i_retract (away from the oocyte); the observer keeps
         # estimating with it.
-        off = fault or was_frozen
+        # Blind beyond max_coast: the safe state too (the prediction drifts; the fault
+        # latches at max_dropout only).
+        off = fault or was_frozen or (not use and blind_before >= d.max_coast_n)
         saturated = not off and abs(u) > d.i_max
         if off:
             ramp = min(self._n_safe, d.retract_ramp_n) * (1.0 / d.retract_ramp_n)
@@ -578,6 +656,7 @@ class ReferenceController:
                 self._i_hold += d.hold_beta * min(float(run), d.hold_n) * (i - self._i_hold)
         if valid and not same:
             self._i_change = i
+            self._ref_change = r
         e = x_eff - x_hat
         # Conditional integration: freeze q only while it would push further into the limit;
         # otherwise integrate within |K_i q| <= i_max (q pinned at 0 when K_i = 0). In the
@@ -596,13 +675,39 @@ class ReferenceController:
             # current does not jump (bumpless).
             z_next[2] += (d.K_m_c / d.m) * (z_next[0] - y)
             z_next[0] = y
+        # Every estimate within its bound (finite whatever the inputs, for ever).
+        W, V, A, J = d.bounds
+        lo, hi = d.x_min - d.x_u, d.x_max - d.x_u
+        z_next = np.array([min(max(z_next[0], lo), hi), min(max(z_next[1], -V), V),
+                           min(max(z_next[2], -A), A), min(max(z_next[3], -J), J)])
+        self._i_hold = min(max(self._i_hold, -d.i_max), d.i_max)
         self._z = z_next
+        # The governed reference: the first used reading after coasting (a re-seed, or a near
+        # reading after a dropout or a frozen run); the estimate in the safe state; else on
+        # its way to the host's reference, which it joins when a step away.
+        if reseed:  # the returning reading (or one far from the prediction): from it
+            self._gref, self._governing = y + d.x_u - x_ref, True
+        elif off:
+            self._gref, self._governing = z_next[0] + d.x_u - x_ref, True
+        else:
+            step = min(max(self._gref * d.reacquire_rate, -d.reacquire_step), d.reacquire_step)
+            self._governing = self._governing and abs(self._gref) > d.reacquire_step
+            self._gref = self._gref - step
+        width = d.x_max - d.x_min
+        self._gref = min(max(self._gref, -width), width)
+        self._limited = limited
         # The ES-LKF: corrected by a used reading, coasting otherwise; a re-seed moves its
         # positions to the reading and keeps its velocity and force.
         self.eslkf.update(x_meas if near else None, i)
         if reseed:
             self.eslkf.s[0] = y
             self.eslkf.s[4:] = y
+        s_e = self.eslkf.s
+        s_e[0] = min(max(s_e[0], lo), hi)
+        s_e[4:] = np.minimum(np.maximum(s_e[4:], lo), hi)
+        s_e[1] = min(max(s_e[1], -V), V)
+        s_e[2] = min(max(s_e[2], -d.m * A), d.m * A)
+        s_e[3] = min(max(s_e[3], -d.m * J), d.m * J)
         self._x_ref_last = x_ref
         self._status = (status | (SATURATED if saturated else 0)
                         | (LIMITED if limited and not off else 0))

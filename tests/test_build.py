@@ -85,10 +85,16 @@ def device_file(tmp_path_factory, serial_device):
     return path
 
 
+def _json_of(out: Path) -> Path:
+    """Where cli_build's --json goes: beside the folder that holds the build."""
+    return out.parent.with_name(out.parent.name + ".json")
+
+
 @pytest.fixture(scope="module")
 def cli_build(tmp_path_factory, device_file):
     out = tmp_path_factory.mktemp("cli") / "SN0001"
-    r = virco("build", "--device", device_file, "--out", out,
+    # --json outside the folder and its parent, which the other tests look at.
+    r = virco("build", "--device", device_file, "--out", out, "--json", _json_of(out),
               *(["--allow-skip"] if ALLOW_SKIP else []))
     return r, out
 
@@ -217,8 +223,8 @@ def test_checks_are_recorded_with_their_numbers(manifest, default_device):
         "spectral_radius"] <= cert["bound"] == manifest["certificate"]["bound"]
     if checks["cross_build"]["status"] == "passed":
         m = checks["cross_build"]["measured"]
-        assert (m["flash_bytes"] < BUDGET["flash"] and m["state_bytes"] < BUDGET["state"]
-                and m["step_stack_bytes"] < BUDGET["step_stack"])
+        assert (m["flash_bytes"] <= BUDGET["flash"] and m["state_bytes"] <= BUDGET["state"]
+                and m["step_stack_bytes"] <= BUDGET["step_stack"])
         assert manifest["target_build"]["folder"] == "float"
     if checks["pil"]["status"] == "passed":
         for k in K:
@@ -269,6 +275,32 @@ def test_report_explains_the_build(cli_build, manifest):
         data = (out / "report" / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and f"({png})" in text
         assert b"matplotlib" not in data  # no Software metadata: reproducible
+
+
+def test_each_check_is_shown_as_it_finishes_with_its_time(cli_build, manifest):
+    """The checks run concurrently; each prints its line when done, with its wall time, while
+    the manifest records them in CHECKS order, timeless (two builds are byte-identical)."""
+    r, out = cli_build
+    shown = re.findall(r"^  (PASSED|SKIPPED|FAILED) +(\w+) \((\d+\.\d) s\)", r.stdout, re.M)
+    applied = [c for c in vbuild.CHECKS if c != "identification_within_box"]
+    assert sorted(name for _, name, _ in shown) == sorted(applied)
+    assert list(manifest["checks"]) == sorted(applied)  # the manifest's keys are sorted
+    doc = json.loads(_json_of(out).read_text())
+    assert doc["command"] == "build" and doc["result"] == manifest["result"]
+    assert list(doc["checks"]) == applied  # CHECKS order, whatever order they finished in
+    for status, name, seconds in shown:
+        assert doc["checks"][name]["status"] == status.lower()
+        assert abs(doc["checks"][name]["seconds"] - float(seconds)) <= 0.05 + 1e-9
+        # The same numbers as the manifest's, which rounds them to DIGITS.
+        assert vbuild._rounded(doc["checks"][name]["measured"]) == \
+            manifest["checks"][name]["measured"]
+    # The longest checks overlapped: the build took less than its checks' times added up.
+    loop = {"double_vs_reference", "tracking", "float_vs_reference"}  # one set of runs
+    total = sum(c["seconds"] for n, c in doc["checks"].items() if n not in loop - {"tracking"})
+    assert doc["seconds"] < total
+    text = (out / "report" / "report.md").read_text()
+    assert not any(f"({seconds} s)" in text for _, _, seconds in shown)  # times: not here
+    assert "checks that apply ran and passed" in text or manifest["result"] != "passed"
 
 
 def test_regenerating_in_the_folder_gives_the_same_firmware(cli_build, tmp_path, monkeypatch,

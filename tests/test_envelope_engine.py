@@ -190,8 +190,10 @@ def test_fault_injection_runs_as_the_python_closed_loop(lib, default_device, cel
     c = lib.scenario(row, x_ref, dev.Ts, noise=draws, substeps=32)
     assert c["figures"]["envelope"] == 1
     np.testing.assert_array_equal(c["status"], py["status"])
-    np.testing.assert_allclose(c["x_true"], py["x_true"], rtol=0, atol=X_TOL)
-    np.testing.assert_allclose(c["x_meas"], py["x_meas"], rtol=0, atol=X_TOL)  # NaN alike
+    # Relative beyond X_TOL: a latched indenter runs out on the unstable spring, which grows
+    # the integrators' difference with the distance (1.4e-12 m at 5.5 mm out, 2.5e-10 of it).
+    np.testing.assert_allclose(c["x_true"], py["x_true"], rtol=1e-9, atol=X_TOL)
+    np.testing.assert_allclose(c["x_meas"], py["x_meas"], rtol=1e-9, atol=X_TOL)  # NaN alike
     assert np.isnan(c["x_meas"]).any() == (kind == "dropout")
     np.testing.assert_allclose(c["i"], py["i"], rtol=0, atol=1e-8)
     # The fault as the Camera delivers it: the reading before it repeated, or none.

@@ -45,27 +45,39 @@ def test_rejected_reading_coasts_on_the_prediction(make_firmware, real, bad):
 
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_a_dropout_beyond_max_dropout_latches_a_fault_until_init(make_firmware, real):
+    """Blind, the law coasts on its prediction for max_coast, then the safe state takes over
+    (the unstable spring makes a blind prediction drift); at max_dropout the fault latches and
+    the safe state goes on, its ramp unbroken, until virco_init (docs/firmware.md)."""
     device, fw = make_firmware(real=real)
     readings, currents = settle(fw, 200, 1e-6)
     n = round(device.max_dropout / device.Ts)
-    for k in range(n):
-        i = fw.step(math.nan, 1e-6)
+    n_coast = round(device.max_coast / device.Ts)
+    assert 0 < n_coast < n
+    tol = 1e-6 * device.i_max if real == "float" else 1e-12
+    coasted = []
+    for k in range(n_coast):
+        coasted.append(fw.step(math.nan, 1e-6))
         assert fw.status() & STATUS_MEAS_REJECTED and not fw.status() & STATUS_FAULT, k
-        assert math.isfinite(i) and abs(i) <= device.i_max  # coasting on the prediction
-    # Latched: the safe state ramps from the hold current learnt before the dropout to
-    # -i_retract, and good readings do not clear the latch.
+        assert math.isfinite(coasted[-1]) and abs(coasted[-1]) <= device.i_max
+    # Holding still, the prediction stays put: the law's current is the one that held it.
+    assert abs(coasted[-1] - currents[-1]) <= 1e-3 * device.i_max
+    hold = hold_current(device, currents, readings, 1e-6)
+    assert hold != 0.0
+    forces, safe = [], []
+    for k in range(n - n_coast):
+        forces.append(fw.force_eslkf())
+        safe.append(fw.step(math.nan, 1e-6))
+        assert fw.status() & STATUS_MEAS_REJECTED and not fw.status() & STATUS_FAULT, k
+    # Latched: the safe state goes on, and good readings do not clear the latch.
     n_ramp = round(device.retract_ramp / device.Ts)
-    forces = [fw.force_eslkf()]  # the ES-LKF's force held before each latched sample
-    latched = [fw.step(math.nan, 3e-6)]
+    forces.append(fw.force_eslkf())
+    safe.append(fw.step(math.nan, 3e-6))
     assert fw.status() & STATUS_FAULT
     for k in range(n_ramp + 20):
         forces.append(fw.force_eslkf())
-        latched.append(fw.step(live(1e-6, k), 3e-6))
+        safe.append(fw.step(live(1e-6, k), 3e-6))
         assert fw.status() & STATUS_FAULT, k
-    hold = hold_current(device, currents, readings, 1e-6)
-    assert hold != 0.0
-    tol = 1e-6 * device.i_max if real == "float" else 1e-12
-    np.testing.assert_allclose(latched, safe_currents(device, hold, forces), rtol=0, atol=tol)
+    np.testing.assert_allclose(safe, safe_currents(device, hold, forces), rtol=0, atol=tol)
     for f in (fw.position_estimate, fw.virtual_input, fw.force_estimate):
         assert math.isfinite(f())
     fw.init(1e-6)

@@ -207,7 +207,9 @@ def test_not_armed_below_half_F_max(default_device):
     runs = []
     for c in (ReferenceController(dev), ReferenceController(dev, limit=False)):
         plant = Indenter(dev, None, x0=dev.x_u)
-        x_ref = np.where(np.arange(1500) < 800, dev.x_u + 200e-6, dev.x_u)
+        # At rest first (the re-acquisition after init ends), then the step.
+        k = np.arange(1600)
+        x_ref = np.where((k >= 100) & (k < 900), dev.x_u + 200e-6, dev.x_u)
         runs.append(run_closed_loop(c, plant, x_ref, camera=Camera(seed=0), Ts=dev.Ts))
     assert np.array_equal(runs[0]["i"], runs[1]["i"])
     assert not np.any(runs[0]["status"] & LIMITED) and np.any(runs[0]["status"] & 1)

@@ -89,9 +89,9 @@ def test_a_missing_required_option_with_an_alias_is_a_usage_error(capsys):
 
 def test_cross_help_states_the_budget_the_cross_build_applies():
     text = " ".join(help_of("cross").split())
-    assert f"< {BUDGET['flash']} B flash" in text
-    assert f"< {BUDGET['state']} B RAM" in text
-    assert f"virco_step < {BUDGET['step_stack']} B stack" in text
+    assert f"<= {BUDGET['flash']} B flash" in text
+    assert f"<= {BUDGET['state']} B RAM" in text
+    assert f"virco_step <= {BUDGET['step_stack']} B stack" in text
     assert "KiB" not in text
 
 

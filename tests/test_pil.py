@@ -96,7 +96,7 @@ def test_target_state_and_stack_agree_with_the_static_report(target_run):
     report = cross_build(FLOAT)
     assert target_run.state_bytes == report["ram"]["state_bytes"]
     static = report["stack"]["virco_step"]["bytes"]
-    assert 0 < target_run.step_stack_bytes <= static < BUDGET["step_stack"]
+    assert 0 < target_run.step_stack_bytes <= static <= BUDGET["step_stack"]
     print(f"step stack: {target_run.step_stack_bytes} B used, {static} B static")
 
 

@@ -175,24 +175,30 @@ def test_anti_windup_conditional_integration(dev):
     c = ReferenceController(dev)
     Ts, i_max = dev.Ts, dev.i_max
     # Saturated high, error positive (e*u > 0): q frozen exactly, current at the limit.
+    # After each init one sample at rest ends the re-acquisition (the governed reference
+    # has arrived), so that the law then sees the reference asked for.
     c.init(0.0)
+    c.step(0.0, 0.0)
     c.q = 1e-9
     assert c.step(0.0, 1e-3) == i_max            # u = Kff*1e-3 ~ 13 A > i_max
     assert c.q == 1e-9 and c.status() == 1
     # Saturated low, error negative (e*u > 0): frozen.
     c.init(0.9e-3)
+    c.step(0.9e-3, 0.9e-3)
     c.q = -1e-9
     assert c.step(0.9e-3, -0.1e-3) == -i_max     # u ~ Kff*(-0.1e-3 - 0.9e-3) ~ -13 A
     assert c.q == -1e-9 and c.status() == 1
     # Saturated high by the integrator while the error is negative (e*u < 0): integrates.
     # (|K_i q| <= i_max, so an estimate I_hat = -0.6 A helps it over the limit.)
     c.init(1e-6)
+    c.step(1e-6, 1e-6)
     c.z = [1e-6, 0.0, (-0.6 - c.Kff * 1e-6) * dev.K_e / dev.m, 0.0]
     c.q = 1.5e-5                                # K_i*q = 1.5 A, u = 1.5 + 0.6 = 2.1 A
     assert c.step(1e-6, 0.0) == i_max
     assert c.q == 1.5e-5 + Ts * (0.0 - 1e-6) and c.status() == 1
     # Not saturated: integrates and the status bit clears.
     c.init(0.0)
+    c.step(0.0, 0.0)
     c.q = 0.0
     i = c.step(0.0, 1e-7)
     assert abs(i) < i_max and c.status() == 0
@@ -201,7 +207,8 @@ def test_anti_windup_conditional_integration(dev):
 
 def test_run_matches_step_by_step(dev):
     rng = np.random.default_rng(1)
-    xm = 1e-6 * rng.standard_normal(300)
+    # Readings within reseed_jump of each other (a camera in spec): no re-seeds on the way.
+    xm = 0.1e-6 * rng.standard_normal(300)
     xr = np.linspace(0, 1e-5, 300)
     xr[100:110] = 1e-3                          # drive saturation for a while
     a, b = ReferenceController(dev), ReferenceController(dev)

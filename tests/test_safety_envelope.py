@@ -44,6 +44,7 @@ def test_frozen_reading_is_flagged_at_the_detectors_threshold(make_firmware, rea
     # The frozen reading itself is one more change (interval 1).
     threshold = freeze_threshold(device, expected_mean(device, [1] * (n_live + 1)))
     frozen_at = None
+    # A noisy camera (its reading changed every frame): judged frozen by its length alone.
     for k in range(400):
         fw.step(live(1e-6, n_live), 1e-6)  # the same reading from now on
         if fw.status() & STATUS_FROZEN and frozen_at is None:
@@ -69,9 +70,56 @@ def test_a_reading_that_never_changed_since_init_is_not_frozen(make_firmware, re
     for k in range(2000):
         assert abs(fw.step(2e-6, 2e-6)) < 1e-9 and fw.status() == 0, k
     fw.step(2.05e-6, 2e-6)
-    frozen = [bool(fw.step(2.05e-6, 2e-6) is not None and fw.status() & STATUS_FROZEN)
-              for _ in range(400)]
+    # Held still, the changed reading is still a live camera's; once the reference moves
+    # away, the run is judged frozen.
+    frozen = [bool(fw.step(2.05e-6, 2e-6 - 1e-8 * k) is not None
+                   and fw.status() & STATUS_FROZEN) for k in range(400)]
     assert any(frozen) and not frozen[0]
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+@pytest.mark.parametrize("fraction", [0.0, 0.9, 0.99, 1.01, 1.1, 3.0])
+def test_a_quiet_run_is_judged_frozen_by_its_length_only_once_the_reference_has_moved(
+        make_firmware, real, fraction):
+    """A quiet camera on a still indenter is not a frozen camera: a run of identical readings
+    of a camera whose reading changed every 10 frames (its mean interval above
+    freeze_quiet_mean), as long as you like, is judged frozen by its length only once the law's
+    reference has moved further than freeze_ref_move since the reading last changed (here away
+    from the oocyte, so that the push detector stays out of it). Both sides of the threshold."""
+    device, fw = make_firmware(real=real)
+    assert 10 * device.Ts > device.freeze_quiet_mean
+    fw.init(1e-6)
+    for k in range(1000):
+        fw.step(1e-6 + 1e-9 * ((k // 10) % 2), 1e-6)
+    last = 1e-6 + 1e-9 * ((999 // 10) % 2)
+    move = fraction * device.freeze_ref_move
+    n_ramp = 20
+    statuses = []
+    for k in range(3000):
+        fw.step(last, 1e-6 - move * min(k + 1, n_ramp) / n_ramp)
+        statuses.append(fw.status())
+    frozen = np.array(statuses) & STATUS_FROZEN
+    if fraction > 1.0:
+        assert np.any(frozen)
+    else:
+        assert not np.any(np.array(statuses) & (STATUS_FROZEN | STATUS_FAULT))
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_a_noisy_cameras_run_is_frozen_by_its_length_with_the_reference_still(make_firmware,
+                                                                               real):
+    """A camera whose reading changed every frame (mean interval below freeze_quiet_mean):
+    a long run is improbable for it alive, so it is judged frozen at the threshold without
+    any move of the reference."""
+    device, fw = make_firmware(real=real)
+    n_live = 300
+    settle(fw, n_live, 1e-6)
+    threshold = freeze_threshold(device, expected_mean(device, [1] * (n_live + 1)))
+    frozen = []
+    for _ in range(400):
+        fw.step(live(1e-6, n_live), 1e-6)
+        frozen.append(bool(fw.status() & STATUS_FROZEN))
+    assert frozen.index(True) == math.ceil(threshold)
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
@@ -115,7 +163,8 @@ def test_a_run_along_which_the_current_grows_is_frozen_before_its_length_would_b
     freeze_min_run on, the first sample whose current exceeds the current of the last change
     by more than freeze_force/K_e is frozen (long before the run's length would be), and the
     safe state follows from the next sample."""
-    device, fw = make_firmware(real=real)
+    # The reference-move rule set out of the way (a move of 100 µm), to see the push alone.
+    device, fw = make_firmware(real=real, freeze_ref_move=1e-4)
     currents, statuses, readings, forces, k_c, mean = _quiet_then_frozen(fw, device,
                                                                          speed=20e-6)
     push = device.freeze_force / device.K_e
@@ -133,13 +182,29 @@ def test_a_run_along_which_the_current_grows_is_frozen_before_its_length_would_b
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
-def test_a_run_along_which_the_current_falls_is_frozen_by_its_length_only(make_firmware, real):
+@pytest.mark.parametrize("speed", [-20e-6, -2e-6])
+def test_a_run_along_which_the_current_falls_is_frozen_by_the_references_move(
+        make_firmware, real, speed):
     """The reference ramps the other way, so the current falls along the frozen run (as it does
-    while a viscoelastic oocyte held still relaxes): only the run's length judges it frozen."""
+    while a viscoelastic oocyte held still relaxes) and the push detector stays out of it; the
+    camera is quiet (a reading changing every 10 frames), so its run's length alone judges
+    nothing: the run is frozen at the first sample at least freeze_min_run into it at which
+    the reference has moved more than freeze_ref_move since the reading last changed."""
     device, fw = make_firmware(real=real)
-    currents, statuses, _, _, k_c, mean = _quiet_then_frozen(fw, device, speed=-20e-6)
+    currents, statuses, _, _, k_c, mean = _quiet_then_frozen(fw, device, speed=speed)
+    assert mean * device.Ts > device.freeze_quiet_mean
     frozen = np.flatnonzero(statuses & STATUS_FROZEN)
-    assert frozen[0] - k_c == math.ceil(freeze_threshold(device, mean))
+    n_live = 1000
+    refs = [1e-6 + speed * device.Ts * (k - n_live + 1) if k >= n_live else 1e-6
+            for k in range(len(currents))]
+    # The firmware's arithmetic in its real type (x_u = 0): r = x_ref / x_scale.
+    t = np.float32 if real == "float" else np.float64
+    scaled = [t(t(r) * t(1e6)) for r in refs]
+    move = t(device.freeze_ref_move / 1e-6)
+    want = next(k for k in range(k_c + 1, len(refs))
+                if k - k_c >= device.freeze_min_run / device.Ts
+                and abs(t(scaled[k] - scaled[k_c])) > move)
+    assert frozen[0] == want
     assert np.max(currents[k_c + 1:frozen[0] + 1] - currents[k_c]) < 0.0
 
 
@@ -213,7 +278,7 @@ def camera_fault_inputs(x_u: float, n: int = 2500, seed: int = 11):
     rng = np.random.default_rng(seed)
     x = x_u + 4e-6 * np.sin(np.arange(n) / 300)
     x_meas = 0.05e-6 * np.floor((x + rng.normal(0.0, 0.02e-6, n)) / 0.05e-6 + 0.5)
-    x_meas[400:600] = x_meas[399]        # frozen for 200 ms
+    x_meas[100:300] = x_meas[99]         # frozen for 200 ms while the reference moves
     x_meas[900:950] = np.nan             # a 50 ms dropout
     x_meas[1200:1230] = np.nan           # a dropout after which the camera reads 20 µm away
     x_meas[1230:1600] += 20e-6

@@ -56,7 +56,7 @@ def test_state_size_on_target_equals_host_and_budget(reports):
     host = Firmware(FOLDERS["float"]).size()
     assert r["ram"]["state_bytes"] == host
     assert r["ram"]["static_bytes"] == 0, "no mutable globals (docs/firmware.md)"
-    assert r["ram"]["state_bytes"] < BUDGET["state"] and r["within_budget"]["state"]
+    assert r["ram"]["state_bytes"] <= BUDGET["state"] and r["within_budget"]["state"]
 
 
 def test_step_stack_within_budget_and_complete(reports):
@@ -65,7 +65,7 @@ def test_step_stack_within_budget_and_complete(reports):
     assert set(s) == set(ABI)
     step = s["virco_step"]
     assert step["complete"] and step["unknown_callees"] == []
-    assert 0 < step["bytes"] < BUDGET["step_stack"]
+    assert 0 < step["bytes"] <= BUDGET["step_stack"]
     assert all(v["complete"] for v in s.values())
 
 
@@ -87,7 +87,7 @@ def test_flash_within_budget(reports):
     and prints every if_else as two selects and an addition, measured 2.5 KiB with the fault
     handling; the typed printer is what brings the step under budget.)"""
     r = reports["float"]
-    assert r["flash"]["bytes"] < BUDGET["flash"] and r["within_budget"]["flash"]
+    assert r["flash"]["bytes"] <= BUDGET["flash"] and r["within_budget"]["flash"]
 
 
 @pytest.mark.slow

@@ -220,8 +220,8 @@ def _cross_check(float_dir: Path) -> tuple[Check, dict | None]:
     from .harness.runners.target import BUDGET, cross_build, cross_compiler
 
     req = (f"the float folder builds for the Cortex-M4F with the factory flags (warnings are "
-           f"errors) within the budget: flash < {BUDGET['flash']} B, state < {BUDGET['state']} "
-           f"B, virco_step stack < {BUDGET['step_stack']} B")
+           f"errors) within the budget: flash <= {BUDGET['flash']} B, state <= "
+           f"{BUDGET['state']} B, virco_step stack <= {BUDGET['step_stack']} B")
     if shutil.which(cross_compiler()) is None:
         return Check("cross_build", "skipped", req, reason=f"{cross_compiler()} not found on "
                      f"PATH (apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)"), None

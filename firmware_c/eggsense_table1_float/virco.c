@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 25f4022f9bba335857e1917c00814593a311d50dc03b2288b8cc79e1d21fcbf0
+ * design.json SHA-256: 0150b2988e4df55a63e4b49ee3016d7d3bd2d2013dd11563b8e6c6d49c1dae4a
  * Real type: float
  *
  * Parameters (SI units):
@@ -34,13 +34,17 @@
  *     max_jump = 5e-06
  *     max_rejected = 10
  *     max_dropout = 0.2
+ *     reseed_jump = 1e-06
+ *     max_coast = 0.05
  *     reseed_frames = 5
  *     freeze_min_run = 0.03
- *     freeze_factor = 5.0
+ *     freeze_factor = 15.0
  *     freeze_mean_max = 0.025
  *     freeze_memory = 8.0
  *     freeze_mean_start = 0.005
- *     freeze_force = 6e-09
+ *     freeze_force = 1.5e-08
+ *     freeze_quiet_mean = 0.002
+ *     freeze_ref_move = 3e-07
  *   [certificate]
  *     K_Oo_min = 0.0
  *     K_Oo_max = 0.05
@@ -59,11 +63,14 @@
  *     retract_ramp = 0.2
  *     F_free   = 2e-08
  *     hold_tau = 0.02
+ *     reacquire_speed = 0.0001
+ *     reacquire_tau = 0.3
+ *     limit_hysteresis = 0.1
  */
 #include "virco.h"
 
 /* Parameter table of the numeric core, printed to round-trip exactly in float. */
-static const virco_real_t virco_p[80] = {
+static const virco_real_t virco_p[96] = {
     0.529804587f, /* [0] Ad_00: discrete observer matrix on the scaled state, row 0 column 0 */
     0.103490882f, /* [1] Ad_01: discrete observer matrix on the scaled state, row 0 column 1 */
     0.00804456696f, /* [2] Ad_02: discrete observer matrix on the scaled state, row 0 column 2 */
@@ -101,60 +108,79 @@ static const virco_real_t virco_p[80] = {
     1.56799999e-07f, /* [34] cF_02: force estimate per scaled state [N], row 0 column 2 */
     -0.00100000005f, /* [35] x_min: lower edge of the field of view [m] */
     0.00100000005f, /* [36] x_max: upper edge of the field of view [m] */
-    5.0f, /* [37] max_jump_s: largest plausible |reading - prediction| and |reading - previous| [µm] */
-    28.5714283f, /* [38] qs_max: integrator bound i_max/(K_i x_scale) [µm s] */
-    30.0f, /* [39] freeze_min_n: shortest frozen run of identical readings [samples] */
-    5.0f, /* [40] freeze_factor: frozen run per mean interval between changes */
-    25.0f, /* [41] freeze_mean_max_n: largest mean interval counted [samples] */
-    5.0f, /* [42] freeze_mean_start_n: mean interval between changes assumed at init [samples] */
-    0.0160857905f, /* [43] freeze_push_i: growth of the current over a run of identical readings judged frozen, freeze_force/K_e [A] */
-    0.125f, /* [44] freeze_alpha: weight of the newest interval in the running mean */
-    -0.0318877548f, /* [45] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
-    0.00499999989f, /* [46] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
-    -0.0500000007f, /* [47] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */
-    0.0500000007f, /* [48] hold_beta: weight per sample of the newest current in the hold current, Ts/hold_tau */
-    20.0f, /* [49] hold_n: samples after which the newest current is the whole hold current, hold_tau/Ts */
-    -0.747674406f, /* [50] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
-    20.0f, /* [51] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
-    0.534992218f, /* [52] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
-    -1000.0f, /* [53] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
-    -18.6918602f, /* [54] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
-    1.00006104f, /* [55] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
-    0.0575621799f, /* [56] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
-    0.00166678021f, /* [57] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
-    3.21514017e-05f, /* [58] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
-    -0.154000521f, /* [59] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
-    0.0021066987f, /* [60] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
-    0.990952551f, /* [61] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
-    0.0575621799f, /* [62] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
-    0.00166678021f, /* [63] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
-    -0.180615127f, /* [64] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
-    1.0f, /* [65] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
-    0.0578247495f, /* [66] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
-    -0.147593364f, /* [67] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
-    1.0f, /* [68] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
-    -0.0538132042f, /* [69] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
-    1.0f, /* [70] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
-    -0.143763587f, /* [71] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
-    0.0232417956f, /* [72] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
-    0.154000521f, /* [73] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
-    0.802654386f, /* [74] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
-    0.180615127f, /* [75] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
-    0.147593364f, /* [76] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
-    0.0538132042f, /* [77] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
-    0.143763587f, /* [78] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
-    2.67496123e-08f /* [79] F_scale_e: ES-LKF force per scaled state es3 [N] */
+    1.0f, /* [37] reseed_jump_s: a used reading further than this from the prediction re-seeds the observer [µm] */
+    5.0f, /* [38] max_jump_s: largest plausible |reading - prediction| and |reading - previous| [µm] */
+    28.5714283f, /* [39] qs_max: integrator bound i_max/(K_i x_scale) [µm s] */
+    30.0f, /* [40] freeze_min_n: shortest frozen run of identical readings [samples] */
+    15.0f, /* [41] freeze_factor: frozen run per mean interval between changes */
+    25.0f, /* [42] freeze_mean_max_n: largest mean interval counted [samples] */
+    5.0f, /* [43] freeze_mean_start_n: mean interval between changes assumed at init [samples] */
+    0.040214479f, /* [44] freeze_push_i: growth of the current over a run of identical readings judged frozen, freeze_force/K_e [A] */
+    0.125f, /* [45] freeze_alpha: weight of the newest interval in the running mean */
+    -0.0318877548f, /* [46] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
+    2.0f, /* [47] freeze_quiet_n: mean interval between changes from which the camera is quiet [samples] */
+    0.300000012f, /* [48] freeze_ref_move_s: the law's reference moved this far since the reading last changed before a run is judged frozen by its length [µm] */
+    0.00499999989f, /* [49] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
+    -0.0500000007f, /* [50] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */
+    0.0500000007f, /* [51] hold_beta: weight per sample of the newest current in the hold current, Ts/hold_tau */
+    20.0f, /* [52] hold_n: samples after which the newest current is the whole hold current, hold_tau/Ts */
+    0.100000001f, /* [53] reacquire_step_s: largest step of the governed reference per sample, reacquire_speed*Ts [µm] */
+    0.00333333341f, /* [54] reacquire_rate: fraction of the way to the host's reference per sample, Ts/reacquire_tau */
+    -1000.0f, /* [55] view_lo_s: lower edge of the field of view, (x_min - x_u)/x_scale [µm] */
+    1000.0f, /* [56] view_hi_s: upper edge of the field of view, (x_max - x_u)/x_scale [µm] */
+    2000.0f, /* [57] view_width_s: width of the field of view, the re-acquisition offset's bound [µm] */
+    14285.7139f, /* [58] zs_bound_1: bound of |zs1|: the speed that crosses the field of view in one sample */
+    102040.812f, /* [59] zs_bound_2: bound of |zs2|: the acceleration that reaches that speed in one sample */
+    728863.0f, /* [60] zs_bound_3: bound of |zs3|: the acceleration's rate that reaches it in one sample */
+    34587.2656f, /* [61] es_bound_1: bound of |es1|: the speed that crosses the field of view in one sample */
+    598139.5f, /* [62] es_bound_2: bound of |es2|: the mass times the acceleration bound */
+    10344005.0f, /* [63] es_bound_3: bound of |es3|: the mass times the acceleration's rate bound */
+    -0.747674406f, /* [64] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
+    20.0f, /* [65] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
+    0.534992218f, /* [66] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
+    -1000.0f, /* [67] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
+    -18.6918602f, /* [68] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
+    2.0f, /* [69] limit_hyst_s: limit_hysteresis*F_max/(K_limit x_scale): LIMITED is released once the reference is this far below the cap [um] */
+    -14.9534874f, /* [70] release_s: es3 below which LIMITED is released: a force of (1/2 - limit_hysteresis) F_max on the oocyte */
+    1.00006104f, /* [71] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
+    0.0575621799f, /* [72] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
+    0.00166678021f, /* [73] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
+    3.21514017e-05f, /* [74] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
+    -0.154000521f, /* [75] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
+    0.0021066987f, /* [76] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
+    0.990952551f, /* [77] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
+    0.0575621799f, /* [78] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
+    0.00166678021f, /* [79] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
+    -0.180615127f, /* [80] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
+    1.0f, /* [81] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
+    0.0578247495f, /* [82] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
+    -0.147593364f, /* [83] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
+    1.0f, /* [84] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
+    -0.0538132042f, /* [85] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
+    1.0f, /* [86] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
+    -0.143763587f, /* [87] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
+    0.0232417956f, /* [88] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
+    0.154000521f, /* [89] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
+    0.802654386f, /* [90] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
+    0.180615127f, /* [91] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
+    0.147593364f, /* [92] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
+    0.0538132042f, /* [93] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
+    0.143763587f, /* [94] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
+    2.67496123e-08f /* [95] F_scale_e: ES-LKF force per scaled state es3 [N] */
 };
 
 /* Integer table of the numeric core: the limits of the counts. */
-static const int32_t virco_ip[7] = {
+static const int32_t virco_ip[10] = {
     200, /* [0] max_dropout_n: samples without a used reading coasted through */
     5, /* [1] reseed_frames: consistent returning readings that re-seed the observer */
     4, /* [2] reseed_frames_1: reseed_frames minus 1 */
-    9, /* [3] max_rejected_1: self-inconsistent readings in a row that latch the fault, minus 1 */
-    156, /* [4] run_max: largest run of identical readings counted */
-    -16777216, /* [5] run_start: run of identical readings at init */
-    200 /* [6] retract_ramp_n: samples of the safe state's ramp */
+    50, /* [3] max_coast_n: samples without a used reading coasted on the prediction before the safe state */
+    205, /* [4] latch_n: samples without a used reading that latch the fault while returning readings are being confirmed: max_dropout_n + reseed_frames */
+    9, /* [5] max_rejected_1: self-inconsistent readings in a row that latch the fault, minus 1 */
+    406, /* [6] run_max: largest run of identical readings counted */
+    405, /* [7] run_max_1: largest run of identical readings not judged frozen */
+    -16777216, /* [8] run_start: run of identical readings at init */
+    200 /* [9] retract_ramp_n: samples of the safe state's ramp */
 };
 
 /* ---- Numeric core: generated by CasADi 3.8.2, inlined into this unit. ---- */
@@ -162,7 +188,7 @@ static const int32_t virco_ip[7] = {
  * codegen/sx_printer.py: truth values as int, if_else as one select, literals in float,
  * every output stored after every input is read (so the state is updated in place), the
  * integer state and the status word computed as int and stored as int32_t to ires. */
-/* virco_core_step: (xs[15], ns[6] (integer, iarg[0]), x_meas[1], x_ref[1], p[80], ip[7] (integer, iarg[1])) -> (i[1], ns_next[6] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[10]): the 416 SX instructions
+/* virco_core_step: (xs[17], ns[8] (integer, iarg[0]), x_meas[1], x_ref[1], p[96], ip[10] (integer, iarg[1])) -> (i[1], ns_next[8] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[12]): the 522 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -173,42 +199,55 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_24 = arg[3][24];
   const virco_real_t p_25 = arg[3][25];
   const virco_real_t xs_6 = arg[0][6];
-  const virco_real_t p_39 = arg[3][39];
-  const virco_real_t p_40 = arg[3][40];
-  const virco_real_t xs_7 = arg[0][7];
-  const virco_real_t p_41 = arg[3][41];
+  const int32_t ip_6 = iarg[1][6];
   const int32_t ns_0 = iarg[0][0];
-  const virco_real_t p_43 = arg[3][43];
-  const virco_real_t p_29 = arg[3][29];
-  const virco_real_t p_27 = arg[3][27];
-  const virco_real_t xs_12 = arg[0][12];
-  const virco_real_t p_54 = arg[3][54];
-  const virco_real_t xs_0 = arg[0][0];
-  const virco_real_t p_51 = arg[3][51];
-  const virco_real_t p_52 = arg[3][52];
+  const virco_real_t p_40 = arg[3][40];
+  const virco_real_t p_41 = arg[3][41];
+  const virco_real_t xs_7 = arg[0][7];
+  const virco_real_t p_42 = arg[3][42];
+  const virco_real_t p_47 = arg[3][47];
+  const virco_real_t p_48 = arg[3][48];
+  const int32_t ns_6 = iarg[0][6];
   const virco_real_t x_ref_0 = arg[2][0];
   const int32_t ns_1 = iarg[0][1];
   const virco_real_t xs_5 = arg[0][5];
-  const virco_real_t p_53 = arg[3][53];
+  const virco_real_t xs_10 = arg[0][10];
+  const virco_real_t xs_11 = arg[0][11];
+  const virco_real_t p_44 = arg[3][44];
+  const virco_real_t p_29 = arg[3][29];
+  const virco_real_t p_27 = arg[3][27];
+  const virco_real_t xs_14 = arg[0][14];
+  const virco_real_t p_68 = arg[3][68];
+  const virco_real_t xs_0 = arg[0][0];
+  const virco_real_t p_65 = arg[3][65];
+  const virco_real_t p_66 = arg[3][66];
+  const virco_real_t p_67 = arg[3][67];
   const virco_real_t p_28 = arg[3][28];
   const virco_real_t xs_4 = arg[0][4];
   const virco_real_t p_31 = arg[3][31];
   const virco_real_t xs_2 = arg[0][2];
   const virco_real_t xs_9 = arg[0][9];
+  const virco_real_t p_38 = arg[3][38];
   const virco_real_t p_37 = arg[3][37];
   const int32_t ip_2 = iarg[1][2];
   const int32_t ns_2 = iarg[0][2];
   const int32_t ip_0 = iarg[1][0];
-  const int32_t ip_3 = iarg[1][3];
-  const int32_t ns_3 = iarg[0][3];
-  const virco_real_t xs_8 = arg[0][8];
-  const virco_real_t p_47 = arg[3][47];
-  const int32_t ip_6 = iarg[1][6];
-  const int32_t ns_5 = iarg[0][5];
-  const virco_real_t p_46 = arg[3][46];
   const int32_t ip_4 = iarg[1][4];
-  const int32_t ip_1 = iarg[1][1];
+  const int32_t ip_5 = iarg[1][5];
+  const int32_t ns_3 = iarg[0][3];
+  const int32_t ip_3 = iarg[1][3];
+  const virco_real_t xs_8 = arg[0][8];
   const virco_real_t p_50 = arg[3][50];
+  const int32_t ip_9 = iarg[1][9];
+  const int32_t ns_5 = iarg[0][5];
+  const virco_real_t p_49 = arg[3][49];
+  const int32_t ip_7 = iarg[1][7];
+  const int32_t ip_1 = iarg[1][1];
+  const virco_real_t p_64 = arg[3][64];
+  const virco_real_t p_53 = arg[3][53];
+  const int32_t ns_7 = iarg[0][7];
+  const virco_real_t p_70 = arg[3][70];
+  const virco_real_t p_69 = arg[3][69];
   const virco_real_t p_0 = arg[3][0];
   const virco_real_t p_1 = arg[3][1];
   const virco_real_t xs_1 = arg[0][1];
@@ -229,194 +268,220 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_11 = arg[3][11];
   const virco_real_t p_20 = arg[3][20];
   const virco_real_t p_21 = arg[3][21];
-  const virco_real_t p_45 = arg[3][45];
+  const virco_real_t p_46 = arg[3][46];
   const virco_real_t p_12 = arg[3][12];
   const virco_real_t p_13 = arg[3][13];
   const virco_real_t p_14 = arg[3][14];
   const virco_real_t p_15 = arg[3][15];
   const virco_real_t p_22 = arg[3][22];
   const virco_real_t p_23 = arg[3][23];
-  const virco_real_t p_38 = arg[3][38];
+  const virco_real_t p_39 = arg[3][39];
   const virco_real_t p_30 = arg[3][30];
-  const virco_real_t p_44 = arg[3][44];
-  const virco_real_t p_48 = arg[3][48];
-  const virco_real_t p_49 = arg[3][49];
-  const virco_real_t t24 = (xs_7 < p_41) ? xs_7 : p_41;
-  const int t47 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
-  const int t49 = 0 < ns_1;
-  const virco_real_t t52 = x_ref_0 - p_24;
-  const virco_real_t t58 = (t47 && (!t49)) ? (t52 * p_25) : xs_5;
-  const virco_real_t t40 = xs_0 + p_51;
-  const virco_real_t t42 = p_52 * xs_12;
-  const virco_real_t t43 = t40 + t42;
-  const int t60 = (xs_12 <= p_54) && (t43 < t58);
-  const virco_real_t t70 = t60 ? ((t43 < p_53) ? p_53 : t43) : t58;
-  const virco_real_t t71 = p_27 * t70;
-  const virco_real_t t74 = p_28 * xs_4;
-  const virco_real_t t75 = t71 + t74;
-  const virco_real_t t76 = p_27 * xs_0;
-  const virco_real_t t79 = p_31 * xs_2;
-  const virco_real_t t80 = t76 + t79;
-  const virco_real_t t81 = t75 - t80;
-  const virco_real_t t85 = -p_29;
-  const int t86 = t81 < t85;
-  const int t82 = p_29 < t81;
-  const virco_real_t t92 = t82 ? p_29 : (t86 ? t85 : t81);
+  const virco_real_t p_45 = arg[3][45];
+  const virco_real_t p_51 = arg[3][51];
+  const virco_real_t p_52 = arg[3][52];
+  const virco_real_t p_54 = arg[3][54];
+  const virco_real_t t27 = (xs_7 < p_42) ? xs_7 : p_42;
+  const int t44 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
+  const int t46 = 0 < ns_1;
+  const int t47 = !t46;
+  const virco_real_t t49 = x_ref_0 - p_24;
+  const virco_real_t t55 = (t44 && t47) ? (t49 * p_25) : xs_5;
+  const int t40 = 0 < ns_6;
+  const virco_real_t t61 = t40 ? (t55 + xs_10) : t55;
+  const virco_real_t t77 = xs_0 + p_65;
+  const virco_real_t t79 = p_66 * xs_14;
+  const virco_real_t t80 = t77 + t79;
+  const int t82 = (xs_14 <= p_68) && (t80 < t61);
+  const virco_real_t t92 = t82 ? ((t80 < p_67) ? p_67 : t80) : t61;
+  const virco_real_t t93 = p_27 * t92;
+  const virco_real_t t96 = p_28 * xs_4;
+  const virco_real_t t97 = t93 + t96;
+  const virco_real_t t98 = p_27 * xs_0;
+  const virco_real_t t101 = p_31 * xs_2;
+  const virco_real_t t102 = t98 + t101;
+  const virco_real_t t103 = t97 - t102;
+  const virco_real_t t107 = -p_29;
+  const int t108 = t103 < t107;
+  const int t104 = p_29 < t103;
+  const virco_real_t t114 = t104 ? p_29 : (t108 ? t107 : t103);
   const int t8 = (p_35 <= x_meas_0) && (x_meas_0 <= p_36);
   const virco_real_t t10 = x_meas_0 - p_24;
   const virco_real_t t12 = t10 * p_25;
-  const virco_real_t t111 = t12 - xs_6;
-  const virco_real_t t114 = -t111;
-  const int t116 = (t8 && (t111 <= p_37)) && (t114 <= p_37);
-  const int t124 = t116 ? (ip_2 <= ns_2) : (ip_2 <= 0);
-  const int t145 = ip_6 <= ns_5;
-  const virco_real_t t149 = t145 ? ((virco_real_t)ip_6) : ((virco_real_t)ns_5);
+  const virco_real_t t139 = t12 - xs_6;
+  const virco_real_t t142 = -t139;
+  const int t144 = (t8 && (t139 <= p_38)) && (t142 <= p_38);
+  const int t152 = t144 ? (ip_2 <= ns_2) : (ip_2 <= 0);
+  const int t184 = ip_9 <= ns_5;
+  const virco_real_t t188 = t184 ? ((virco_real_t)ip_9) : ((virco_real_t)ns_5);
   const int t15 = t8 && (t12 == xs_6);
-  const virco_real_t t25 = p_40 * t24;
-  const virco_real_t t26 = p_39 + t25;
-  const virco_real_t t29 = ((virco_real_t)ns_0) + 1.0f;
-  const virco_real_t t94 = t92 - xs_9;
-  const int t98 = t15 && ((t26 <= t29) || ((p_39 <= t29) && (p_43 < t94)));
-  const int t100 = t8 && (!t98);
-  const virco_real_t t101 = t12 - xs_0;
-  const virco_real_t t105 = -t101;
-  const int t107 = (t100 && (t101 <= p_37)) && (t105 <= p_37);
-  const int t125 = ((t49 && t100) && (!t107)) && t124;
-  const int t127 = !(t107 || t125);
-  const int t121 = !t116;
-  const int t134 = ip_3 <= ns_3;
-  const int t137 = (0 < ns_4) || ((t127 && (ip_0 <= ns_1)) || ((t8 && t121) && t134));
-  const int t139 = t137 || (t26 <= ((virco_real_t)ns_0));
-  const virco_real_t t142 = p_47 - xs_8;
-  const virco_real_t t151 = t149 * p_46;
-  const virco_real_t t152 = t142 * t151;
-  const virco_real_t t157 = t139 ? (xs_8 + t152) : t92;
-  const virco_real_t t252 = t107 ? t12 : xs_0;
-  const virco_real_t t235 = p_0 * xs_0;
-  const virco_real_t t238 = p_1 * xs_1;
-  const virco_real_t t239 = t235 + t238;
-  const virco_real_t t241 = p_2 * xs_2;
-  const virco_real_t t242 = t239 + t241;
-  const virco_real_t t245 = p_3 * xs_3;
-  const virco_real_t t246 = t242 + t245;
-  const virco_real_t t248 = p_16 * t157;
-  const virco_real_t t253 = p_17 * t252;
-  const virco_real_t t254 = t248 + t253;
-  const virco_real_t t255 = t246 + t254;
-  const virco_real_t t257 = t125 ? t12 : t255;
-  const virco_real_t t276 = p_8 * xs_0;
-  const virco_real_t t278 = p_9 * xs_1;
-  const virco_real_t t279 = t276 + t278;
-  const virco_real_t t281 = p_10 * xs_2;
-  const virco_real_t t282 = t279 + t281;
-  const virco_real_t t284 = p_11 * xs_3;
-  const virco_real_t t285 = t282 + t284;
-  const virco_real_t t287 = p_20 * t157;
-  const virco_real_t t289 = p_21 * t252;
-  const virco_real_t t290 = t287 + t289;
-  const virco_real_t t291 = t285 + t290;
-  const virco_real_t t293 = t12 - t255;
-  const virco_real_t t294 = p_45 * t293;
-  const virco_real_t t298 = t125 ? (t291 + t294) : t291;
-  const virco_real_t t300 = p_12 * xs_0;
-  const virco_real_t t302 = p_13 * xs_1;
-  const virco_real_t t303 = t300 + t302;
-  const virco_real_t t305 = p_14 * xs_2;
-  const virco_real_t t306 = t303 + t305;
-  const virco_real_t t308 = p_15 * xs_3;
-  const virco_real_t t309 = t306 + t308;
-  const virco_real_t t311 = p_22 * t157;
-  const virco_real_t t313 = p_23 * t252;
-  const virco_real_t t314 = t311 + t313;
-  const virco_real_t t316 = t107 ? (t309 + t314) : 0.0f;
-  const virco_real_t t317 = t70 - xs_0;
-  const virco_real_t t326 = p_30 * t317;
-  const virco_real_t t327 = xs_4 + t326;
-  const virco_real_t t331 = -p_38;
-  const int t155 = !t139;
-  const int t205 = t155 && (t82 || t86);
-  const virco_real_t t318 = t317 * t81;
-  const virco_real_t t340 = (t139 || (t205 && (0.0f < t318))) ? xs_4 : ((p_38 < t327) ? p_38 : ((t327 < t331) ? t331 : t327));
-  const virco_real_t t343 = t8 ? t12 : xs_6;
-  const int t345 = t8 && (!t15);
-  const int t347 = t345 && (0 <= ns_0);
-  const virco_real_t t349 = t29 - xs_7;
-  const virco_real_t t350 = p_44 * t349;
-  const virco_real_t t355 = t347 ? (xs_7 + t350) : xs_7;
-  const virco_real_t t363 = (t29 < p_49) ? t29 : p_49;
-  const virco_real_t t364 = p_48 * t363;
-  const virco_real_t t365 = t157 - xs_8;
-  const virco_real_t t366 = t364 * t365;
-  const virco_real_t t371 = (t347 && t155) ? (xs_8 + t366) : xs_8;
-  const virco_real_t t375 = t345 ? t157 : xs_9;
-  res[0][0] = t157;
-  const int i29 = ns_0 + 1;
-  const int i161 = t98 ? ip_4 : i29;
-  const int i162 = t15 ? i161 : 0;
-  const int i166 = t8 ? i162 : ns_0;
-  ires[0][0] = (int32_t)(i166);
-  const int i170 = ns_1 + 1;
-  const int i172 = (ip_0 < ns_1) ? ns_1 : i170;
-  const int i173 = t127 ? i172 : 0;
-  ires[0][1] = (int32_t)(i173);
-  const int i178 = ns_2 + 1;
-  const int i180 = (ip_1 <= ns_2) ? ip_1 : i178;
-  const int i183 = t116 ? i180 : 1;
-  const int i184 = t100 ? i183 : 0;
-  ires[0][2] = (int32_t)(i184);
-  const int i187 = ns_3 + 1;
-  const int i189 = t134 ? ns_3 : i187;
-  const int i190 = t121 ? i189 : 0;
-  const int i193 = t8 ? i190 : ns_3;
-  ires[0][3] = (int32_t)(i193);
-  const int i194 = t137 ? 1 : 0;
-  ires[0][4] = (int32_t)(i194);
-  const int i200 = ns_5 + 1;
-  const int i202 = ((p_50 < xs_12) || t145) ? ip_6 : i200;
-  const int i203 = t139 ? i202 : 0;
-  ires[0][5] = (int32_t)(i203);
-  const int i206 = t205 ? 1 : 0;
-  const int i208 = t127 ? 2 : 0;
-  const int i209 = i206 + i208;
-  const int i212 = (!t47) ? 4 : 0;
-  const int i213 = i209 + i212;
-  const int i215 = t137 ? 8 : 0;
-  const int i216 = i213 + i215;
-  const int i218 = t98 ? 16 : 0;
-  const int i219 = i216 + i218;
-  const int i221 = t125 ? 32 : 0;
-  const int i222 = i219 + i221;
-  const int i225 = (t60 && t155) ? 64 : 0;
-  const int i226 = i222 + i225;
-  ires[1][0] = (int32_t)(i226);
-  const int i229 = t125 ? -1 : 0;
-  const int i231 = t107 ? 1 : i229;
-  ires[2][0] = (int32_t)(i231);
-  res[1][0] = t257;
-  const virco_real_t t259 = p_4 * xs_0;
-  const virco_real_t t261 = p_5 * xs_1;
-  const virco_real_t t262 = t259 + t261;
-  const virco_real_t t264 = p_6 * xs_2;
-  const virco_real_t t265 = t262 + t264;
-  const virco_real_t t267 = p_7 * xs_3;
-  const virco_real_t t268 = t265 + t267;
-  const virco_real_t t270 = p_18 * t157;
-  const virco_real_t t272 = p_19 * t252;
-  const virco_real_t t273 = t270 + t272;
-  const virco_real_t t274 = t268 + t273;
-  res[1][1] = t274;
-  res[1][2] = t298;
-  res[1][3] = t316;
-  res[1][4] = t340;
-  res[1][5] = t58;
-  res[1][6] = t343;
-  res[1][7] = t355;
-  res[1][8] = t371;
-  res[1][9] = t375;
+  const int t18 = ip_6 <= ns_0;
+  const virco_real_t t28 = p_41 * t27;
+  const virco_real_t t29 = p_40 + t28;
+  const virco_real_t t31 = ((virco_real_t)ns_0) + 1.0f;
+  const int t37 = p_40 <= t31;
+  const virco_real_t t63 = t61 - xs_11;
+  const virco_real_t t65 = -t63;
+  const virco_real_t t116 = t114 - xs_9;
+  const int t121 = t15 && ((t18 || ((t29 <= t31) && (xs_7 < p_47))) || ((t37 && ((p_48 < t63) || (p_48 < t65))) || (t37 && (p_44 < t116))));
+  const int t123 = t8 && (!t121);
+  const virco_real_t t124 = t12 - xs_0;
+  const virco_real_t t128 = -t124;
+  const int t130 = (t123 && (t124 <= p_38)) && (t128 <= p_38);
+  const int t135 = (p_37 < t124) || (p_37 < t128);
+  const int t137 = (t130 && t47) && (!t135);
+  const int t156 = ((t46 && t123) && (t130 || t152)) || (t130 && t135);
+  const int t158 = !(t137 || t156);
+  const int t149 = !t144;
+  const int t170 = ip_5 <= ns_3;
+  const int t173 = (0 < ns_4) || ((t158 && (((ip_0 <= ns_1) && (!t123)) || (ip_4 <= ns_1))) || ((t8 && t149) && t170));
+  const int t178 = (t173 || t18) || (t158 && (ip_3 <= ns_1));
+  const virco_real_t t181 = p_50 - xs_8;
+  const virco_real_t t190 = t188 * p_49;
+  const virco_real_t t191 = t181 * t190;
+  const virco_real_t t196 = t178 ? (xs_8 + t191) : t114;
+  const virco_real_t t321 = t137 ? t12 : xs_0;
+  const virco_real_t t304 = p_0 * xs_0;
+  const virco_real_t t307 = p_1 * xs_1;
+  const virco_real_t t308 = t304 + t307;
+  const virco_real_t t310 = p_2 * xs_2;
+  const virco_real_t t311 = t308 + t310;
+  const virco_real_t t314 = p_3 * xs_3;
+  const virco_real_t t315 = t311 + t314;
+  const virco_real_t t317 = p_16 * t196;
+  const virco_real_t t322 = p_17 * t321;
+  const virco_real_t t323 = t317 + t322;
+  const virco_real_t t324 = t315 + t323;
+  const virco_real_t t326 = t156 ? t12 : t324;
+  const virco_real_t t345 = p_8 * xs_0;
+  const virco_real_t t347 = p_9 * xs_1;
+  const virco_real_t t348 = t345 + t347;
+  const virco_real_t t350 = p_10 * xs_2;
+  const virco_real_t t351 = t348 + t350;
+  const virco_real_t t353 = p_11 * xs_3;
+  const virco_real_t t354 = t351 + t353;
+  const virco_real_t t356 = p_20 * t196;
+  const virco_real_t t358 = p_21 * t321;
+  const virco_real_t t359 = t356 + t358;
+  const virco_real_t t360 = t354 + t359;
+  const virco_real_t t362 = t12 - t324;
+  const virco_real_t t363 = p_46 * t362;
+  const virco_real_t t367 = t156 ? (t360 + t363) : t360;
+  const virco_real_t t369 = p_12 * xs_0;
+  const virco_real_t t371 = p_13 * xs_1;
+  const virco_real_t t372 = t369 + t371;
+  const virco_real_t t374 = p_14 * xs_2;
+  const virco_real_t t375 = t372 + t374;
+  const virco_real_t t377 = p_15 * xs_3;
+  const virco_real_t t378 = t375 + t377;
+  const virco_real_t t380 = p_22 * t196;
+  const virco_real_t t382 = p_23 * t321;
+  const virco_real_t t383 = t380 + t382;
+  const virco_real_t t385 = t137 ? (t378 + t383) : 0.0f;
+  const virco_real_t t386 = t92 - xs_0;
+  const virco_real_t t395 = p_30 * t386;
+  const virco_real_t t396 = xs_4 + t395;
+  const virco_real_t t400 = -p_39;
+  const int t194 = !t178;
+  const int t273 = t194 && (t104 || t108);
+  const virco_real_t t387 = t386 * t103;
+  const virco_real_t t409 = (t178 || (t273 && (0.0f < t387))) ? xs_4 : ((p_39 < t396) ? p_39 : ((t396 < t400) ? t400 : t396));
+  const virco_real_t t412 = t8 ? t12 : xs_6;
+  const int t414 = t8 && (!t15);
+  const int t416 = t414 && (0 <= ns_0);
+  const virco_real_t t418 = t31 - xs_7;
+  const virco_real_t t419 = p_45 * t418;
+  const virco_real_t t424 = t416 ? (xs_7 + t419) : xs_7;
+  const virco_real_t t432 = (t31 < p_52) ? t31 : p_52;
+  const virco_real_t t433 = p_51 * t432;
+  const virco_real_t t434 = t196 - xs_8;
+  const virco_real_t t435 = t433 * t434;
+  const virco_real_t t440 = (t416 && t194) ? (xs_8 + t435) : xs_8;
+  const virco_real_t t444 = t414 ? t196 : xs_9;
+  const virco_real_t t450 = xs_10 * p_54;
+  const virco_real_t t454 = -p_53;
+  const virco_real_t t461 = (p_53 < t450) ? p_53 : ((t450 < t454) ? t454 : t450);
+  const virco_real_t t466 = t156 ? (t12 - t55) : (t178 ? (t326 - t55) : (xs_10 - t461));
+  const virco_real_t t469 = t414 ? t61 : xs_11;
+  res[0][0] = t196;
+  const int i31 = ns_0 + 1;
+  const int i203 = (ip_7 <= ns_0) ? ip_7 : i31;
+  const int i205 = t121 ? ip_6 : i203;
+  const int i206 = t15 ? i205 : 0;
+  const int i210 = t8 ? i206 : ns_0;
+  ires[0][0] = (int32_t)(i210);
+  const int i214 = ns_1 + 1;
+  const int i216 = (ip_4 < ns_1) ? ns_1 : i214;
+  const int i217 = t158 ? i216 : 0;
+  ires[0][1] = (int32_t)(i217);
+  const int i222 = ns_2 + 1;
+  const int i224 = (ip_1 <= ns_2) ? ip_1 : i222;
+  const int i227 = t144 ? i224 : 1;
+  const int i228 = t123 ? i227 : 0;
+  ires[0][2] = (int32_t)(i228);
+  const int i231 = ns_3 + 1;
+  const int i233 = t170 ? ns_3 : i231;
+  const int i234 = t149 ? i233 : 0;
+  const int i237 = t8 ? i234 : ns_3;
+  ires[0][3] = (int32_t)(i237);
+  const int i238 = t173 ? 1 : 0;
+  ires[0][4] = (int32_t)(i238);
+  const int i244 = ns_5 + 1;
+  const int i246 = ((p_64 < xs_14) || t184) ? ip_9 : i244;
+  const int i247 = t178 ? i246 : 0;
+  ires[0][5] = (int32_t)(i247);
+  const virco_real_t t253 = -xs_10;
+  const int i258 = (t40 && (!((xs_10 <= p_53) && (t253 <= p_53)))) ? 1 : 0;
+  const int i260 = (t156 || t178) ? 1 : i258;
+  ires[0][6] = (int32_t)(i260);
+  const virco_real_t t267 = t80 - p_69;
+  const int t270 = t82 || (((0 < ns_7) && (xs_14 <= p_70)) && (t267 < t61));
+  const int i271 = t270 ? 1 : 0;
+  ires[0][7] = (int32_t)(i271);
+  const int i274 = t273 ? 1 : 0;
+  const int i276 = t158 ? 2 : 0;
+  const int i277 = i274 + i276;
+  const int i280 = (!t44) ? 4 : 0;
+  const int i281 = i277 + i280;
+  const int i283 = t173 ? 8 : 0;
+  const int i284 = i281 + i283;
+  const int i286 = t121 ? 16 : 0;
+  const int i287 = i284 + i286;
+  const int i289 = t156 ? 32 : 0;
+  const int i290 = i287 + i289;
+  const int i293 = (t270 && t194) ? 64 : 0;
+  const int i294 = i290 + i293;
+  ires[1][0] = (int32_t)(i294);
+  const int i298 = t156 ? -1 : 0;
+  const int i300 = t137 ? 1 : i298;
+  ires[2][0] = (int32_t)(i300);
+  res[1][0] = t326;
+  const virco_real_t t328 = p_4 * xs_0;
+  const virco_real_t t330 = p_5 * xs_1;
+  const virco_real_t t331 = t328 + t330;
+  const virco_real_t t333 = p_6 * xs_2;
+  const virco_real_t t334 = t331 + t333;
+  const virco_real_t t336 = p_7 * xs_3;
+  const virco_real_t t337 = t334 + t336;
+  const virco_real_t t339 = p_18 * t196;
+  const virco_real_t t341 = p_19 * t321;
+  const virco_real_t t342 = t339 + t341;
+  const virco_real_t t343 = t337 + t342;
+  res[1][1] = t343;
+  res[1][2] = t367;
+  res[1][3] = t385;
+  res[1][4] = t409;
+  res[1][5] = t55;
+  res[1][6] = t412;
+  res[1][7] = t424;
+  res[1][8] = t440;
+  res[1][9] = t444;
+  res[1][10] = t466;
+  res[1][11] = t469;
   return 0;
 }
 
-/* virco_core_init: (x_meas[1], p[80], ip[7] (integer, iarg[0])) -> (xs[15], ns[6] (integer, ires[0]), status[1] (integer, ires[1])): the 42 SX instructions
+/* virco_core_init: (x_meas[1], p[96], ip[10] (integer, iarg[0])) -> (xs[17], ns[8] (integer, ires[0]), status[1] (integer, ires[1])): the 46 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -425,8 +490,8 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_36 = arg[1][36];
   const virco_real_t p_24 = arg[1][24];
   const virco_real_t p_25 = arg[1][25];
-  const virco_real_t p_42 = arg[1][42];
-  const int32_t ip_5 = iarg[0][5];
+  const virco_real_t p_43 = arg[1][43];
+  const int32_t ip_8 = iarg[0][8];
   const int t6 = (p_35 <= x_meas_0) && (x_meas_0 <= p_36);
   const virco_real_t t8 = x_meas_0 - p_24;
   const virco_real_t t11 = t6 ? (t8 * p_25) : 0.0f;
@@ -437,15 +502,17 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   res[0][4] = 0.0f;
   res[0][5] = t11;
   res[0][6] = t11;
-  res[0][7] = p_42;
+  res[0][7] = p_43;
   res[0][8] = 0.0f;
   res[0][9] = 0.0f;
-  res[0][10] = t11;
-  res[0][11] = 0.0f;
-  res[0][12] = 0.0f;
+  res[0][10] = 0.0f;
+  res[0][11] = t11;
+  res[0][12] = t11;
   res[0][13] = 0.0f;
-  res[0][14] = t11;
-  ires[0][0] = (int32_t)(ip_5);
+  res[0][14] = 0.0f;
+  res[0][15] = 0.0f;
+  res[0][16] = t11;
+  ires[0][0] = (int32_t)(ip_8);
   ires[0][1] = (int32_t)(0);
   ires[0][2] = (int32_t)(0);
   ires[0][3] = (int32_t)(0);
@@ -453,12 +520,14 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   const int i16 = t14 ? 1 : 0;
   ires[0][4] = (int32_t)(i16);
   ires[0][5] = (int32_t)(0);
+  ires[0][6] = (int32_t)(1);
+  ires[0][7] = (int32_t)(0);
   const int i18 = t14 ? 10 : 0;
   ires[1][0] = (int32_t)(i18);
   return 0;
 }
 
-/* virco_core_estimates: (xs[15], p[80]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
+/* virco_core_estimates: (xs[17], p[96]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -474,8 +543,8 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t p_33 = arg[1][33];
   const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_34 = arg[1][34];
-  const virco_real_t p_79 = arg[1][79];
-  const virco_real_t xs_12 = arg[0][12];
+  const virco_real_t p_95 = arg[1][95];
+  const virco_real_t xs_14 = arg[0][14];
   const virco_real_t t3 = p_27 * xs_0;
   const virco_real_t t6 = p_31 * xs_2;
   const virco_real_t t7 = t3 + t6;
@@ -489,102 +558,166 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t t19 = p_34 * xs_2;
   const virco_real_t t20 = t17 + t19;
   res[2][0] = t20;
-  const virco_real_t t23 = p_79 * xs_12;
+  const virco_real_t t23 = p_95 * xs_14;
   res[3][0] = t23;
   return 0;
 }
 
-/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[80]) -> (es_next[5]): the 99 SX instructions
+/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[96]) -> (es_next[5]): the 157 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
   (void)ires;
+  const virco_real_t p_56 = arg[3][56];
   const int32_t flags_0 = iarg[0][0];
   const virco_real_t x_meas_0 = arg[2][0];
   const virco_real_t p_24 = arg[3][24];
   const virco_real_t p_25 = arg[3][25];
-  const virco_real_t p_55 = arg[3][55];
-  const virco_real_t es_0 = arg[0][0];
-  const virco_real_t p_56 = arg[3][56];
-  const virco_real_t es_1 = arg[0][1];
-  const virco_real_t p_57 = arg[3][57];
-  const virco_real_t es_2 = arg[0][2];
-  const virco_real_t p_58 = arg[3][58];
-  const virco_real_t es_3 = arg[0][3];
-  const virco_real_t p_59 = arg[3][59];
-  const virco_real_t es_4 = arg[0][4];
-  const virco_real_t p_72 = arg[3][72];
-  const virco_real_t i_0 = arg[1][0];
-  const virco_real_t p_73 = arg[3][73];
-  const virco_real_t p_60 = arg[3][60];
-  const virco_real_t p_61 = arg[3][61];
-  const virco_real_t p_62 = arg[3][62];
-  const virco_real_t p_63 = arg[3][63];
-  const virco_real_t p_64 = arg[3][64];
-  const virco_real_t p_74 = arg[3][74];
-  const virco_real_t p_75 = arg[3][75];
-  const virco_real_t p_65 = arg[3][65];
-  const virco_real_t p_66 = arg[3][66];
-  const virco_real_t p_67 = arg[3][67];
-  const virco_real_t p_76 = arg[3][76];
-  const virco_real_t p_68 = arg[3][68];
-  const virco_real_t p_69 = arg[3][69];
-  const virco_real_t p_77 = arg[3][77];
-  const virco_real_t p_70 = arg[3][70];
   const virco_real_t p_71 = arg[3][71];
+  const virco_real_t es_0 = arg[0][0];
+  const virco_real_t p_72 = arg[3][72];
+  const virco_real_t es_1 = arg[0][1];
+  const virco_real_t p_73 = arg[3][73];
+  const virco_real_t es_2 = arg[0][2];
+  const virco_real_t p_74 = arg[3][74];
+  const virco_real_t es_3 = arg[0][3];
+  const virco_real_t p_75 = arg[3][75];
+  const virco_real_t es_4 = arg[0][4];
+  const virco_real_t p_88 = arg[3][88];
+  const virco_real_t i_0 = arg[1][0];
+  const virco_real_t p_89 = arg[3][89];
+  const virco_real_t p_55 = arg[3][55];
+  const virco_real_t p_61 = arg[3][61];
+  const virco_real_t p_76 = arg[3][76];
+  const virco_real_t p_77 = arg[3][77];
   const virco_real_t p_78 = arg[3][78];
-  const virco_real_t t5 = x_meas_0 - p_24;
-  const virco_real_t t7 = t5 * p_25;
-  const virco_real_t t37 = (0 < flags_0) ? t7 : es_4;
-  const int t2 = flags_0 < 0;
-  const virco_real_t t12 = p_55 * es_0;
-  const virco_real_t t15 = p_56 * es_1;
-  const virco_real_t t16 = t12 + t15;
-  const virco_real_t t19 = p_57 * es_2;
-  const virco_real_t t20 = t16 + t19;
-  const virco_real_t t23 = p_58 * es_3;
-  const virco_real_t t24 = t20 + t23;
-  const virco_real_t t27 = p_59 * es_4;
-  const virco_real_t t28 = t24 + t27;
-  const virco_real_t t31 = p_72 * i_0;
-  const virco_real_t t38 = p_73 * t37;
-  const virco_real_t t39 = t31 + t38;
-  const virco_real_t t42 = t2 ? t7 : (t28 + t39);
-  const virco_real_t t83 = p_70 * es_0;
-  const virco_real_t t85 = p_71 * es_4;
-  const virco_real_t t86 = t83 + t85;
-  const virco_real_t t88 = p_78 * t37;
-  const virco_real_t t91 = t2 ? t7 : (t86 + t88);
-  res[0][0] = t42;
-  const virco_real_t t44 = p_60 * es_0;
-  const virco_real_t t46 = p_61 * es_1;
-  const virco_real_t t47 = t44 + t46;
-  const virco_real_t t49 = p_62 * es_2;
-  const virco_real_t t50 = t47 + t49;
-  const virco_real_t t52 = p_63 * es_3;
-  const virco_real_t t53 = t50 + t52;
-  const virco_real_t t55 = p_64 * es_4;
-  const virco_real_t t56 = t53 + t55;
-  const virco_real_t t58 = p_74 * i_0;
-  const virco_real_t t60 = p_75 * t37;
-  const virco_real_t t61 = t58 + t60;
-  const virco_real_t t62 = t56 + t61;
-  res[0][1] = t62;
-  const virco_real_t t64 = p_65 * es_2;
-  const virco_real_t t66 = p_66 * es_3;
-  const virco_real_t t67 = t64 + t66;
-  const virco_real_t t69 = p_67 * es_4;
-  const virco_real_t t70 = t67 + t69;
-  const virco_real_t t72 = p_76 * t37;
-  const virco_real_t t73 = t70 + t72;
-  res[0][2] = t73;
-  const virco_real_t t75 = p_68 * es_3;
-  const virco_real_t t77 = p_69 * es_4;
-  const virco_real_t t78 = t75 + t77;
-  const virco_real_t t80 = p_77 * t37;
-  const virco_real_t t81 = t78 + t80;
-  res[0][3] = t81;
-  res[0][4] = t91;
+  const virco_real_t p_79 = arg[3][79];
+  const virco_real_t p_80 = arg[3][80];
+  const virco_real_t p_90 = arg[3][90];
+  const virco_real_t p_91 = arg[3][91];
+  const virco_real_t p_62 = arg[3][62];
+  const virco_real_t p_81 = arg[3][81];
+  const virco_real_t p_82 = arg[3][82];
+  const virco_real_t p_83 = arg[3][83];
+  const virco_real_t p_92 = arg[3][92];
+  const virco_real_t p_63 = arg[3][63];
+  const virco_real_t p_84 = arg[3][84];
+  const virco_real_t p_85 = arg[3][85];
+  const virco_real_t p_93 = arg[3][93];
+  const virco_real_t p_86 = arg[3][86];
+  const virco_real_t p_87 = arg[3][87];
+  const virco_real_t p_94 = arg[3][94];
+  const virco_real_t t6 = x_meas_0 - p_24;
+  const virco_real_t t8 = t6 * p_25;
+  const virco_real_t t38 = (0 < flags_0) ? t8 : es_4;
+  const int t3 = flags_0 < 0;
+  const virco_real_t t13 = p_71 * es_0;
+  const virco_real_t t16 = p_72 * es_1;
+  const virco_real_t t17 = t13 + t16;
+  const virco_real_t t20 = p_73 * es_2;
+  const virco_real_t t21 = t17 + t20;
+  const virco_real_t t24 = p_74 * es_3;
+  const virco_real_t t25 = t21 + t24;
+  const virco_real_t t28 = p_75 * es_4;
+  const virco_real_t t29 = t25 + t28;
+  const virco_real_t t32 = p_88 * i_0;
+  const virco_real_t t39 = p_89 * t38;
+  const virco_real_t t40 = t32 + t39;
+  const virco_real_t t43 = t3 ? t8 : (t29 + t40);
+  const virco_real_t t54 = (p_56 < t43) ? p_56 : ((t43 < p_55) ? p_55 : t43);
+  const virco_real_t t57 = p_76 * es_0;
+  const virco_real_t t59 = p_77 * es_1;
+  const virco_real_t t60 = t57 + t59;
+  const virco_real_t t62 = p_78 * es_2;
+  const virco_real_t t63 = t60 + t62;
+  const virco_real_t t65 = p_79 * es_3;
+  const virco_real_t t66 = t63 + t65;
+  const virco_real_t t68 = p_80 * es_4;
+  const virco_real_t t69 = t66 + t68;
+  const virco_real_t t71 = p_90 * i_0;
+  const virco_real_t t73 = p_91 * t38;
+  const virco_real_t t74 = t71 + t73;
+  const virco_real_t t75 = t69 + t74;
+  const virco_real_t t79 = -p_61;
+  const virco_real_t t86 = (p_61 < t75) ? p_61 : ((t75 < t79) ? t79 : t75);
+  const virco_real_t t89 = p_81 * es_2;
+  const virco_real_t t91 = p_82 * es_3;
+  const virco_real_t t92 = t89 + t91;
+  const virco_real_t t94 = p_83 * es_4;
+  const virco_real_t t95 = t92 + t94;
+  const virco_real_t t97 = p_92 * t38;
+  const virco_real_t t98 = t95 + t97;
+  const virco_real_t t102 = -p_62;
+  const virco_real_t t109 = (p_62 < t98) ? p_62 : ((t98 < t102) ? t102 : t98);
+  const virco_real_t t112 = p_84 * es_3;
+  const virco_real_t t114 = p_85 * es_4;
+  const virco_real_t t115 = t112 + t114;
+  const virco_real_t t117 = p_93 * t38;
+  const virco_real_t t118 = t115 + t117;
+  const virco_real_t t122 = -p_63;
+  const virco_real_t t129 = (p_63 < t118) ? p_63 : ((t118 < t122) ? t122 : t118);
+  const virco_real_t t131 = p_86 * es_0;
+  const virco_real_t t133 = p_87 * es_4;
+  const virco_real_t t134 = t131 + t133;
+  const virco_real_t t136 = p_94 * t38;
+  const virco_real_t t139 = t3 ? t8 : (t134 + t136);
+  const virco_real_t t149 = (p_56 < t139) ? p_56 : ((t139 < p_55) ? p_55 : t139);
+  res[0][0] = t54;
+  res[0][1] = t86;
+  res[0][2] = t109;
+  res[0][3] = t129;
+  res[0][4] = t149;
+  return 0;
+}
+
+/* virco_core_bounds: (xs[12], p[96]) -> (xs_bounded[12]): the 96 SX instructions
+ * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
+static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
+{
+  (void)iarg;
+  (void)ires;
+  const virco_real_t p_56 = arg[1][56];
+  const virco_real_t xs_0 = arg[0][0];
+  const virco_real_t p_55 = arg[1][55];
+  const virco_real_t p_58 = arg[1][58];
+  const virco_real_t xs_1 = arg[0][1];
+  const virco_real_t p_59 = arg[1][59];
+  const virco_real_t xs_2 = arg[0][2];
+  const virco_real_t p_60 = arg[1][60];
+  const virco_real_t xs_3 = arg[0][3];
+  const virco_real_t xs_4 = arg[0][4];
+  const virco_real_t xs_5 = arg[0][5];
+  const virco_real_t xs_6 = arg[0][6];
+  const virco_real_t xs_7 = arg[0][7];
+  const virco_real_t p_29 = arg[1][29];
+  const virco_real_t xs_8 = arg[0][8];
+  const virco_real_t xs_9 = arg[0][9];
+  const virco_real_t p_57 = arg[1][57];
+  const virco_real_t xs_10 = arg[0][10];
+  const virco_real_t xs_11 = arg[0][11];
+  const virco_real_t t13 = (p_56 < xs_0) ? p_56 : ((xs_0 < p_55) ? p_55 : xs_0);
+  const virco_real_t t19 = -p_58;
+  const virco_real_t t26 = (p_58 < xs_1) ? p_58 : ((xs_1 < t19) ? t19 : xs_1);
+  const virco_real_t t32 = -p_59;
+  const virco_real_t t39 = (p_59 < xs_2) ? p_59 : ((xs_2 < t32) ? t32 : xs_2);
+  const virco_real_t t45 = -p_60;
+  const virco_real_t t52 = (p_60 < xs_3) ? p_60 : ((xs_3 < t45) ? t45 : xs_3);
+  const virco_real_t t62 = -p_29;
+  const virco_real_t t69 = (p_29 < xs_8) ? p_29 : ((xs_8 < t62) ? t62 : xs_8);
+  const virco_real_t t76 = -p_57;
+  const virco_real_t t83 = (p_57 < xs_10) ? p_57 : ((xs_10 < t76) ? t76 : xs_10);
+  res[0][0] = t13;
+  res[0][1] = t26;
+  res[0][2] = t39;
+  res[0][3] = t52;
+  res[0][4] = xs_4;
+  res[0][5] = xs_5;
+  res[0][6] = xs_6;
+  res[0][7] = xs_7;
+  res[0][8] = t69;
+  res[0][9] = xs_9;
+  res[0][10] = t83;
+  res[0][11] = xs_11;
   return 0;
 }
 
@@ -642,13 +775,23 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
         const virco_real_t *earg[4];
         virco_real_t *eres[1];
         const int32_t *eiarg[1];
-        earg[0] = &c->xs[10];
+        earg[0] = &c->xs[12];
         earg[1] = &current;
         earg[2] = &x_meas;
         earg[3] = virco_p;
         eiarg[0] = flags;
-        eres[0] = &c->xs[10];
+        eres[0] = &c->xs[12];
         (void)(virco_core_eslkf(earg, eres, eiarg, NULL));
+    }
+    /* The law's states within their bounds, last (docs/firmware.md, "State bounds"; the
+     * ES-LKF bounds its own); in place. */
+    {
+        const virco_real_t *barg[2];
+        virco_real_t *bres[1];
+        barg[0] = c->xs;
+        barg[1] = virco_p;
+        bres[0] = c->xs;
+        (void)(virco_core_bounds(barg, bres, NULL, NULL));
     }
     c->status = (uint32_t)status; /* a sum of VIRCO_STATUS_* bits */
     return current;

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 25f4022f9bba335857e1917c00814593a311d50dc03b2288b8cc79e1d21fcbf0
+ * design.json SHA-256: 0150b2988e4df55a63e4b49ee3016d7d3bd2d2013dd11563b8e6c6d49c1dae4a
  * Real type: float
  *
  * Parameters (SI units):
@@ -34,13 +34,17 @@
  *     max_jump = 5e-06
  *     max_rejected = 10
  *     max_dropout = 0.2
+ *     reseed_jump = 1e-06
+ *     max_coast = 0.05
  *     reseed_frames = 5
  *     freeze_min_run = 0.03
- *     freeze_factor = 5.0
+ *     freeze_factor = 15.0
  *     freeze_mean_max = 0.025
  *     freeze_memory = 8.0
  *     freeze_mean_start = 0.005
- *     freeze_force = 6e-09
+ *     freeze_force = 1.5e-08
+ *     freeze_quiet_mean = 0.002
+ *     freeze_ref_move = 3e-07
  *   [certificate]
  *     K_Oo_min = 0.0
  *     K_Oo_max = 0.05
@@ -59,6 +63,9 @@
  *     retract_ramp = 0.2
  *     F_free   = 2e-08
  *     hold_tau = 0.02
+ *     reacquire_speed = 0.0001
+ *     reacquire_tau = 0.3
+ *     limit_hysteresis = 0.1
  */
 #ifndef VIRCO_H
 #define VIRCO_H
@@ -111,13 +118,15 @@ struct virco {
      *   xs[7] run_mean: running mean interval between changing readings [samples]
      *   xs[8] i_hold: hold current, the running average of the current over the samples whose reading changed [A]
      *   xs[9] i_change: current of the last sample whose reading changed [A]
-     *   xs[10] es1: (x - x_u)/x_scale
-     *   xs[11] es2: v/(w_f x_scale)
-     *   xs[12] es3: F_Oo/(m w_f^2 x_scale)
-     *   xs[13] es4: dF_Oo/(m w_f^3 x_scale)
-     *   xs[14] es5: (x(t_k-1) - x_u)/x_scale
+     *   xs[10] gref: offset of the governed reference from the host's while re-acquiring [µm]
+     *   xs[11] ref_change: the law's reference when the reading last changed, (x - x_u)/x_scale
+     *   xs[12] es1: (x - x_u)/x_scale
+     *   xs[13] es2: v/(w_f x_scale)
+     *   xs[14] es3: F_Oo/(m w_f^2 x_scale)
+     *   xs[15] es4: dF_Oo/(m w_f^3 x_scale)
+     *   xs[16] es5: (x(t_k-1) - x_u)/x_scale
      */
-    virco_real_t xs[15];
+    virco_real_t xs[17];
     /* Integer state, exact in either real type:
      *   ns[0] n_same: consecutive valid readings equal to the one before
      *   ns[1] n_coast: consecutive samples without a used reading
@@ -125,8 +134,10 @@ struct virco {
      *   ns[3] n_bad: consecutive valid readings further than max_jump from the one before
      *   ns[4] faulted: 1 when the fault is latched
      *   ns[5] n_safe: samples in the safe state, counted up to the retract ramp's length
+     *   ns[6] governing: 1 while the law follows the governed reference (re-acquiring)
+     *   ns[7] limited: 1 while the force limit's LIMITED bit is set (its hysteresis)
      */
-    int32_t ns[6];
+    int32_t ns[8];
     uint32_t status; /* VIRCO_STATUS_* bits of the last step */
 };
 typedef struct virco virco_t;

@@ -3,8 +3,9 @@
  *
  * The yardstick of benchmarks/: what the generated firmware is measured against. It
  * implements exactly the semantics of design/control_law.py (validation, frozen-camera detector,
- * dropout coasting, re-seeding, fault latch, the safe state's retract ramp, force limit, clamp,
- * conditional integration, integrator bound, the ES-LKF beside the observer) behind the same ABI and the same
+ * dropout coasting, re-seeding, fault latch, the safe state's retract ramp, re-acquisition on a
+ * governed reference, force limit with its hysteresis, clamp, conditional integration,
+ * integrator bound, state bounds, the ES-LKF beside the observer) behind the same ABI and the same
  * struct virco (the generated virco.h is included; harness/runners/hand.py assembles a buildable folder
  * from a generated one, double or float), for devices shaped like the default one:
  *
@@ -23,6 +24,14 @@
 /* A literal in the controller's real type: the double literal rounded once to virco_real_t at
  * compile time, which is exactly the value virco generate prints for float (codegen/numbers.py). */
 #define R(x) ((virco_real_t)(x))
+
+/* x within [lo, hi], as the generated code selects it (NaN passes: none reaches it). */
+#define CLAMP(x, lo, hi) clamp_real((x), (lo), (hi))
+
+static virco_real_t clamp_real(virco_real_t x, virco_real_t lo, virco_real_t hi)
+{
+    return hi < x ? hi : (x < lo ? lo : x);
+}
 
 /* H_<NAME>: the parameter table entry <name> of design.json as an inline literal, written by
  * harness/runners/hand.py next to this file when it builds it (so the constants always match the device
@@ -49,17 +58,21 @@ void virco_init(virco_t *c, virco_real_t x_meas)
     c->xs[7] = H_FREEZE_MEAN_START_N;
     c->xs[8] = R(0.0); /* no hold current learnt yet */
     c->xs[9] = R(0.0); /* the current at the last change: the bumpless start's */
-    c->xs[10] = start; /* the ES-LKF: at rest, no force, one frame of latency */
-    c->xs[11] = R(0.0);
-    c->xs[12] = R(0.0);
+    c->xs[10] = R(0.0); /* the governed reference's offset: it starts where the indenter is */
+    c->xs[11] = start; /* the reference when the reading last changed */
+    c->xs[12] = start; /* the ES-LKF: at rest, no force, one frame of latency */
     c->xs[13] = R(0.0);
-    c->xs[14] = start;
+    c->xs[14] = R(0.0);
+    c->xs[15] = R(0.0);
+    c->xs[16] = start;
     c->ns[0] = H_RUN_START; /* not frozen before the reading first changed */
     c->ns[1] = 0;
     c->ns[2] = 0;
     c->ns[3] = 0;
     c->ns[4] = ok ? 0 : 1;
     c->ns[5] = 0;
+    c->ns[6] = 1; /* re-acquiring */
+    c->ns[7] = 0;
     c->status = ok ? 0u : (VIRCO_STATUS_MEAS_REJECTED | VIRCO_STATUS_FAULT);
 }
 
@@ -68,8 +81,9 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     virco_real_t *s = c->xs;
     int32_t *n = c->ns;
     const virco_real_t z0 = s[0], z1 = s[1], z2 = s[2], z3 = s[3], q = s[4];
-    const virco_real_t ys = s[6], mean = s[7], hold = s[8], chg = s[9];
-    const virco_real_t e0 = s[10], e1 = s[11], e2 = s[12], e3 = s[13], e4 = s[14];
+    const virco_real_t ys = s[6], mean = s[7], hold = s[8], chg = s[9], gref = s[10];
+    const virco_real_t rchg = s[11];
+    const virco_real_t e0 = s[12], e1 = s[13], e2 = s[14], e3 = s[15], e4 = s[16];
     /* Every comparison with NaN is false: NaN and +-inf fail these range tests. */
     const int valid = x_meas >= H_X_MIN && x_meas <= H_X_MAX;
     const virco_real_t dmeas = x_meas * H_INV_X_SCALE;
@@ -79,11 +93,17 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
      * reference): hold the reference. */
     const int ref_ok = x_ref >= H_X_MIN && x_ref <= H_X_MAX;
     const virco_real_t dref = (ref_ok && !coasting) ? x_ref * H_INV_X_SCALE : s[5];
+    /* Re-acquiring: the law follows the governed reference. */
+    const int gov = n[6] > 0;
+    const virco_real_t r = gov ? dref + gref : dref;
     /* Force limit: armed at F_max/2 on the oocyte, the reference capped at the position plus
-     * the force headroom over K_limit (and kept in the field of view). */
+     * the force headroom over K_limit (and kept in the field of view); the LIMITED bit holds
+     * within the hysteresis. */
     const virco_real_t cap = (z0 + H_CAP_A) + H_CAP_B * e2;
-    const int limited = e2 <= H_ARM_S && cap < dref;
-    const virco_real_t deff = limited ? (cap < H_DX_MIN ? H_DX_MIN : cap) : dref;
+    const int capping = e2 <= H_ARM_S && cap < r;
+    const int limited = capping || (n[7] > 0 && e2 <= H_RELEASE_S && cap - H_LIMIT_HYST_S < r);
+    const virco_real_t deff = capping ? (cap < H_DX_MIN ? H_DX_MIN : cap) : r;
+    const virco_real_t moved = r - rchg;
     const virco_real_t u = (H_KFF_S * deff + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
     const virco_real_t lim = u > H_I_MAX ? H_I_MAX : (u < -H_I_MAX ? -H_I_MAX : u);
     const int same = valid && dmeas == ys;
@@ -93,22 +113,31 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
      * allows. */
     const virco_real_t threshold = H_FREEZE_MIN_N + H_FREEZE_FACTOR
                                    * (mean < H_FREEZE_MEAN_MAX_N ? mean : H_FREEZE_MEAN_MAX_N);
-    const int frozen = same && (threshold <= run
+    const int frozen = same && (n[0] >= H_RUN_MAX
+                                || (threshold <= run && mean < H_FREEZE_QUIET_N)
+                                || (H_FREEZE_MIN_N <= run
+                                    && (H_FREEZE_REF_MOVE_S < moved || H_FREEZE_REF_MOVE_S < -moved))
                                 || (H_FREEZE_MIN_N <= run && lim - chg > H_FREEZE_PUSH_I));
     /* Frozen in the previous sample: the safe state (the observer was misled by the run). */
-    const int off_frozen = threshold <= (virco_real_t)n[0];
+    const int off_frozen = n[0] >= H_RUN_MAX;
     const int fresh = valid && !frozen;
     const virco_real_t dy = dmeas - ys;
     const int consistent = valid && dy <= H_MAX_JUMP_S && -dy <= H_MAX_JUMP_S;
     const virco_real_t innov = dmeas - z0;
-    const int near = fresh && innov <= H_MAX_JUMP_S && -innov <= H_MAX_JUMP_S;
+    /* Near the prediction: corrects the observer; returning after coasting: re-seeds it. */
+    const int close = fresh && innov <= H_MAX_JUMP_S && -innov <= H_MAX_JUMP_S;
+    const int big = H_RESEED_JUMP_S < innov || H_RESEED_JUMP_S < -innov;
+    const int near = close && !coasting && !big;
     const int confirmed = consistent ? n[2] >= H_RESEED_FRAMES_1 : H_RESEED_FRAMES_1 <= 0;
-    const int reseed = coasting && fresh && !near && confirmed;
+    const int reseed = (coasting && fresh && (close || confirmed)) || (close && big);
     const int use = near || reseed;
     const int bad_limit = valid && !consistent && n[3] >= H_MAX_REJECTED_1;
-    const int fault = n[4] > 0 || (!use && n[1] >= H_MAX_DROPOUT_N) || bad_limit;
-    const int off = fault || off_frozen; /* the safe state */
-    virco_real_t i, e, qn, y, ye, p0, p2;
+    const int fault = n[4] > 0
+                      || (!use && ((n[1] >= H_MAX_DROPOUT_N && !fresh) || n[1] >= H_LATCH_N))
+                      || bad_limit;
+    /* The safe state: latched, frozen in the previous sample, or blind beyond max_coast. */
+    const int off = fault || off_frozen || (!use && n[1] >= H_MAX_COAST_N);
+    virco_real_t i, e, qn, y, ye, p0, pn, p2, g, step;
     int saturated;
 
     saturated = !off;
@@ -132,48 +161,65 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
         qn = q + H_TS * e;
         qn = qn > H_QS_MAX ? H_QS_MAX : (qn < -H_QS_MAX ? -H_QS_MAX : qn);
     }
-    /* Not a near reading: the observer coasts on its prediction, z4 set to 0. */
+    /* Not a near reading: the observer coasts on its prediction, z4 set to 0. Every state
+     * within its bound. */
     y = near ? dmeas : z0;
     p0 = (((H_AD_00 * z0 + H_AD_01 * z1) + H_AD_02 * z2) + H_AD_03 * z3)
          + (H_BD_00 * i + H_BD_01 * y);
-    s[1] = (((H_AD_10 * z0 + H_AD_11 * z1) + H_AD_12 * z2) + H_AD_13 * z3)
-           + (H_BD_10 * i + H_BD_11 * y);
+    s[1] = CLAMP((((H_AD_10 * z0 + H_AD_11 * z1) + H_AD_12 * z2) + H_AD_13 * z3)
+                 + (H_BD_10 * i + H_BD_11 * y), -H_ZS_BOUND_1, H_ZS_BOUND_1);
     p2 = (((H_AD_20 * z0 + H_AD_21 * z1) + H_AD_22 * z2) + H_AD_23 * z3)
          + (H_BD_20 * i + H_BD_21 * y);
-    s[3] = near ? (((H_AD_30 * z0 + H_AD_31 * z1) + H_AD_32 * z2) + H_AD_33 * z3)
-                  + (H_BD_30 * i + H_BD_31 * y)
-                : R(0.0);
+    s[3] = CLAMP(near ? (((H_AD_30 * z0 + H_AD_31 * z1) + H_AD_32 * z2) + H_AD_33 * z3)
+                        + (H_BD_30 * i + H_BD_31 * y)
+                      : R(0.0), -H_ZS_BOUND_3, H_ZS_BOUND_3);
     /* Re-seed at the returning reading, keeping I_hat: the current does not jump. */
-    s[0] = reseed ? dmeas : p0;
-    s[2] = reseed ? p2 + H_RESEED_Z3 * (dmeas - p0) : p2;
+    pn = reseed ? dmeas : p0;
+    s[0] = CLAMP(pn, H_VIEW_LO_S, H_VIEW_HI_S);
+    s[2] = CLAMP(reseed ? p2 + H_RESEED_Z3 * (dmeas - p0) : p2, -H_ZS_BOUND_2, H_ZS_BOUND_2);
     s[4] = qn;
     s[5] = dref;
+    /* The governed reference: the first used reading after coasting, the estimate in the
+     * safe state, else on its way to the host's reference (it has arrived within one step). */
+    step = CLAMP(gref * H_REACQUIRE_RATE, -H_REACQUIRE_STEP_S, H_REACQUIRE_STEP_S);
+    g = reseed ? dmeas - dref : (off ? pn - dref : gref - step);
+    s[10] = CLAMP(g, -H_VIEW_WIDTH_S, H_VIEW_WIDTH_S);
+    n[6] = (reseed || off) ? 1
+                           : ((gov && !(gref <= H_REACQUIRE_STEP_S && -gref <= H_REACQUIRE_STEP_S))
+                              ? 1 : 0);
+    n[7] = limited ? 1 : 0;
     /* The ES-LKF: corrected by a near reading, coasting otherwise; a re-seed moves its
      * positions to the reading. */
     ye = near ? dmeas : e4;
-    s[10] = reseed ? dmeas
-                   : ((((H_AE_00 * e0 + H_AE_01 * e1) + H_AE_02 * e2) + H_AE_03 * e3) + H_AE_04 * e4)
-                     + (H_BE_00 * i + H_BE_01 * ye);
-    s[11] = ((((H_AE_10 * e0 + H_AE_11 * e1) + H_AE_12 * e2) + H_AE_13 * e3) + H_AE_14 * e4)
-            + (H_BE_10 * i + H_BE_11 * ye);
-    s[12] = ((H_AE_22 * e2 + H_AE_23 * e3) + H_AE_24 * e4) + H_BE_21 * ye;
-    s[13] = (H_AE_33 * e3 + H_AE_34 * e4) + H_BE_31 * ye;
-    s[14] = reseed ? dmeas : (H_AE_40 * e0 + H_AE_44 * e4) + H_BE_41 * ye;
+    s[12] = CLAMP(reseed ? dmeas
+                         : ((((H_AE_00 * e0 + H_AE_01 * e1) + H_AE_02 * e2) + H_AE_03 * e3)
+                            + H_AE_04 * e4) + (H_BE_00 * i + H_BE_01 * ye),
+                  H_VIEW_LO_S, H_VIEW_HI_S);
+    s[13] = CLAMP(((((H_AE_10 * e0 + H_AE_11 * e1) + H_AE_12 * e2) + H_AE_13 * e3) + H_AE_14 * e4)
+                  + (H_BE_10 * i + H_BE_11 * ye), -H_ES_BOUND_1, H_ES_BOUND_1);
+    s[14] = CLAMP(((H_AE_22 * e2 + H_AE_23 * e3) + H_AE_24 * e4) + H_BE_21 * ye,
+                  -H_ES_BOUND_2, H_ES_BOUND_2);
+    s[15] = CLAMP((H_AE_33 * e3 + H_AE_34 * e4) + H_BE_31 * ye, -H_ES_BOUND_3, H_ES_BOUND_3);
+    s[16] = CLAMP(reseed ? dmeas : (H_AE_40 * e0 + H_AE_44 * e4) + H_BE_41 * ye,
+                  H_VIEW_LO_S, H_VIEW_HI_S);
     if (valid && !same && n[0] >= 0 && !off) {
         /* learnt where the reading changed, over time: weighted by the run it ended */
-        s[8] = hold + (H_HOLD_BETA * (run < H_HOLD_N ? run : H_HOLD_N)) * (i - hold);
+        s[8] = CLAMP(hold + (H_HOLD_BETA * (run < H_HOLD_N ? run : H_HOLD_N)) * (i - hold),
+                     -H_I_MAX, H_I_MAX);
     }
     if (valid && !same) {
         s[9] = i;
+        s[11] = r;
     }
     if (valid) {
         s[6] = dmeas;
         s[7] = (same || n[0] < 0) ? mean : mean + H_FREEZE_ALPHA * (run - mean);
-        /* A frozen run counts the most (past every threshold) until the reading changes. */
-        n[0] = same ? (frozen ? H_RUN_MAX : n[0] + 1) : 0;
+        /* A frozen run counts the most (past every threshold) until the reading changes; one
+         * that is not frozen counts up to run_max - 1. */
+        n[0] = same ? (frozen ? H_RUN_MAX : (n[0] >= H_RUN_MAX_1 ? H_RUN_MAX_1 : n[0] + 1)) : 0;
         n[3] = consistent ? 0 : (n[3] >= H_MAX_REJECTED_1 ? n[3] : n[3] + 1);
     }
-    n[1] = use ? 0 : (n[1] > H_MAX_DROPOUT_N ? n[1] : n[1] + 1);
+    n[1] = use ? 0 : (n[1] > H_LATCH_N ? n[1] : n[1] + 1);
     n[2] = fresh ? (consistent ? (n[2] >= H_RESEED_FRAMES ? H_RESEED_FRAMES : n[2] + 1) : 1)
                  : 0;
     n[4] = fault ? 1 : 0;
@@ -206,7 +252,7 @@ virco_real_t virco_force_estimate(const virco_t *c)
 
 virco_real_t virco_force_eslkf(const virco_t *c)
 {
-    return H_F_SCALE_E * c->xs[12];
+    return H_F_SCALE_E * c->xs[14];
 }
 
 uint32_t virco_status(const virco_t *c)

@@ -32,14 +32,21 @@ EXPECTED = frozenset(
        # The force limit and the ES-LKF with one frame of latency (its structural zeros).
        "cap_a", "cap_b", "dx_min", "arm_s", "F_scale_e",
        # The safe state's ramp.
-       "inv_retract_ramp_n", "i_retract_end", "hold_beta", "hold_n", "free_s"]
+       "inv_retract_ramp_n", "i_retract_end", "hold_beta", "hold_n", "free_s",
+       # The frozen-camera detector's reference move, the limit's hysteresis, re-acquisition.
+       "freeze_ref_move_s", "freeze_quiet_n", "reseed_jump_s", "limit_hyst_s", "release_s",
+       "reacquire_step_s", "reacquire_rate",
+       # The state bounds.
+       "view_lo_s", "view_hi_s", "view_width_s", "zs_bound_1", "zs_bound_2", "zs_bound_3",
+       "es_bound_1", "es_bound_2", "es_bound_3"]
     + [f"Ae_{r}{c}" for r, c in ((0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (1, 0), (1, 1), (1, 2),
                                  (1, 3), (1, 4), (2, 2), (2, 3), (2, 4), (3, 3), (3, 4), (4, 0),
                                  (4, 4))]
     + ["Be_00", "Be_01", "Be_10", "Be_11", "Be_21", "Be_31", "Be_41"])
 #: Integer-table entries the hand code uses.
 EXPECTED_INT = frozenset(["max_dropout_n", "reseed_frames", "reseed_frames_1", "max_rejected_1",
-                          "run_max", "run_start", "retract_ramp_n"])
+                          "run_max", "run_max_1", "run_start", "retract_ramp_n", "latch_n",
+                          "max_coast_n"])
 
 
 class HandMismatch(ValueError):

@@ -1,11 +1,11 @@
 """Build a generated folder for the Cortex-M4F and report flash, RAM and stack against the budget.
 
 `virco cross --firmware DIR [--json FILE.json] [--strict]` compiles DIR/virco.c with
-{cc} {cpu} -O2
+{cc} {flags}
 (C99, -Wall -Wextra -Werror -pedantic; a float folder also -Wdouble-promotion
 -Wfloat-conversion), links the controller alone with --gc-sections and measures it. Budget:
-code + constants < {flash} B flash, state (sizeof(virco_t) and static data) < {state} B RAM,
-virco_step < {step_stack} B stack. Exit status 0 when it builds (1 with --strict and a budget
+code + constants <= {flash} B flash, state (sizeof(virco_t) and static data) <= {state} B
+RAM, virco_step <= {step_stack} B stack. Exit status 0 when it builds (1 with --strict and a budget
 exceeded), 1 when the compiler rejects the code, 2 when the cross compiler is missing.
 """
 
@@ -20,12 +20,13 @@ from pathlib import Path
 
 from ..harness.runners.firmware import BuildError
 from ..harness.runners.target import cross_build, cross_compiler, format_report
-from ..harness.runners.target import BUDGET, CPU_FLAGS, CROSS_CC
+from ..harness.runners.target import BUDGET, CPU_FLAGS, CROSS_CC, TARGET_FLAGS
 from .aliases import hidden_alias, require, spelled
 from .output_options import add_force_argument, claim_outputs, write_claimed
 
 # The budget and flags as the cross build applies them (harness/runners/target.py).
-__doc__ = __doc__.format(cc=CROSS_CC, cpu=" ".join(CPU_FLAGS), **BUDGET)
+__doc__ = __doc__.format(cc=CROSS_CC, flags=" ".join(TARGET_FLAGS[:len(CPU_FLAGS) + 3]),
+                         **BUDGET)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
