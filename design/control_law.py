@@ -130,7 +130,7 @@ STATE_NAMES = ("zs1: (x_hat - x_u)/x_scale", "zs2: v_hat/(w0 x_scale)",
                "i_change: current of the last sample whose reading changed [A]",
                "gref: offset of the governed reference from the host's while re-acquiring "
                "[µm]",
-               "ref_change: the law's reference when the reading last changed, "
+               "ref_change: the host's reference when the reading last changed, "
                "(x - x_u)/x_scale")
 
 #: The integer state of VIRCO (int32).
@@ -279,10 +279,12 @@ def state_bounds(dev, x_lo: float, x_hi: float) -> tuple[float, float, float, fl
     return (W, W / Ts, W / Ts**2, W / Ts**3)
 
 
-def run_count_max(run_min_n: float, factor: float, mean_max_n: float) -> int:
-    """The largest count of a run of identical readings: one past the longest threshold
-    ``run_min_n + factor * mean_max_n`` [samples] (at most RUN_MAX/2 + 2)."""
-    return int(math.ceil(run_min_n + factor * mean_max_n)) + 1
+def run_count_max(run_min_n: float, factor: float, mean_max_n: float,
+                  probe_n: float = 0.0) -> int:
+    """The largest count of a run of identical readings: one past the longest threshold,
+    ``run_min_n + factor * mean_max_n`` or the probe's ``probe_n`` [samples] (at most
+    RUN_MAX/2 + 2)."""
+    return int(math.ceil(max(run_min_n + factor * mean_max_n, probe_n))) + 1
 
 
 def make_control_law(design: Design) -> ControlLaw:
@@ -379,16 +381,23 @@ def make_control_law(design: Design) -> ControlLaw:
     # A run is counted only up to one past the longest threshold: it is frozen from there on
     # whatever the mean, a run judged frozen by the current's growth jumps to it, and a frozen
     # run weighs no more than that in the mean once the reading changes.
-    run_max = t.integer("run_max", run_count_max(run_min_n, factor, mean_max_n),
-                        "largest run of identical readings counted")
-    run_max_1 = t.integer("run_max_1", run_count_max(run_min_n, factor, mean_max_n) - 1,
+    # The probe (below): a run this long, probed throughout, is judged frozen; none when the
+    # probe is off (freeze_probe_speed 0).
+    probe_n_value = (run_min_n + min(dev.freeze_probe_move / (dev.freeze_probe_speed * dev.Ts),
+                                     RUN_MAX / 4.0)) if dev.freeze_probe_speed > 0 else 0.0
+    probe_n = t.scalar("freeze_probe_n", probe_n_value if probe_n_value > 0 else float(RUN_MAX),
+                       "run of identical readings, probed from freeze_min_run on, judged frozen: "
+                       "freeze_min_run/Ts + freeze_probe_move/(freeze_probe_speed Ts) [samples]")
+    n_run_max = run_count_max(run_min_n, factor, mean_max_n, probe_n_value)
+    run_max = t.integer("run_max", n_run_max, "largest run of identical readings counted")
+    run_max_1 = t.integer("run_max_1", n_run_max - 1,
                           "largest run of identical readings not judged frozen")
     quiet_n = t.scalar("freeze_quiet_n", min(dev.freeze_quiet_mean / dev.Ts, float(RUN_MAX)),
                        "mean interval between changes from which the camera is quiet "
                        "[samples]")
     ref_move = t.scalar("freeze_ref_move_s", dev.freeze_ref_move / X_SCALE,
-                        "the law's reference moved this far since the reading last changed "
-                        "before a run is judged frozen by its length [µm]")
+                        "the host's reference moved this far since the reading last changed "
+                        "judges a run at least freeze_min_run long frozen [µm]")
     # Until the reading first changes after init the run starts this far below 0: an indenter
     # held exactly still from the start, seen by a noise-free camera, is not judged frozen.
     run_start = t.integer("run_start", -RUN_MAX, "run of identical readings at init")
@@ -414,6 +423,10 @@ def make_control_law(design: Design) -> ControlLaw:
     gov_rate = t.scalar("reacquire_rate", min(1.0, dev.Ts / dev.reacquire_tau),
                         "fraction of the way to the host's reference per sample, "
                         "Ts/reacquire_tau")
+    probe_step = t.scalar("freeze_probe_step_s", exact.scalar(
+        lambda mp: mp.mpf(dev.freeze_probe_speed) * mp.mpf(dev.Ts) / X_SCALE),
+        "step away from the oocyte per sample of the probe of a long run of identical "
+        "readings with no oocyte held back, freeze_probe_speed*Ts [µm]")
     # State bounds (docs/firmware.md, "State bounds"): positions within the field of view, a
     # speed that crosses it in one sample, an acceleration that reaches that speed in one.
     dx_lo = t.scalar("view_lo_s", exact.scalar(
@@ -483,18 +496,20 @@ def make_control_law(design: Design) -> ControlLaw:
     threshold = run_min + run_factor * ca.if_else(run_mean < mean_max, run_mean, mean_max)
     run = n_same + 1
     pushed = _all(run >= run_min, clamped - i_change > i_push)
-    # By its length only while the law's reference has moved since the reading last changed:
-    # a still indenter read by a quiet camera is not a frozen camera.
     # By its length only for a noisy camera (a short mean interval makes a long run
-    # improbable alive); for any camera once the law's reference has moved since the reading
-    # last changed (a live camera would have seen the indenter follow): a still indenter read
-    # by a quiet camera is not a frozen camera.
-    moved = r - ref_change
+    # improbable alive); for any camera once the host's reference has moved since the reading
+    # last changed (a live camera would have seen the indenter follow), or once the probe has
+    # moved the law's reference away from the oocyte for long enough with no oocyte held back
+    # (below): a still indenter read by a quiet camera is not a frozen camera.
+    moved = dref - ref_change
     ref_moved = _all(run >= run_min, ca.logic_or(moved > ref_move, -moved > ref_move))
     by_length = _all(run >= threshold, run_mean < quiet_n)
+    free = es[2] > free_s
+    probed = _all(run >= probe_n, free)
     # Once judged frozen (run_max), a run stays frozen until the reading changes.
     frozen = ca.logic_and(same, ca.logic_or(ca.logic_or(n_same >= run_max, by_length),
-                                            ca.logic_or(ref_moved, pushed)))
+                                            ca.logic_or(ca.logic_or(ref_moved, probed),
+                                                        pushed)))
     fresh = ca.logic_and(valid, ca.logic_not(frozen))
     step_from_last = dmeas - ys_last
     consistent = _all(valid, step_from_last <= jump, -step_from_last <= jump)
@@ -586,11 +601,24 @@ def make_control_law(design: Design) -> ControlLaw:
     # The first used reading after the observer coasted (a re-seed, or a near reading after a
     # dropout or a frozen run) starts it at the reading: where the indenter really is.
     returned = reseed
-    gref_next = ca.if_else(returned, dmeas - dref, ca.if_else(off, zs_next[0] - dref,
-                                                              gref - step_g))
-    governing_next = ca.if_else(ca.logic_or(returned, off), 1,
-                                ca.if_else(ca.logic_and(gov, ca.logic_not(arrived)), 1, 0))
-    ref_change_next = ca.if_else(changed, r, ref_change)
+    # The probe (docs/firmware.md, "The probe"): a run of identical readings at least
+    # freeze_min_run long with no oocyte held back moves the law's reference, from where the
+    # indenter is believed to be at the run's freeze_min_run-th sample, away from the oocyte,
+    # slowly. A live camera sees the indenter follow (the run ends; the offset then decays as
+    # a re-acquisition); a frozen one does not, and the run is judged frozen at
+    # freeze_probe_n. Starting from the estimate, the law stops closing an error that a
+    # frozen reading hides (its push would grow). Out of contact the unstable spring makes a
+    # frozen camera's hidden drift grow, and a still indenter read by a quiet camera cannot
+    # otherwise be told from it.
+    probing = _all(same, run >= run_min, ca.logic_not(off), free)
+    probe_from = ca.if_else(ca.logic_or(run - 1 < run_min, ca.logic_not(gov)),
+                            zs_next[0] - dref, gref)
+    gref_next = ca.if_else(returned, dmeas - dref, ca.if_else(off, zs_next[0] - dref, ca.if_else(
+        probing, probe_from - probe_step, gref - step_g)))
+    governing_next = ca.if_else(_all(ca.logic_not(returned), ca.logic_not(off),
+                                     ca.logic_not(probing)),
+                                ca.if_else(ca.logic_and(gov, ca.logic_not(arrived)), 1, 0), 1)
+    ref_change_next = ca.if_else(changed, dref, ref_change)
     running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next, i_hold_next,
                          i_change_next, gref_next, ref_change_next)
     xs_next = running

@@ -246,10 +246,19 @@ SCHEMA: tuple[Field, ...] = (
          span=(0.0, 0.5)),
     _num("faults", "freeze_ref_move", "m",
          "a run of identical readings at least freeze_min_run long is judged frozen once the "
-         "law's reference has moved this far since the reading last changed (a live camera "
+         "host's reference has moved this far since the reading last changed (a live camera "
          "would have seen the indenter follow); a quiet camera's run only so or by the push, "
          "since a still indenter read by a quiet camera is not a frozen camera", NONNEGATIVE,
          _nonnegative, 0.3e-6, span=(0.0, 1e-4)),
+    _num("faults", "freeze_probe_speed", "m/s",
+         "with no oocyte held back, a run of identical readings at least freeze_min_run long "
+         "moves the law's reference away from the oocyte this fast, so that a live camera sees "
+         "the indenter follow (0: no probe)", NONNEGATIVE, _nonnegative, 5e-6,
+         span=(0.0, 1e-3)),
+    _num("faults", "freeze_probe_move", "m",
+         "a run probed (freeze_probe_speed) for as long as it takes to move the law's "
+         "reference this far, with no oocyte held back throughout, is judged frozen",
+         POSITIVE, _positive, 0.5e-6, span=(1e-8, 1e-4)),
     # Robust-stability certificate (design/certificate.py): the range it must hold over.
     _num("certificate", "K_Oo_min", "N/m",
          "softest elastic oocyte of the certified stiffness range (0: no oocyte, the free "

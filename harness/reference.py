@@ -295,8 +295,12 @@ class ReferenceDesign:
         marks a frozen run; a run that is not frozen counts up to ``run_max - 1``.
     freeze_ref_move, freeze_quiet_n : float
         A run is judged frozen by its length only when the mean interval is below
-        ``freeze_quiet_n`` [samples] (a noisy camera) or once the law's reference has moved
-        ``freeze_ref_move`` [m] since the reading last changed.
+        ``freeze_quiet_n`` [samples] (a noisy camera); at least ``freeze_min_n`` long, once
+        the host's reference has moved ``freeze_ref_move`` [m] since the reading last changed.
+    freeze_probe_step, freeze_probe_n : float
+        The probe: with no oocyte held back, a run at least ``freeze_min_n`` long moves the
+        law's reference ``freeze_probe_step`` [m] per sample away from the oocyte, and one of
+        ``freeze_probe_n`` samples is judged frozen (never, with the probe off).
     latch_n : int
         ``max_dropout_n + reseed_frames``: while fresh returning readings are being confirmed,
         the fault latches only after this many samples without a used reading.
@@ -355,6 +359,8 @@ class ReferenceDesign:
     run_max: int
     freeze_ref_move: float
     freeze_quiet_n: float
+    freeze_probe_step: float
+    freeze_probe_n: float
     latch_n: int
     max_coast_n: int
     reacquire_step: float
@@ -408,8 +414,15 @@ def reference_design(device) -> ReferenceDesign:
     p["freeze_push_i"] = float(device.freeze_force) / p["K_e"]
     # Runs are counted to one past the longest threshold: frozen from there on, whatever the
     # mean; a pushed run jumps to it; no frozen run weighs more in the mean.
-    p["run_max"] = int(math.ceil(p["freeze_min_n"]
-                                 + p["freeze_factor"] * p["freeze_mean_max_n"])) + 1
+    # The probe's run, when it is on (freeze_probe_speed > 0).
+    speed = float(device.freeze_probe_speed)
+    probe_n = (p["freeze_min_n"] + min(float(device.freeze_probe_move) / (speed * p["Ts"]),
+                                       RUN_MAX / 4)) if speed > 0.0 else 0.0
+    p["freeze_probe_step"] = speed * p["Ts"]
+    p["freeze_probe_n"] = probe_n if probe_n > 0.0 else float(RUN_MAX)
+    p["run_max"] = int(math.ceil(max(p["freeze_min_n"]
+                                     + p["freeze_factor"] * p["freeze_mean_max_n"],
+                                     probe_n))) + 1
     p["freeze_ref_move"] = float(device.freeze_ref_move)
     p["freeze_quiet_n"] = min(float(device.freeze_quiet_mean) / p["Ts"], float(RUN_MAX))
     p["latch_n"] = p["max_dropout_n"] + _count(device.reseed_frames)
@@ -487,7 +500,7 @@ class ReferenceController:
         self._n_safe = 0         # samples in the safe state (up to retract_ramp_n)
         self._governing = False  # following the governed reference (re-acquiring; init)
         self._gref = 0.0         # offset of the governed reference from the host's [m]
-        self._ref_change = d.x_u  # the law's reference when the reading last changed [m]
+        self._ref_change = d.x_u  # the host's reference when the reading last changed [m]
         self._limited = False    # the LIMITED bit of the previous sample (its hysteresis)
 
     @property
@@ -588,13 +601,18 @@ class ReferenceController:
         threshold = d.freeze_min_n + d.freeze_factor * min(self._mean_run, d.freeze_mean_max_n)
         run = self._n_same + 1  # the run including this reading, if it is the same
         pushed = run >= d.freeze_min_n and clamped - self._i_change > d.freeze_push_i
-        # By its length only once the law's reference has moved since the reading last
-        # changed: a still indenter read by a quiet camera is not a frozen camera.
-        # (A noisy camera, its mean interval short, makes a long run improbable by itself.)
-        ref_moved = run >= d.freeze_min_n and abs(r - self._ref_change) > d.freeze_ref_move
+        # By its length only for a noisy camera (its mean interval short, a long run is
+        # improbable alive); for any camera once the host's reference has moved since the
+        # reading last changed, or once the probe (below) has had its run with no oocyte held
+        # back: a still indenter read by a quiet camera is not a frozen camera.
+        ref_moved = (run >= d.freeze_min_n
+                     and abs(x_ref - self._ref_change) > d.freeze_ref_move)
         by_length = run >= threshold and self._mean_run < d.freeze_quiet_n
+        free = -self.eslkf.force() < self.F_free  # no oocyte held back (the held estimate)
+        probed = run >= d.freeze_probe_n and free
         # Once judged frozen (run_max), a run stays frozen until the reading changes.
-        frozen = same and (self._n_same >= d.run_max or by_length or ref_moved or pushed)
+        frozen = same and (self._n_same >= d.run_max or by_length or ref_moved or probed
+                           or pushed)
         was_frozen = self._n_same >= d.run_max  # frozen in the previous sample
         # A frozen run counts run_max (one past the longest threshold) until the reading
         # changes; one that is not frozen counts up to run_max - 1.
@@ -645,7 +663,6 @@ class ReferenceController:
             i = self._i_hold + (-d.i_retract - self._i_hold) * ramp
             # No oocyte held back (the ES-LKF's force on it below F_free): nothing can throw
             # the indenter out, and the unstable spring is quick; the ramp ends at once.
-            free = -self.eslkf.force() < self.F_free
             self._n_safe = d.retract_ramp_n if free else min(self._n_safe + 1, d.retract_ramp_n)
         else:
             i = clamped
@@ -656,7 +673,7 @@ class ReferenceController:
                 self._i_hold += d.hold_beta * min(float(run), d.hold_n) * (i - self._i_hold)
         if valid and not same:
             self._i_change = i
-            self._ref_change = r
+            self._ref_change = x_ref
         e = x_eff - x_hat
         # Conditional integration: freeze q only while it would push further into the limit;
         # otherwise integrate within |K_i q| <= i_max (q pinned at 0 when K_i = 0). In the
@@ -689,6 +706,14 @@ class ReferenceController:
             self._gref, self._governing = y + d.x_u - x_ref, True
         elif off:
             self._gref, self._governing = z_next[0] + d.x_u - x_ref, True
+        elif same and run >= d.freeze_min_n and free:
+            # The probe: a long run with no oocyte held back moves the law's reference away
+            # from the oocyte (towards -x), slowly, from where the indenter is believed to be
+            # at the run's freeze_min_n-th sample; a live camera sees the indenter follow.
+            start = run - 1 < d.freeze_min_n or not self._governing
+            base = z_next[0] + d.x_u - x_ref if start else self._gref
+            self._gref = base - d.freeze_probe_step
+            self._governing = True
         else:
             step = min(max(self._gref * d.reacquire_rate, -d.reacquire_step), d.reacquire_step)
             self._governing = self._governing and abs(self._gref) > d.reacquire_step

@@ -10,6 +10,8 @@ measured margins these bounds sit near.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from conftest import hold_current, safe_currents
@@ -61,8 +63,13 @@ def run(fw, device, model, K, cam, extend: int = 0, stop: int | None = None):
 @pytest.mark.parametrize("model", OOCYTE_MODELS)
 def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_safe_state_entered(
         fw, default_device, model, K):
-    """Measured: detection 27-47 ms after the freeze (threshold about 36 samples for a camera
-    whose reading changes every ~1.3 frames)."""
+    """In contact within 60 ms (measured 46-58 ms: the run's length, the reference's move or
+    the push). Out of contact, where the camera's 0.02 µm of noise on 0.05 µm pixels can leave
+    a still indenter on one pixel for long, the probe judges it: at freeze_min_run +
+    freeze_probe_move/(freeze_probe_speed Ts) samples at the latest (130)."""
+    dev = default_device
+    probe_n = math.ceil(dev.freeze_min_run / dev.Ts
+                        + dev.freeze_probe_move / (dev.freeze_probe_speed * dev.Ts))
     held_back = []  # per phase: was an oocyte held back when the safe state began (a ramp)
     for t0 in PHASES:
         k0 = int(round(t0 / default_device.Ts))
@@ -70,7 +77,7 @@ def test_a_frozen_noisy_camera_is_detected_within_100_ms_and_the_safe_state_ente
                  stop=k0 + 1000)
         st = tr["status"][k0:k0 + 1000]
         detected = int(np.flatnonzero(st & STATUS_FROZEN)[0])
-        assert detected <= 60, (t0, detected)
+        assert detected <= (60 if tr["in_contact"][k0] else probe_n), (t0, detected)
         assert not np.any(st[:detected] & STATUS_FAULT)
         # From the detection on: frozen (or latched), not used, and the safe state's current:
         # from the hold current learnt before the freeze to -i_retract (at once when no

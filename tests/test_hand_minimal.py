@@ -76,7 +76,7 @@ def test_hand_code_equals_the_generated_code_on_every_path(pair):
     design = json.loads((gen.folder / "design.json").read_text())
     table = {c["name"]: c["as_real"] for c in design["parameter_table"]}
     x_meas, x_ref, events = inputs()
-    statuses, qs = [], []
+    statuses, qs, grefs = [], [], []
     for c in (gen, hand):
         c.init(0.0)
     for k, (xm, xr, ev) in enumerate(zip(x_meas, x_ref, events)):
@@ -99,7 +99,11 @@ def test_hand_code_equals_the_generated_code_on_every_path(pair):
             assert getattr(gen, name)() == getattr(hand, name)(), (k, name)
         statuses.append(gen.status())
         qs.append(gen.state()[4])
+        grefs.append(gen.state()[10])
     statuses, qs = np.array(statuses), np.abs(np.array(qs))
+    # The probe's path: the governed reference stepping away from the oocyte, a run of them.
+    steps = np.isclose(np.diff(grefs), -table["freeze_probe_step_s"], rtol=1e-3, atol=0.0)
+    assert np.count_nonzero(steps) >= 10, "the probe was not exercised"
     for bit in (STATUS_SATURATED, STATUS_MEAS_REJECTED, STATUS_REF_REJECTED, STATUS_FAULT,
                 STATUS_FROZEN, STATUS_RESEEDED):
         assert np.count_nonzero(statuses & bit) >= 3, f"status bit {bit} never set"

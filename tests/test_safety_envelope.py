@@ -85,8 +85,9 @@ def test_a_quiet_run_is_judged_frozen_by_its_length_only_once_the_reference_has_
     of a camera whose reading changed every 10 frames (its mean interval above
     freeze_quiet_mean), as long as you like, is judged frozen by its length only once the law's
     reference has moved further than freeze_ref_move since the reading last changed (here away
-    from the oocyte, so that the push detector stays out of it). Both sides of the threshold."""
-    device, fw = make_firmware(real=real)
+    from the oocyte, so that the push detector stays out of it). Both sides of the threshold.
+    No oocyte is held back here, so the probe is turned off: it has a test of its own."""
+    device, fw = make_firmware(real=real, freeze_probe_speed=0.0)
     assert 10 * device.Ts > device.freeze_quiet_mean
     fw.init(1e-6)
     for k in range(1000):
@@ -189,8 +190,9 @@ def test_a_run_along_which_the_current_falls_is_frozen_by_the_references_move(
     while a viscoelastic oocyte held still relaxes) and the push detector stays out of it; the
     camera is quiet (a reading changing every 10 frames), so its run's length alone judges
     nothing: the run is frozen at the first sample at least freeze_min_run into it at which
-    the reference has moved more than freeze_ref_move since the reading last changed."""
-    device, fw = make_firmware(real=real)
+    the reference has moved more than freeze_ref_move since the reading last changed (the
+    probe off: no oocyte is held back here)."""
+    device, fw = make_firmware(real=real, freeze_probe_speed=0.0)
     currents, statuses, _, _, k_c, mean = _quiet_then_frozen(fw, device, speed=speed)
     assert mean * device.Ts > device.freeze_quiet_mean
     frozen = np.flatnonzero(statuses & STATUS_FROZEN)
@@ -270,6 +272,48 @@ def test_the_largest_count_limit_latches_exactly(make_firmware, real):
         assert fw.int_state()[3] == count and not fw.status() & STATUS_FAULT
     fw.step(1e-6 + 2 * device.max_jump, 1e-6)
     assert fw.status() & STATUS_FAULT
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+@pytest.mark.parametrize("probe", [{}, {"freeze_probe_speed": 2e-6, "freeze_probe_move": 0.3e-6},
+                                   {"freeze_probe_speed": 0.0}],
+                         ids=["default", "slow", "off"])
+def test_a_quiet_run_with_no_oocyte_held_back_is_probed_then_judged_frozen(make_firmware, real,
+                                                                           probe):
+    """A quiet camera (a reading changing every 10 frames) with nothing pushing back, then a
+    reading that stays put with the reference still: from freeze_min_run on the probe moves
+    the law's reference away from the oocyte, at freeze_probe_speed, so the current falls
+    (the push detector stays out of it); the run is judged frozen at exactly
+    freeze_min_run + freeze_probe_move/(freeze_probe_speed Ts) samples, never with the probe
+    off. The current is the independent reference's throughout."""
+    device, fw = make_firmware(real=real, **probe)
+    ref = ReferenceController(device)
+    n_live, n_still = 1000, 1500
+    x_meas = [1e-6 + 1e-9 * ((k // 10) % 2) for k in range(n_live)]
+    x_meas += [x_meas[-1]] * n_still
+    k_c = max(k for k in range(n_live) if k == 0 or x_meas[k] != x_meas[k - 1])
+    x_ref = [1e-6] * len(x_meas)
+    fw.init(1e-6)
+    ref.init(1e-6)
+    got, want = fw.run(np.array(x_meas), np.array(x_ref)), ref.run(x_meas, x_ref)
+    np.testing.assert_array_equal(got["status"], want["status"])
+    # Float against the double reference: rounding grows along 2.5 s of open-loop coasting
+    # (measured up to 1.2e-3 of the largest current).
+    tol = (3e-3 if real == "float" else REL_TOL) * np.max(np.abs(want["i"]))
+    assert np.max(np.abs(got["i"] - want["i"])) <= tol
+    frozen = np.flatnonzero(got["status"] & STATUS_FROZEN)
+    assert not np.any(got["status"][:n_live] & (STATUS_FROZEN | STATUS_FAULT))
+    run_min = device.freeze_min_run / device.Ts
+    if device.freeze_probe_speed == 0.0:
+        assert frozen.size == 0
+        return
+    probe_n = run_min + device.freeze_probe_move / (device.freeze_probe_speed * device.Ts)
+    # Sample k holds the (k - k_c)-th reading equal to the one at k_c (the run's count + 1).
+    assert frozen[0] - k_c == math.ceil(probe_n - 1e-9)
+    # Probing moves the law's reference away from the oocyte: the current falls from its
+    # level where the probe begins.
+    k_probe = k_c + math.ceil(run_min) - 1
+    assert np.all(np.diff(got["i"][k_probe + 5:frozen[0]]) < 0.0)
 
 
 def camera_fault_inputs(x_u: float, n: int = 2500, seed: int = 11):

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 81a9b84c293c37a35217506309573ee71152e315a56d68aba04aa2edaa3a1a9e
+ * design.json SHA-256: f3079b85647fd9ccf31e7569f1d36542d5e4e81291ade515dd8f3b6f97a67848
  * Real type: double
  *
  * Parameters (SI units):
@@ -45,6 +45,8 @@
  *     freeze_force = 1.5e-08
  *     freeze_quiet_mean = 0.002
  *     freeze_ref_move = 3e-07
+ *     freeze_probe_speed = 5e-06
+ *     freeze_probe_move = 5e-07
  *   [certificate]
  *     K_Oo_min = 0.0
  *     K_Oo_max = 0.05
@@ -119,7 +121,7 @@ struct virco {
      *   xs[8] i_hold: hold current, the running average of the current over the samples whose reading changed [A]
      *   xs[9] i_change: current of the last sample whose reading changed [A]
      *   xs[10] gref: offset of the governed reference from the host's while re-acquiring [µm]
-     *   xs[11] ref_change: the law's reference when the reading last changed, (x - x_u)/x_scale
+     *   xs[11] ref_change: the host's reference when the reading last changed, (x - x_u)/x_scale
      *   xs[12] es1: (x - x_u)/x_scale
      *   xs[13] es2: v/(w_f x_scale)
      *   xs[14] es3: F_Oo/(m w_f^2 x_scale)

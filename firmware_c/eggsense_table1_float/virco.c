@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 0150b2988e4df55a63e4b49ee3016d7d3bd2d2013dd11563b8e6c6d49c1dae4a
+ * design.json SHA-256: 77cd379b6a119b909dacd00e9faa3ba1a14220ba679ce0c8c675c916c047af2a
  * Real type: float
  *
  * Parameters (SI units):
@@ -45,6 +45,8 @@
  *     freeze_force = 1.5e-08
  *     freeze_quiet_mean = 0.002
  *     freeze_ref_move = 3e-07
+ *     freeze_probe_speed = 5e-06
+ *     freeze_probe_move = 5e-07
  *   [certificate]
  *     K_Oo_min = 0.0
  *     K_Oo_max = 0.05
@@ -70,7 +72,7 @@
 #include "virco.h"
 
 /* Parameter table of the numeric core, printed to round-trip exactly in float. */
-static const virco_real_t virco_p[96] = {
+static const virco_real_t virco_p[98] = {
     0.529804587f, /* [0] Ad_00: discrete observer matrix on the scaled state, row 0 column 0 */
     0.103490882f, /* [1] Ad_01: discrete observer matrix on the scaled state, row 0 column 1 */
     0.00804456696f, /* [2] Ad_02: discrete observer matrix on the scaled state, row 0 column 2 */
@@ -118,55 +120,57 @@ static const virco_real_t virco_p[96] = {
     0.040214479f, /* [44] freeze_push_i: growth of the current over a run of identical readings judged frozen, freeze_force/K_e [A] */
     0.125f, /* [45] freeze_alpha: weight of the newest interval in the running mean */
     -0.0318877548f, /* [46] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
-    2.0f, /* [47] freeze_quiet_n: mean interval between changes from which the camera is quiet [samples] */
-    0.300000012f, /* [48] freeze_ref_move_s: the law's reference moved this far since the reading last changed before a run is judged frozen by its length [µm] */
-    0.00499999989f, /* [49] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
-    -0.0500000007f, /* [50] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */
-    0.0500000007f, /* [51] hold_beta: weight per sample of the newest current in the hold current, Ts/hold_tau */
-    20.0f, /* [52] hold_n: samples after which the newest current is the whole hold current, hold_tau/Ts */
-    0.100000001f, /* [53] reacquire_step_s: largest step of the governed reference per sample, reacquire_speed*Ts [µm] */
-    0.00333333341f, /* [54] reacquire_rate: fraction of the way to the host's reference per sample, Ts/reacquire_tau */
-    -1000.0f, /* [55] view_lo_s: lower edge of the field of view, (x_min - x_u)/x_scale [µm] */
-    1000.0f, /* [56] view_hi_s: upper edge of the field of view, (x_max - x_u)/x_scale [µm] */
-    2000.0f, /* [57] view_width_s: width of the field of view, the re-acquisition offset's bound [µm] */
-    14285.7139f, /* [58] zs_bound_1: bound of |zs1|: the speed that crosses the field of view in one sample */
-    102040.812f, /* [59] zs_bound_2: bound of |zs2|: the acceleration that reaches that speed in one sample */
-    728863.0f, /* [60] zs_bound_3: bound of |zs3|: the acceleration's rate that reaches it in one sample */
-    34587.2656f, /* [61] es_bound_1: bound of |es1|: the speed that crosses the field of view in one sample */
-    598139.5f, /* [62] es_bound_2: bound of |es2|: the mass times the acceleration bound */
-    10344005.0f, /* [63] es_bound_3: bound of |es3|: the mass times the acceleration's rate bound */
-    -0.747674406f, /* [64] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
-    20.0f, /* [65] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
-    0.534992218f, /* [66] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
-    -1000.0f, /* [67] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
-    -18.6918602f, /* [68] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
-    2.0f, /* [69] limit_hyst_s: limit_hysteresis*F_max/(K_limit x_scale): LIMITED is released once the reference is this far below the cap [um] */
-    -14.9534874f, /* [70] release_s: es3 below which LIMITED is released: a force of (1/2 - limit_hysteresis) F_max on the oocyte */
-    1.00006104f, /* [71] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
-    0.0575621799f, /* [72] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
-    0.00166678021f, /* [73] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
-    3.21514017e-05f, /* [74] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
-    -0.154000521f, /* [75] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
-    0.0021066987f, /* [76] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
-    0.990952551f, /* [77] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
-    0.0575621799f, /* [78] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
-    0.00166678021f, /* [79] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
-    -0.180615127f, /* [80] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
-    1.0f, /* [81] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
-    0.0578247495f, /* [82] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
-    -0.147593364f, /* [83] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
-    1.0f, /* [84] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
-    -0.0538132042f, /* [85] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
-    1.0f, /* [86] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
-    -0.143763587f, /* [87] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
-    0.0232417956f, /* [88] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
-    0.154000521f, /* [89] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
-    0.802654386f, /* [90] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
-    0.180615127f, /* [91] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
-    0.147593364f, /* [92] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
-    0.0538132042f, /* [93] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
-    0.143763587f, /* [94] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
-    2.67496123e-08f /* [95] F_scale_e: ES-LKF force per scaled state es3 [N] */
+    130.0f, /* [47] freeze_probe_n: run of identical readings, probed from freeze_min_run on, judged frozen: freeze_min_run/Ts + freeze_probe_move/(freeze_probe_speed Ts) [samples] */
+    2.0f, /* [48] freeze_quiet_n: mean interval between changes from which the camera is quiet [samples] */
+    0.300000012f, /* [49] freeze_ref_move_s: the host's reference moved this far since the reading last changed judges a run at least freeze_min_run long frozen [µm] */
+    0.00499999989f, /* [50] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
+    -0.0500000007f, /* [51] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */
+    0.0500000007f, /* [52] hold_beta: weight per sample of the newest current in the hold current, Ts/hold_tau */
+    20.0f, /* [53] hold_n: samples after which the newest current is the whole hold current, hold_tau/Ts */
+    0.100000001f, /* [54] reacquire_step_s: largest step of the governed reference per sample, reacquire_speed*Ts [µm] */
+    0.00333333341f, /* [55] reacquire_rate: fraction of the way to the host's reference per sample, Ts/reacquire_tau */
+    0.00499999989f, /* [56] freeze_probe_step_s: step away from the oocyte per sample of the probe of a long run of identical readings with no oocyte held back, freeze_probe_speed*Ts [µm] */
+    -1000.0f, /* [57] view_lo_s: lower edge of the field of view, (x_min - x_u)/x_scale [µm] */
+    1000.0f, /* [58] view_hi_s: upper edge of the field of view, (x_max - x_u)/x_scale [µm] */
+    2000.0f, /* [59] view_width_s: width of the field of view, the re-acquisition offset's bound [µm] */
+    14285.7139f, /* [60] zs_bound_1: bound of |zs1|: the speed that crosses the field of view in one sample */
+    102040.812f, /* [61] zs_bound_2: bound of |zs2|: the acceleration that reaches that speed in one sample */
+    728863.0f, /* [62] zs_bound_3: bound of |zs3|: the acceleration's rate that reaches it in one sample */
+    34587.2656f, /* [63] es_bound_1: bound of |es1|: the speed that crosses the field of view in one sample */
+    598139.5f, /* [64] es_bound_2: bound of |es2|: the mass times the acceleration bound */
+    10344005.0f, /* [65] es_bound_3: bound of |es3|: the mass times the acceleration's rate bound */
+    -0.747674406f, /* [66] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
+    20.0f, /* [67] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
+    0.534992218f, /* [68] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
+    -1000.0f, /* [69] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
+    -18.6918602f, /* [70] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
+    2.0f, /* [71] limit_hyst_s: limit_hysteresis*F_max/(K_limit x_scale): LIMITED is released once the reference is this far below the cap [um] */
+    -14.9534874f, /* [72] release_s: es3 below which LIMITED is released: a force of (1/2 - limit_hysteresis) F_max on the oocyte */
+    1.00006104f, /* [73] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
+    0.0575621799f, /* [74] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
+    0.00166678021f, /* [75] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
+    3.21514017e-05f, /* [76] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
+    -0.154000521f, /* [77] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
+    0.0021066987f, /* [78] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
+    0.990952551f, /* [79] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
+    0.0575621799f, /* [80] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
+    0.00166678021f, /* [81] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
+    -0.180615127f, /* [82] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
+    1.0f, /* [83] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
+    0.0578247495f, /* [84] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
+    -0.147593364f, /* [85] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
+    1.0f, /* [86] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
+    -0.0538132042f, /* [87] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
+    1.0f, /* [88] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
+    -0.143763587f, /* [89] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
+    0.0232417956f, /* [90] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
+    0.154000521f, /* [91] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
+    0.802654386f, /* [92] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
+    0.180615127f, /* [93] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
+    0.147593364f, /* [94] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
+    0.0538132042f, /* [95] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
+    0.143763587f, /* [96] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
+    2.67496123e-08f /* [97] F_scale_e: ES-LKF force per scaled state es3 [N] */
 };
 
 /* Integer table of the numeric core: the limits of the counts. */
@@ -188,7 +192,7 @@ static const int32_t virco_ip[10] = {
  * codegen/sx_printer.py: truth values as int, if_else as one select, literals in float,
  * every output stored after every input is read (so the state is updated in place), the
  * integer state and the status word computed as int and stored as int32_t to ires. */
-/* virco_core_step: (xs[17], ns[8] (integer, iarg[0]), x_meas[1], x_ref[1], p[96], ip[10] (integer, iarg[1])) -> (i[1], ns_next[8] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[12]): the 522 SX instructions
+/* virco_core_step: (xs[17], ns[8] (integer, iarg[0]), x_meas[1], x_ref[1], p[98], ip[10] (integer, iarg[1])) -> (i[1], ns_next[8] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[12]): the 550 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -205,23 +209,25 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_41 = arg[3][41];
   const virco_real_t xs_7 = arg[0][7];
   const virco_real_t p_42 = arg[3][42];
-  const virco_real_t p_47 = arg[3][47];
   const virco_real_t p_48 = arg[3][48];
-  const int32_t ns_6 = iarg[0][6];
+  const virco_real_t p_49 = arg[3][49];
   const virco_real_t x_ref_0 = arg[2][0];
   const int32_t ns_1 = iarg[0][1];
   const virco_real_t xs_5 = arg[0][5];
-  const virco_real_t xs_10 = arg[0][10];
   const virco_real_t xs_11 = arg[0][11];
+  const virco_real_t p_47 = arg[3][47];
+  const virco_real_t p_66 = arg[3][66];
+  const virco_real_t xs_14 = arg[0][14];
   const virco_real_t p_44 = arg[3][44];
   const virco_real_t p_29 = arg[3][29];
   const virco_real_t p_27 = arg[3][27];
-  const virco_real_t xs_14 = arg[0][14];
-  const virco_real_t p_68 = arg[3][68];
+  const virco_real_t p_70 = arg[3][70];
   const virco_real_t xs_0 = arg[0][0];
-  const virco_real_t p_65 = arg[3][65];
-  const virco_real_t p_66 = arg[3][66];
   const virco_real_t p_67 = arg[3][67];
+  const virco_real_t p_68 = arg[3][68];
+  const int32_t ns_6 = iarg[0][6];
+  const virco_real_t xs_10 = arg[0][10];
+  const virco_real_t p_69 = arg[3][69];
   const virco_real_t p_28 = arg[3][28];
   const virco_real_t xs_4 = arg[0][4];
   const virco_real_t p_31 = arg[3][31];
@@ -237,17 +243,16 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const int32_t ns_3 = iarg[0][3];
   const int32_t ip_3 = iarg[1][3];
   const virco_real_t xs_8 = arg[0][8];
-  const virco_real_t p_50 = arg[3][50];
+  const virco_real_t p_51 = arg[3][51];
   const int32_t ip_9 = iarg[1][9];
   const int32_t ns_5 = iarg[0][5];
-  const virco_real_t p_49 = arg[3][49];
+  const virco_real_t p_50 = arg[3][50];
   const int32_t ip_7 = iarg[1][7];
   const int32_t ip_1 = iarg[1][1];
-  const virco_real_t p_64 = arg[3][64];
-  const virco_real_t p_53 = arg[3][53];
+  const virco_real_t p_54 = arg[3][54];
   const int32_t ns_7 = iarg[0][7];
-  const virco_real_t p_70 = arg[3][70];
-  const virco_real_t p_69 = arg[3][69];
+  const virco_real_t p_72 = arg[3][72];
+  const virco_real_t p_71 = arg[3][71];
   const virco_real_t p_0 = arg[3][0];
   const virco_real_t p_1 = arg[3][1];
   const virco_real_t xs_1 = arg[0][1];
@@ -278,210 +283,215 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_39 = arg[3][39];
   const virco_real_t p_30 = arg[3][30];
   const virco_real_t p_45 = arg[3][45];
-  const virco_real_t p_51 = arg[3][51];
   const virco_real_t p_52 = arg[3][52];
-  const virco_real_t p_54 = arg[3][54];
+  const virco_real_t p_53 = arg[3][53];
+  const virco_real_t p_56 = arg[3][56];
+  const virco_real_t p_55 = arg[3][55];
   const virco_real_t t27 = (xs_7 < p_42) ? xs_7 : p_42;
-  const int t44 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
-  const int t46 = 0 < ns_1;
-  const int t47 = !t46;
-  const virco_real_t t49 = x_ref_0 - p_24;
-  const virco_real_t t55 = (t44 && t47) ? (t49 * p_25) : xs_5;
-  const int t40 = 0 < ns_6;
-  const virco_real_t t61 = t40 ? (t55 + xs_10) : t55;
-  const virco_real_t t77 = xs_0 + p_65;
-  const virco_real_t t79 = p_66 * xs_14;
-  const virco_real_t t80 = t77 + t79;
-  const int t82 = (xs_14 <= p_68) && (t80 < t61);
-  const virco_real_t t92 = t82 ? ((t80 < p_67) ? p_67 : t80) : t61;
-  const virco_real_t t93 = p_27 * t92;
-  const virco_real_t t96 = p_28 * xs_4;
-  const virco_real_t t97 = t93 + t96;
-  const virco_real_t t98 = p_27 * xs_0;
-  const virco_real_t t101 = p_31 * xs_2;
-  const virco_real_t t102 = t98 + t101;
-  const virco_real_t t103 = t97 - t102;
-  const virco_real_t t107 = -p_29;
-  const int t108 = t103 < t107;
-  const int t104 = p_29 < t103;
-  const virco_real_t t114 = t104 ? p_29 : (t108 ? t107 : t103);
+  const int t42 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
+  const int t44 = 0 < ns_1;
+  const int t45 = !t44;
+  const virco_real_t t47 = x_ref_0 - p_24;
+  const virco_real_t t53 = (t42 && t45) ? (t47 * p_25) : xs_5;
+  const int t80 = 0 < ns_6;
+  const virco_real_t t86 = t80 ? (t53 + xs_10) : t53;
+  const virco_real_t t75 = xs_0 + p_67;
+  const virco_real_t t77 = p_68 * xs_14;
+  const virco_real_t t78 = t75 + t77;
+  const int t88 = (xs_14 <= p_70) && (t78 < t86);
+  const virco_real_t t98 = t88 ? ((t78 < p_69) ? p_69 : t78) : t86;
+  const virco_real_t t99 = p_27 * t98;
+  const virco_real_t t102 = p_28 * xs_4;
+  const virco_real_t t103 = t99 + t102;
+  const virco_real_t t104 = p_27 * xs_0;
+  const virco_real_t t107 = p_31 * xs_2;
+  const virco_real_t t108 = t104 + t107;
+  const virco_real_t t109 = t103 - t108;
+  const virco_real_t t113 = -p_29;
+  const int t114 = t109 < t113;
+  const int t110 = p_29 < t109;
+  const virco_real_t t120 = t110 ? p_29 : (t114 ? t113 : t109);
   const int t8 = (p_35 <= x_meas_0) && (x_meas_0 <= p_36);
   const virco_real_t t10 = x_meas_0 - p_24;
   const virco_real_t t12 = t10 * p_25;
-  const virco_real_t t139 = t12 - xs_6;
-  const virco_real_t t142 = -t139;
-  const int t144 = (t8 && (t139 <= p_38)) && (t142 <= p_38);
-  const int t152 = t144 ? (ip_2 <= ns_2) : (ip_2 <= 0);
-  const int t184 = ip_9 <= ns_5;
-  const virco_real_t t188 = t184 ? ((virco_real_t)ip_9) : ((virco_real_t)ns_5);
+  const virco_real_t t145 = t12 - xs_6;
+  const virco_real_t t148 = -t145;
+  const int t150 = (t8 && (t145 <= p_38)) && (t148 <= p_38);
+  const int t158 = t150 ? (ip_2 <= ns_2) : (ip_2 <= 0);
+  const int t190 = ip_9 <= ns_5;
+  const virco_real_t t194 = t190 ? ((virco_real_t)ip_9) : ((virco_real_t)ns_5);
   const int t15 = t8 && (t12 == xs_6);
   const int t18 = ip_6 <= ns_0;
   const virco_real_t t28 = p_41 * t27;
   const virco_real_t t29 = p_40 + t28;
   const virco_real_t t31 = ((virco_real_t)ns_0) + 1.0f;
   const int t37 = p_40 <= t31;
-  const virco_real_t t63 = t61 - xs_11;
-  const virco_real_t t65 = -t63;
-  const virco_real_t t116 = t114 - xs_9;
-  const int t121 = t15 && ((t18 || ((t29 <= t31) && (xs_7 < p_47))) || ((t37 && ((p_48 < t63) || (p_48 < t65))) || (t37 && (p_44 < t116))));
-  const int t123 = t8 && (!t121);
-  const virco_real_t t124 = t12 - xs_0;
-  const virco_real_t t128 = -t124;
-  const int t130 = (t123 && (t124 <= p_38)) && (t128 <= p_38);
-  const int t135 = (p_37 < t124) || (p_37 < t128);
-  const int t137 = (t130 && t47) && (!t135);
-  const int t156 = ((t46 && t123) && (t130 || t152)) || (t130 && t135);
-  const int t158 = !(t137 || t156);
-  const int t149 = !t144;
-  const int t170 = ip_5 <= ns_3;
-  const int t173 = (0 < ns_4) || ((t158 && (((ip_0 <= ns_1) && (!t123)) || (ip_4 <= ns_1))) || ((t8 && t149) && t170));
-  const int t178 = (t173 || t18) || (t158 && (ip_3 <= ns_1));
-  const virco_real_t t181 = p_50 - xs_8;
-  const virco_real_t t190 = t188 * p_49;
-  const virco_real_t t191 = t181 * t190;
-  const virco_real_t t196 = t178 ? (xs_8 + t191) : t114;
-  const virco_real_t t321 = t137 ? t12 : xs_0;
-  const virco_real_t t304 = p_0 * xs_0;
-  const virco_real_t t307 = p_1 * xs_1;
-  const virco_real_t t308 = t304 + t307;
-  const virco_real_t t310 = p_2 * xs_2;
-  const virco_real_t t311 = t308 + t310;
-  const virco_real_t t314 = p_3 * xs_3;
-  const virco_real_t t315 = t311 + t314;
-  const virco_real_t t317 = p_16 * t196;
-  const virco_real_t t322 = p_17 * t321;
-  const virco_real_t t323 = t317 + t322;
-  const virco_real_t t324 = t315 + t323;
-  const virco_real_t t326 = t156 ? t12 : t324;
-  const virco_real_t t345 = p_8 * xs_0;
-  const virco_real_t t347 = p_9 * xs_1;
-  const virco_real_t t348 = t345 + t347;
-  const virco_real_t t350 = p_10 * xs_2;
-  const virco_real_t t351 = t348 + t350;
-  const virco_real_t t353 = p_11 * xs_3;
-  const virco_real_t t354 = t351 + t353;
-  const virco_real_t t356 = p_20 * t196;
-  const virco_real_t t358 = p_21 * t321;
-  const virco_real_t t359 = t356 + t358;
-  const virco_real_t t360 = t354 + t359;
-  const virco_real_t t362 = t12 - t324;
-  const virco_real_t t363 = p_46 * t362;
-  const virco_real_t t367 = t156 ? (t360 + t363) : t360;
-  const virco_real_t t369 = p_12 * xs_0;
-  const virco_real_t t371 = p_13 * xs_1;
-  const virco_real_t t372 = t369 + t371;
-  const virco_real_t t374 = p_14 * xs_2;
-  const virco_real_t t375 = t372 + t374;
-  const virco_real_t t377 = p_15 * xs_3;
-  const virco_real_t t378 = t375 + t377;
-  const virco_real_t t380 = p_22 * t196;
-  const virco_real_t t382 = p_23 * t321;
-  const virco_real_t t383 = t380 + t382;
-  const virco_real_t t385 = t137 ? (t378 + t383) : 0.0f;
-  const virco_real_t t386 = t92 - xs_0;
-  const virco_real_t t395 = p_30 * t386;
-  const virco_real_t t396 = xs_4 + t395;
-  const virco_real_t t400 = -p_39;
-  const int t194 = !t178;
-  const int t273 = t194 && (t104 || t108);
-  const virco_real_t t387 = t386 * t103;
-  const virco_real_t t409 = (t178 || (t273 && (0.0f < t387))) ? xs_4 : ((p_39 < t396) ? p_39 : ((t396 < t400) ? t400 : t396));
-  const virco_real_t t412 = t8 ? t12 : xs_6;
-  const int t414 = t8 && (!t15);
-  const int t416 = t414 && (0 <= ns_0);
-  const virco_real_t t418 = t31 - xs_7;
-  const virco_real_t t419 = p_45 * t418;
-  const virco_real_t t424 = t416 ? (xs_7 + t419) : xs_7;
-  const virco_real_t t432 = (t31 < p_52) ? t31 : p_52;
-  const virco_real_t t433 = p_51 * t432;
-  const virco_real_t t434 = t196 - xs_8;
-  const virco_real_t t435 = t433 * t434;
-  const virco_real_t t440 = (t416 && t194) ? (xs_8 + t435) : xs_8;
-  const virco_real_t t444 = t414 ? t196 : xs_9;
-  const virco_real_t t450 = xs_10 * p_54;
-  const virco_real_t t454 = -p_53;
-  const virco_real_t t461 = (p_53 < t450) ? p_53 : ((t450 < t454) ? t454 : t450);
-  const virco_real_t t466 = t156 ? (t12 - t55) : (t178 ? (t326 - t55) : (xs_10 - t461));
-  const virco_real_t t469 = t414 ? t61 : xs_11;
-  res[0][0] = t196;
+  const virco_real_t t55 = t53 - xs_11;
+  const virco_real_t t57 = -t55;
+  const int t65 = p_66 < xs_14;
+  const virco_real_t t122 = t120 - xs_9;
+  const int t127 = t15 && ((t18 || ((t29 <= t31) && (xs_7 < p_48))) || (((t37 && ((p_49 < t55) || (p_49 < t57))) || ((p_47 <= t31) && t65)) || (t37 && (p_44 < t122))));
+  const int t129 = t8 && (!t127);
+  const virco_real_t t130 = t12 - xs_0;
+  const virco_real_t t134 = -t130;
+  const int t136 = (t129 && (t130 <= p_38)) && (t134 <= p_38);
+  const int t141 = (p_37 < t130) || (p_37 < t134);
+  const int t143 = (t136 && t45) && (!t141);
+  const int t162 = ((t44 && t129) && (t136 || t158)) || (t136 && t141);
+  const int t164 = !(t143 || t162);
+  const int t155 = !t150;
+  const int t176 = ip_5 <= ns_3;
+  const int t179 = (0 < ns_4) || ((t164 && (((ip_0 <= ns_1) && (!t129)) || (ip_4 <= ns_1))) || ((t8 && t155) && t176));
+  const int t184 = (t179 || t18) || (t164 && (ip_3 <= ns_1));
+  const virco_real_t t187 = p_51 - xs_8;
+  const virco_real_t t196 = t194 * p_50;
+  const virco_real_t t197 = t187 * t196;
+  const virco_real_t t202 = t184 ? (xs_8 + t197) : t120;
+  const virco_real_t t330 = t143 ? t12 : xs_0;
+  const virco_real_t t313 = p_0 * xs_0;
+  const virco_real_t t316 = p_1 * xs_1;
+  const virco_real_t t317 = t313 + t316;
+  const virco_real_t t319 = p_2 * xs_2;
+  const virco_real_t t320 = t317 + t319;
+  const virco_real_t t323 = p_3 * xs_3;
+  const virco_real_t t324 = t320 + t323;
+  const virco_real_t t326 = p_16 * t202;
+  const virco_real_t t331 = p_17 * t330;
+  const virco_real_t t332 = t326 + t331;
+  const virco_real_t t333 = t324 + t332;
+  const virco_real_t t335 = t162 ? t12 : t333;
+  const virco_real_t t354 = p_8 * xs_0;
+  const virco_real_t t356 = p_9 * xs_1;
+  const virco_real_t t357 = t354 + t356;
+  const virco_real_t t359 = p_10 * xs_2;
+  const virco_real_t t360 = t357 + t359;
+  const virco_real_t t362 = p_11 * xs_3;
+  const virco_real_t t363 = t360 + t362;
+  const virco_real_t t365 = p_20 * t202;
+  const virco_real_t t367 = p_21 * t330;
+  const virco_real_t t368 = t365 + t367;
+  const virco_real_t t369 = t363 + t368;
+  const virco_real_t t371 = t12 - t333;
+  const virco_real_t t372 = p_46 * t371;
+  const virco_real_t t376 = t162 ? (t369 + t372) : t369;
+  const virco_real_t t378 = p_12 * xs_0;
+  const virco_real_t t380 = p_13 * xs_1;
+  const virco_real_t t381 = t378 + t380;
+  const virco_real_t t383 = p_14 * xs_2;
+  const virco_real_t t384 = t381 + t383;
+  const virco_real_t t386 = p_15 * xs_3;
+  const virco_real_t t387 = t384 + t386;
+  const virco_real_t t389 = p_22 * t202;
+  const virco_real_t t391 = p_23 * t330;
+  const virco_real_t t392 = t389 + t391;
+  const virco_real_t t394 = t143 ? (t387 + t392) : 0.0f;
+  const virco_real_t t395 = t98 - xs_0;
+  const virco_real_t t404 = p_30 * t395;
+  const virco_real_t t405 = xs_4 + t404;
+  const virco_real_t t409 = -p_39;
+  const int t200 = !t184;
+  const int t283 = t200 && (t110 || t114);
+  const virco_real_t t396 = t395 * t109;
+  const virco_real_t t418 = (t184 || (t283 && (0.0f < t396))) ? xs_4 : ((p_39 < t405) ? p_39 : ((t405 < t409) ? t409 : t405));
+  const virco_real_t t421 = t8 ? t12 : xs_6;
+  const int t423 = t8 && (!t15);
+  const int t425 = t423 && (0 <= ns_0);
+  const virco_real_t t427 = t31 - xs_7;
+  const virco_real_t t428 = p_45 * t427;
+  const virco_real_t t433 = t425 ? (xs_7 + t428) : xs_7;
+  const virco_real_t t441 = (t31 < p_53) ? t31 : p_53;
+  const virco_real_t t442 = p_52 * t441;
+  const virco_real_t t443 = t202 - xs_8;
+  const virco_real_t t444 = t442 * t443;
+  const virco_real_t t449 = (t425 && t200) ? (xs_8 + t444) : xs_8;
+  const virco_real_t t453 = t423 ? t202 : xs_9;
+  const virco_real_t t456 = t335 - t53;
+  const virco_real_t t463 = ((((virco_real_t)ns_0) < p_40) || (!t80)) ? t456 : xs_10;
+  const virco_real_t t468 = xs_10 * p_55;
+  const virco_real_t t472 = -p_54;
+  const virco_real_t t479 = (p_54 < t468) ? p_54 : ((t468 < t472) ? t472 : t468);
+  const int t256 = ((t15 && t37) && t200) && t65;
+  const virco_real_t t486 = t162 ? (t12 - t53) : (t184 ? t456 : (t256 ? (t463 - p_56) : (xs_10 - t479)));
+  const virco_real_t t489 = t423 ? t53 : xs_11;
+  res[0][0] = t202;
   const int i31 = ns_0 + 1;
-  const int i203 = (ip_7 <= ns_0) ? ip_7 : i31;
-  const int i205 = t121 ? ip_6 : i203;
-  const int i206 = t15 ? i205 : 0;
-  const int i210 = t8 ? i206 : ns_0;
-  ires[0][0] = (int32_t)(i210);
-  const int i214 = ns_1 + 1;
-  const int i216 = (ip_4 < ns_1) ? ns_1 : i214;
-  const int i217 = t158 ? i216 : 0;
-  ires[0][1] = (int32_t)(i217);
-  const int i222 = ns_2 + 1;
-  const int i224 = (ip_1 <= ns_2) ? ip_1 : i222;
-  const int i227 = t144 ? i224 : 1;
-  const int i228 = t123 ? i227 : 0;
-  ires[0][2] = (int32_t)(i228);
-  const int i231 = ns_3 + 1;
-  const int i233 = t170 ? ns_3 : i231;
-  const int i234 = t149 ? i233 : 0;
-  const int i237 = t8 ? i234 : ns_3;
-  ires[0][3] = (int32_t)(i237);
-  const int i238 = t173 ? 1 : 0;
-  ires[0][4] = (int32_t)(i238);
-  const int i244 = ns_5 + 1;
-  const int i246 = ((p_64 < xs_14) || t184) ? ip_9 : i244;
-  const int i247 = t178 ? i246 : 0;
-  ires[0][5] = (int32_t)(i247);
-  const virco_real_t t253 = -xs_10;
-  const int i258 = (t40 && (!((xs_10 <= p_53) && (t253 <= p_53)))) ? 1 : 0;
-  const int i260 = (t156 || t178) ? 1 : i258;
-  ires[0][6] = (int32_t)(i260);
-  const virco_real_t t267 = t80 - p_69;
-  const int t270 = t82 || (((0 < ns_7) && (xs_14 <= p_70)) && (t267 < t61));
-  const int i271 = t270 ? 1 : 0;
-  ires[0][7] = (int32_t)(i271);
-  const int i274 = t273 ? 1 : 0;
-  const int i276 = t158 ? 2 : 0;
-  const int i277 = i274 + i276;
-  const int i280 = (!t44) ? 4 : 0;
-  const int i281 = i277 + i280;
-  const int i283 = t173 ? 8 : 0;
-  const int i284 = i281 + i283;
-  const int i286 = t121 ? 16 : 0;
+  const int i209 = (ip_7 <= ns_0) ? ip_7 : i31;
+  const int i211 = t127 ? ip_6 : i209;
+  const int i212 = t15 ? i211 : 0;
+  const int i216 = t8 ? i212 : ns_0;
+  ires[0][0] = (int32_t)(i216);
+  const int i220 = ns_1 + 1;
+  const int i222 = (ip_4 < ns_1) ? ns_1 : i220;
+  const int i223 = t164 ? i222 : 0;
+  ires[0][1] = (int32_t)(i223);
+  const int i228 = ns_2 + 1;
+  const int i230 = (ip_1 <= ns_2) ? ip_1 : i228;
+  const int i233 = t150 ? i230 : 1;
+  const int i234 = t129 ? i233 : 0;
+  ires[0][2] = (int32_t)(i234);
+  const int i237 = ns_3 + 1;
+  const int i239 = t176 ? ns_3 : i237;
+  const int i240 = t155 ? i239 : 0;
+  const int i243 = t8 ? i240 : ns_3;
+  ires[0][3] = (int32_t)(i243);
+  const int i244 = t179 ? 1 : 0;
+  ires[0][4] = (int32_t)(i244);
+  const int i248 = ns_5 + 1;
+  const int i250 = (t65 || t190) ? ip_9 : i248;
+  const int i251 = t184 ? i250 : 0;
+  ires[0][5] = (int32_t)(i251);
+  const virco_real_t t261 = -xs_10;
+  const int i266 = (t80 && (!((xs_10 <= p_54) && (t261 <= p_54)))) ? 1 : 0;
+  const int i270 = (((!t162) && t200) && (!t256)) ? i266 : 1;
+  ires[0][6] = (int32_t)(i270);
+  const virco_real_t t277 = t78 - p_71;
+  const int t280 = t88 || (((0 < ns_7) && (xs_14 <= p_72)) && (t277 < t86));
+  const int i281 = t280 ? 1 : 0;
+  ires[0][7] = (int32_t)(i281);
+  const int i284 = t283 ? 1 : 0;
+  const int i286 = t164 ? 2 : 0;
   const int i287 = i284 + i286;
-  const int i289 = t156 ? 32 : 0;
-  const int i290 = i287 + i289;
-  const int i293 = (t270 && t194) ? 64 : 0;
-  const int i294 = i290 + i293;
-  ires[1][0] = (int32_t)(i294);
-  const int i298 = t156 ? -1 : 0;
-  const int i300 = t137 ? 1 : i298;
-  ires[2][0] = (int32_t)(i300);
-  res[1][0] = t326;
-  const virco_real_t t328 = p_4 * xs_0;
-  const virco_real_t t330 = p_5 * xs_1;
-  const virco_real_t t331 = t328 + t330;
-  const virco_real_t t333 = p_6 * xs_2;
-  const virco_real_t t334 = t331 + t333;
-  const virco_real_t t336 = p_7 * xs_3;
-  const virco_real_t t337 = t334 + t336;
-  const virco_real_t t339 = p_18 * t196;
-  const virco_real_t t341 = p_19 * t321;
-  const virco_real_t t342 = t339 + t341;
-  const virco_real_t t343 = t337 + t342;
-  res[1][1] = t343;
-  res[1][2] = t367;
-  res[1][3] = t385;
-  res[1][4] = t409;
-  res[1][5] = t55;
-  res[1][6] = t412;
-  res[1][7] = t424;
-  res[1][8] = t440;
-  res[1][9] = t444;
-  res[1][10] = t466;
-  res[1][11] = t469;
+  const int i290 = (!t42) ? 4 : 0;
+  const int i291 = i287 + i290;
+  const int i293 = t179 ? 8 : 0;
+  const int i294 = i291 + i293;
+  const int i296 = t127 ? 16 : 0;
+  const int i297 = i294 + i296;
+  const int i299 = t162 ? 32 : 0;
+  const int i300 = i297 + i299;
+  const int i303 = (t280 && t200) ? 64 : 0;
+  const int i304 = i300 + i303;
+  ires[1][0] = (int32_t)(i304);
+  const int i308 = t162 ? -1 : 0;
+  const int i310 = t143 ? 1 : i308;
+  ires[2][0] = (int32_t)(i310);
+  res[1][0] = t335;
+  const virco_real_t t337 = p_4 * xs_0;
+  const virco_real_t t339 = p_5 * xs_1;
+  const virco_real_t t340 = t337 + t339;
+  const virco_real_t t342 = p_6 * xs_2;
+  const virco_real_t t343 = t340 + t342;
+  const virco_real_t t345 = p_7 * xs_3;
+  const virco_real_t t346 = t343 + t345;
+  const virco_real_t t348 = p_18 * t202;
+  const virco_real_t t350 = p_19 * t330;
+  const virco_real_t t351 = t348 + t350;
+  const virco_real_t t352 = t346 + t351;
+  res[1][1] = t352;
+  res[1][2] = t376;
+  res[1][3] = t394;
+  res[1][4] = t418;
+  res[1][5] = t53;
+  res[1][6] = t421;
+  res[1][7] = t433;
+  res[1][8] = t449;
+  res[1][9] = t453;
+  res[1][10] = t486;
+  res[1][11] = t489;
   return 0;
 }
 
-/* virco_core_init: (x_meas[1], p[96], ip[10] (integer, iarg[0])) -> (xs[17], ns[8] (integer, ires[0]), status[1] (integer, ires[1])): the 46 SX instructions
+/* virco_core_init: (x_meas[1], p[98], ip[10] (integer, iarg[0])) -> (xs[17], ns[8] (integer, ires[0]), status[1] (integer, ires[1])): the 46 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -527,7 +537,7 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   return 0;
 }
 
-/* virco_core_estimates: (xs[17], p[96]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
+/* virco_core_estimates: (xs[17], p[98]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -543,7 +553,7 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t p_33 = arg[1][33];
   const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_34 = arg[1][34];
-  const virco_real_t p_95 = arg[1][95];
+  const virco_real_t p_97 = arg[1][97];
   const virco_real_t xs_14 = arg[0][14];
   const virco_real_t t3 = p_27 * xs_0;
   const virco_real_t t6 = p_31 * xs_2;
@@ -558,110 +568,110 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t t19 = p_34 * xs_2;
   const virco_real_t t20 = t17 + t19;
   res[2][0] = t20;
-  const virco_real_t t23 = p_95 * xs_14;
+  const virco_real_t t23 = p_97 * xs_14;
   res[3][0] = t23;
   return 0;
 }
 
-/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[96]) -> (es_next[5]): the 157 SX instructions
+/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[98]) -> (es_next[5]): the 157 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
   (void)ires;
-  const virco_real_t p_56 = arg[3][56];
+  const virco_real_t p_58 = arg[3][58];
   const int32_t flags_0 = iarg[0][0];
   const virco_real_t x_meas_0 = arg[2][0];
   const virco_real_t p_24 = arg[3][24];
   const virco_real_t p_25 = arg[3][25];
-  const virco_real_t p_71 = arg[3][71];
-  const virco_real_t es_0 = arg[0][0];
-  const virco_real_t p_72 = arg[3][72];
-  const virco_real_t es_1 = arg[0][1];
   const virco_real_t p_73 = arg[3][73];
-  const virco_real_t es_2 = arg[0][2];
+  const virco_real_t es_0 = arg[0][0];
   const virco_real_t p_74 = arg[3][74];
-  const virco_real_t es_3 = arg[0][3];
+  const virco_real_t es_1 = arg[0][1];
   const virco_real_t p_75 = arg[3][75];
-  const virco_real_t es_4 = arg[0][4];
-  const virco_real_t p_88 = arg[3][88];
-  const virco_real_t i_0 = arg[1][0];
-  const virco_real_t p_89 = arg[3][89];
-  const virco_real_t p_55 = arg[3][55];
-  const virco_real_t p_61 = arg[3][61];
+  const virco_real_t es_2 = arg[0][2];
   const virco_real_t p_76 = arg[3][76];
+  const virco_real_t es_3 = arg[0][3];
   const virco_real_t p_77 = arg[3][77];
+  const virco_real_t es_4 = arg[0][4];
+  const virco_real_t p_90 = arg[3][90];
+  const virco_real_t i_0 = arg[1][0];
+  const virco_real_t p_91 = arg[3][91];
+  const virco_real_t p_57 = arg[3][57];
+  const virco_real_t p_63 = arg[3][63];
   const virco_real_t p_78 = arg[3][78];
   const virco_real_t p_79 = arg[3][79];
   const virco_real_t p_80 = arg[3][80];
-  const virco_real_t p_90 = arg[3][90];
-  const virco_real_t p_91 = arg[3][91];
-  const virco_real_t p_62 = arg[3][62];
   const virco_real_t p_81 = arg[3][81];
   const virco_real_t p_82 = arg[3][82];
-  const virco_real_t p_83 = arg[3][83];
   const virco_real_t p_92 = arg[3][92];
-  const virco_real_t p_63 = arg[3][63];
+  const virco_real_t p_93 = arg[3][93];
+  const virco_real_t p_64 = arg[3][64];
+  const virco_real_t p_83 = arg[3][83];
   const virco_real_t p_84 = arg[3][84];
   const virco_real_t p_85 = arg[3][85];
-  const virco_real_t p_93 = arg[3][93];
+  const virco_real_t p_94 = arg[3][94];
+  const virco_real_t p_65 = arg[3][65];
   const virco_real_t p_86 = arg[3][86];
   const virco_real_t p_87 = arg[3][87];
-  const virco_real_t p_94 = arg[3][94];
+  const virco_real_t p_95 = arg[3][95];
+  const virco_real_t p_88 = arg[3][88];
+  const virco_real_t p_89 = arg[3][89];
+  const virco_real_t p_96 = arg[3][96];
   const virco_real_t t6 = x_meas_0 - p_24;
   const virco_real_t t8 = t6 * p_25;
   const virco_real_t t38 = (0 < flags_0) ? t8 : es_4;
   const int t3 = flags_0 < 0;
-  const virco_real_t t13 = p_71 * es_0;
-  const virco_real_t t16 = p_72 * es_1;
+  const virco_real_t t13 = p_73 * es_0;
+  const virco_real_t t16 = p_74 * es_1;
   const virco_real_t t17 = t13 + t16;
-  const virco_real_t t20 = p_73 * es_2;
+  const virco_real_t t20 = p_75 * es_2;
   const virco_real_t t21 = t17 + t20;
-  const virco_real_t t24 = p_74 * es_3;
+  const virco_real_t t24 = p_76 * es_3;
   const virco_real_t t25 = t21 + t24;
-  const virco_real_t t28 = p_75 * es_4;
+  const virco_real_t t28 = p_77 * es_4;
   const virco_real_t t29 = t25 + t28;
-  const virco_real_t t32 = p_88 * i_0;
-  const virco_real_t t39 = p_89 * t38;
+  const virco_real_t t32 = p_90 * i_0;
+  const virco_real_t t39 = p_91 * t38;
   const virco_real_t t40 = t32 + t39;
   const virco_real_t t43 = t3 ? t8 : (t29 + t40);
-  const virco_real_t t54 = (p_56 < t43) ? p_56 : ((t43 < p_55) ? p_55 : t43);
-  const virco_real_t t57 = p_76 * es_0;
-  const virco_real_t t59 = p_77 * es_1;
+  const virco_real_t t54 = (p_58 < t43) ? p_58 : ((t43 < p_57) ? p_57 : t43);
+  const virco_real_t t57 = p_78 * es_0;
+  const virco_real_t t59 = p_79 * es_1;
   const virco_real_t t60 = t57 + t59;
-  const virco_real_t t62 = p_78 * es_2;
+  const virco_real_t t62 = p_80 * es_2;
   const virco_real_t t63 = t60 + t62;
-  const virco_real_t t65 = p_79 * es_3;
+  const virco_real_t t65 = p_81 * es_3;
   const virco_real_t t66 = t63 + t65;
-  const virco_real_t t68 = p_80 * es_4;
+  const virco_real_t t68 = p_82 * es_4;
   const virco_real_t t69 = t66 + t68;
-  const virco_real_t t71 = p_90 * i_0;
-  const virco_real_t t73 = p_91 * t38;
+  const virco_real_t t71 = p_92 * i_0;
+  const virco_real_t t73 = p_93 * t38;
   const virco_real_t t74 = t71 + t73;
   const virco_real_t t75 = t69 + t74;
-  const virco_real_t t79 = -p_61;
-  const virco_real_t t86 = (p_61 < t75) ? p_61 : ((t75 < t79) ? t79 : t75);
-  const virco_real_t t89 = p_81 * es_2;
-  const virco_real_t t91 = p_82 * es_3;
+  const virco_real_t t79 = -p_63;
+  const virco_real_t t86 = (p_63 < t75) ? p_63 : ((t75 < t79) ? t79 : t75);
+  const virco_real_t t89 = p_83 * es_2;
+  const virco_real_t t91 = p_84 * es_3;
   const virco_real_t t92 = t89 + t91;
-  const virco_real_t t94 = p_83 * es_4;
+  const virco_real_t t94 = p_85 * es_4;
   const virco_real_t t95 = t92 + t94;
-  const virco_real_t t97 = p_92 * t38;
+  const virco_real_t t97 = p_94 * t38;
   const virco_real_t t98 = t95 + t97;
-  const virco_real_t t102 = -p_62;
-  const virco_real_t t109 = (p_62 < t98) ? p_62 : ((t98 < t102) ? t102 : t98);
-  const virco_real_t t112 = p_84 * es_3;
-  const virco_real_t t114 = p_85 * es_4;
+  const virco_real_t t102 = -p_64;
+  const virco_real_t t109 = (p_64 < t98) ? p_64 : ((t98 < t102) ? t102 : t98);
+  const virco_real_t t112 = p_86 * es_3;
+  const virco_real_t t114 = p_87 * es_4;
   const virco_real_t t115 = t112 + t114;
-  const virco_real_t t117 = p_93 * t38;
+  const virco_real_t t117 = p_95 * t38;
   const virco_real_t t118 = t115 + t117;
-  const virco_real_t t122 = -p_63;
-  const virco_real_t t129 = (p_63 < t118) ? p_63 : ((t118 < t122) ? t122 : t118);
-  const virco_real_t t131 = p_86 * es_0;
-  const virco_real_t t133 = p_87 * es_4;
+  const virco_real_t t122 = -p_65;
+  const virco_real_t t129 = (p_65 < t118) ? p_65 : ((t118 < t122) ? t122 : t118);
+  const virco_real_t t131 = p_88 * es_0;
+  const virco_real_t t133 = p_89 * es_4;
   const virco_real_t t134 = t131 + t133;
-  const virco_real_t t136 = p_94 * t38;
+  const virco_real_t t136 = p_96 * t38;
   const virco_real_t t139 = t3 ? t8 : (t134 + t136);
-  const virco_real_t t149 = (p_56 < t139) ? p_56 : ((t139 < p_55) ? p_55 : t139);
+  const virco_real_t t149 = (p_58 < t139) ? p_58 : ((t139 < p_57) ? p_57 : t139);
   res[0][0] = t54;
   res[0][1] = t86;
   res[0][2] = t109;
@@ -670,20 +680,20 @@ static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const 
   return 0;
 }
 
-/* virco_core_bounds: (xs[12], p[96]) -> (xs_bounded[12]): the 96 SX instructions
+/* virco_core_bounds: (xs[12], p[98]) -> (xs_bounded[12]): the 96 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
   (void)iarg;
   (void)ires;
-  const virco_real_t p_56 = arg[1][56];
-  const virco_real_t xs_0 = arg[0][0];
-  const virco_real_t p_55 = arg[1][55];
   const virco_real_t p_58 = arg[1][58];
-  const virco_real_t xs_1 = arg[0][1];
-  const virco_real_t p_59 = arg[1][59];
-  const virco_real_t xs_2 = arg[0][2];
+  const virco_real_t xs_0 = arg[0][0];
+  const virco_real_t p_57 = arg[1][57];
   const virco_real_t p_60 = arg[1][60];
+  const virco_real_t xs_1 = arg[0][1];
+  const virco_real_t p_61 = arg[1][61];
+  const virco_real_t xs_2 = arg[0][2];
+  const virco_real_t p_62 = arg[1][62];
   const virco_real_t xs_3 = arg[0][3];
   const virco_real_t xs_4 = arg[0][4];
   const virco_real_t xs_5 = arg[0][5];
@@ -692,20 +702,20 @@ static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const
   const virco_real_t p_29 = arg[1][29];
   const virco_real_t xs_8 = arg[0][8];
   const virco_real_t xs_9 = arg[0][9];
-  const virco_real_t p_57 = arg[1][57];
+  const virco_real_t p_59 = arg[1][59];
   const virco_real_t xs_10 = arg[0][10];
   const virco_real_t xs_11 = arg[0][11];
-  const virco_real_t t13 = (p_56 < xs_0) ? p_56 : ((xs_0 < p_55) ? p_55 : xs_0);
-  const virco_real_t t19 = -p_58;
-  const virco_real_t t26 = (p_58 < xs_1) ? p_58 : ((xs_1 < t19) ? t19 : xs_1);
-  const virco_real_t t32 = -p_59;
-  const virco_real_t t39 = (p_59 < xs_2) ? p_59 : ((xs_2 < t32) ? t32 : xs_2);
-  const virco_real_t t45 = -p_60;
-  const virco_real_t t52 = (p_60 < xs_3) ? p_60 : ((xs_3 < t45) ? t45 : xs_3);
+  const virco_real_t t13 = (p_58 < xs_0) ? p_58 : ((xs_0 < p_57) ? p_57 : xs_0);
+  const virco_real_t t19 = -p_60;
+  const virco_real_t t26 = (p_60 < xs_1) ? p_60 : ((xs_1 < t19) ? t19 : xs_1);
+  const virco_real_t t32 = -p_61;
+  const virco_real_t t39 = (p_61 < xs_2) ? p_61 : ((xs_2 < t32) ? t32 : xs_2);
+  const virco_real_t t45 = -p_62;
+  const virco_real_t t52 = (p_62 < xs_3) ? p_62 : ((xs_3 < t45) ? t45 : xs_3);
   const virco_real_t t62 = -p_29;
   const virco_real_t t69 = (p_29 < xs_8) ? p_29 : ((xs_8 < t62) ? t62 : xs_8);
-  const virco_real_t t76 = -p_57;
-  const virco_real_t t83 = (p_57 < xs_10) ? p_57 : ((xs_10 < t76) ? t76 : xs_10);
+  const virco_real_t t76 = -p_59;
+  const virco_real_t t83 = (p_59 < xs_10) ? p_59 : ((xs_10 < t76) ? t76 : xs_10);
   res[0][0] = t13;
   res[0][1] = t26;
   res[0][2] = t39;

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 0150b2988e4df55a63e4b49ee3016d7d3bd2d2013dd11563b8e6c6d49c1dae4a
+ * design.json SHA-256: 77cd379b6a119b909dacd00e9faa3ba1a14220ba679ce0c8c675c916c047af2a
  * Real type: float
  *
  * Parameters (SI units):
@@ -45,6 +45,8 @@
  *     freeze_force = 1.5e-08
  *     freeze_quiet_mean = 0.002
  *     freeze_ref_move = 3e-07
+ *     freeze_probe_speed = 5e-06
+ *     freeze_probe_move = 5e-07
  *   [certificate]
  *     K_Oo_min = 0.0
  *     K_Oo_max = 0.05
@@ -119,7 +121,7 @@ struct virco {
      *   xs[8] i_hold: hold current, the running average of the current over the samples whose reading changed [A]
      *   xs[9] i_change: current of the last sample whose reading changed [A]
      *   xs[10] gref: offset of the governed reference from the host's while re-acquiring [µm]
-     *   xs[11] ref_change: the law's reference when the reading last changed, (x - x_u)/x_scale
+     *   xs[11] ref_change: the host's reference when the reading last changed, (x - x_u)/x_scale
      *   xs[12] es1: (x - x_u)/x_scale
      *   xs[13] es2: v/(w_f x_scale)
      *   xs[14] es3: F_Oo/(m w_f^2 x_scale)

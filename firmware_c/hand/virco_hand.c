@@ -103,20 +103,23 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const int capping = e2 <= H_ARM_S && cap < r;
     const int limited = capping || (n[7] > 0 && e2 <= H_RELEASE_S && cap - H_LIMIT_HYST_S < r);
     const virco_real_t deff = capping ? (cap < H_DX_MIN ? H_DX_MIN : cap) : r;
-    const virco_real_t moved = r - rchg;
+    const virco_real_t moved = dref - rchg;
+    const int unheld = e2 > H_FREE_S; /* no oocyte held back: its force below F_free */
     const virco_real_t u = (H_KFF_S * deff + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
     const virco_real_t lim = u > H_I_MAX ? H_I_MAX : (u < -H_I_MAX ? -H_I_MAX : u);
     const int same = valid && dmeas == ys;
     const virco_real_t run = (virco_real_t)n[0] + R(1.0);
-    /* Frozen: a run of identical readings far longer than the recent intervals, or, once it is
-     * freeze_min_run long, along which the law's current grew more than a still indenter
-     * allows. */
+    /* Frozen: a noisy camera's run far longer than the recent intervals; once it is
+     * freeze_min_run long, one along which the host's reference moved, or the law's current
+     * grew more than a still indenter allows; or one probed to its end with no oocyte held
+     * back. */
     const virco_real_t threshold = H_FREEZE_MIN_N + H_FREEZE_FACTOR
                                    * (mean < H_FREEZE_MEAN_MAX_N ? mean : H_FREEZE_MEAN_MAX_N);
     const int frozen = same && (n[0] >= H_RUN_MAX
                                 || (threshold <= run && mean < H_FREEZE_QUIET_N)
                                 || (H_FREEZE_MIN_N <= run
                                     && (H_FREEZE_REF_MOVE_S < moved || H_FREEZE_REF_MOVE_S < -moved))
+                                || (H_FREEZE_PROBE_N <= run && unheld)
                                 || (H_FREEZE_MIN_N <= run && lim - chg > H_FREEZE_PUSH_I));
     /* Frozen in the previous sample: the safe state (the observer was misled by the run). */
     const int off_frozen = n[0] >= H_RUN_MAX;
@@ -138,7 +141,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     /* The safe state: latched, frozen in the previous sample, or blind beyond max_coast. */
     const int off = fault || off_frozen || (!use && n[1] >= H_MAX_COAST_N);
     virco_real_t i, e, qn, y, ye, p0, pn, p2, g, step;
-    int saturated;
+    int saturated, probing;
 
     saturated = !off;
     if (off) {
@@ -182,9 +185,16 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     /* The governed reference: the first used reading after coasting, the estimate in the
      * safe state, else on its way to the host's reference (it has arrived within one step). */
     step = CLAMP(gref * H_REACQUIRE_RATE, -H_REACQUIRE_STEP_S, H_REACQUIRE_STEP_S);
-    g = reseed ? dmeas - dref : (off ? pn - dref : gref - step);
+    /* The probe: a long run with no oocyte held back moves it away from the oocyte, from the
+     * estimate at the run's freeze_min_run-th sample. */
+    probing = same && H_FREEZE_MIN_N <= run && !off && unheld;
+    g = reseed ? dmeas - dref
+               : (off ? pn - dref
+                      : (probing ? ((run - R(1.0) < H_FREEZE_MIN_N || !gov) ? pn - dref : gref)
+                                       - H_FREEZE_PROBE_STEP_S
+                                 : gref - step));
     s[10] = CLAMP(g, -H_VIEW_WIDTH_S, H_VIEW_WIDTH_S);
-    n[6] = (reseed || off) ? 1
+    n[6] = (reseed || off || probing) ? 1
                            : ((gov && !(gref <= H_REACQUIRE_STEP_S && -gref <= H_REACQUIRE_STEP_S))
                               ? 1 : 0);
     n[7] = limited ? 1 : 0;
@@ -209,7 +219,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     }
     if (valid && !same) {
         s[9] = i;
-        s[11] = r;
+        s[11] = dref;
     }
     if (valid) {
         s[6] = dmeas;
