@@ -130,8 +130,8 @@ STATE_NAMES = ("zs1: (x_hat - x_u)/x_scale", "zs2: v_hat/(w0 x_scale)",
                "i_change: current of the last sample whose reading changed [A]",
                "gref: offset of the governed reference from the host's while re-acquiring "
                "[µm]",
-               "ref_change: the host's reference when the reading last changed, "
-               "(x - x_u)/x_scale")
+               "ref_change: the law's reference when the reading last changed, moved with "
+               "the probe's steps, (x - x_u)/x_scale")
 
 #: The integer state of VIRCO (int32).
 INT_STATE_NAMES = ("n_same: consecutive valid readings equal to the one before",
@@ -396,8 +396,8 @@ def make_control_law(design: Design) -> ControlLaw:
                        "mean interval between changes from which the camera is quiet "
                        "[samples]")
     ref_move = t.scalar("freeze_ref_move_s", dev.freeze_ref_move / X_SCALE,
-                        "the host's reference moved this far since the reading last changed "
-                        "judges a run at least freeze_min_run long frozen [µm]")
+                        "the law's reference moved this far (the probe aside) since the reading "
+                        "last changed judges a run at least freeze_min_run long frozen [µm]")
     # Until the reading first changes after init the run starts this far below 0: an indenter
     # held exactly still from the start, seen by a noise-free camera, is not judged frozen.
     run_start = t.integer("run_start", -RUN_MAX, "run of identical readings at init")
@@ -497,11 +497,12 @@ def make_control_law(design: Design) -> ControlLaw:
     run = n_same + 1
     pushed = _all(run >= run_min, clamped - i_change > i_push)
     # By its length only for a noisy camera (a short mean interval makes a long run
-    # improbable alive); for any camera once the host's reference has moved since the reading
-    # last changed (a live camera would have seen the indenter follow), or once the probe has
+    # improbable alive); for any camera once the law's reference has moved since the reading
+    # last changed, the probe's steps aside (a live camera would have seen the indenter
+    # follow), or once the probe has
     # moved the law's reference away from the oocyte for long enough with no oocyte held back
     # (below): a still indenter read by a quiet camera is not a frozen camera.
-    moved = dref - ref_change
+    moved = dref_eff - ref_change
     ref_moved = _all(run >= run_min, ca.logic_or(moved > ref_move, -moved > ref_move))
     by_length = _all(run >= threshold, run_mean < quiet_n)
     free = es[2] > free_s
@@ -610,7 +611,8 @@ def make_control_law(design: Design) -> ControlLaw:
     # frozen reading hides (its push would grow). Out of contact the unstable spring makes a
     # frozen camera's hidden drift grow, and a still indenter read by a quiet camera cannot
     # otherwise be told from it.
-    probing = _all(same, run >= run_min, ca.logic_not(off), free)
+    probing = (_all(same, run >= run_min, ca.logic_not(off), free)
+               if dev.freeze_probe_speed > 0 else ca.SX(0))
     probe_from = ca.if_else(ca.logic_or(run - 1 < run_min, ca.logic_not(gov)),
                             zs_next[0] - dref, gref)
     gref_next = ca.if_else(returned, dmeas - dref, ca.if_else(off, zs_next[0] - dref, ca.if_else(
@@ -618,7 +620,12 @@ def make_control_law(design: Design) -> ControlLaw:
     governing_next = ca.if_else(_all(ca.logic_not(returned), ca.logic_not(off),
                                      ca.logic_not(probing)),
                                 ca.if_else(ca.logic_and(gov, ca.logic_not(arrived)), 1, 0), 1)
-    ref_change_next = ca.if_else(changed, dref, ref_change)
+    # The law's reference (after the force limit's cap) at the last change, moved along with
+    # the probe's own steps: the reference's-move rule sees the host's moves and the
+    # re-acquisition's, not the probe's (nor a capped host's).
+    ref_change_next = ca.if_else(changed, dref_eff, ca.if_else(
+        ca.logic_and(probing, ca.logic_not(returned)),
+        ref_change + (gref_next - ca.if_else(gov, gref, 0)), ref_change))
     running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next, i_hold_next,
                          i_change_next, gref_next, ref_change_next)
     xs_next = running

@@ -500,7 +500,8 @@ class ReferenceController:
         self._n_safe = 0         # samples in the safe state (up to retract_ramp_n)
         self._governing = False  # following the governed reference (re-acquiring; init)
         self._gref = 0.0         # offset of the governed reference from the host's [m]
-        self._ref_change = d.x_u  # the host's reference when the reading last changed [m]
+        # The law's reference when the reading last changed, moved with the probe's steps [m].
+        self._ref_change = d.x_u
         self._limited = False    # the LIMITED bit of the previous sample (its hysteresis)
 
     @property
@@ -602,11 +603,11 @@ class ReferenceController:
         run = self._n_same + 1  # the run including this reading, if it is the same
         pushed = run >= d.freeze_min_n and clamped - self._i_change > d.freeze_push_i
         # By its length only for a noisy camera (its mean interval short, a long run is
-        # improbable alive); for any camera once the host's reference has moved since the
-        # reading last changed, or once the probe (below) has had its run with no oocyte held
-        # back: a still indenter read by a quiet camera is not a frozen camera.
-        ref_moved = (run >= d.freeze_min_n
-                     and abs(x_ref - self._ref_change) > d.freeze_ref_move)
+        # improbable alive); for any camera once the law's reference has moved since the
+        # reading last changed (the probe's own steps aside), or once the probe (below) has
+        # had its run with no oocyte held back: a still indenter read by a quiet camera is not
+        # a frozen camera.
+        ref_moved = run >= d.freeze_min_n and abs(x_eff - self._ref_change) > d.freeze_ref_move
         by_length = run >= threshold and self._mean_run < d.freeze_quiet_n
         free = -self.eslkf.force() < self.F_free  # no oocyte held back (the held estimate)
         probed = run >= d.freeze_probe_n and free
@@ -673,7 +674,7 @@ class ReferenceController:
                 self._i_hold += d.hold_beta * min(float(run), d.hold_n) * (i - self._i_hold)
         if valid and not same:
             self._i_change = i
-            self._ref_change = x_ref
+            self._ref_change = x_eff
         e = x_eff - x_hat
         # Conditional integration: freeze q only while it would push further into the limit;
         # otherwise integrate within |K_i q| <= i_max (q pinned at 0 when K_i = 0). In the
@@ -706,13 +707,16 @@ class ReferenceController:
             self._gref, self._governing = y + d.x_u - x_ref, True
         elif off:
             self._gref, self._governing = z_next[0] + d.x_u - x_ref, True
-        elif same and run >= d.freeze_min_n and free:
+        elif d.freeze_probe_step > 0.0 and same and run >= d.freeze_min_n and free:
             # The probe: a long run with no oocyte held back moves the law's reference away
             # from the oocyte (towards -x), slowly, from where the indenter is believed to be
             # at the run's freeze_min_n-th sample; a live camera sees the indenter follow.
             start = run - 1 < d.freeze_min_n or not self._governing
             base = z_next[0] + d.x_u - x_ref if start else self._gref
-            self._gref = base - d.freeze_probe_step
+            probed_gref = base - d.freeze_probe_step
+            # The reference's-move rule does not count the probe's own move of the reference.
+            self._ref_change += probed_gref - (self._gref if self._governing else 0.0)
+            self._gref = probed_gref
             self._governing = True
         else:
             step = min(max(self._gref * d.reacquire_rate, -d.reacquire_step), d.reacquire_step)

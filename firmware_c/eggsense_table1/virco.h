@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: f3079b85647fd9ccf31e7569f1d36542d5e4e81291ade515dd8f3b6f97a67848
+ * design.json SHA-256: 8b4f57a1c8ad69f79af0ade96c1d05806007165c7f8419fd01fe0e95569865fa
  * Real type: double
  *
  * Parameters (SI units):
@@ -121,7 +121,7 @@ struct virco {
      *   xs[8] i_hold: hold current, the running average of the current over the samples whose reading changed [A]
      *   xs[9] i_change: current of the last sample whose reading changed [A]
      *   xs[10] gref: offset of the governed reference from the host's while re-acquiring [µm]
-     *   xs[11] ref_change: the host's reference when the reading last changed, (x - x_u)/x_scale
+     *   xs[11] ref_change: the law's reference when the reading last changed, moved with the probe's steps, (x - x_u)/x_scale
      *   xs[12] es1: (x - x_u)/x_scale
      *   xs[13] es2: v/(w_f x_scale)
      *   xs[14] es3: F_Oo/(m w_f^2 x_scale)

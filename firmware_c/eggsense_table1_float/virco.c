@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 77cd379b6a119b909dacd00e9faa3ba1a14220ba679ce0c8c675c916c047af2a
+ * design.json SHA-256: 71eb0ae4bff2d2f96a9a4c77232229dec5e460aa84b049125d54c47fcee4bb4f
  * Real type: float
  *
  * Parameters (SI units):
@@ -122,7 +122,7 @@ static const virco_real_t virco_p[98] = {
     -0.0318877548f, /* [46] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
     130.0f, /* [47] freeze_probe_n: run of identical readings, probed from freeze_min_run on, judged frozen: freeze_min_run/Ts + freeze_probe_move/(freeze_probe_speed Ts) [samples] */
     2.0f, /* [48] freeze_quiet_n: mean interval between changes from which the camera is quiet [samples] */
-    0.300000012f, /* [49] freeze_ref_move_s: the host's reference moved this far since the reading last changed judges a run at least freeze_min_run long frozen [µm] */
+    0.300000012f, /* [49] freeze_ref_move_s: the law's reference moved this far (the probe aside) since the reading last changed judges a run at least freeze_min_run long frozen [µm] */
     0.00499999989f, /* [50] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
     -0.0500000007f, /* [51] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */
     0.0500000007f, /* [52] hold_beta: weight per sample of the newest current in the hold current, Ts/hold_tau */
@@ -192,7 +192,7 @@ static const int32_t virco_ip[10] = {
  * codegen/sx_printer.py: truth values as int, if_else as one select, literals in float,
  * every output stored after every input is read (so the state is updated in place), the
  * integer state and the status word computed as int and stored as int32_t to ires. */
-/* virco_core_step: (xs[17], ns[8] (integer, iarg[0]), x_meas[1], x_ref[1], p[98], ip[10] (integer, iarg[1])) -> (i[1], ns_next[8] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[12]): the 550 SX instructions
+/* virco_core_step: (xs[17], ns[8] (integer, iarg[0]), x_meas[1], x_ref[1], p[98], ip[10] (integer, iarg[1])) -> (i[1], ns_next[8] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[12]): the 559 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -211,23 +211,23 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_42 = arg[3][42];
   const virco_real_t p_48 = arg[3][48];
   const virco_real_t p_49 = arg[3][49];
-  const virco_real_t x_ref_0 = arg[2][0];
-  const int32_t ns_1 = iarg[0][1];
-  const virco_real_t xs_5 = arg[0][5];
-  const virco_real_t xs_11 = arg[0][11];
-  const virco_real_t p_47 = arg[3][47];
-  const virco_real_t p_66 = arg[3][66];
   const virco_real_t xs_14 = arg[0][14];
-  const virco_real_t p_44 = arg[3][44];
-  const virco_real_t p_29 = arg[3][29];
-  const virco_real_t p_27 = arg[3][27];
   const virco_real_t p_70 = arg[3][70];
   const virco_real_t xs_0 = arg[0][0];
   const virco_real_t p_67 = arg[3][67];
   const virco_real_t p_68 = arg[3][68];
   const int32_t ns_6 = iarg[0][6];
+  const virco_real_t x_ref_0 = arg[2][0];
+  const int32_t ns_1 = iarg[0][1];
+  const virco_real_t xs_5 = arg[0][5];
   const virco_real_t xs_10 = arg[0][10];
   const virco_real_t p_69 = arg[3][69];
+  const virco_real_t xs_11 = arg[0][11];
+  const virco_real_t p_47 = arg[3][47];
+  const virco_real_t p_66 = arg[3][66];
+  const virco_real_t p_44 = arg[3][44];
+  const virco_real_t p_29 = arg[3][29];
+  const virco_real_t p_27 = arg[3][27];
   const virco_real_t p_28 = arg[3][28];
   const virco_real_t xs_4 = arg[0][4];
   const virco_real_t p_31 = arg[3][31];
@@ -288,19 +288,19 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_56 = arg[3][56];
   const virco_real_t p_55 = arg[3][55];
   const virco_real_t t27 = (xs_7 < p_42) ? xs_7 : p_42;
-  const int t42 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
-  const int t44 = 0 < ns_1;
-  const int t45 = !t44;
-  const virco_real_t t47 = x_ref_0 - p_24;
-  const virco_real_t t53 = (t42 && t45) ? (t47 * p_25) : xs_5;
-  const int t80 = 0 < ns_6;
-  const virco_real_t t86 = t80 ? (t53 + xs_10) : t53;
-  const virco_real_t t75 = xs_0 + p_67;
-  const virco_real_t t77 = p_68 * xs_14;
-  const virco_real_t t78 = t75 + t77;
-  const int t88 = (xs_14 <= p_70) && (t78 < t86);
-  const virco_real_t t98 = t88 ? ((t78 < p_69) ? p_69 : t78) : t86;
-  const virco_real_t t99 = p_27 * t98;
+  const int t53 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
+  const int t55 = 0 < ns_1;
+  const int t56 = !t55;
+  const virco_real_t t58 = x_ref_0 - p_24;
+  const virco_real_t t64 = (t53 && t56) ? (t58 * p_25) : xs_5;
+  const int t49 = 0 < ns_6;
+  const virco_real_t t70 = t49 ? (t64 + xs_10) : t64;
+  const virco_real_t t44 = xs_0 + p_67;
+  const virco_real_t t46 = p_68 * xs_14;
+  const virco_real_t t47 = t44 + t46;
+  const int t72 = (xs_14 <= p_70) && (t47 < t70);
+  const virco_real_t t82 = t72 ? ((t47 < p_69) ? p_69 : t47) : t70;
+  const virco_real_t t99 = p_27 * t82;
   const virco_real_t t102 = p_28 * xs_4;
   const virco_real_t t103 = t99 + t102;
   const virco_real_t t104 = p_27 * xs_0;
@@ -326,18 +326,18 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t t29 = p_40 + t28;
   const virco_real_t t31 = ((virco_real_t)ns_0) + 1.0f;
   const int t37 = p_40 <= t31;
-  const virco_real_t t55 = t53 - xs_11;
-  const virco_real_t t57 = -t55;
-  const int t65 = p_66 < xs_14;
+  const virco_real_t t84 = t82 - xs_11;
+  const virco_real_t t86 = -t84;
+  const int t93 = p_66 < xs_14;
   const virco_real_t t122 = t120 - xs_9;
-  const int t127 = t15 && ((t18 || ((t29 <= t31) && (xs_7 < p_48))) || (((t37 && ((p_49 < t55) || (p_49 < t57))) || ((p_47 <= t31) && t65)) || (t37 && (p_44 < t122))));
+  const int t127 = t15 && ((t18 || ((t29 <= t31) && (xs_7 < p_48))) || (((t37 && ((p_49 < t84) || (p_49 < t86))) || ((p_47 <= t31) && t93)) || (t37 && (p_44 < t122))));
   const int t129 = t8 && (!t127);
   const virco_real_t t130 = t12 - xs_0;
   const virco_real_t t134 = -t130;
   const int t136 = (t129 && (t130 <= p_38)) && (t134 <= p_38);
   const int t141 = (p_37 < t130) || (p_37 < t134);
-  const int t143 = (t136 && t45) && (!t141);
-  const int t162 = ((t44 && t129) && (t136 || t158)) || (t136 && t141);
+  const int t143 = (t136 && t56) && (!t141);
+  const int t162 = ((t55 && t129) && (t136 || t158)) || (t136 && t141);
   const int t164 = !(t143 || t162);
   const int t155 = !t150;
   const int t176 = ip_5 <= ns_3;
@@ -385,7 +385,7 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t t391 = p_23 * t330;
   const virco_real_t t392 = t389 + t391;
   const virco_real_t t394 = t143 ? (t387 + t392) : 0.0f;
-  const virco_real_t t395 = t98 - xs_0;
+  const virco_real_t t395 = t82 - xs_0;
   const virco_real_t t404 = p_30 * t395;
   const virco_real_t t405 = xs_4 + t404;
   const virco_real_t t409 = -p_39;
@@ -405,14 +405,17 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t t444 = t442 * t443;
   const virco_real_t t449 = (t425 && t200) ? (xs_8 + t444) : xs_8;
   const virco_real_t t453 = t423 ? t202 : xs_9;
-  const virco_real_t t456 = t335 - t53;
-  const virco_real_t t463 = ((((virco_real_t)ns_0) < p_40) || (!t80)) ? t456 : xs_10;
+  const virco_real_t t456 = t335 - t64;
+  const virco_real_t t463 = ((((virco_real_t)ns_0) < p_40) || (!t49)) ? t456 : xs_10;
   const virco_real_t t468 = xs_10 * p_55;
   const virco_real_t t472 = -p_54;
   const virco_real_t t479 = (p_54 < t468) ? p_54 : ((t468 < t472) ? t472 : t468);
-  const int t256 = ((t15 && t37) && t200) && t65;
-  const virco_real_t t486 = t162 ? (t12 - t53) : (t184 ? t456 : (t256 ? (t463 - p_56) : (xs_10 - t479)));
-  const virco_real_t t489 = t423 ? t53 : xs_11;
+  const int t256 = ((t15 && t37) && t200) && t93;
+  const virco_real_t t486 = t162 ? (t12 - t64) : (t184 ? t456 : (t256 ? (t463 - p_56) : (xs_10 - t479)));
+  const virco_real_t t489 = t49 ? xs_10 : 0.0f;
+  const int t252 = !t162;
+  const virco_real_t t490 = t486 - t489;
+  const virco_real_t t497 = t423 ? t82 : ((t256 && t252) ? (xs_11 + t490) : xs_11);
   res[0][0] = t202;
   const int i31 = ns_0 + 1;
   const int i209 = (ip_7 <= ns_0) ? ip_7 : i31;
@@ -437,21 +440,21 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const int i244 = t179 ? 1 : 0;
   ires[0][4] = (int32_t)(i244);
   const int i248 = ns_5 + 1;
-  const int i250 = (t65 || t190) ? ip_9 : i248;
+  const int i250 = (t93 || t190) ? ip_9 : i248;
   const int i251 = t184 ? i250 : 0;
   ires[0][5] = (int32_t)(i251);
   const virco_real_t t261 = -xs_10;
-  const int i266 = (t80 && (!((xs_10 <= p_54) && (t261 <= p_54)))) ? 1 : 0;
-  const int i270 = (((!t162) && t200) && (!t256)) ? i266 : 1;
+  const int i266 = (t49 && (!((xs_10 <= p_54) && (t261 <= p_54)))) ? 1 : 0;
+  const int i270 = ((t252 && t200) && (!t256)) ? i266 : 1;
   ires[0][6] = (int32_t)(i270);
-  const virco_real_t t277 = t78 - p_71;
-  const int t280 = t88 || (((0 < ns_7) && (xs_14 <= p_72)) && (t277 < t86));
+  const virco_real_t t277 = t47 - p_71;
+  const int t280 = t72 || (((0 < ns_7) && (xs_14 <= p_72)) && (t277 < t70));
   const int i281 = t280 ? 1 : 0;
   ires[0][7] = (int32_t)(i281);
   const int i284 = t283 ? 1 : 0;
   const int i286 = t164 ? 2 : 0;
   const int i287 = i284 + i286;
-  const int i290 = (!t42) ? 4 : 0;
+  const int i290 = (!t53) ? 4 : 0;
   const int i291 = i287 + i290;
   const int i293 = t179 ? 8 : 0;
   const int i294 = i291 + i293;
@@ -481,13 +484,13 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   res[1][2] = t376;
   res[1][3] = t394;
   res[1][4] = t418;
-  res[1][5] = t53;
+  res[1][5] = t64;
   res[1][6] = t421;
   res[1][7] = t433;
   res[1][8] = t449;
   res[1][9] = t453;
   res[1][10] = t486;
-  res[1][11] = t489;
+  res[1][11] = t497;
   return 0;
 }
 

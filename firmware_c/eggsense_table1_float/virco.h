@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 77cd379b6a119b909dacd00e9faa3ba1a14220ba679ce0c8c675c916c047af2a
+ * design.json SHA-256: 71eb0ae4bff2d2f96a9a4c77232229dec5e460aa84b049125d54c47fcee4bb4f
  * Real type: float
  *
  * Parameters (SI units):
@@ -121,7 +121,7 @@ struct virco {
      *   xs[8] i_hold: hold current, the running average of the current over the samples whose reading changed [A]
      *   xs[9] i_change: current of the last sample whose reading changed [A]
      *   xs[10] gref: offset of the governed reference from the host's while re-acquiring [µm]
-     *   xs[11] ref_change: the host's reference when the reading last changed, (x - x_u)/x_scale
+     *   xs[11] ref_change: the law's reference when the reading last changed, moved with the probe's steps, (x - x_u)/x_scale
      *   xs[12] es1: (x - x_u)/x_scale
      *   xs[13] es2: v/(w_f x_scale)
      *   xs[14] es3: F_Oo/(m w_f^2 x_scale)

@@ -103,14 +103,15 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const int capping = e2 <= H_ARM_S && cap < r;
     const int limited = capping || (n[7] > 0 && e2 <= H_RELEASE_S && cap - H_LIMIT_HYST_S < r);
     const virco_real_t deff = capping ? (cap < H_DX_MIN ? H_DX_MIN : cap) : r;
-    const virco_real_t moved = dref - rchg;
+    const virco_real_t moved = deff - rchg;
     const int unheld = e2 > H_FREE_S; /* no oocyte held back: its force below F_free */
     const virco_real_t u = (H_KFF_S * deff + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
     const virco_real_t lim = u > H_I_MAX ? H_I_MAX : (u < -H_I_MAX ? -H_I_MAX : u);
     const int same = valid && dmeas == ys;
     const virco_real_t run = (virco_real_t)n[0] + R(1.0);
     /* Frozen: a noisy camera's run far longer than the recent intervals; once it is
-     * freeze_min_run long, one along which the host's reference moved, or the law's current
+     * freeze_min_run long, one along which the law's reference moved (the probe aside), or the
+     * law's current
      * grew more than a still indenter allows; or one probed to its end with no oocyte held
      * back. */
     const virco_real_t threshold = H_FREEZE_MIN_N + H_FREEZE_FACTOR
@@ -187,7 +188,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     step = CLAMP(gref * H_REACQUIRE_RATE, -H_REACQUIRE_STEP_S, H_REACQUIRE_STEP_S);
     /* The probe: a long run with no oocyte held back moves it away from the oocyte, from the
      * estimate at the run's freeze_min_run-th sample. */
-    probing = same && H_FREEZE_MIN_N <= run && !off && unheld;
+    probing = H_FREEZE_PROBE_STEP_S > R(0.0) && same && H_FREEZE_MIN_N <= run && !off && unheld;
     g = reseed ? dmeas - dref
                : (off ? pn - dref
                       : (probing ? ((run - R(1.0) < H_FREEZE_MIN_N || !gov) ? pn - dref : gref)
@@ -219,7 +220,9 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     }
     if (valid && !same) {
         s[9] = i;
-        s[11] = dref;
+        s[11] = deff;
+    } else if (probing && !reseed) {
+        s[11] = rchg + (g - (gov ? gref : R(0.0))); /* the probe's own move is not counted */
     }
     if (valid) {
         s[6] = dmeas;
