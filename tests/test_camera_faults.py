@@ -115,8 +115,9 @@ def _harm(fw, device, model, K, noise, moments=MOMENTS, extend=0):
 def test_a_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_reference(
         fw, default_device, model, K):
     """Noisy camera (0.02 µm RMS), frozen for 1 s at any moment of the test; the safe state
-    retracts the indenter once the fault has latched. Measured worst: elastic 0.73 / 0.43 µm,
-    Hertz 0.66 / 0.43 µm, viscoelastic 0.77 / 0.39 µm (soft / stiff)."""
+    retracts the indenter once the fault has latched. Measured worst: elastic 1.71 / 1.00 µm,
+    Hertz 1.94 / 1.46 µm, viscoelastic 1.83 / 1.00 µm (soft / stiff), each where the camera
+    froze on a ramp before the detectors caught it (46-58 ms)."""
     assert _harm(fw, default_device, model, K, 0.02e-6) <= 2e-6
 
 
@@ -128,8 +129,9 @@ def test_a_quiet_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_ref
     normal use. On the ramps the law's push grows along the frozen run and judges it frozen,
     at start-up the run's length does; out of contact the safe state skips its ramp. Besides
     the moments every 0.5 s, the worst ones of a scan every 50 ms: the ramp's start and the
-    last hold, held 1 s longer so that the freeze has its whole second. Measured worst:
-    elastic 1.45 / 1.65 µm, Hertz 0.90 / 1.02 µm, viscoelastic 1.41 / 1.53 µm (soft / stiff)."""
+    last hold, held 1 s longer so that the freeze has its whole second; out of contact the
+    probe judges it. Measured worst: elastic 1.33 / 0.66 µm, Hertz 1.39 / 0.63 µm,
+    viscoelastic 1.63 / 1.20 µm (soft / stiff)."""
     assert _harm(fw, default_device, model, K, 0.0, QUIET_MOMENTS, extend=1000) <= 2e-6
 
 
@@ -137,8 +139,8 @@ def test_a_quiet_camera_frozen_for_1_s_never_lets_the_indenter_2_um_past_the_ref
 @pytest.mark.parametrize("model", OOCYTE_MODELS)
 @pytest.mark.parametrize("t0", [0.1, 1.0, 2.8], ids=["out-of-contact", "loading", "at-depth"])
 def test_a_50_ms_dropout_is_ridden_through(fw, default_device, model, K, t0):
-    """Measured: peak 1.28 µm out of contact, 0.15-0.45 µm in contact; below 0.2 µm 0.5 s
-    after the camera returns."""
+    """Measured: peak 0.36 µm out of contact (the safe state from max_coast on), 0.18-0.50 µm
+    in contact; below 0.39 µm 0.5 s after the camera returns."""
     tr = run(fw, default_device, model, K, camera(faults=[("dropout", t0, 0.05)]))
     k0, k1 = int(round(t0 / default_device.Ts)), int(round((t0 + 0.05) / default_device.Ts))
     assert bool(tr["in_contact"][k0]) == (t0 > 0.5)
@@ -154,7 +156,7 @@ def test_a_50_ms_dropout_is_ridden_through(fw, default_device, model, K, t0):
 def test_a_50_ms_freeze_is_re_acquired_like_a_dropout(fw, default_device, model, K):
     """Out of contact, loading, at depth, unloading. The safe state starts from the hold current,
     so a stiff oocyte does not throw the indenter out; where no oocyte is held back it retracts
-    at once, away from the oocyte. Measured: peak 0.28-1.94 µm; 0.21-0.41 µm 0.5 s after the
+    at once, away from the oocyte. Measured: peak 0.25-0.89 µm; 0.21-0.40 µm 0.5 s after the
     camera returns, no fault."""
     for t0 in PHASES:
         tr = run(fw, default_device, model, K, camera(faults=[("freeze", t0, 0.05)]))

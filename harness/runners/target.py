@@ -41,9 +41,12 @@ CPU_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d1
 #: function reaches. ``-fno-tree-pre -fno-reorder-blocks``: the generated step is straight-line
 #: code of selects, which partial-redundancy elimination and block reordering only duplicate
 #: (with them the default float step took 4344 B of flash and 128 B of stack, without them
-#: 3940 B and 120 B; the arithmetic, and so the PIL comparison, is the same).
-TARGET_FLAGS = CPU_FLAGS + ("-O2", "-fno-tree-pre", "-fno-reorder-blocks", "-std=c99",
-                            "-ffp-contract=off", "-ffunction-sections", "-fdata-sections")
+#: 3940 B and 120 B; the arithmetic, and so the PIL comparison, is the same). Jump threading
+#: duplicates them too: with the frozen-camera probe the step took 4256 B with it, 3600 B
+#: without (-Os: 3872 B, but 144 B of stack).
+TARGET_FLAGS = CPU_FLAGS + ("-O2", "-fno-tree-pre", "-fno-reorder-blocks", "-fno-thread-jumps",
+                            "-std=c99", "-ffp-contract=off", "-ffunction-sections",
+                            "-fdata-sections")
 #: A float build must not promote to double anywhere (software double on this FPU).
 FLOAT_WARNINGS = ("-Wdouble-promotion", "-Wfloat-conversion")
 #: The Cortex-M4F budget [bytes] (README, "On the microcontroller"), each an upper bound that may
