@@ -140,7 +140,8 @@ INT_STATE_NAMES = ("n_same: consecutive valid readings equal to the one before",
                    "n_bad: consecutive valid readings further than max_jump from the one before",
                    "faulted: 1 when the fault is latched",
                    "n_safe: samples in the safe state, counted up to the retract ramp's length",
-                   "governing: 1 while the law follows the governed reference (re-acquiring)",
+                   "governing: 1 while the law follows the governed reference (re-acquiring), "
+                   "2 from virco_init to the first step (the offset starts at the estimate)",
                    "limited: 1 while the force limit's LIMITED bit is set (its hysteresis)")
 
 
@@ -476,8 +477,12 @@ def make_control_law(design: Design) -> ControlLaw:
     # the law follows the host's reference plus an offset that starts where the indenter is
     # and decays first-order (reacquire_tau), at most reacquire_speed fast: a moving host
     # reference is followed without lag, only the offset is removed gently.
+    # Right after virco_init (governing 2) the offset is not known yet (init has no
+    # reference): it starts here, at the estimate, which init set to the reading.
     gov = governing > 0
-    r = ca.if_else(gov, dref + gref, dref)
+    anchor = governing > 1
+    gbase = ca.if_else(anchor, zs[0] - dref, gref)
+    r = ca.if_else(anchor, zs[0], ca.if_else(gov, dref + gref, dref))
     # Force limit: the reference capped so that the ES-LKF's force on the oocyte stays below
     # F_max (design/force_limit.py); dref_last keeps the reference asked for.
     dref_eff, limited = force_limit(t, dev, eslkf, zs[0], es, r, x_lo, was_limited > 0)
@@ -595,10 +600,10 @@ def make_control_law(design: Design) -> ControlLaw:
     es_next = ca.vertcat(*(_clamp(es_next[j], es_lo[j], es_hi[j]) for j in range(eslkf.n)))
     # The governed reference: to the returning reading, to the estimate in the safe state
     # (the law takes over from where the indenter is), else on its way to the host's.
-    step_g = gref * gov_rate
+    step_g = gbase * gov_rate
     step_g = ca.if_else(step_g > gov_step, gov_step, ca.if_else(step_g < -gov_step, -gov_step,
                                                               step_g))
-    arrived = ca.logic_and(gref <= gov_step, -gref <= gov_step)
+    arrived = ca.logic_and(gbase <= gov_step, -gbase <= gov_step)
     # The first used reading after the observer coasted (a re-seed, or a near reading after a
     # dropout or a frozen run) starts it at the reading: where the indenter really is.
     returned = reseed
@@ -614,9 +619,9 @@ def make_control_law(design: Design) -> ControlLaw:
     probing = (_all(same, run >= run_min, ca.logic_not(off), free)
                if dev.freeze_probe_speed > 0 else ca.SX(0))
     probe_from = ca.if_else(ca.logic_or(run - 1 < run_min, ca.logic_not(gov)),
-                            zs_next[0] - dref, gref)
+                            zs_next[0] - dref, gbase)
     gref_next = ca.if_else(returned, dmeas - dref, ca.if_else(off, zs_next[0] - dref, ca.if_else(
-        probing, probe_from - probe_step, gref - step_g)))
+        probing, probe_from - probe_step, gbase - step_g)))
     governing_next = ca.if_else(_all(ca.logic_not(returned), ca.logic_not(off),
                                      ca.logic_not(probing)),
                                 ca.if_else(ca.logic_and(gov, ca.logic_not(arrived)), 1, 0), 1)
@@ -625,7 +630,7 @@ def make_control_law(design: Design) -> ControlLaw:
     # re-acquisition's, not the probe's (nor a capped host's).
     ref_change_next = ca.if_else(changed, dref_eff, ca.if_else(
         ca.logic_and(probing, ca.logic_not(returned)),
-        ref_change + (gref_next - ca.if_else(gov, gref, 0)), ref_change))
+        ref_change + (gref_next - ca.if_else(gov, gbase, 0)), ref_change))
     running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next, i_hold_next,
                          i_change_next, gref_next, ref_change_next)
     xs_next = running
@@ -668,7 +673,7 @@ def make_control_law(design: Design) -> ControlLaw:
     start = ca.if_else(init_ok, dmeas, 0)
     xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_start, 0, 0, 0, start,
                          start, 0, 0, 0, *([start] * eslkf.latency))
-    ns_init = ca.vertcat(run_start, 0, 0, 0, ca.if_else(init_ok, 0, 1), 0, 1, 0)
+    ns_init = ca.vertcat(run_start, 0, 0, 0, ca.if_else(init_ok, 0, 1), 0, 2, 0)
     init = ca.Function("virco_core_init", [x_meas, p, ip],
                        [xs_init, ns_init,
                         ca.if_else(init_ok, 0, STATUS_MEAS_REJECTED + STATUS_FAULT)],

@@ -500,6 +500,7 @@ class ReferenceController:
         self._n_safe = 0         # samples in the safe state (up to retract_ramp_n)
         self._governing = False  # following the governed reference (re-acquiring; init)
         self._gref = 0.0         # offset of the governed reference from the host's [m]
+        self._anchor = False     # init done, no step yet: the offset starts at the estimate
         # The law's reference when the reading last changed, moved with the probe's steps [m].
         self._ref_change = d.x_u
         self._limited = False    # the LIMITED bit of the previous sample (its hysteresis)
@@ -530,7 +531,7 @@ class ReferenceController:
         self._i_hold, self._i_change, self._n_safe = 0.0, 0.0, 0
         self._limited = False
         # Re-acquisition from where the indenter is: the governed reference starts at it.
-        self._governing = True
+        self._governing = self._anchor = True
         if self._in_view(x_meas):
             self._z = np.array([x_meas - d.x_u, 0.0, 0.0, 0.0])
             self._x_ref_last = x_meas
@@ -576,7 +577,14 @@ class ReferenceController:
             x_ref = self._x_ref_last
         # Re-acquiring (after init, a re-seed or the safe state): the law follows the
         # governed reference instead of the host's.
-        r = x_ref + self._gref if self._governing else x_ref
+        # Right after init the offset is not known yet (init has no reference): it starts at
+        # the estimate, which init set to the reading.
+        if self._anchor:
+            self._gref = x_hat - x_ref
+            r = x_hat
+        else:
+            r = x_ref + self._gref if self._governing else x_ref
+        self._anchor = False
         # The force limit caps the reference the law sees; the one asked for is kept.
         x_eff, limited = r, False
         # Armed once the force on the oocyte reaches F_max/2: below it the reference passes

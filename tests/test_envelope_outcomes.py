@@ -120,6 +120,41 @@ def test_ten_minutes_latched_with_the_camera_gone_stay_finite(make_firmware, rea
 F_MAX = 3e-7
 
 
+def test_a_host_that_re_initialises_after_a_latch_is_never_1_um_past_the_reference(
+        lib, default_device):
+    """A dropout that latches the fault (210 to 300 ms), in every phase, four oocytes, 20 and
+    50 nm of camera noise; the host calls virco_init at the first returned frame, wherever the
+    safe state has run the indenter to (3 to 70 µm away from the oocyte). From the init on
+    the indenter is never more than 1 µm past the reference, and it is back within 0.5 µm
+    of it, for good, within d/reacquire_speed + 1.2 s from a distance d (docs/firmware.md,
+    "Re-acquisition"). Measured: at most 0.44 µm past; back 0.6 s from 3 µm, 1.3 s from
+    40 µm, 1.7 s from 70 µm. (Open: after 500 ms the indenter is 300-370 µm out and moving
+    at mm/s, and the controller does not catch it; docs/firmware.md, "Measured envelope".)"""
+    dev = default_device
+    worst_past, cases = -np.inf, 0
+    for length in (210, 250, 300):
+        for t0 in MOMENTS:
+            for model, K in (("elastic", 0.05), ("hertz", 0.006), ("viscoelastic", 0.02),
+                             ("viscoelastic", 0.006)):
+                for noise in (20e-9, 50e-9):
+                    tr, k0 = _run(lib, dev, "dropout", t0, length, model, K, noise,
+                                  reinit=True, extend=6.0)
+                    kr = int(tr["figures"]["reinit"])
+                    assert kr >= k0 + length, (length, t0, model)
+                    assert not np.any(tr["status"][kr:] & STATUS_FAULT), (length, t0, model)
+                    err = tr["x_true"][kr:] - tr["x_ref"][kr:]
+                    away = abs(err[0])
+                    far = np.flatnonzero(np.abs(err) > 0.5e-6)
+                    back = (far[-1] + 1) * dev.Ts if far.size else 0.0
+                    assert back <= away / dev.reacquire_speed + 1.2, (length, t0, model, back)
+                    assert far.size == 0 or far[-1] < err.size - 1000
+                    worst_past = max(worst_past, float(err.max()))
+                    cases += 1
+    assert worst_past <= 1e-6, worst_past
+    assert worst_past >= 0.2e-6  # the measured worst, so that a change shows
+    assert cases == 3 * 4 * 4 * 2
+
+
 @pytest.fixture(scope="module")
 def limited_lib(make_firmware):
     device, fw = make_firmware(F_max=F_MAX)

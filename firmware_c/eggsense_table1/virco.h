@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 8b4f57a1c8ad69f79af0ade96c1d05806007165c7f8419fd01fe0e95569865fa
+ * design.json SHA-256: 936b981926624b94b81eb03229a7e50b657a2b85e3b16d3d96ccfbbee4623790
  * Real type: double
  *
  * Parameters (SI units):
@@ -136,7 +136,7 @@ struct virco {
      *   ns[3] n_bad: consecutive valid readings further than max_jump from the one before
      *   ns[4] faulted: 1 when the fault is latched
      *   ns[5] n_safe: samples in the safe state, counted up to the retract ramp's length
-     *   ns[6] governing: 1 while the law follows the governed reference (re-acquiring)
+     *   ns[6] governing: 1 while the law follows the governed reference (re-acquiring), 2 from virco_init to the first step (the offset starts at the estimate)
      *   ns[7] limited: 1 while the force limit's LIMITED bit is set (its hysteresis)
      */
     int32_t ns[8];

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 71eb0ae4bff2d2f96a9a4c77232229dec5e460aa84b049125d54c47fcee4bb4f
+ * design.json SHA-256: 0533700f76f048b02459931037c663a578c0d574e2a43af8614410a1bf974de5
  * Real type: float
  *
  * Parameters (SI units):
@@ -136,7 +136,7 @@ struct virco {
      *   ns[3] n_bad: consecutive valid readings further than max_jump from the one before
      *   ns[4] faulted: 1 when the fault is latched
      *   ns[5] n_safe: samples in the safe state, counted up to the retract ramp's length
-     *   ns[6] governing: 1 while the law follows the governed reference (re-acquiring)
+     *   ns[6] governing: 1 while the law follows the governed reference (re-acquiring), 2 from virco_init to the first step (the offset starts at the estimate)
      *   ns[7] limited: 1 while the force limit's LIMITED bit is set (its hysteresis)
      */
     int32_t ns[8];

@@ -71,7 +71,7 @@ void virco_init(virco_t *c, virco_real_t x_meas)
     c->ns[3] = 0;
     c->ns[4] = ok ? 0 : 1;
     c->ns[5] = 0;
-    c->ns[6] = 1; /* re-acquiring */
+    c->ns[6] = 2; /* re-acquiring, the offset from the estimate at the first step */
     c->ns[7] = 0;
     c->status = ok ? 0u : (VIRCO_STATUS_MEAS_REJECTED | VIRCO_STATUS_FAULT);
 }
@@ -95,7 +95,9 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const virco_real_t dref = (ref_ok && !coasting) ? x_ref * H_INV_X_SCALE : s[5];
     /* Re-acquiring: the law follows the governed reference. */
     const int gov = n[6] > 0;
-    const virco_real_t r = gov ? dref + gref : dref;
+    const int anchor = n[6] > 1; /* right after init: the offset starts at the estimate */
+    const virco_real_t gb = anchor ? z0 - dref : gref;
+    const virco_real_t r = anchor ? z0 : (gov ? dref + gref : dref);
     /* Force limit: armed at F_max/2 on the oocyte, the reference capped at the position plus
      * the force headroom over K_limit (and kept in the field of view); the LIMITED bit holds
      * within the hysteresis. */
@@ -185,18 +187,18 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     s[5] = dref;
     /* The governed reference: the first used reading after coasting, the estimate in the
      * safe state, else on its way to the host's reference (it has arrived within one step). */
-    step = CLAMP(gref * H_REACQUIRE_RATE, -H_REACQUIRE_STEP_S, H_REACQUIRE_STEP_S);
+    step = CLAMP(gb * H_REACQUIRE_RATE, -H_REACQUIRE_STEP_S, H_REACQUIRE_STEP_S);
     /* The probe: a long run with no oocyte held back moves it away from the oocyte, from the
      * estimate at the run's freeze_min_run-th sample. */
     probing = H_FREEZE_PROBE_STEP_S > R(0.0) && same && H_FREEZE_MIN_N <= run && !off && unheld;
     g = reseed ? dmeas - dref
                : (off ? pn - dref
-                      : (probing ? ((run - R(1.0) < H_FREEZE_MIN_N || !gov) ? pn - dref : gref)
+                      : (probing ? ((run - R(1.0) < H_FREEZE_MIN_N || !gov) ? pn - dref : gb)
                                        - H_FREEZE_PROBE_STEP_S
-                                 : gref - step));
+                                 : gb - step));
     s[10] = CLAMP(g, -H_VIEW_WIDTH_S, H_VIEW_WIDTH_S);
     n[6] = (reseed || off || probing) ? 1
-                           : ((gov && !(gref <= H_REACQUIRE_STEP_S && -gref <= H_REACQUIRE_STEP_S))
+                           : ((gov && !(gb <= H_REACQUIRE_STEP_S && -gb <= H_REACQUIRE_STEP_S))
                               ? 1 : 0);
     n[7] = limited ? 1 : 0;
     /* The ES-LKF: corrected by a near reading, coasting otherwise; a re-seed moves its
@@ -222,7 +224,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
         s[9] = i;
         s[11] = deff;
     } else if (probing && !reseed) {
-        s[11] = rchg + (g - (gov ? gref : R(0.0))); /* the probe's own move is not counted */
+        s[11] = rchg + (g - (gov ? gb : R(0.0))); /* the probe's own move is not counted */
     }
     if (valid) {
         s[6] = dmeas;
