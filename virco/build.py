@@ -95,7 +95,7 @@ MANIFEST = "manifest.json"
 #: The checks, in the order they run.
 CHECKS = ("certificate", "identification_within_box", "host_build", "double_vs_reference",
           "tracking", "float_vs_reference", "sanitizers", "misra", "cross_build", "pil",
-          "report_figures")
+          "camera_envelope", "report_figures")
 #: The manifest's ``result``: every check ran and passed, or some were skipped (``allow_skip``).
 PASSED = "passed"
 INCOMPLETE = "incomplete"
@@ -280,6 +280,38 @@ def _pil_check(device: Device, float_dir: Path, work: Path) -> Check:
     return Check("pil", "failed" if bad else "passed", req, measured, "; ".join(bad) or None)
 
 
+def _envelope_check(device: Device, float_dir: Path):
+    """The camera-fault envelope (docs/firmware.md, "Measured envelope") of the firmware to
+    flash on the device's own plant: the check and the matrix's result (for the heat map)."""
+    from .harness.experiments import envelope
+
+    res = envelope.envelope_matrix(float_dir, device)
+    _, lines, data = envelope.judge_envelope(res)
+    judged = {line.split(":", 1)[0][5:]: line.startswith("ok") for line in lines}
+    failed = [name for name in (*envelope.SAFETY_LINES, "false alarms without a fault")
+              if not judged.get(name, True)]
+    rows = data["cells"]
+    measured = {"cells": len(rows.get("past_reference", [])),
+                "runs_without_fault": len(data["false_alarms"]),
+                "past_reference_max": max(rows.get("past_reference", [0.0])),
+                "force_ratio_max": max(rows.get("force_ratio", [0.0])),
+                "latched_below_max_dropout": sum(
+                    1 for lat, d in zip(rows.get("latched", []), rows.get("duration", []))
+                    if lat and d < device.max_dropout),
+                "late_alarm_cells": sum(
+                    1 for a, lat in zip(rows.get("false_alarms", []), rows.get("latched", []))
+                    if a & envelope.ALARM_BITS and not lat)}
+    check = Check("camera_envelope", "failed" if failed else "passed",
+                  "every freeze and dropout of 1 ms to 3 s in every phase of the load/unload "
+                  "test, on elastic, Hertzian and viscoelastic oocytes of 0.006-0.05 N/m with "
+                  "0-50 nm of camera noise, keeps the indenter within 2 µm past the reference "
+                  "and the force within F_max, moves it only away from the oocyte after a "
+                  "latch, keeps every accessor finite; 60 s without a fault raise no alarm",
+                  measured, "; ".join(line for line in lines if line.startswith("FAIL"))
+                  if failed else None)
+    return check, res
+
+
 def _box_check(identification, device: Device) -> Check:
     """The identification is precise enough for the certificate's box to cover the truth."""
     from .design.loop import PLANT_PARAMETERS
@@ -403,12 +435,14 @@ def _run_checks(device: Device, tmp: Path, copy: str, folders: dict, work: Path,
             loop_checks, runs = _timed(lambda: _closed_loop_checks(device, *fws), log, lock)
         cross, target = _timed(lambda: _cross_check(dirs["float"]), log, lock)
         pil_check = _timed(lambda: _pil_check(device, dirs["float"], work / "pil"), log, lock)
+        env_check, env = _timed(lambda: _envelope_check(device, dirs["float"]), log, lock)
         # The report's figures need no check's outcome: drawn while cppcheck finishes (logged
         # after the verdict, as the report's own check).
         start = time.perf_counter()
-        figures = draw_figures(tmp / "report", device, folders, runs)
+        figures = draw_figures(tmp / "report", device, folders, runs, env)
         figures.seconds = time.perf_counter() - start
-        checks = [host, *loop_checks, sanitizers.result(), misra.result(), cross, pil_check]
+        checks = [host, *loop_checks, sanitizers.result(), misra.result(), cross, pil_check,
+                  env_check]
     return checks, runs, target, figures
 
 

@@ -1,13 +1,16 @@
 """The design report of a build: why this firmware is safe to flash, for a reader who was not there.
 
-:func:`write_report` writes ``report.md`` and three PNG figures into a folder:
+:func:`write_report` writes ``report.md`` and four PNG figures into a folder:
 
 * ``poles.png``: the plant (4) over the certified stiffness range, the target model (5) and the
   GeLESO in the s-plane; the observer and the closed loop in the z-plane;
 * ``certificate.png``: the spectral radius over ``K_Oo`` (worst over the uncertainty box and the
   latencies, and the nominal plant) against the bound ``exp(-Ts/tau_max)``;
 * ``load_unload.png``: the paper's load-unload test on the generated double C, position against
-  reference, tracking error and coil current, at each checked stiffness.
+  reference, tracking error and coil current, at each checked stiffness;
+* ``camera_envelope.png``: the camera-fault envelope of the float firmware (the build's
+  ``camera_envelope`` check), heat maps of the worst position past the reference and force
+  over fault duration x phase.
 
 Reproducible byte for byte: matplotlib's object API on the Agg canvas (no pyplot, no global
 state), fixed sizes and DPI, no ``Software`` metadata in the PNGs, and every number in the text
@@ -49,7 +52,7 @@ def _text(text) -> str:
 __all__ = ["write_report", "draw_figures", "write_text", "FIGURES"]
 
 #: The figures of a report.
-FIGURES = ("poles.png", "certificate.png", "load_unload.png")
+FIGURES = ("poles.png", "certificate.png", "load_unload.png", "camera_envelope.png")
 def _stiffness_grid(device, n: int = 101) -> np.ndarray:
     # Denser at the soft end: the free indenter's real poles meet where K_Oo cancels K_m
     # (9.79e-4 N/m for Table I) and the locus changes fastest there.
@@ -453,6 +456,21 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
                      "current noise [mA]", "max force [nN]", "lost"], rows)
         L += ["", "![load-unload](load_unload.png)" if figures else "", ""]
 
+    # -- camera-fault envelope --
+    env = next((c for c in checks if c.name == "camera_envelope"), None)
+    if env is not None and env.measured:
+        m = env.measured
+        L += ["## Camera-fault envelope", "",
+              f"{m['cells']} freezes and dropouts (1 ms to 3 s, every phase of the load/unload "
+              f"test, three oocyte models, 0.006-0.05 N/m, 0-50 nm of camera noise) and "
+              f"{m['runs_without_fault']} runs of 60 s without a fault, on the float firmware "
+              f"in C (docs/firmware.md, \"Measured envelope\"): at most "
+              f"{m['past_reference_max'] * 1e6:.2f} µm past the reference, "
+              f"{m['force_ratio_max']:.3f} F_max; {m['latched_below_max_dropout']} latches "
+              f"below max_dropout; {m['late_alarm_cells']} cells with an alarm bit more than "
+              f"0.5 s after the fault.", ""]
+        L += ["![camera envelope](camera_envelope.png)" if figures else "", ""]
+
     # -- checks --
     L += ["## Checks", ""]
     L += _table(["check", "status", "measured", "requirement"],
@@ -466,8 +484,9 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
     return "\n".join(L)
 
 
-def draw_figures(folder: Path, device, folders: dict, runs: dict) -> Check:
+def draw_figures(folder: Path, device, folders: dict, runs: dict, envelope=None) -> Check:
     """Draw the report's figures into ``folder``; returns the ``report_figures`` check.
+    ``envelope``: the camera-fault envelope's result, drawn as its heat maps.
 
     The figures need no check's outcome, so a build draws them while its last checks run.
     Without matplotlib nothing is drawn and the check is skipped.
@@ -484,6 +503,9 @@ def draw_figures(folder: Path, device, folders: dict, runs: dict) -> Check:
     _plot_certificate(folder / "certificate.png", folders["float"].assurance.certificate)
     if runs:
         _plot_load_unload(folder / "load_unload.png", runs, device)
+    if envelope is not None:
+        from .harness.experiments.plots import plot_camera_envelope
+        plot_camera_envelope(envelope, device, folder / "camera_envelope.png")
     return Check("report_figures", "passed", req,
                  {"figures": [f for f in FIGURES if (folder / f).is_file()]})
 

@@ -32,10 +32,10 @@ from .closed_loop import load_unload_reference
 from .scenarios import OOCYTE_MODELS, make_oocyte
 
 __all__ = ["KINDS", "DURATIONS", "PHASES", "STIFFNESSES", "NOISES", "PIXEL", "LATENCY",
-           "SETTLE", "GRACE_TIME", "ALARM_BITS", "FALSE_ALARM_REFERENCES", "Grid", "Bounds",
-           "EnvelopeResult", "phase_starts", "cell_name", "false_alarm_references",
+           "SETTLE", "GRACE_TIME", "ALARM_BITS", "FALSE_ALARM_REFERENCES", "SAFETY_LINES", "Grid",
+           "Bounds", "EnvelopeResult", "phase_starts", "cell_name", "false_alarm_references",
            "envelope_trials", "envelope_matrix", "false_alarm_matrix", "worst_cells",
-           "envelope_check"]
+           "envelope_check", "judge_envelope"]
 
 #: Fault kinds of the matrix (harness/world/camera.py's).
 KINDS = ("freeze", "dropout")
@@ -432,6 +432,16 @@ def envelope_check(folder, device, bounds: Bounds = Bounds(), grid: Grid = Grid(
     result's JSON (:meth:`EnvelopeResult.to_json`, the heat maps' figures) with ``passed``.
     """
     res = envelope_matrix(folder, device, grid, jobs=jobs, progress=progress)
+    return judge_envelope(res, bounds)
+
+
+#: The lines of :func:`judge_envelope` that are safety bounds (the others are availability).
+SAFETY_LINES = ("past the reference", "peak force", "after a latch", "finite")
+
+
+def judge_envelope(res: EnvelopeResult, bounds: Bounds = Bounds()) -> tuple[bool, list, dict]:
+    """:func:`envelope_check`'s verdict on a result of :func:`envelope_matrix`."""
+    grid = res.grid
     rows = res.rows
     lines, passed = [], True
 
