@@ -242,7 +242,7 @@ SCHEMA: tuple[Field, ...] = (
          "a camera whose recent mean interval between changing readings is at least this "
          "long is quiet (its readings change with the indenter's motion, not with noise): a "
          "run of its readings is not judged frozen by its length, only by the reference's "
-         "move (freeze_ref_move) or the push (freeze_force)", NONNEGATIVE, _nonnegative, 0.002,
+         "move (freeze_ref_move) or the push (freeze_force)", NONNEGATIVE, _nonnegative, 0.0015,
          span=(0.0, 0.5)),
     _num("faults", "freeze_ref_move", "m",
          "a run of identical readings at least freeze_min_run long is judged frozen once the "

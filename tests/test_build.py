@@ -121,7 +121,7 @@ def test_build_passes_and_writes_everything(cli_build, manifest):
         *(f"{real}/{f}" for real in ("double", "float")
           for f in ("virco.h", "virco.c", "design.json", RECORD)),
         "report/report.md", "report/poles.png", "report/certificate.png",
-        "report/load_unload.png"}
+        "report/load_unload.png", "report/camera_envelope.png"}
     assert manifest["result"] == ("incomplete" if ALLOW_SKIP else "passed")
     assert manifest["flash"] == "float" and manifest["skipped"] == [
         n for n, c in manifest["checks"].items() if c["status"] == "skipped"]
@@ -266,12 +266,12 @@ def test_report_explains_the_build(cli_build, manifest):
     for heading in ("## Why this firmware is safe to flash", "## Parameters", "## Poles",
                     "## Robust-stability certificate", "## Hold check", "## Stability margins",
                     "## Noise",
-                    "## Load-unload response", "## Checks"):
+                    "## Load-unload response", "## Camera-fault envelope", "## Checks"):
         assert heading in text
     rho = manifest["certificate"]["worst_case"]["spectral_radius"]
     assert f"{rho:.6f}" in text
     assert "hold: 10 µm into K_Oo = 0.05 N/m needs 1.31 A of i_max 2 A" in text  # (K_m+K_Oo)d/K_e
-    for png in ("poles.png", "certificate.png", "load_unload.png"):
+    for png in ("poles.png", "certificate.png", "load_unload.png", "camera_envelope.png"):
         data = (out / "report" / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and f"({png})" in text
         assert b"matplotlib" not in data  # no Software metadata: reproducible

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 936b981926624b94b81eb03229a7e50b657a2b85e3b16d3d96ccfbbee4623790
+ * design.json SHA-256: b8ba2384e75db44a5986b6b63adcee8a3575f1167f4cf75f86946253f0be1716
  * Real type: double
  *
  * Parameters (SI units):
@@ -43,7 +43,7 @@
  *     freeze_memory = 8.0
  *     freeze_mean_start = 0.005
  *     freeze_force = 1.5e-08
- *     freeze_quiet_mean = 0.002
+ *     freeze_quiet_mean = 0.0015
  *     freeze_ref_move = 3e-07
  *     freeze_probe_speed = 5e-06
  *     freeze_probe_move = 5e-07
@@ -121,7 +121,7 @@ static const virco_real_t virco_p[98] = {
     0.125, /* [45] freeze_alpha: weight of the newest interval in the running mean */
     -0.03188775510204082, /* [46] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
     130.0, /* [47] freeze_probe_n: run of identical readings, probed from freeze_min_run on, judged frozen: freeze_min_run/Ts + freeze_probe_move/(freeze_probe_speed Ts) [samples] */
-    2.0, /* [48] freeze_quiet_n: mean interval between changes from which the camera is quiet [samples] */
+    1.5, /* [48] freeze_quiet_n: mean interval between changes from which the camera is quiet [samples] */
     0.3, /* [49] freeze_ref_move_s: the law's reference moved this far (the probe aside) since the reading last changed judges a run at least freeze_min_run long frozen [µm] */
     0.005, /* [50] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
     -0.05, /* [51] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */

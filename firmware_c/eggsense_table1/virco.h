@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 936b981926624b94b81eb03229a7e50b657a2b85e3b16d3d96ccfbbee4623790
+ * design.json SHA-256: b8ba2384e75db44a5986b6b63adcee8a3575f1167f4cf75f86946253f0be1716
  * Real type: double
  *
  * Parameters (SI units):
@@ -43,7 +43,7 @@
  *     freeze_memory = 8.0
  *     freeze_mean_start = 0.005
  *     freeze_force = 1.5e-08
- *     freeze_quiet_mean = 0.002
+ *     freeze_quiet_mean = 0.0015
  *     freeze_ref_move = 3e-07
  *     freeze_probe_speed = 5e-06
  *     freeze_probe_move = 5e-07

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 0533700f76f048b02459931037c663a578c0d574e2a43af8614410a1bf974de5
+ * design.json SHA-256: 9174425266cd2311e94ea2093ad5922264aa4a5cefb7bf238b1ac1736ac21d32
  * Real type: float
  *
  * Parameters (SI units):
@@ -43,7 +43,7 @@
  *     freeze_memory = 8.0
  *     freeze_mean_start = 0.005
  *     freeze_force = 1.5e-08
- *     freeze_quiet_mean = 0.002
+ *     freeze_quiet_mean = 0.0015
  *     freeze_ref_move = 3e-07
  *     freeze_probe_speed = 5e-06
  *     freeze_probe_move = 5e-07
@@ -121,7 +121,7 @@ static const virco_real_t virco_p[98] = {
     0.125f, /* [45] freeze_alpha: weight of the newest interval in the running mean */
     -0.0318877548f, /* [46] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
     130.0f, /* [47] freeze_probe_n: run of identical readings, probed from freeze_min_run on, judged frozen: freeze_min_run/Ts + freeze_probe_move/(freeze_probe_speed Ts) [samples] */
-    2.0f, /* [48] freeze_quiet_n: mean interval between changes from which the camera is quiet [samples] */
+    1.5f, /* [48] freeze_quiet_n: mean interval between changes from which the camera is quiet [samples] */
     0.300000012f, /* [49] freeze_ref_move_s: the law's reference moved this far (the probe aside) since the reading last changed judges a run at least freeze_min_run long frozen [µm] */
     0.00499999989f, /* [50] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
     -0.0500000007f, /* [51] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 0533700f76f048b02459931037c663a578c0d574e2a43af8614410a1bf974de5
+ * design.json SHA-256: 9174425266cd2311e94ea2093ad5922264aa4a5cefb7bf238b1ac1736ac21d32
  * Real type: float
  *
  * Parameters (SI units):
@@ -43,7 +43,7 @@
  *     freeze_memory = 8.0
  *     freeze_mean_start = 0.005
  *     freeze_force = 1.5e-08
- *     freeze_quiet_mean = 0.002
+ *     freeze_quiet_mean = 0.0015
  *     freeze_ref_move = 3e-07
  *     freeze_probe_speed = 5e-06
  *     freeze_probe_move = 5e-07
