@@ -135,8 +135,10 @@ def test_loop_reproduces_the_reference_controller_on_the_simulated_indenter(defa
             ctrl.init(y)
             previous = d   # the camera repeats its first frame: y_{-1} = y_0
         states.append(np.r_[d, plant.v, ctrl.z, ctrl.q, previous])
-        refs.append(x_ref - dev.x_u)
         i = ctrl.step(y, x_ref)
+        # The reference the law followed: after virco_init the re-acquisition governs it
+        # towards x_ref (docs/firmware.md, "Re-acquisition"), a prefilter outside the loop.
+        refs.append(ctrl.x_ref_effective - dev.x_u)
         assert abs(i) < dev.i_max and plant.in_contact
         plant.step(i)
         previous = d

@@ -468,7 +468,8 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
               f"{m['past_reference_max'] * 1e6:.2f} µm past the reference, "
               f"{m['force_ratio_max']:.3f} F_max; {m['latched_below_max_dropout']} latches "
               f"below max_dropout; {m['late_alarm_cells']} cells with an alarm bit more than "
-              f"0.5 s after the fault.", ""]
+              f"0.5 s after the fault; {m['alarm_runs_without_fault']} runs without a fault "
+              f"with an alarm bit.", ""]
         L += ["![camera envelope](camera_envelope.png)" if figures else "", ""]
 
     # -- checks --
