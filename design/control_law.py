@@ -616,9 +616,7 @@ def make_control_law(design: Design) -> ControlLaw:
     # frozen reading hides (its push would grow). Out of contact the unstable spring makes a
     # frozen camera's hidden drift grow, and a still indenter read by a quiet camera cannot
     # otherwise be told from it.
-    # Only while the host's reference holds still: a moving one is the reference's-move
-    # rule's, and a probe against an approach ramp would stall the indenter on its pixel.
-    probing = (_all(same, run >= run_min, ca.logic_not(off), free, dref == dref_last)
+    probing = (_all(same, run >= run_min, ca.logic_not(off), free)
                if dev.freeze_probe_speed > 0 else ca.SX(0))
     probe_from = ca.if_else(ca.logic_or(run - 1 < run_min, ca.logic_not(gov)),
                             zs_next[0] - dref, gbase)

@@ -715,8 +715,7 @@ class ReferenceController:
             self._gref, self._governing = y + d.x_u - x_ref, True
         elif off:
             self._gref, self._governing = z_next[0] + d.x_u - x_ref, True
-        elif (d.freeze_probe_step > 0.0 and same and run >= d.freeze_min_n and free
-              and x_ref == self._x_ref_last):  # the host's reference holds still
+        elif d.freeze_probe_step > 0.0 and same and run >= d.freeze_min_n and free:
             # The probe: a long run with no oocyte held back moves the law's reference away
             # from the oocyte (towards -x), slowly, from where the indenter is believed to be
             # at the run's freeze_min_n-th sample; a live camera sees the indenter follow.

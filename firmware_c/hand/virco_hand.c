@@ -93,7 +93,6 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
      * reference): hold the reference. */
     const int ref_ok = x_ref >= H_X_MIN && x_ref <= H_X_MAX;
     const virco_real_t dref = (ref_ok && !coasting) ? x_ref * H_INV_X_SCALE : s[5];
-    const int ref_still = dref == s[5]; /* the host's reference holds still (the probe) */
     /* Re-acquiring: the law follows the governed reference. */
     const int gov = n[6] > 0;
     const int anchor = n[6] > 1; /* right after init: the offset starts at the estimate */
@@ -191,8 +190,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     step = CLAMP(gb * H_REACQUIRE_RATE, -H_REACQUIRE_STEP_S, H_REACQUIRE_STEP_S);
     /* The probe: a long run with no oocyte held back moves it away from the oocyte, from the
      * estimate at the run's freeze_min_run-th sample. */
-    probing = H_FREEZE_PROBE_STEP_S > R(0.0) && same && H_FREEZE_MIN_N <= run && !off && unheld
-              && ref_still;
+    probing = H_FREEZE_PROBE_STEP_S > R(0.0) && same && H_FREEZE_MIN_N <= run && !off && unheld;
     g = reseed ? dmeas - dref
                : (off ? pn - dref
                       : (probing ? ((run - R(1.0) < H_FREEZE_MIN_N || !gov) ? pn - dref : gb)
