@@ -107,7 +107,9 @@ def test_the_walkthrough_runs_verbatim_from_the_wheel(venv, tmp_path):
         out[line] = proc.stdout
     identify = next(text for line, text in out.items() if line.startswith("virco identify"))
     # The interval the page quotes is the one identify prints.
-    assert "K_e  = 3.60375e-07 N/A ± 2.04e-09 = ±0.57 %" in identify
+    quoted = re.search(r"`K_e = ([^`]+ ± [^`]+)`",
+                       (EXAMPLES / "README.md").read_text(encoding="utf-8"))
+    assert quoted and f"K_e  = {quoted.group(1)}" in identify, identify
     build_line = "virco build --device devices/SN0042.toml --out builds/SN0042"
     assert "identification_within_box" in out[build_line]
     assert re.search(r"PASSED  host_build \(\d+\.\d s\)", out[build_line])
@@ -116,7 +118,7 @@ def test_the_walkthrough_runs_verbatim_from_the_wheel(venv, tmp_path):
     assert manifest["device"]["name"] == "SN0042" and manifest["device"]["serial"] == "SN0042"
     assert manifest["checks"]["identification_within_box"]["status"] == "passed"
     report = (work / "builds/SN0042/report/report.md").read_text()
-    assert "All 11 checks ran and passed." in report
+    assert "All 12 checks ran and passed." in report  # camera_envelope included
     assert (work / "builds/SN0042/report/load_unload.png").is_file()  # drawn: no extra needed
     # The one-shot build of the page's prose: the same device name, the same checks.
     one_shot = tmp_path / "one_shot"
