@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import os
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -82,6 +85,28 @@ def safe_currents(device, hold: float, forces) -> np.ndarray:
         out.append(hold + (-device.i_retract - hold) * (min(n_safe, n_ramp) * (1.0 / n_ramp)))
         n_safe = n_ramp if -f < device.F_free else min(n_safe + 1, n_ramp)
     return np.array(out)
+
+
+def build_wheel(out: Path) -> Path:
+    """The wheel of the checkout, built into ``out`` from a clean copy of its sources
+    (setuptools would reuse a stale build/ of the checkout); skips without a package index
+    for the build backend on a user's machine, fails in CI."""
+    root = Path(__file__).resolve().parent.parent
+    src = out / "src"
+    shutil.copytree(root, src, ignore=shutil.ignore_patterns(
+        ".git", "build", "dist", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis",
+        "out"))
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet",
+                           "--disable-pip-version-check", "-w", str(out), str(src)],
+                          capture_output=True, text=True, timeout=600)
+    if proc.returncode != 0:
+        message = f"pip wheel failed (no package index for the build backend?): {proc.stderr}"
+        if in_ci():
+            pytest.fail(message)
+        pytest.skip(message)
+    shutil.rmtree(src)
+    (wheel,) = out.glob("virco-*.whl")
+    return wheel
 
 
 def in_ci() -> bool:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import zipfile
@@ -21,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import in_ci, require_tool
+from conftest import build_wheel, require_tool
 from virco import build as vbuild
 from virco.harness.runners import misra
 
@@ -37,20 +36,7 @@ NEEDED = ("virco/firmware_c/pil/startup.c", "virco/firmware_c/pil/pil_main.c",
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory):
     out = tmp_path_factory.mktemp("wheel")
-    # From a clean copy of the sources: setuptools would reuse a stale build/ of the checkout.
-    src = out / "src"
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
-        ".git", "build", "dist", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis",
-        "out"))
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet",
-                           "--disable-pip-version-check", "-w", str(out), str(src)],
-                          capture_output=True, text=True, timeout=600)
-    if proc.returncode != 0:
-        message = f"pip wheel failed (no package index for the build backend?): {proc.stderr}"
-        if in_ci():
-            pytest.fail(message)
-        pytest.skip(message)
-    (path,) = out.glob("virco-*.whl")
+    path = build_wheel(out)
     unpacked = out / "site"
     with zipfile.ZipFile(path) as z:
         z.extractall(unpacked)

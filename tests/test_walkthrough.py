@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import in_ci, require_tool
+from conftest import build_wheel, require_tool
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -50,20 +50,7 @@ def test_the_walkthrough_commands_are_read_as_written():
 @pytest.fixture(scope="module")
 def venv(tmp_path_factory):
     base = tmp_path_factory.mktemp("walkthrough")
-    src = base / "src"
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
-        ".git", "build", "dist", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis",
-        "out"))
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet",
-                           "--disable-pip-version-check", "-w", str(base), str(src)],
-                          capture_output=True, text=True, timeout=600)
-    if proc.returncode != 0:
-        message = f"pip wheel failed (no package index for the build backend?): {proc.stderr}"
-        if in_ci():
-            pytest.fail(message)
-        pytest.skip(message)
-    shutil.rmtree(src)
-    (wheel,) = base.glob("virco-*.whl")
+    wheel = build_wheel(base)
     env_dir = base / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(env_dir)],
                    check=True, timeout=300)
