@@ -485,7 +485,8 @@ def make_control_law(design: Design) -> ControlLaw:
     r = ca.if_else(anchor, zs[0], ca.if_else(gov, dref + gref, dref))
     # Force limit: the reference capped so that the ES-LKF's force on the oocyte stays below
     # F_max (design/force_limit.py); dref_last keeps the reference asked for.
-    dref_eff, limited = force_limit(t, dev, eslkf, zs[0], es, r, x_lo, was_limited > 0)
+    dref_eff, dref_cap, limited = force_limit(t, dev, eslkf, zs[0], zs[1], float(design.S[1]),
+                                              es, r, x_lo, was_limited > 0)
     I_hat = (cI @ zs)[0]
     u = kff * dref_eff + ki * qs - I_hat
     high = u > i_max
@@ -507,7 +508,7 @@ def make_control_law(design: Design) -> ControlLaw:
     # follow), or once the probe has
     # moved the law's reference away from the oocyte for long enough with no oocyte held back
     # (below): a still indenter read by a quiet camera is not a frozen camera.
-    moved = dref_eff - ref_change
+    moved = dref_cap - ref_change
     ref_moved = _all(run >= run_min, ca.logic_or(moved > ref_move, -moved > ref_move))
     by_length = _all(run >= threshold, run_mean < quiet_n)
     free = es[2] > free_s
@@ -628,7 +629,7 @@ def make_control_law(design: Design) -> ControlLaw:
     # The law's reference (after the force limit's cap) at the last change, moved along with
     # the probe's own steps: the reference's-move rule sees the host's moves and the
     # re-acquisition's, not the probe's (nor a capped host's).
-    ref_change_next = ca.if_else(changed, dref_eff, ca.if_else(
+    ref_change_next = ca.if_else(changed, dref_cap, ca.if_else(
         ca.logic_and(probing, ca.logic_not(returned)),
         ref_change + (gref_next - ca.if_else(gov, gbase, 0)), ref_change))
     running = ca.vertcat(zs_next, qs_next, dref, ys_next, run_mean_next, i_hold_next,

@@ -354,6 +354,11 @@ SCHEMA: tuple[Field, ...] = (
          "released when the reference falls below the cap by this much force over K_limit, "
          "or the force below F_max/2 by this much", NONNEGATIVE, _nonnegative, 0.1,
          span=(0.0, 0.5)),
+    _num("safety", "limit_brake", "s",
+         "once armed the force limit also holds the reference behind the cap by this time "
+         "times the indenter's estimated speed, so that an approach brakes before the force "
+         "reaches F_max instead of stopping there and overshooting (0: no braking)",
+         NONNEGATIVE, _nonnegative, 0.05, span=(0.0, 0.5)),
 )
 
 # The instrument a file describes, first in file order: required by `virco build` (which

@@ -7,8 +7,9 @@ entry of the same parameter table. The semantics (docs/firmware.md; the referenc
 
 * before the law: once the force on the oocyte ``-F_hat`` has reached ``F_max/2`` the
   validated reference ``dref`` (scaled, ``(x_ref - x_u)/x_scale``) is capped,
-  ``dref_eff = max(min(dref, cap), dx_min)`` with
-  ``cap = zs0 + (F_max + F_hat)/(K_limit x_scale)`` (:func:`force_limit`);
+  ``dref_eff = max(min(dref, brake), dx_min)`` with
+  ``cap = zs0 + (F_max + F_hat)/(K_limit x_scale)`` and ``brake = cap - limit_brake v_hat/x_scale``
+  (:func:`force_limit`); LIMITED is ``dref > cap``, with its hysteresis;
 * after the law: the ES-LKF advances with the current applied and the reading, or coasts on
   its prediction when the reading was rejected (:func:`eslkf_update`);
 * the accessor reads ``F_hat = S_2 ss_2`` (:func:`eslkf_force`).
@@ -50,18 +51,28 @@ def eslkf_force(t, eslkf: ESLKF, ss: ca.SX) -> ca.SX:
     return t.scalar("F_scale_e", eslkf.S[2], "ES-LKF force per scaled state es3 [N]") * ss[2]
 
 
-def force_limit(t, device, eslkf: ESLKF, zs0: ca.SX, ss: ca.SX, dref: ca.SX, x_lo: float,
-                was_limited: ca.SX) -> tuple[ca.SX, ca.SX]:
-    """The capped reference (scaled) and the LIMITED truth value; ``x_lo`` [m] is the lower
-    edge of the field of view the law uses.
+def force_limit(t, device, eslkf: ESLKF, zs0: ca.SX, zs1: ca.SX, v_scale: float, ss: ca.SX,
+                dref: ca.SX, x_lo: float, was_limited: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """The law's reference (scaled), the reference capped at the cap alone (the one the
+    frozen-camera detector compares: it does not carry the speed estimate's noise) and the
+    LIMITED truth value; ``x_lo`` [m] is the lower edge of the field of view the law uses,
+    ``v_scale`` the GeLESO's speed per unit of ``zs1``.
 
     ``cap = zs0 + a + b ss_2`` with ``a = F_max/(K_limit x_scale)``, ``b = S_2/(K_limit x_scale)``:
     the GeLESO's position plus the force headroom ``(F_max - P_hat)/K_limit``, ``P_hat = -F_hat``.
+    Once armed the reference is held at ``brake = cap - c zs1``,
+    ``c = limit_brake v_scale/x_scale``: an approach at speed ``v`` stops ``limit_brake v`` short
+    of the cap, so that the loop's momentum carries it to the cap rather than past it. LIMITED
+    means the reference reached the cap itself.
     """
     v = limit_values(device, eslkf)
     a = t.scalar("cap_a", v["cap_a"],
                  "F_max/(K_limit x_scale): the cap's headroom at zero force [um]")
     b = t.scalar("cap_b", v["cap_b"], "ES-LKF force per es3 over K_limit x_scale [um]")
+    c = t.scalar("brake_s", exact.scalar(
+                     lambda mp: mp.mpf(device.limit_brake) * mp.mpf(v_scale) / X_SCALE),
+                 "limit_brake times the GeLESO's speed per zs2 over x_scale: the brake's "
+                 "distance per unit of zs2 [um]")
     lo = t.scalar("dx_min", exact.scalar(
                       lambda mp: (mp.mpf(x_lo) - mp.mpf(device.x_u)) / X_SCALE),
                   "(x_min - x_u)/x_scale: the capped reference stays in the field of view [um]")
@@ -73,13 +84,17 @@ def force_limit(t, device, eslkf: ESLKF, zs0: ca.SX, ss: ca.SX, dref: ca.SX, x_l
     release = t.scalar("release_s", v["release_s"],
                        "es3 below which LIMITED is released: a force of "
                        "(1/2 - limit_hysteresis) F_max on the oocyte")
+    armed = ss[2] <= arm
     cap = zs0 + a + b * ss[2]
-    capping = ca.logic_and(ss[2] <= arm, dref > cap)
-    capped = ca.if_else(cap < lo, lo, cap)
-    # The bit with hysteresis (the capped reference is min(dref, cap) either way): once set
-    # it holds while the reference stays within hyst of the cap and the force above release.
+    brake = cap - c * zs1
+    braking = ca.logic_and(armed, dref > brake)
+    held_back = ca.if_else(brake < lo, lo, brake)
+    capping = ca.logic_and(armed, dref > cap)
+    capped = ca.if_else(capping, ca.if_else(cap < lo, lo, cap), dref)
+    # The bit with hysteresis: once set it holds while the reference stays within hyst of the
+    # cap and the force above release.
     held = _and3(was_limited, ss[2] <= release, dref > cap - hyst)
-    return ca.if_else(capping, capped, dref), ca.logic_or(capping, held)
+    return ca.if_else(braking, held_back, dref), capped, ca.logic_or(capping, held)
 
 
 def _and3(a, b, c):

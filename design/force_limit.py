@@ -3,14 +3,17 @@
 Force-limited indentation (docs/design.md, "Force-limited indentation"): before the control law
 of sample k the firmware caps the reference::
 
-    x_cap_k = x_hat_k + (F_max - P_hat_k) / K_limit,     x_eff_k = min(x_ref_k, x_cap_k)
+    x_cap_k = x_hat_k + (F_max - P_hat_k) / K_limit,   x_eff_k = min(x_ref_k, x_cap_k - T_b v_hat_k)
 
 with ``x_hat_k`` the GeLESO's position estimate, ``P_hat_k = -F_hat_k`` the ES-LKF's force on
 the oocyte (both held before the sample) and ``K_limit`` the stiffest oocyte the limit must
 hold for. On an elastic oocyte of stiffness ``K <= K_limit`` a reference at the cap asks for
 ``P_hat + (K/K_limit)(F_max - P_hat) <= F_max``; while capped the integrator integrates
 ``x_eff - x_hat = (F_max - P_hat)/K_limit`` and settles the force at ``F_max`` exactly, whatever
-``K``. Unlimited (``x_ref <= x_cap``) the law is exactly the unlimited one.
+``K``. ``T_b`` is ``limit_brake`` and ``v_hat_k`` the GeLESO's speed: an approach is held back
+by ``T_b v_hat_k`` (zero at rest), so that it brakes before the cap instead of stopping at it
+and overshooting by the loop's momentum. Unlimited (``x_ref <= x_cap - T_b v_hat``) the law is
+exactly the unlimited one.
 
 While capped the loop is linear again, but a different one: the reference now feeds back the
 observer's position and the ES-LKF's force. :func:`check_limited_loop` proves it stable on the
@@ -81,9 +84,11 @@ def _parts(design: Design, eslkf: ESLKF, K_Oo, factors, latency_max: int
 def _feedback(design: Design, eslkf: ESLKF, loop) -> tuple[np.ndarray, np.ndarray]:
     """``(H_r, H_i)``: the capped reference and the command on the loop-and-filter state."""
     n, ne = loop.n, eslkf.n
-    # r = z1 + F_hat/K_limit on the scaled states (SI reference per unit of each state).
+    # r = z1 + F_hat/K_limit - limit_brake z2 on the scaled states (SI reference per unit of
+    # each state): the reference held at the brake, the GeLESO's position and speed.
     H_r = np.zeros(n + ne)
     H_r[2] = loop.scale[2]
+    H_r[3] = -float(design.device.limit_brake) * loop.scale[3]
     H_r[n + 2] = eslkf.S[2] / design.device.K_limit
     # i_k = H_current s + Kff r_k.
     H_i = np.concatenate([loop.H_current, np.zeros(ne)]) + loop.Kff * H_r
@@ -169,8 +174,9 @@ class LimitCheck:
                          "n_K_Oo": int(self.K_Oo.size),
                          "latencies": [int(j) for j in self.latencies],
                          "cases": int(self.rho.size)},
-                "model": "capped reference x_hat + (F_max - P_hat)/K_limit, the unsaturated "
-                         "firmware law with the ES-LKF, plant (4) on an elastic oocyte"}
+                "model": "reference held at the brake x_hat + (F_max - P_hat)/K_limit - "
+                         "limit_brake v_hat, the unsaturated firmware law with the ES-LKF, "
+                         "plant (4) on an elastic oocyte"}
 
 
 def check_limited_loop(design: Design, eslkf: ESLKF) -> LimitCheck:

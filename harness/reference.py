@@ -314,6 +314,9 @@ class ReferenceDesign:
         Fraction of ``F_max``: once set, LIMITED holds while the reference is within
         ``limit_hysteresis F_max / K_limit`` of the cap and the force above
         ``(1/2 - limit_hysteresis) F_max``.
+    limit_brake : float
+        Seconds: once armed the force limit holds the reference at the cap less
+        ``limit_brake`` times the GeLESO's speed estimate.
     bounds : tuple of float
         ``(W, W/Ts, W/Ts^2, W/Ts^3)`` with ``W = x_max - x_min``: every estimate of a position's
         distance from x_u, a speed, an acceleration (a force per mass) and its rate is held
@@ -366,6 +369,7 @@ class ReferenceDesign:
     reacquire_step: float
     reacquire_rate: float
     limit_hysteresis: float
+    limit_brake: float
     bounds: tuple
     i_retract: float
     retract_ramp_n: int
@@ -430,6 +434,7 @@ def reference_design(device) -> ReferenceDesign:
     p["reacquire_step"] = float(device.reacquire_speed) * p["Ts"]
     p["reacquire_rate"] = min(1.0, p["Ts"] / float(device.reacquire_tau))
     p["limit_hysteresis"] = float(device.limit_hysteresis)
+    p["limit_brake"] = float(device.limit_brake)
     W = p["x_max"] - p["x_min"]
     p["bounds"] = (W, W / p["Ts"], W / p["Ts"] ** 2, W / p["Ts"] ** 3)
     p["i_retract"] = float(device.i_retract)
@@ -586,17 +591,24 @@ class ReferenceController:
             r = x_ref + self._gref if self._governing else x_ref
         self._anchor = False
         # The force limit caps the reference the law sees; the one asked for is kept.
-        x_eff, limited = r, False
+        # x_capped, capped at the cap alone, is the reference the frozen-camera detector
+        # compares: the brake carries the speed estimate's noise.
+        x_eff, x_capped, limited = r, r, False
         # Armed once the force on the oocyte reaches F_max/2: below it the reference passes
         # untouched, whatever its steps.
         if self.limit:
             P_hat = -self.eslkf.force()
             cap = x_hat + (self.F_max - P_hat) / self.K_limit
-            if P_hat >= 0.5 * self.F_max and r > cap:
-                x_eff, limited = max(cap, d.x_min), True
+            # The brake: an approach stops short of the cap by limit_brake times its speed.
+            brake = cap - d.limit_brake * z[1]
+            armed = P_hat >= 0.5 * self.F_max
+            if armed and r > brake:
+                x_eff = max(brake, d.x_min)
+            if armed and r > cap:
+                x_capped, limited = max(cap, d.x_min), True
             elif (self._limited and P_hat >= (0.5 - d.limit_hysteresis) * self.F_max
                   and r > cap - d.limit_hysteresis * self.F_max / self.K_limit):
-                limited = True   # the bit's hysteresis; the reference passes (it is <= cap)
+                limited = True   # the bit's hysteresis
         self.x_ref_effective = x_eff
         I_hat = self._I_hat(z)
         u = d.Kff * (x_eff - d.x_u) + d.K_i * self.q - I_hat
@@ -615,7 +627,8 @@ class ReferenceController:
         # reading last changed (the probe's own steps aside), or once the probe (below) has
         # had its run with no oocyte held back: a still indenter read by a quiet camera is not
         # a frozen camera.
-        ref_moved = run >= d.freeze_min_n and abs(x_eff - self._ref_change) > d.freeze_ref_move
+        ref_moved = (run >= d.freeze_min_n
+                     and abs(x_capped - self._ref_change) > d.freeze_ref_move)
         by_length = run >= threshold and self._mean_run < d.freeze_quiet_n
         free = -self.eslkf.force() < self.F_free  # no oocyte held back (the held estimate)
         probed = run >= d.freeze_probe_n and free
@@ -682,7 +695,7 @@ class ReferenceController:
                 self._i_hold += d.hold_beta * min(float(run), d.hold_n) * (i - self._i_hold)
         if valid and not same:
             self._i_change = i
-            self._ref_change = x_eff
+            self._ref_change = x_capped
         e = x_eff - x_hat
         # Conditional integration: freeze q only while it would push further into the limit;
         # otherwise integrate within |K_i q| <= i_max (q pinned at 0 when K_i = 0). In the
@@ -858,17 +871,20 @@ class ReferenceController:
 # ``F_max/2``, the reference is capped before the law::
 #
 #     x_cap_k = x_hat_k + (F_max - P_hat_k) / K_limit
-#     x_eff_k = min(x_ref_k, x_cap_k)        (LIMITED when x_cap_k < x_ref_k)
+#     x_brake_k = x_cap_k - limit_brake v_hat_k
+#     x_eff_k = min(x_ref_k, x_brake_k)      (LIMITED when x_cap_k < x_ref_k)
 #
 # ``x_ref_k`` is the reference after validation (a rejected one, or any while the observer
-# coasted, is replaced by the last one, which the cap never changes), ``x_hat_k`` the GeLESO's
-# position estimate, ``P_hat_k`` the ES-LKF's prediction, both held before the sample,
-# ``K_limit`` the stiffest oocyte the limit is for; the capped reference is kept inside the field
-# of view, ``x_eff_k >= x_min``. On an
-# elastic oocyte no stiffer than ``K_limit`` a reference at the cap asks for at most ``F_max``;
-# while limited the integrator integrates ``(F_max - P_hat)/K_limit``, so the force settles at
-# ``F_max`` exactly. The filter coasts when the observer does not use a reading, and a re-seed
-# of the observer moves the filter's positions to the reading.
+# coasted, is replaced by the last one, which the cap never changes), ``x_hat_k`` and
+# ``v_hat_k`` the GeLESO's position and speed estimates, ``P_hat_k`` the ES-LKF's prediction,
+# all held before the sample, ``K_limit`` the stiffest oocyte the limit is for; the capped
+# reference is kept inside the field of view, ``x_eff_k >= x_min``. On an elastic oocyte no
+# stiffer than ``K_limit`` a reference at the cap asks for at most ``F_max``; while limited the
+# integrator integrates ``(F_max - P_hat)/K_limit - limit_brake v_hat``, so the force settles at
+# ``F_max`` exactly. The brake makes an approach slow down before the cap: the loop's momentum
+# would otherwise carry a reference that stops at the cap past it. The filter coasts when the
+# observer does not use a reading, and a re-seed of the observer moves the filter's positions
+# to the reading.
 
 # The reference's own internal units (µm, µm/s, nN, nN/s): the covariances then span a few
 # decades instead of twenty.

@@ -76,3 +76,39 @@ def test_the_page_says_the_camera_is_not_rounded(section):
     assert "round" not in source.replace("int(round(", "")
     assert "not rounded to the 0.5 µm pixels" in section
     assert "rounded to the pixel grid" not in section
+
+
+def test_the_force_limits_loop_figures(default_device):
+    """"Force-limited indentation": the capped loop's spectral radii and the stiffness up to
+    which its nominal loop (one frame of latency) stays stable, as design/force_limit.py
+    computes them."""
+    import numpy as np
+
+    from virco.design.eslkf import make_eslkf
+    from virco.design.force_limit import check_limited_loop, limited_loop
+    from virco.design.synthesis import make_design
+
+    text = " ".join(PAGE.read_text(encoding="utf-8").split("## Force-limited indentation", 1)[1]
+                    .split("\n## ", 1)[0].split())
+    m = re.search(r"the worst is `rho` = ([\d.]+) \(a ([\d.]+) s mode\) at ([\d.]+) N/m, .*? at "
+                  r"0\.05 N/m it is ([\d.]+) \(([\d.]+) s\)\. The nominal loop with one frame of "
+                  r"latency stays stable up to `K_Oo` = ([\d.]+) N/m, .*? a `K_limit` of 0\.01 N/m "
+                  r"is unstable at 0\.05 N/m \(`rho` = ([\d.]+)\)", text)
+    assert m, "the page no longer states the capped loop's figures in the expected words"
+    dev = default_device
+    design, eslkf = make_design(dev), make_eslkf(dev)
+    check = check_limited_loop(design, eslkf)
+    worst, stiff = check.worst_case(), check.at_stiffest()
+    assert m[1] == f"{worst['spectral_radius']:.6f}" and m[2] == f"{worst['time_constant']:.3g}"
+    assert float(m[3]) == pytest.approx(worst["K_Oo"])
+    assert m[4] == f"{stiff['spectral_radius']:.5f}" and m[5] == f"{stiff['time_constant']:.2f}"
+    # The stiffness limit: stable just below the stated figure, unstable just above it.
+    limit = float(m[6])
+
+    def rho(K):
+        return float(np.abs(np.linalg.eigvals(limited_loop(design, eslkf, K, None, 1))).max())
+
+    assert rho(limit - 0.0005) < 1.0 < rho(limit + 0.0005)
+    weak = dev.with_overrides(K_limit=0.01)
+    bad = check_limited_loop(make_design(weak), make_eslkf(weak))
+    assert m[7] == f"{bad.worst_case()['spectral_radius']:.6f}" and not bad.passed

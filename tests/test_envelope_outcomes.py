@@ -33,7 +33,7 @@ def test_every_cell_of_the_camera_fault_envelope_keeps_its_bounds(default_device
     the reference, the force within F_max, no latch below max_dropout, no motion towards the
     oocyte after a latch, no alarm bit outside the fault's window, every accessor finite.
     Measured (double and float alike): 1.79 µm past the reference at worst (a 100 ms freeze
-    on the loading ramp, viscoelastic 0.006 N/m), 0.82 µm out of contact; 0.56 F_max."""
+    on the loading ramp, viscoelastic 0.006 N/m), 0.82 µm out of contact; 0.58 F_max."""
     passed, lines, data = envelope.envelope_check(FOLDERS[real], default_device)
     judged = {line.split(":", 1)[0][5:]: line.startswith("ok") for line in lines}
     for name in ("past the reference", "peak force", "after a latch",
@@ -165,9 +165,10 @@ def limited_lib(make_firmware):
 def test_the_force_limit_switches_on_at_most_twice_per_approach(limited_lib, model):
     """F_max = 0.3 µN, the load/unload test 15 µm deep into 0.02 and 0.05 N/m oocytes, camera
     noise 0 to 50 nm: LIMITED switches on at most twice per approach to the limit (its
-    hysteresis, docs/firmware.md) and the true force peaks within 1.07 F_max. Measured: one
-    switch per run (the viscoelastic 0.02 N/m oocyte relaxes below the limit: none); peak
-    1.062 F_max (Hertz, 0.05 N/m), 1.053 elastic, 1.027 viscoelastic."""
+    hysteresis, docs/firmware.md) and the true force peaks within 1.05 F_max (its brake).
+    Measured: one switch per run (the viscoelastic 0.02 N/m oocyte relaxes below the limit:
+    none); peak 1.0396 F_max (Hertz, 0.05 N/m), 1.0316 elastic, 1.0098 viscoelastic; without
+    the brake (limit_brake = 0) 1.062, 1.053 and 1.027."""
     device, lib = limited_lib
     _, x_ref = load_unload_reference(device.x_u, device.Ts, depth=15e-6, ramp_time=3.0,
                                      hold=1.0)
@@ -180,4 +181,6 @@ def test_the_force_limit_switches_on_at_most_twice_per_approach(limited_lib, mod
             switches = max(switches, int(np.count_nonzero(lim[1:] & ~lim[:-1]) + lim[0]))
             peak = max(peak, float(np.max(-tr["force_true"])) / F_MAX)
     assert switches <= 2, switches
-    assert peak <= 1.07, peak
+    assert peak <= 1.05, peak
+    # Near the measured peak, so that a change shows.
+    assert abs(peak - {"elastic": 1.0316, "hertz": 1.0396, "viscoelastic": 1.0098}[model]) < 0.005

@@ -48,14 +48,15 @@ def _ripple(tr, settle=0.2):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_15_um_into_a_stiff_oocyte_stops_at_F_max(default_device, seed):
     """15 µm asked of a 0.05 N/m oocyte (750 nN) with F_max = 300 nN and the instrument's
-    camera: the true force peaks within 1.1 F_max (measured 316 nN for both seeds), the
-    ripple while limited is within 2 nN RMS (measured 1.4 nN: the loop's own position noise,
-    0.03 µm, times the stiffness), and the limit holds for the ~4.6 s that the reference asks
-    for more than 6 µm."""
+    camera: the true force peaks within 1.05 F_max (measured 308.2 and 308.1 nN; 315.9 and
+    315.8 without the brake, limit_brake = 0), the ripple while limited is within 2.2 nN RMS
+    (measured 1.93 and 1.86 nN: the loop's own position noise, 0.03 µm, times the stiffness,
+    and the brake's share of the speed estimate's noise), and the limit holds for the ~4.6 s
+    that the reference asks for more than 6 µm."""
     tr = _limited_run(default_device, seed=seed)
-    assert -tr["force_true"].min() <= 1.1 * F_MAX
+    assert -tr["force_true"].min() <= 1.05 * F_MAX
     ripple, n = _ripple(tr)
-    assert ripple <= 2e-9 and n > 4000, (ripple, n)
+    assert ripple <= 2.2e-9 and n > 4000, (ripple, n)
     # The limit lets go: out of contact at the end, back on the reference.
     assert tr["force_true"][-1] == 0.0 and not tr["status"][-1] & LIMITED
     assert abs(tr["x_true"][-1] - tr["x_ref"][-1]) < 0.3e-6
@@ -65,12 +66,13 @@ def test_15_um_into_a_stiff_oocyte_stops_at_F_max(default_device, seed):
 @pytest.mark.parametrize("model", ["hertz", "viscoelastic"])
 def test_limit_holds_on_the_other_oocyte_models(default_device, model):
     """The same reference into the Hertz and viscoelastic oocytes of secant or instantaneous
-    stiffness 0.05 N/m at 15 µm: the peak stays within 1.1 F_max (measured 317 and 309 nN)
-    and the ripple within 2 nN (1.5 and 1.1 nN)."""
+    stiffness 0.05 N/m at 15 µm: the peak stays within 1.05 F_max (measured 307.6 and
+    302.3 nN) and the ripple within 2.7 nN (1.98 and 2.41 nN: the creeping viscoelastic oocyte
+    keeps the indenter moving, and the brake holds the force below F_max by K limit_brake v)."""
     tr = _limited_run(default_device, model)
-    assert -tr["force_true"].min() <= 1.1 * F_MAX
+    assert -tr["force_true"].min() <= 1.05 * F_MAX
     assert np.count_nonzero(tr["status"] & LIMITED) > 2000
-    assert _ripple(tr)[0] <= 2e-9
+    assert _ripple(tr)[0] <= 2.7e-9
 
 
 def test_tracking_unchanged_when_not_limited(default_device):

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: b8ba2384e75db44a5986b6b63adcee8a3575f1167f4cf75f86946253f0be1716
+ * design.json SHA-256: 779899f18bfd5cffac50c5dde82324aafec06d9244d453796584286246a1cf47
  * Real type: double
  *
  * Parameters (SI units):
@@ -68,6 +68,7 @@
  *     reacquire_speed = 0.0001
  *     reacquire_tau = 0.3
  *     limit_hysteresis = 0.1
+ *     limit_brake = 0.05
  */
 #ifndef VIRCO_H
 #define VIRCO_H

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 9174425266cd2311e94ea2093ad5922264aa4a5cefb7bf238b1ac1736ac21d32
+ * design.json SHA-256: 100e1e4e084855c383e055b7ea317a324d2ab2be0ec6aeb44e68bf07f905417e
  * Real type: float
  *
  * Parameters (SI units):
@@ -68,11 +68,12 @@
  *     reacquire_speed = 0.0001
  *     reacquire_tau = 0.3
  *     limit_hysteresis = 0.1
+ *     limit_brake = 0.05
  */
 #include "virco.h"
 
 /* Parameter table of the numeric core, printed to round-trip exactly in float. */
-static const virco_real_t virco_p[98] = {
+static const virco_real_t virco_p[99] = {
     0.529804587f, /* [0] Ad_00: discrete observer matrix on the scaled state, row 0 column 0 */
     0.103490882f, /* [1] Ad_01: discrete observer matrix on the scaled state, row 0 column 1 */
     0.00804456696f, /* [2] Ad_02: discrete observer matrix on the scaled state, row 0 column 2 */
@@ -142,35 +143,36 @@ static const virco_real_t virco_p[98] = {
     -0.747674406f, /* [66] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
     20.0f, /* [67] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
     0.534992218f, /* [68] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
-    -1000.0f, /* [69] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
-    -18.6918602f, /* [70] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
-    2.0f, /* [71] limit_hyst_s: limit_hysteresis*F_max/(K_limit x_scale): LIMITED is released once the reference is this far below the cap [um] */
-    -14.9534874f, /* [72] release_s: es3 below which LIMITED is released: a force of (1/2 - limit_hysteresis) F_max on the oocyte */
-    1.00006104f, /* [73] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
-    0.0575621799f, /* [74] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
-    0.00166678021f, /* [75] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
-    3.21514017e-05f, /* [76] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
-    -0.154000521f, /* [77] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
-    0.0021066987f, /* [78] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
-    0.990952551f, /* [79] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
-    0.0575621799f, /* [80] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
-    0.00166678021f, /* [81] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
-    -0.180615127f, /* [82] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
-    1.0f, /* [83] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
-    0.0578247495f, /* [84] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
-    -0.147593364f, /* [85] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
-    1.0f, /* [86] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
-    -0.0538132042f, /* [87] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
-    1.0f, /* [88] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
-    -0.143763587f, /* [89] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
-    0.0232417956f, /* [90] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
-    0.154000521f, /* [91] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
-    0.802654386f, /* [92] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
-    0.180615127f, /* [93] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
-    0.147593364f, /* [94] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
-    0.0538132042f, /* [95] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
-    0.143763587f, /* [96] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
-    2.67496123e-08f /* [97] F_scale_e: ES-LKF force per scaled state es3 [N] */
+    7.0f, /* [69] brake_s: limit_brake times the GeLESO's speed per zs2 over x_scale: the brake's distance per unit of zs2 [um] */
+    -1000.0f, /* [70] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
+    -18.6918602f, /* [71] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
+    2.0f, /* [72] limit_hyst_s: limit_hysteresis*F_max/(K_limit x_scale): LIMITED is released once the reference is this far below the cap [um] */
+    -14.9534874f, /* [73] release_s: es3 below which LIMITED is released: a force of (1/2 - limit_hysteresis) F_max on the oocyte */
+    1.00006104f, /* [74] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
+    0.0575621799f, /* [75] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
+    0.00166678021f, /* [76] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
+    3.21514017e-05f, /* [77] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
+    -0.154000521f, /* [78] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
+    0.0021066987f, /* [79] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
+    0.990952551f, /* [80] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
+    0.0575621799f, /* [81] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
+    0.00166678021f, /* [82] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
+    -0.180615127f, /* [83] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
+    1.0f, /* [84] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
+    0.0578247495f, /* [85] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
+    -0.147593364f, /* [86] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
+    1.0f, /* [87] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
+    -0.0538132042f, /* [88] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
+    1.0f, /* [89] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
+    -0.143763587f, /* [90] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
+    0.0232417956f, /* [91] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
+    0.154000521f, /* [92] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
+    0.802654386f, /* [93] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
+    0.180615127f, /* [94] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
+    0.147593364f, /* [95] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
+    0.0538132042f, /* [96] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
+    0.143763587f, /* [97] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
+    2.67496123e-08f /* [98] F_scale_e: ES-LKF force per scaled state es3 [N] */
 };
 
 /* Integer table of the numeric core: the limits of the counts. */
@@ -192,7 +194,7 @@ static const int32_t virco_ip[10] = {
  * codegen/sx_printer.py: truth values as int, if_else as one select, literals in float,
  * every output stored after every input is read (so the state is updated in place), the
  * integer state and the status word computed as int and stored as int32_t to ires. */
-/* virco_core_step: (xs[17], ns[8] (integer, iarg[0]), x_meas[1], x_ref[1], p[98], ip[10] (integer, iarg[1])) -> (i[1], ns_next[8] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[12]): the 569 SX instructions
+/* virco_core_step: (xs[17], ns[8] (integer, iarg[0]), x_meas[1], x_ref[1], p[99], ip[10] (integer, iarg[1])) -> (i[1], ns_next[8] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[12]): the 583 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -212,7 +214,7 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_48 = arg[3][48];
   const virco_real_t p_49 = arg[3][49];
   const virco_real_t xs_14 = arg[0][14];
-  const virco_real_t p_70 = arg[3][70];
+  const virco_real_t p_71 = arg[3][71];
   const virco_real_t xs_0 = arg[0][0];
   const virco_real_t p_67 = arg[3][67];
   const virco_real_t p_68 = arg[3][68];
@@ -221,13 +223,15 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const int32_t ns_1 = iarg[0][1];
   const virco_real_t xs_5 = arg[0][5];
   const virco_real_t xs_10 = arg[0][10];
-  const virco_real_t p_69 = arg[3][69];
+  const virco_real_t p_70 = arg[3][70];
   const virco_real_t xs_11 = arg[0][11];
   const virco_real_t p_47 = arg[3][47];
   const virco_real_t p_66 = arg[3][66];
   const virco_real_t p_44 = arg[3][44];
   const virco_real_t p_29 = arg[3][29];
   const virco_real_t p_27 = arg[3][27];
+  const virco_real_t p_69 = arg[3][69];
+  const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_28 = arg[3][28];
   const virco_real_t xs_4 = arg[0][4];
   const virco_real_t p_31 = arg[3][31];
@@ -251,11 +255,10 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const int32_t ip_1 = iarg[1][1];
   const virco_real_t p_54 = arg[3][54];
   const int32_t ns_7 = iarg[0][7];
+  const virco_real_t p_73 = arg[3][73];
   const virco_real_t p_72 = arg[3][72];
-  const virco_real_t p_71 = arg[3][71];
   const virco_real_t p_0 = arg[3][0];
   const virco_real_t p_1 = arg[3][1];
-  const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_2 = arg[3][2];
   const virco_real_t p_3 = arg[3][3];
   const virco_real_t xs_3 = arg[0][3];
@@ -299,28 +302,32 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t t44 = xs_0 + p_67;
   const virco_real_t t46 = p_68 * xs_14;
   const virco_real_t t47 = t44 + t46;
-  const int t77 = (xs_14 <= p_70) && (t47 < t75);
-  const virco_real_t t87 = t77 ? ((t47 < p_69) ? p_69 : t47) : t75;
-  const virco_real_t t104 = p_27 * t87;
-  const virco_real_t t107 = p_28 * xs_4;
-  const virco_real_t t108 = t104 + t107;
-  const virco_real_t t109 = p_27 * xs_0;
-  const virco_real_t t112 = p_31 * xs_2;
-  const virco_real_t t113 = t109 + t112;
-  const virco_real_t t114 = t108 - t113;
-  const virco_real_t t118 = -p_29;
-  const int t119 = t114 < t118;
-  const int t115 = p_29 < t114;
-  const virco_real_t t125 = t115 ? p_29 : (t119 ? t118 : t114);
+  const int t41 = xs_14 <= p_71;
+  const int t77 = t41 && (t47 < t75);
+  const virco_real_t t87 = t77 ? ((t47 < p_70) ? p_70 : t47) : t75;
+  const virco_real_t t106 = p_69 * xs_1;
+  const virco_real_t t107 = t47 - t106;
+  const virco_real_t t118 = (t41 && (t107 < t75)) ? ((t107 < p_70) ? p_70 : t107) : t75;
+  const virco_real_t t119 = p_27 * t118;
+  const virco_real_t t122 = p_28 * xs_4;
+  const virco_real_t t123 = t119 + t122;
+  const virco_real_t t124 = p_27 * xs_0;
+  const virco_real_t t127 = p_31 * xs_2;
+  const virco_real_t t128 = t124 + t127;
+  const virco_real_t t129 = t123 - t128;
+  const virco_real_t t133 = -p_29;
+  const int t134 = t129 < t133;
+  const int t130 = p_29 < t129;
+  const virco_real_t t140 = t130 ? p_29 : (t134 ? t133 : t129);
   const int t8 = (p_35 <= x_meas_0) && (x_meas_0 <= p_36);
   const virco_real_t t10 = x_meas_0 - p_24;
   const virco_real_t t12 = t10 * p_25;
-  const virco_real_t t150 = t12 - xs_6;
-  const virco_real_t t153 = -t150;
-  const int t155 = (t8 && (t150 <= p_38)) && (t153 <= p_38);
-  const int t163 = t155 ? (ip_2 <= ns_2) : (ip_2 <= 0);
-  const int t195 = ip_9 <= ns_5;
-  const virco_real_t t199 = t195 ? ((virco_real_t)ip_9) : ((virco_real_t)ns_5);
+  const virco_real_t t165 = t12 - xs_6;
+  const virco_real_t t168 = -t165;
+  const int t170 = (t8 && (t165 <= p_38)) && (t168 <= p_38);
+  const int t178 = t170 ? (ip_2 <= ns_2) : (ip_2 <= 0);
+  const int t210 = ip_9 <= ns_5;
+  const virco_real_t t214 = t210 ? ((virco_real_t)ip_9) : ((virco_real_t)ns_5);
   const int t15 = t8 && (t12 == xs_6);
   const int t18 = ip_6 <= ns_0;
   const virco_real_t t28 = p_41 * t27;
@@ -330,173 +337,173 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t t89 = t87 - xs_11;
   const virco_real_t t91 = -t89;
   const int t98 = p_66 < xs_14;
-  const virco_real_t t127 = t125 - xs_9;
-  const int t132 = t15 && ((t18 || ((t29 <= t31) && (xs_7 < p_48))) || (((t37 && ((p_49 < t89) || (p_49 < t91))) || ((p_47 <= t31) && t98)) || (t37 && (p_44 < t127))));
-  const int t134 = t8 && (!t132);
-  const virco_real_t t135 = t12 - xs_0;
-  const virco_real_t t139 = -t135;
-  const int t141 = (t134 && (t135 <= p_38)) && (t139 <= p_38);
-  const int t146 = (p_37 < t135) || (p_37 < t139);
-  const int t148 = (t141 && t59) && (!t146);
-  const int t167 = ((t58 && t134) && (t141 || t163)) || (t141 && t146);
-  const int t169 = !(t148 || t167);
-  const int t160 = !t155;
-  const int t181 = ip_5 <= ns_3;
-  const int t184 = (0 < ns_4) || ((t169 && (((ip_0 <= ns_1) && (!t134)) || (ip_4 <= ns_1))) || ((t8 && t160) && t181));
-  const int t189 = (t184 || t18) || (t169 && (ip_3 <= ns_1));
-  const virco_real_t t192 = p_51 - xs_8;
-  const virco_real_t t201 = t199 * p_50;
-  const virco_real_t t202 = t192 * t201;
-  const virco_real_t t207 = t189 ? (xs_8 + t202) : t125;
-  const virco_real_t t267 = t49 ? (xs_0 - t67) : xs_10;
-  const virco_real_t t339 = t148 ? t12 : xs_0;
-  const virco_real_t t322 = p_0 * xs_0;
-  const virco_real_t t325 = p_1 * xs_1;
-  const virco_real_t t326 = t322 + t325;
-  const virco_real_t t328 = p_2 * xs_2;
-  const virco_real_t t329 = t326 + t328;
-  const virco_real_t t332 = p_3 * xs_3;
-  const virco_real_t t333 = t329 + t332;
-  const virco_real_t t335 = p_16 * t207;
-  const virco_real_t t340 = p_17 * t339;
-  const virco_real_t t341 = t335 + t340;
-  const virco_real_t t342 = t333 + t341;
-  const virco_real_t t344 = t167 ? t12 : t342;
-  const virco_real_t t363 = p_8 * xs_0;
-  const virco_real_t t365 = p_9 * xs_1;
-  const virco_real_t t366 = t363 + t365;
-  const virco_real_t t368 = p_10 * xs_2;
-  const virco_real_t t369 = t366 + t368;
-  const virco_real_t t371 = p_11 * xs_3;
-  const virco_real_t t372 = t369 + t371;
-  const virco_real_t t374 = p_20 * t207;
-  const virco_real_t t376 = p_21 * t339;
-  const virco_real_t t377 = t374 + t376;
-  const virco_real_t t378 = t372 + t377;
-  const virco_real_t t380 = t12 - t342;
-  const virco_real_t t381 = p_46 * t380;
-  const virco_real_t t385 = t167 ? (t378 + t381) : t378;
-  const virco_real_t t387 = p_12 * xs_0;
-  const virco_real_t t389 = p_13 * xs_1;
-  const virco_real_t t390 = t387 + t389;
-  const virco_real_t t392 = p_14 * xs_2;
-  const virco_real_t t393 = t390 + t392;
-  const virco_real_t t395 = p_15 * xs_3;
-  const virco_real_t t396 = t393 + t395;
-  const virco_real_t t398 = p_22 * t207;
-  const virco_real_t t400 = p_23 * t339;
-  const virco_real_t t401 = t398 + t400;
-  const virco_real_t t403 = t148 ? (t396 + t401) : 0.0f;
-  const virco_real_t t404 = t87 - xs_0;
-  const virco_real_t t413 = p_30 * t404;
-  const virco_real_t t414 = xs_4 + t413;
-  const virco_real_t t418 = -p_39;
-  const int t205 = !t189;
-  const int t292 = t205 && (t115 || t119);
-  const virco_real_t t405 = t404 * t114;
-  const virco_real_t t427 = (t189 || (t292 && (0.0f < t405))) ? xs_4 : ((p_39 < t414) ? p_39 : ((t414 < t418) ? t418 : t414));
-  const virco_real_t t430 = t8 ? t12 : xs_6;
-  const int t432 = t8 && (!t15);
-  const int t434 = t432 && (0 <= ns_0);
-  const virco_real_t t436 = t31 - xs_7;
-  const virco_real_t t437 = p_45 * t436;
-  const virco_real_t t442 = t434 ? (xs_7 + t437) : xs_7;
-  const virco_real_t t450 = (t31 < p_53) ? t31 : p_53;
-  const virco_real_t t451 = p_52 * t450;
-  const virco_real_t t452 = t207 - xs_8;
-  const virco_real_t t453 = t451 * t452;
-  const virco_real_t t458 = (t434 && t205) ? (xs_8 + t453) : xs_8;
-  const virco_real_t t462 = t432 ? t207 : xs_9;
-  const virco_real_t t465 = t344 - t67;
-  const virco_real_t t472 = ((((virco_real_t)ns_0) < p_40) || (!t52)) ? t465 : t267;
-  const virco_real_t t477 = t267 * p_55;
-  const virco_real_t t481 = -p_54;
-  const virco_real_t t488 = (p_54 < t477) ? p_54 : ((t477 < t481) ? t481 : t477);
-  const int t261 = ((t15 && t37) && t205) && t98;
-  const virco_real_t t495 = t167 ? (t12 - t67) : (t189 ? t465 : (t261 ? (t472 - p_56) : (t267 - t488)));
-  const virco_real_t t498 = t52 ? t267 : 0.0f;
-  const int t257 = !t167;
-  const virco_real_t t499 = t495 - t498;
-  const virco_real_t t506 = t432 ? t87 : ((t261 && t257) ? (xs_11 + t499) : xs_11);
-  res[0][0] = t207;
+  const virco_real_t t142 = t140 - xs_9;
+  const int t147 = t15 && ((t18 || ((t29 <= t31) && (xs_7 < p_48))) || (((t37 && ((p_49 < t89) || (p_49 < t91))) || ((p_47 <= t31) && t98)) || (t37 && (p_44 < t142))));
+  const int t149 = t8 && (!t147);
+  const virco_real_t t150 = t12 - xs_0;
+  const virco_real_t t154 = -t150;
+  const int t156 = (t149 && (t150 <= p_38)) && (t154 <= p_38);
+  const int t161 = (p_37 < t150) || (p_37 < t154);
+  const int t163 = (t156 && t59) && (!t161);
+  const int t182 = ((t58 && t149) && (t156 || t178)) || (t156 && t161);
+  const int t184 = !(t163 || t182);
+  const int t175 = !t170;
+  const int t196 = ip_5 <= ns_3;
+  const int t199 = (0 < ns_4) || ((t184 && (((ip_0 <= ns_1) && (!t149)) || (ip_4 <= ns_1))) || ((t8 && t175) && t196));
+  const int t204 = (t199 || t18) || (t184 && (ip_3 <= ns_1));
+  const virco_real_t t207 = p_51 - xs_8;
+  const virco_real_t t216 = t214 * p_50;
+  const virco_real_t t217 = t207 * t216;
+  const virco_real_t t222 = t204 ? (xs_8 + t217) : t140;
+  const virco_real_t t282 = t49 ? (xs_0 - t67) : xs_10;
+  const virco_real_t t353 = t163 ? t12 : xs_0;
+  const virco_real_t t337 = p_0 * xs_0;
+  const virco_real_t t339 = p_1 * xs_1;
+  const virco_real_t t340 = t337 + t339;
+  const virco_real_t t342 = p_2 * xs_2;
+  const virco_real_t t343 = t340 + t342;
+  const virco_real_t t346 = p_3 * xs_3;
+  const virco_real_t t347 = t343 + t346;
+  const virco_real_t t349 = p_16 * t222;
+  const virco_real_t t354 = p_17 * t353;
+  const virco_real_t t355 = t349 + t354;
+  const virco_real_t t356 = t347 + t355;
+  const virco_real_t t358 = t182 ? t12 : t356;
+  const virco_real_t t377 = p_8 * xs_0;
+  const virco_real_t t379 = p_9 * xs_1;
+  const virco_real_t t380 = t377 + t379;
+  const virco_real_t t382 = p_10 * xs_2;
+  const virco_real_t t383 = t380 + t382;
+  const virco_real_t t385 = p_11 * xs_3;
+  const virco_real_t t386 = t383 + t385;
+  const virco_real_t t388 = p_20 * t222;
+  const virco_real_t t390 = p_21 * t353;
+  const virco_real_t t391 = t388 + t390;
+  const virco_real_t t392 = t386 + t391;
+  const virco_real_t t394 = t12 - t356;
+  const virco_real_t t395 = p_46 * t394;
+  const virco_real_t t399 = t182 ? (t392 + t395) : t392;
+  const virco_real_t t401 = p_12 * xs_0;
+  const virco_real_t t403 = p_13 * xs_1;
+  const virco_real_t t404 = t401 + t403;
+  const virco_real_t t406 = p_14 * xs_2;
+  const virco_real_t t407 = t404 + t406;
+  const virco_real_t t409 = p_15 * xs_3;
+  const virco_real_t t410 = t407 + t409;
+  const virco_real_t t412 = p_22 * t222;
+  const virco_real_t t414 = p_23 * t353;
+  const virco_real_t t415 = t412 + t414;
+  const virco_real_t t417 = t163 ? (t410 + t415) : 0.0f;
+  const virco_real_t t418 = t118 - xs_0;
+  const virco_real_t t427 = p_30 * t418;
+  const virco_real_t t428 = xs_4 + t427;
+  const virco_real_t t432 = -p_39;
+  const int t220 = !t204;
+  const int t307 = t220 && (t130 || t134);
+  const virco_real_t t419 = t418 * t129;
+  const virco_real_t t441 = (t204 || (t307 && (0.0f < t419))) ? xs_4 : ((p_39 < t428) ? p_39 : ((t428 < t432) ? t432 : t428));
+  const virco_real_t t444 = t8 ? t12 : xs_6;
+  const int t446 = t8 && (!t15);
+  const int t448 = t446 && (0 <= ns_0);
+  const virco_real_t t450 = t31 - xs_7;
+  const virco_real_t t451 = p_45 * t450;
+  const virco_real_t t456 = t448 ? (xs_7 + t451) : xs_7;
+  const virco_real_t t464 = (t31 < p_53) ? t31 : p_53;
+  const virco_real_t t465 = p_52 * t464;
+  const virco_real_t t466 = t222 - xs_8;
+  const virco_real_t t467 = t465 * t466;
+  const virco_real_t t472 = (t448 && t220) ? (xs_8 + t467) : xs_8;
+  const virco_real_t t476 = t446 ? t222 : xs_9;
+  const virco_real_t t479 = t358 - t67;
+  const virco_real_t t486 = ((((virco_real_t)ns_0) < p_40) || (!t52)) ? t479 : t282;
+  const virco_real_t t491 = t282 * p_55;
+  const virco_real_t t495 = -p_54;
+  const virco_real_t t502 = (p_54 < t491) ? p_54 : ((t491 < t495) ? t495 : t491);
+  const int t276 = ((t15 && t37) && t220) && t98;
+  const virco_real_t t509 = t182 ? (t12 - t67) : (t204 ? t479 : (t276 ? (t486 - p_56) : (t282 - t502)));
+  const virco_real_t t512 = t52 ? t282 : 0.0f;
+  const int t272 = !t182;
+  const virco_real_t t513 = t509 - t512;
+  const virco_real_t t520 = t446 ? t87 : ((t276 && t272) ? (xs_11 + t513) : xs_11);
+  res[0][0] = t222;
   const int i31 = ns_0 + 1;
-  const int i214 = (ip_7 <= ns_0) ? ip_7 : i31;
-  const int i216 = t132 ? ip_6 : i214;
-  const int i217 = t15 ? i216 : 0;
-  const int i221 = t8 ? i217 : ns_0;
-  ires[0][0] = (int32_t)(i221);
-  const int i225 = ns_1 + 1;
-  const int i227 = (ip_4 < ns_1) ? ns_1 : i225;
-  const int i228 = t169 ? i227 : 0;
-  ires[0][1] = (int32_t)(i228);
-  const int i233 = ns_2 + 1;
-  const int i235 = (ip_1 <= ns_2) ? ip_1 : i233;
-  const int i238 = t155 ? i235 : 1;
-  const int i239 = t134 ? i238 : 0;
-  ires[0][2] = (int32_t)(i239);
-  const int i242 = ns_3 + 1;
-  const int i244 = t181 ? ns_3 : i242;
-  const int i245 = t160 ? i244 : 0;
-  const int i248 = t8 ? i245 : ns_3;
-  ires[0][3] = (int32_t)(i248);
-  const int i249 = t184 ? 1 : 0;
-  ires[0][4] = (int32_t)(i249);
-  const int i253 = ns_5 + 1;
-  const int i255 = (t98 || t195) ? ip_9 : i253;
-  const int i256 = t189 ? i255 : 0;
-  ires[0][5] = (int32_t)(i256);
-  const virco_real_t t270 = -t267;
-  const int i275 = (t52 && (!((t267 <= p_54) && (t270 <= p_54)))) ? 1 : 0;
-  const int i279 = ((t257 && t205) && (!t261)) ? i275 : 1;
-  ires[0][6] = (int32_t)(i279);
-  const virco_real_t t286 = t47 - p_71;
-  const int t289 = t77 || (((0 < ns_7) && (xs_14 <= p_72)) && (t286 < t75));
-  const int i290 = t289 ? 1 : 0;
-  ires[0][7] = (int32_t)(i290);
-  const int i293 = t292 ? 1 : 0;
-  const int i295 = t169 ? 2 : 0;
-  const int i296 = i293 + i295;
-  const int i299 = (!t56) ? 4 : 0;
-  const int i300 = i296 + i299;
-  const int i302 = t184 ? 8 : 0;
-  const int i303 = i300 + i302;
-  const int i305 = t132 ? 16 : 0;
-  const int i306 = i303 + i305;
-  const int i308 = t167 ? 32 : 0;
-  const int i309 = i306 + i308;
-  const int i312 = (t289 && t205) ? 64 : 0;
-  const int i313 = i309 + i312;
-  ires[1][0] = (int32_t)(i313);
-  const int i317 = t167 ? -1 : 0;
-  const int i319 = t148 ? 1 : i317;
-  ires[2][0] = (int32_t)(i319);
-  res[1][0] = t344;
-  const virco_real_t t346 = p_4 * xs_0;
-  const virco_real_t t348 = p_5 * xs_1;
-  const virco_real_t t349 = t346 + t348;
-  const virco_real_t t351 = p_6 * xs_2;
-  const virco_real_t t352 = t349 + t351;
-  const virco_real_t t354 = p_7 * xs_3;
-  const virco_real_t t355 = t352 + t354;
-  const virco_real_t t357 = p_18 * t207;
-  const virco_real_t t359 = p_19 * t339;
-  const virco_real_t t360 = t357 + t359;
-  const virco_real_t t361 = t355 + t360;
-  res[1][1] = t361;
-  res[1][2] = t385;
-  res[1][3] = t403;
-  res[1][4] = t427;
+  const int i229 = (ip_7 <= ns_0) ? ip_7 : i31;
+  const int i231 = t147 ? ip_6 : i229;
+  const int i232 = t15 ? i231 : 0;
+  const int i236 = t8 ? i232 : ns_0;
+  ires[0][0] = (int32_t)(i236);
+  const int i240 = ns_1 + 1;
+  const int i242 = (ip_4 < ns_1) ? ns_1 : i240;
+  const int i243 = t184 ? i242 : 0;
+  ires[0][1] = (int32_t)(i243);
+  const int i248 = ns_2 + 1;
+  const int i250 = (ip_1 <= ns_2) ? ip_1 : i248;
+  const int i253 = t170 ? i250 : 1;
+  const int i254 = t149 ? i253 : 0;
+  ires[0][2] = (int32_t)(i254);
+  const int i257 = ns_3 + 1;
+  const int i259 = t196 ? ns_3 : i257;
+  const int i260 = t175 ? i259 : 0;
+  const int i263 = t8 ? i260 : ns_3;
+  ires[0][3] = (int32_t)(i263);
+  const int i264 = t199 ? 1 : 0;
+  ires[0][4] = (int32_t)(i264);
+  const int i268 = ns_5 + 1;
+  const int i270 = (t98 || t210) ? ip_9 : i268;
+  const int i271 = t204 ? i270 : 0;
+  ires[0][5] = (int32_t)(i271);
+  const virco_real_t t285 = -t282;
+  const int i290 = (t52 && (!((t282 <= p_54) && (t285 <= p_54)))) ? 1 : 0;
+  const int i294 = ((t272 && t220) && (!t276)) ? i290 : 1;
+  ires[0][6] = (int32_t)(i294);
+  const virco_real_t t301 = t47 - p_72;
+  const int t304 = t77 || (((0 < ns_7) && (xs_14 <= p_73)) && (t301 < t75));
+  const int i305 = t304 ? 1 : 0;
+  ires[0][7] = (int32_t)(i305);
+  const int i308 = t307 ? 1 : 0;
+  const int i310 = t184 ? 2 : 0;
+  const int i311 = i308 + i310;
+  const int i314 = (!t56) ? 4 : 0;
+  const int i315 = i311 + i314;
+  const int i317 = t199 ? 8 : 0;
+  const int i318 = i315 + i317;
+  const int i320 = t147 ? 16 : 0;
+  const int i321 = i318 + i320;
+  const int i323 = t182 ? 32 : 0;
+  const int i324 = i321 + i323;
+  const int i327 = (t304 && t220) ? 64 : 0;
+  const int i328 = i324 + i327;
+  ires[1][0] = (int32_t)(i328);
+  const int i332 = t182 ? -1 : 0;
+  const int i334 = t163 ? 1 : i332;
+  ires[2][0] = (int32_t)(i334);
+  res[1][0] = t358;
+  const virco_real_t t360 = p_4 * xs_0;
+  const virco_real_t t362 = p_5 * xs_1;
+  const virco_real_t t363 = t360 + t362;
+  const virco_real_t t365 = p_6 * xs_2;
+  const virco_real_t t366 = t363 + t365;
+  const virco_real_t t368 = p_7 * xs_3;
+  const virco_real_t t369 = t366 + t368;
+  const virco_real_t t371 = p_18 * t222;
+  const virco_real_t t373 = p_19 * t353;
+  const virco_real_t t374 = t371 + t373;
+  const virco_real_t t375 = t369 + t374;
+  res[1][1] = t375;
+  res[1][2] = t399;
+  res[1][3] = t417;
+  res[1][4] = t441;
   res[1][5] = t67;
-  res[1][6] = t430;
-  res[1][7] = t442;
-  res[1][8] = t458;
-  res[1][9] = t462;
-  res[1][10] = t495;
-  res[1][11] = t506;
+  res[1][6] = t444;
+  res[1][7] = t456;
+  res[1][8] = t472;
+  res[1][9] = t476;
+  res[1][10] = t509;
+  res[1][11] = t520;
   return 0;
 }
 
-/* virco_core_init: (x_meas[1], p[98], ip[10] (integer, iarg[0])) -> (xs[17], ns[8] (integer, ires[0]), status[1] (integer, ires[1])): the 47 SX instructions
+/* virco_core_init: (x_meas[1], p[99], ip[10] (integer, iarg[0])) -> (xs[17], ns[8] (integer, ires[0]), status[1] (integer, ires[1])): the 47 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -542,7 +549,7 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   return 0;
 }
 
-/* virco_core_estimates: (xs[17], p[98]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
+/* virco_core_estimates: (xs[17], p[99]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -558,7 +565,7 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t p_33 = arg[1][33];
   const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_34 = arg[1][34];
-  const virco_real_t p_97 = arg[1][97];
+  const virco_real_t p_98 = arg[1][98];
   const virco_real_t xs_14 = arg[0][14];
   const virco_real_t t3 = p_27 * xs_0;
   const virco_real_t t6 = p_31 * xs_2;
@@ -573,12 +580,12 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t t19 = p_34 * xs_2;
   const virco_real_t t20 = t17 + t19;
   res[2][0] = t20;
-  const virco_real_t t23 = p_97 * xs_14;
+  const virco_real_t t23 = p_98 * xs_14;
   res[3][0] = t23;
   return 0;
 }
 
-/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[98]) -> (es_next[5]): the 157 SX instructions
+/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[99]) -> (es_next[5]): the 157 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -588,93 +595,93 @@ static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const 
   const virco_real_t x_meas_0 = arg[2][0];
   const virco_real_t p_24 = arg[3][24];
   const virco_real_t p_25 = arg[3][25];
-  const virco_real_t p_73 = arg[3][73];
-  const virco_real_t es_0 = arg[0][0];
   const virco_real_t p_74 = arg[3][74];
-  const virco_real_t es_1 = arg[0][1];
+  const virco_real_t es_0 = arg[0][0];
   const virco_real_t p_75 = arg[3][75];
-  const virco_real_t es_2 = arg[0][2];
+  const virco_real_t es_1 = arg[0][1];
   const virco_real_t p_76 = arg[3][76];
-  const virco_real_t es_3 = arg[0][3];
+  const virco_real_t es_2 = arg[0][2];
   const virco_real_t p_77 = arg[3][77];
+  const virco_real_t es_3 = arg[0][3];
+  const virco_real_t p_78 = arg[3][78];
   const virco_real_t es_4 = arg[0][4];
-  const virco_real_t p_90 = arg[3][90];
-  const virco_real_t i_0 = arg[1][0];
   const virco_real_t p_91 = arg[3][91];
+  const virco_real_t i_0 = arg[1][0];
+  const virco_real_t p_92 = arg[3][92];
   const virco_real_t p_57 = arg[3][57];
   const virco_real_t p_63 = arg[3][63];
-  const virco_real_t p_78 = arg[3][78];
   const virco_real_t p_79 = arg[3][79];
   const virco_real_t p_80 = arg[3][80];
   const virco_real_t p_81 = arg[3][81];
   const virco_real_t p_82 = arg[3][82];
-  const virco_real_t p_92 = arg[3][92];
-  const virco_real_t p_93 = arg[3][93];
-  const virco_real_t p_64 = arg[3][64];
   const virco_real_t p_83 = arg[3][83];
+  const virco_real_t p_93 = arg[3][93];
+  const virco_real_t p_94 = arg[3][94];
+  const virco_real_t p_64 = arg[3][64];
   const virco_real_t p_84 = arg[3][84];
   const virco_real_t p_85 = arg[3][85];
-  const virco_real_t p_94 = arg[3][94];
-  const virco_real_t p_65 = arg[3][65];
   const virco_real_t p_86 = arg[3][86];
-  const virco_real_t p_87 = arg[3][87];
   const virco_real_t p_95 = arg[3][95];
+  const virco_real_t p_65 = arg[3][65];
+  const virco_real_t p_87 = arg[3][87];
   const virco_real_t p_88 = arg[3][88];
-  const virco_real_t p_89 = arg[3][89];
   const virco_real_t p_96 = arg[3][96];
+  const virco_real_t p_89 = arg[3][89];
+  const virco_real_t p_90 = arg[3][90];
+  const virco_real_t p_97 = arg[3][97];
   const virco_real_t t6 = x_meas_0 - p_24;
   const virco_real_t t8 = t6 * p_25;
   const virco_real_t t38 = (0 < flags_0) ? t8 : es_4;
   const int t3 = flags_0 < 0;
-  const virco_real_t t13 = p_73 * es_0;
-  const virco_real_t t16 = p_74 * es_1;
+  const virco_real_t t13 = p_74 * es_0;
+  const virco_real_t t16 = p_75 * es_1;
   const virco_real_t t17 = t13 + t16;
-  const virco_real_t t20 = p_75 * es_2;
+  const virco_real_t t20 = p_76 * es_2;
   const virco_real_t t21 = t17 + t20;
-  const virco_real_t t24 = p_76 * es_3;
+  const virco_real_t t24 = p_77 * es_3;
   const virco_real_t t25 = t21 + t24;
-  const virco_real_t t28 = p_77 * es_4;
+  const virco_real_t t28 = p_78 * es_4;
   const virco_real_t t29 = t25 + t28;
-  const virco_real_t t32 = p_90 * i_0;
-  const virco_real_t t39 = p_91 * t38;
+  const virco_real_t t32 = p_91 * i_0;
+  const virco_real_t t39 = p_92 * t38;
   const virco_real_t t40 = t32 + t39;
   const virco_real_t t43 = t3 ? t8 : (t29 + t40);
   const virco_real_t t54 = (p_58 < t43) ? p_58 : ((t43 < p_57) ? p_57 : t43);
-  const virco_real_t t57 = p_78 * es_0;
-  const virco_real_t t59 = p_79 * es_1;
+  const virco_real_t t57 = p_79 * es_0;
+  const virco_real_t t59 = p_80 * es_1;
   const virco_real_t t60 = t57 + t59;
-  const virco_real_t t62 = p_80 * es_2;
+  const virco_real_t t62 = p_81 * es_2;
   const virco_real_t t63 = t60 + t62;
-  const virco_real_t t65 = p_81 * es_3;
+  const virco_real_t t65 = p_82 * es_3;
   const virco_real_t t66 = t63 + t65;
-  const virco_real_t t68 = p_82 * es_4;
+  const virco_real_t t68 = p_83 * es_4;
   const virco_real_t t69 = t66 + t68;
-  const virco_real_t t71 = p_92 * i_0;
-  const virco_real_t t73 = p_93 * t38;
+  const virco_real_t t71 = p_93 * i_0;
+  const virco_real_t t73 = p_94 * t38;
   const virco_real_t t74 = t71 + t73;
   const virco_real_t t75 = t69 + t74;
   const virco_real_t t79 = -p_63;
   const virco_real_t t86 = (p_63 < t75) ? p_63 : ((t75 < t79) ? t79 : t75);
-  const virco_real_t t89 = p_83 * es_2;
-  const virco_real_t t91 = p_84 * es_3;
+  const virco_real_t t89 = p_84 * es_2;
+  const virco_real_t t91 = p_85 * es_3;
   const virco_real_t t92 = t89 + t91;
-  const virco_real_t t94 = p_85 * es_4;
+  const virco_real_t t94 = p_86 * es_4;
   const virco_real_t t95 = t92 + t94;
-  const virco_real_t t97 = p_94 * t38;
+  const virco_real_t t97 = p_95 * t38;
   const virco_real_t t98 = t95 + t97;
   const virco_real_t t102 = -p_64;
   const virco_real_t t109 = (p_64 < t98) ? p_64 : ((t98 < t102) ? t102 : t98);
-  const virco_real_t t112 = p_86 * es_3;
-  const virco_real_t t114 = p_87 * es_4;
+  const virco_real_t t112 = p_87 * es_3;
+  const virco_real_t t114 = p_88 * es_4;
   const virco_real_t t115 = t112 + t114;
-  const virco_real_t t117 = p_95 * t38;
+  const virco_real_t t117 = p_96 * t38;
   const virco_real_t t118 = t115 + t117;
   const virco_real_t t122 = -p_65;
   const virco_real_t t129 = (p_65 < t118) ? p_65 : ((t118 < t122) ? t122 : t118);
-  const virco_real_t t131 = p_88 * es_0;
-  const virco_real_t t133 = p_89 * es_4;
+  const virco_real_t t131 = p_89 * es_0;
+  const virco_real_t t133 = p_90 * es_4;
   const virco_real_t t134 = t131 + t133;
-  const virco_real_t t136 = p_96 * t38;
+  const virco_real_t t136 = p_97 * t38;
   const virco_real_t t139 = t3 ? t8 : (t134 + t136);
   const virco_real_t t149 = (p_58 < t139) ? p_58 : ((t139 < p_57) ? p_57 : t139);
   res[0][0] = t54;
@@ -685,7 +692,7 @@ static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const 
   return 0;
 }
 
-/* virco_core_bounds: (xs[12], p[98]) -> (xs_bounded[12]): the 96 SX instructions
+/* virco_core_bounds: (xs[12], p[99]) -> (xs_bounded[12]): the 96 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {

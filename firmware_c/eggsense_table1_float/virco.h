@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 9174425266cd2311e94ea2093ad5922264aa4a5cefb7bf238b1ac1736ac21d32
+ * design.json SHA-256: 100e1e4e084855c383e055b7ea317a324d2ab2be0ec6aeb44e68bf07f905417e
  * Real type: float
  *
  * Parameters (SI units):
@@ -68,6 +68,7 @@
  *     reacquire_speed = 0.0001
  *     reacquire_tau = 0.3
  *     limit_hysteresis = 0.1
+ *     limit_brake = 0.05
  */
 #ifndef VIRCO_H
 #define VIRCO_H

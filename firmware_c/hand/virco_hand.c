@@ -98,14 +98,20 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const int anchor = n[6] > 1; /* right after init: the offset starts at the estimate */
     const virco_real_t gb = anchor ? z0 - dref : gref;
     const virco_real_t r = anchor ? z0 : (gov ? dref + gref : dref);
-    /* Force limit: armed at F_max/2 on the oocyte, the reference capped at the position plus
-     * the force headroom over K_limit (and kept in the field of view); the LIMITED bit holds
-     * within the hysteresis. */
+    /* Force limit: armed at F_max/2 on the oocyte, the reference held at the position plus
+     * the force headroom over K_limit less the brake (and kept in the field of view); LIMITED
+     * once the reference reaches the cap itself, held within the hysteresis. */
+    const int armed = e2 <= H_ARM_S;
     const virco_real_t cap = (z0 + H_CAP_A) + H_CAP_B * e2;
-    const int capping = e2 <= H_ARM_S && cap < r;
+    const virco_real_t brake = cap - H_BRAKE_S * z1;
+    const int braking = armed && brake < r;
+    const int capping = armed && cap < r;
     const int limited = capping || (n[7] > 0 && e2 <= H_RELEASE_S && cap - H_LIMIT_HYST_S < r);
-    const virco_real_t deff = capping ? (cap < H_DX_MIN ? H_DX_MIN : cap) : r;
-    const virco_real_t moved = deff - rchg;
+    const virco_real_t deff = braking ? (brake < H_DX_MIN ? H_DX_MIN : brake) : r;
+    /* The frozen-camera detector compares the reference capped at the cap alone: the brake
+     * carries the speed estimate's noise. */
+    const virco_real_t dcap = capping ? (cap < H_DX_MIN ? H_DX_MIN : cap) : r;
+    const virco_real_t moved = dcap - rchg;
     const int unheld = e2 > H_FREE_S; /* no oocyte held back: its force below F_free */
     const virco_real_t u = (H_KFF_S * deff + H_K_I_S * q) - (H_KFF_S * z0 + H_CI_02 * z2);
     const virco_real_t lim = u > H_I_MAX ? H_I_MAX : (u < -H_I_MAX ? -H_I_MAX : u);
@@ -222,7 +228,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     }
     if (valid && !same) {
         s[9] = i;
-        s[11] = deff;
+        s[11] = dcap;
     } else if (probing && !reseed) {
         s[11] = rchg + (g - (gov ? gb : R(0.0))); /* the probe's own move is not counted */
     }

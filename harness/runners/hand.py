@@ -30,7 +30,7 @@ EXPECTED = frozenset(
        "freeze_factor", "freeze_mean_max_n", "freeze_alpha", "freeze_mean_start_n",
        "freeze_push_i", "reseed_z3",
        # The force limit and the ES-LKF with one frame of latency (its structural zeros).
-       "cap_a", "cap_b", "dx_min", "arm_s", "F_scale_e",
+       "cap_a", "cap_b", "brake_s", "dx_min", "arm_s", "F_scale_e",
        # The safe state's ramp.
        "inv_retract_ramp_n", "i_retract_end", "hold_beta", "hold_n", "free_s",
        # The frozen-camera detector's reference move, the limit's hysteresis, re-acquisition.
