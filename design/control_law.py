@@ -70,7 +70,7 @@ from .synthesis import X_SCALE, Design
 __all__ = ["Constant", "ControlLaw", "make_control_law", "STATUS_BITS", "STATE_NAMES",
            "STATUS_SATURATED", "STATUS_MEAS_REJECTED", "STATUS_REF_REJECTED", "STATUS_FAULT",
            "STATUS_FROZEN", "STATUS_RESEEDED", "STATUS_LIMITED", "INT_STATE_NAMES", "VIEW_RADIUS",
-           "COUNT_MAX", "RUN_MAX", "INT_INPUTS", "INT_OUTPUTS"]
+           "COUNT_MAX", "RUN_MAX", "INT_INPUTS", "INT_OUTPUTS", "acquire_samples"]
 
 #: The last step's command exceeded ``i_max`` and was clamped.
 STATUS_SATURATED = 1 << 0
@@ -140,8 +140,9 @@ INT_STATE_NAMES = ("n_same: consecutive valid readings equal to the one before",
                    "n_bad: consecutive valid readings further than max_jump from the one before",
                    "faulted: 1 when the fault is latched",
                    "n_safe: samples in the safe state, counted up to the retract ramp's length",
-                   "governing: 1 while the law follows the governed reference (re-acquiring), "
-                   "2 from virco_init to the first step (the offset starts at the estimate)",
+                   "governing: 1 while the law follows the governed reference (re-acquiring); "
+                   "from acquire_n + 1 at virco_init down to 2, the acquisition window (its "
+                   "first step anchors the offset at the estimate)",
                    "limited: 1 while the force limit's LIMITED bit is set (its hysteresis)")
 
 
@@ -247,7 +248,7 @@ class ControlLaw:
             law_next = ca.vertcat(law_next, self.eslkf(xs[self.n_law_state:], i, x_meas,
                                                        flags, p))
         if self.bounds is not None:
-            law_next = ca.vertcat(self.bounds(law_next[:self.n_law_state], p),
+            law_next = ca.vertcat(self.bounds(law_next[:self.n_law_state], ns_next, p),
                                   law_next[self.n_law_state:])
         return i, law_next, ns_next, status
 
@@ -278,6 +279,11 @@ def state_bounds(dev, x_lo: float, x_hi: float) -> tuple[float, float, float, fl
     """
     W, Ts = float(x_hi - x_lo), float(dev.Ts)
     return (W, W / Ts, W / Ts**2, W / Ts**3)
+
+
+def acquire_samples(dev) -> int:
+    """Samples of the acquisition window after ``virco_init``: ``acquire_time/Ts``, at least 1."""
+    return int(min(max(round(dev.acquire_time / dev.Ts), 1), COUNT_MAX // 2))
 
 
 def run_count_max(run_min_n: float, factor: float, mean_max_n: float,
@@ -424,6 +430,15 @@ def make_control_law(design: Design) -> ControlLaw:
     gov_rate = t.scalar("reacquire_rate", min(1.0, dev.Ts / dev.reacquire_tau),
                         "fraction of the way to the host's reference per sample, "
                         "Ts/reacquire_tau")
+    gov_lead = t.scalar("reacquire_lead_s", exact.scalar(
+        lambda mp: mp.mpf(dev.reacquire_lead) / X_SCALE),
+        "while re-acquiring the governed reference stays within reacquire_lead of the "
+        "estimate [µm]")
+    # The acquisition window after virco_init: governing counts acquire_n + 1 down to 2.
+    n_acquire = acquire_samples(dev)
+    acquire_n1 = t.integer("acquire_n1", n_acquire + 1,
+                           "governing at virco_init: the acquisition window's acquire_time/Ts "
+                           "samples plus 1")
     probe_step = t.scalar("freeze_probe_step_s", exact.scalar(
         lambda mp: mp.mpf(dev.freeze_probe_speed) * mp.mpf(dev.Ts) / X_SCALE),
         "step away from the oocyte per sample of the probe of a long run of identical "
@@ -480,7 +495,11 @@ def make_control_law(design: Design) -> ControlLaw:
     # Right after virco_init (governing 2) the offset is not known yet (init has no
     # reference): it starts here, at the estimate, which init set to the reading.
     gov = governing > 0
-    anchor = governing > 1
+    # The acquisition window (docs/firmware.md, "Re-acquisition"): for acquire_time after
+    # virco_init every fresh reading corrects the observer, however far from its prediction;
+    # the first step anchors the offset.
+    acquiring = governing > 1
+    anchor = governing >= acquire_n1
     gbase = ca.if_else(anchor, zs[0] - dref, gref)
     r = ca.if_else(anchor, zs[0], ca.if_else(gov, dref + gref, dref))
     # Force limit: the reference capped so that the ES-LKF's force on the oocyte stays below
@@ -519,7 +538,8 @@ def make_control_law(design: Design) -> ControlLaw:
                                                         pushed)))
     fresh = ca.logic_and(valid, ca.logic_not(frozen))
     step_from_last = dmeas - ys_last
-    consistent = _all(valid, step_from_last <= jump, -step_from_last <= jump)
+    consistent = ca.logic_or(acquiring, _all(valid, step_from_last <= jump,
+                                             -step_from_last <= jump))
     innovation = dmeas - zs[0]
     # A reading near the prediction corrects the observer; after coasting (the camera
     # returning) a near reading re-seeds it instead, bumplessly, as a confirmed far one does:
@@ -528,13 +548,14 @@ def make_control_law(design: Design) -> ControlLaw:
     close = _all(fresh, innovation <= jump, -innovation <= jump)
     # Further than reseed_jump (within max_jump): re-seeded at once, as a returning reading.
     big = ca.logic_or(innovation > big_jump, -innovation > big_jump)
-    near = _all(close, ca.logic_not(coasting), ca.logic_not(big))
+    near = ca.logic_and(fresh, ca.logic_or(acquiring, _all(close, ca.logic_not(coasting),
+                                                           ca.logic_not(big))))
     # Counted up to reseed_frames (all the re-seed needs), compared in integers.
     n_agree_next = ca.if_else(fresh, ca.if_else(consistent, ca.if_else(
         n_agree >= n_reseed, n_reseed, n_agree + 1), 1), 0)
     confirmed = ca.if_else(consistent, n_agree >= n_reseed_1, n_reseed_1 <= 0)
-    reseed = ca.logic_or(_all(coasting, fresh, ca.logic_or(close, confirmed)),
-                         ca.logic_and(close, big))
+    reseed = ca.logic_and(ca.logic_not(acquiring), ca.logic_or(
+        _all(coasting, fresh, ca.logic_or(close, confirmed)), ca.logic_and(close, big)))
     use = ca.logic_or(near, reseed)
     # Latched beyond max_dropout without a used reading; while fresh readings are back and
     # being confirmed, up to reseed_frames later (a fault shorter than max_dropout never
@@ -625,7 +646,8 @@ def make_control_law(design: Design) -> ControlLaw:
         probing, probe_from - probe_step, gbase - step_g)))
     governing_next = ca.if_else(_all(ca.logic_not(returned), ca.logic_not(off),
                                      ca.logic_not(probing)),
-                                ca.if_else(ca.logic_and(gov, ca.logic_not(arrived)), 1, 0), 1)
+                                ca.if_else(governing > 2, governing - 1, ca.if_else(
+                                    ca.logic_and(gov, ca.logic_not(arrived)), 1, 0)), 1)
     # The law's reference (after the force limit's cap) at the last change, moved along with
     # the probe's own steps: the reference's-move rule sees the host's moves and the
     # re-acquisition's, not the probe's (nor a capped host's).
@@ -666,15 +688,22 @@ def make_control_law(design: Design) -> ControlLaw:
     lo = list(zs_lo) + [None] * 4 + [-i_max, None, -view_w, None]
     hi = list(zs_hi) + [None] * 4 + [i_max, None, view_w, None]
     xb = ca.SX.sym("xs", n_v)
-    bounded = ca.vertcat(*(xb[j] if lo[j] is None else _clamp(xb[j], lo[j], hi[j])
-                           for j in range(n_v)))
-    bounds_f = ca.Function("virco_core_bounds", [xb, p], [bounded], ["xs", "p"], ["xs_bounded"])
+    nb = ca.SX.sym("ns", len(INT_STATE_NAMES))
+    bounded = [xb[j] if lo[j] is None else _clamp(xb[j], lo[j], hi[j]) for j in range(n_v)]
+    # While re-acquiring (governing, after the step) the governed reference stays within
+    # reacquire_lead of the estimate: an indenter caught far beyond where re-acquisition began
+    # (fast, after a latch) is brought back from where it stopped, at reacquire_speed.
+    here = bounded[0] - xb[5]
+    held = ca.if_else(nb[6] > 0, _clamp(xb[10], here - gov_lead, here + gov_lead), xb[10])
+    bounded[10] = _clamp(held, lo[10], hi[10])
+    bounds_f = ca.Function("virco_core_bounds", [xb, nb, p], [ca.vertcat(*bounded)],
+                           ["xs", "ns", "p"], ["xs_bounded"])
     # An impossible first reading starts the controller faulted: the safe state until a new init.
     init_ok = ca.logic_and(x_meas >= x_min, x_meas <= x_max)
     start = ca.if_else(init_ok, dmeas, 0)
     xs_init = ca.vertcat(start, 0, 0, 0, 0, start, start, mean_start, 0, 0, 0, start,
                          start, 0, 0, 0, *([start] * eslkf.latency))
-    ns_init = ca.vertcat(run_start, 0, 0, 0, ca.if_else(init_ok, 0, 1), 0, 2, 0)
+    ns_init = ca.vertcat(run_start, 0, 0, 0, ca.if_else(init_ok, 0, 1), 0, acquire_n1, 0)
     init = ca.Function("virco_core_init", [x_meas, p, ip],
                        [xs_init, ns_init,
                         ca.if_else(init_ok, 0, STATUS_MEAS_REJECTED + STATUS_FAULT)],

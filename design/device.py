@@ -207,6 +207,12 @@ SCHEMA: tuple[Field, ...] = (
          "beyond it, and until a reading is used again, it is in the safe state (the fault "
          "latches only at max_dropout): the unstable spring makes a blind prediction drift",
          POSITIVE, _positive, 0.05, span=(1e-3, 10.0)),
+    _num("faults", "acquire_time", "s",
+         "for this long after virco_init every fresh reading corrects the observer, however "
+         "far from its prediction (no re-seed, no jump rule): the host's init says the camera "
+         "is back, and an indenter still moving fast after a latch is caught only by an "
+         "observer that follows it (at least one sample)",
+         POSITIVE, _positive, 0.03, span=(1e-3, 1.0)),
     _count("faults", "reseed_frames",
            "consecutive self-consistent returning readings (each within max_jump of the one "
            "before) from which a coasting observer re-seeds itself when they are far from its "
@@ -349,6 +355,11 @@ SCHEMA: tuple[Field, ...] = (
          "time constant of the governed reference's approach to the host's reference once "
          "within reacquire_speed*reacquire_tau of it (a first-order approach, so that the "
          "indenter arrives without overshoot)", POSITIVE, _positive, 0.3, span=(1e-3, 10.0)),
+    _num("safety", "reacquire_lead", "m",
+         "while re-acquiring the governed reference stays within this distance of the "
+         "indenter's estimate: an indenter caught far beyond where re-acquisition began (fast, "
+         "after a latch) is brought back from where it stopped, at reacquire_speed",
+         POSITIVE, _positive, 30e-6, span=(1e-7, 1e-3)),
     _num("safety", "limit_hysteresis", "-",
          "hysteresis of the force limit's LIMITED bit, a fraction of F_max: once capped it is "
          "released when the reference falls below the cap by this much force over K_limit, "

@@ -310,6 +310,12 @@ class ReferenceDesign:
     reacquire_step, reacquire_rate : float
         Re-acquisition: the governed reference moves ``clamp(rate * (x_ref - g), +-step)``
         per sample ([m], and ``Ts/reacquire_tau``).
+    reacquire_lead : float
+        While re-acquiring the governed reference is held within this distance [m] of the
+        estimate.
+    acquire_n : int
+        The acquisition window: for this many samples after init every fresh reading corrects
+        the observer, however far from its prediction (``acquire_time/Ts``, at least 1).
     limit_hysteresis : float
         Fraction of ``F_max``: once set, LIMITED holds while the reference is within
         ``limit_hysteresis F_max / K_limit`` of the cap and the force above
@@ -368,6 +374,8 @@ class ReferenceDesign:
     max_coast_n: int
     reacquire_step: float
     reacquire_rate: float
+    reacquire_lead: float
+    acquire_n: int
     limit_hysteresis: float
     limit_brake: float
     bounds: tuple
@@ -433,6 +441,8 @@ def reference_design(device) -> ReferenceDesign:
     p["max_coast_n"] = _count(round(float(device.max_coast) / p["Ts"]))
     p["reacquire_step"] = float(device.reacquire_speed) * p["Ts"]
     p["reacquire_rate"] = min(1.0, p["Ts"] / float(device.reacquire_tau))
+    p["reacquire_lead"] = float(device.reacquire_lead)
+    p["acquire_n"] = max(1, min(round(float(device.acquire_time) / p["Ts"]), COUNT_MAX // 2))
     p["limit_hysteresis"] = float(device.limit_hysteresis)
     p["limit_brake"] = float(device.limit_brake)
     W = p["x_max"] - p["x_min"]
@@ -506,6 +516,7 @@ class ReferenceController:
         self._governing = False  # following the governed reference (re-acquiring; init)
         self._gref = 0.0         # offset of the governed reference from the host's [m]
         self._anchor = False     # init done, no step yet: the offset starts at the estimate
+        self._acquire = 0        # samples left of the acquisition window after init
         # The law's reference when the reading last changed, moved with the probe's steps [m].
         self._ref_change = d.x_u
         self._limited = False    # the LIMITED bit of the previous sample (its hysteresis)
@@ -535,8 +546,10 @@ class ReferenceController:
         self._n_same = -RUN_MAX
         self._i_hold, self._i_change, self._n_safe = 0.0, 0.0, 0
         self._limited = False
-        # Re-acquisition from where the indenter is: the governed reference starts at it.
+        # Re-acquisition from where the indenter is: the governed reference starts at it, and
+        # for acquire_n samples every fresh reading corrects the observer.
         self._governing = self._anchor = True
+        self._acquire = d.acquire_n
         if self._in_view(x_meas):
             self._z = np.array([x_meas - d.x_u, 0.0, 0.0, 0.0])
             self._x_ref_last = x_meas
@@ -643,16 +656,20 @@ class ReferenceController:
         if valid and not same and self._n_same >= 0:
             self._mean_run += d.freeze_alpha * (run - self._mean_run)
         fresh = valid and not frozen
-        consistent = valid and abs(y - self._y_last) <= d.max_jump
+        # The acquisition window after init: the host says the camera is back; an indenter
+        # still moving fast after a latch is caught only by an observer that follows it, so
+        # every fresh reading corrects the observer (no re-seed, no jump rule).
+        acquiring = self._acquire > 0
+        consistent = acquiring or (valid and abs(y - self._y_last) <= d.max_jump)
         # After coasting (the camera returning) a reading near the prediction re-seeds the
         # observer, bumplessly, as confirmed far ones do; otherwise it corrects it.
         close = fresh and abs(x_meas - x_hat) <= d.max_jump
         # Further than reseed_jump from the prediction: re-seeded at once too.
         big = abs(x_meas - x_hat) > d.reseed_jump
-        near = close and not coasting and not big
+        near = fresh if acquiring else (close and not coasting and not big)
         n_agree = (min(self._n_agree + 1, d.reseed_frames) if consistent else 1) if fresh else 0
-        reseed = ((coasting and fresh and (close or n_agree >= d.reseed_frames))
-                  or (close and big))
+        reseed = not acquiring and ((coasting and fresh and (close or n_agree >= d.reseed_frames))
+                                    or (close and big))
         use = near or reseed
         blind_before = self._n_coast  # samples without a used reading before this one
         n_coast = 0 if use else min(self._n_coast + 1, d.latch_n + 1)
@@ -724,10 +741,14 @@ class ReferenceController:
         # The governed reference: the first used reading after coasting (a re-seed, or a near
         # reading after a dropout or a frozen run); the estimate in the safe state; else on
         # its way to the host's reference, which it joins when a step away.
+        # The window ends at a re-seed, in the safe state and at the probe.
+        window_left = self._acquire - 1 if self._acquire > 1 else 0
         if reseed:  # the returning reading (or one far from the prediction): from it
             self._gref, self._governing = y + d.x_u - x_ref, True
+            window_left = 0
         elif off:
             self._gref, self._governing = z_next[0] + d.x_u - x_ref, True
+            window_left = 0
         elif d.freeze_probe_step > 0.0 and same and run >= d.freeze_min_n and free:
             # The probe: a long run with no oocyte held back moves the law's reference away
             # from the oocyte (towards -x), slowly, from where the indenter is believed to be
@@ -739,10 +760,19 @@ class ReferenceController:
             self._ref_change += probed_gref - (self._gref if self._governing else 0.0)
             self._gref = probed_gref
             self._governing = True
+            window_left = 0
         else:
             step = min(max(self._gref * d.reacquire_rate, -d.reacquire_step), d.reacquire_step)
-            self._governing = self._governing and abs(self._gref) > d.reacquire_step
+            # Governing for the rest of the window, else until a step away.
+            self._governing = self._governing and (window_left > 0
+                                                   or abs(self._gref) > d.reacquire_step)
             self._gref = self._gref - step
+        self._acquire = window_left
+        # While re-acquiring, within reacquire_lead of the estimate: an indenter caught far
+        # beyond where re-acquisition began comes back from where it stopped.
+        if self._governing:
+            here = z_next[0] + d.x_u - x_ref
+            self._gref = min(max(self._gref, here - d.reacquire_lead), here + d.reacquire_lead)
         width = d.x_max - d.x_min
         self._gref = min(max(self._gref, -width), width)
         self._limited = limited

@@ -112,3 +112,19 @@ def test_the_force_limits_loop_figures(default_device):
     weak = dev.with_overrides(K_limit=0.01)
     bad = check_limited_loop(make_design(weak), make_eslkf(weak))
     assert m[7] == f"{bad.worst_case()['spectral_radius']:.6f}" and not bad.passed
+
+
+def test_the_firmware_pages_defaults_are_the_schemas():
+    """docs/firmware.md, "Defaults and measured margins": every `key = value unit` it lists
+    is the device file's default (design/device.py's SCHEMA), unit by unit."""
+    from virco.design.device import SCHEMA
+
+    page = (PAGE.parent / "firmware.md").read_text(encoding="utf-8")
+    part = " ".join(page.split("### Defaults and measured margins", 1)[1].split("####", 1)[0]
+                    .split())
+    units = {"": 1.0, "s": 1.0, "A": 1.0, "nN": 1e-9, "µm": 1e-6, "µm/s": 1e-6}
+    defaults = {f.key: f.default for f in SCHEMA}
+    found = re.findall(r"`(\w+) = ([\d.]+) ?(s|A|nN|µm/s|µm|)`", part)
+    assert len(found) >= 25, found
+    for key, value, unit in found:
+        assert float(value) * units[unit] == pytest.approx(defaults[key], rel=1e-12), key

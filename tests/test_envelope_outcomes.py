@@ -120,39 +120,70 @@ def test_ten_minutes_latched_with_the_camera_gone_stay_finite(make_firmware, rea
 F_MAX = 3e-7
 
 
+def catchable(device, d: float, v: float, share: float = 0.8) -> bool:
+    """Whether eq. (3) with ``share`` of +i_max stops an indenter at ``d = x - x_u`` [m] moving
+    at ``v`` [m/s] (both away from the oocyte, negative) before it leaves the field of view:
+    the physics of the plant alone, integrated by scipy, with a fifth of the current to
+    spare for the controller."""
+    from scipy.integrate import solve_ivp
+
+    def f(_, s):
+        return [s[1], (device.K_e * share * device.i_max - device.K_v * s[1]
+                       - device.K_m * s[0]) / device.m]
+
+    def stopped(_, s):
+        return s[1]
+
+    stopped.terminal, stopped.direction = True, 1
+    lo = device.x_min - device.x_u
+    sol = solve_ivp(f, (0.0, 5.0), [d, v], events=stopped, rtol=1e-9, atol=1e-12,
+                    max_step=1e-3)
+    return bool(sol.t_events[0].size) and float(sol.y_events[0][0][0]) > lo
+
+
 def test_a_host_that_re_initialises_after_a_latch_is_never_1_um_past_the_reference(
         lib, default_device):
-    """A dropout that latches the fault (210 to 300 ms), in every phase, four oocytes, 20 and
+    """A dropout that latches the fault (210 to 600 ms), in every phase, four oocytes, 20 and
     50 nm of camera noise; the host calls virco_init at the first returned frame, wherever the
-    safe state has run the indenter to (3 to 70 µm away from the oocyte). From the init on
-    the indenter is never more than 1 µm past the reference, and it is back within 0.5 µm
-    of it, for good, within d/reacquire_speed + 1.2 s from a distance d (docs/firmware.md,
-    "Re-acquisition"). Measured: at most 0.44 µm past; back 0.6 s from 3 µm, 1.3 s from
-    40 µm, 1.7 s from 70 µm. (Open: after 500 ms the indenter is 300-370 µm out and moving
-    at mm/s, and the controller does not catch it; docs/firmware.md, "Measured envelope".)"""
+    safe state has run the indenter to (3 to 800 µm away from the oocyte, up to 6 mm/s). From
+    the init on the indenter is never more than 1 µm past the reference. Wherever eq. (3)
+    with 0.8 i_max can stop it inside the field of view (:func:`catchable`), it is caught and
+    back within 0.5 µm of the reference, for good, within d/reacquire_speed + 1.2 s of the
+    init, d its farthest distance after it (docs/firmware.md, "Re-acquisition"); elsewhere the
+    fault latches again and the indenter only moves away. Measured: at most 0.44 µm past in
+    any cell; 192 of the 224 cells catchable, every one caught, the farthest 372 µm out."""
     dev = default_device
-    worst_past, cases = -np.inf, 0
-    for length in (210, 250, 300):
+    worst_past, cases, caught, far_caught = -np.inf, 0, 0, 0.0
+    for length in (210, 250, 300, 400, 500, 550, 600):
         for t0 in MOMENTS:
             for model, K in (("elastic", 0.05), ("hertz", 0.006), ("viscoelastic", 0.02),
                              ("viscoelastic", 0.006)):
                 for noise in (20e-9, 50e-9):
                     tr, k0 = _run(lib, dev, "dropout", t0, length, model, K, noise,
-                                  reinit=True, extend=6.0)
+                                  reinit=True, extend=8.0)
                     kr = int(tr["figures"]["reinit"])
                     assert kr >= k0 + length, (length, t0, model)
-                    assert not np.any(tr["status"][kr:] & STATUS_FAULT), (length, t0, model)
                     err = tr["x_true"][kr:] - tr["x_ref"][kr:]
-                    away = abs(err[0])
-                    far = np.flatnonzero(np.abs(err) > 0.5e-6)
-                    back = (far[-1] + 1) * dev.Ts if far.size else 0.0
-                    assert back <= away / dev.reacquire_speed + 1.2, (length, t0, model, back)
-                    assert far.size == 0 or far[-1] < err.size - 1000
                     worst_past = max(worst_past, float(err.max()))
                     cases += 1
+                    d = float(tr["x_true"][kr] - dev.x_u)
+                    v = float(tr["x_true"][kr] - tr["x_true"][kr - 1]) / dev.Ts
+                    refault = bool(np.any(tr["status"][kr:] & STATUS_FAULT))
+                    if not catchable(dev, d, v):
+                        continue
+                    assert not refault, (length, t0, model, d, v)
+                    far = np.flatnonzero(np.abs(err) > 0.5e-6)
+                    back = (far[-1] + 1) * dev.Ts if far.size else 0.0
+                    assert back <= -float(err.min()) / dev.reacquire_speed + 1.2, \
+                        (length, t0, model, back)
+                    assert far.size == 0 or far[-1] < err.size - 1000
+                    caught += 1
+                    far_caught = max(far_caught, -d)
     assert worst_past <= 1e-6, worst_past
     assert worst_past >= 0.2e-6  # the measured worst, so that a change shows
-    assert cases == 3 * 4 * 4 * 2
+    assert cases == 7 * 4 * 4 * 2
+    # Most cells are catchable, the farthest more than 400 µm out.
+    assert caught >= 190 and far_caught >= 350e-6, (caught, far_caught)
 
 
 @pytest.fixture(scope="module")

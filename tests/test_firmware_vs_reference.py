@@ -127,11 +127,13 @@ def test_anti_windup_holds_the_integrator_only_when_it_would_wind_up(make_firmwa
     ref = ReferenceController(device)
     n = 400
     x_meas = 1e-9 * (np.arange(n) % 2)  # a live camera: the reading changes every frame
-    # One sample at rest after init ends the re-acquisition; then the far reference.
-    x_ref = np.where((np.arange(n) < 200) & (np.arange(n) > 0), 1e-3, 0.0)
+    # At rest through the acquisition window after init (acquire_time) ends the
+    # re-acquisition; then the far reference.
+    start = round(device.acquire_time / device.Ts) + 1
+    x_ref = np.where((np.arange(n) < start + 200) & (np.arange(n) >= start), 1e-3, 0.0)
     fw.init(0.0)
     ref.init(0.0)
     got, want = fw.run(x_meas, x_ref), ref.run(x_meas, x_ref)
-    assert np.all(want["status"][1:200] == 1)
+    assert np.all(want["status"][start:start + 200] == 1)
     for key in OUTPUTS:
         assert rel_dev(got[key], want[key]) <= REL_TOL, key

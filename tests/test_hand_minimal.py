@@ -58,9 +58,10 @@ def inputs(n: int = 3000, seed: int = 3):
     x_meas[1600] = math.nan      # faulted init
     events[1700] = "init"
     x_meas[1900:1905] = -1e300
-    x_ref[2000:2100] = -600e-6
+    x_meas[1255:1260] += 20e-6      # far readings in the acquisition window after init: used
     events[2200] = "q"
     x_meas[2300:2450] = x_meas[2300]  # frozen, then re-acquired
+    x_ref[2460:2500] = -600e-6   # re-acquiring, the governed reference held near the estimate
     x_meas[2500:2560] += 30e-6        # a jump that stays: re-seeded there and back
     x_meas[2700:2720] += 20e-6 * (-1.0) ** np.arange(20)  # self-inconsistent: latches
     events[2800] = "init"
@@ -76,7 +77,7 @@ def test_hand_code_equals_the_generated_code_on_every_path(pair):
     design = json.loads((gen.folder / "design.json").read_text())
     table = {c["name"]: c["as_real"] for c in design["parameter_table"]}
     x_meas, x_ref, events = inputs()
-    statuses, qs, grefs = [], [], []
+    statuses, qs, grefs, leads = [], [], [], []
     for c in (gen, hand):
         c.init(0.0)
     for k, (xm, xr, ev) in enumerate(zip(x_meas, x_ref, events)):
@@ -100,7 +101,14 @@ def test_hand_code_equals_the_generated_code_on_every_path(pair):
         statuses.append(gen.status())
         qs.append(gen.state()[4])
         grefs.append(gen.state()[10])
+        xs = gen.state()
+        leads.append(abs(xs[10] - (xs[0] - xs[5])))
     statuses, qs = np.array(statuses), np.abs(np.array(qs))
+    # The acquisition window: the far readings after the init at 1250 are used, not re-seeded.
+    assert not np.any(statuses[1255:1260] & (STATUS_MEAS_REJECTED | STATUS_RESEEDED))
+    # While re-acquiring, the governed reference held reacquire_lead from the estimate.
+    held_lead = np.isclose(leads, table["reacquire_lead_s"], rtol=1e-5, atol=0.0)
+    assert np.count_nonzero(held_lead) >= 10, "the re-acquisition's lead was not reached"
     # The probe's path: the governed reference stepping away from the oocyte, a run of them.
     steps = np.isclose(np.diff(grefs), -table["freeze_probe_step_s"], rtol=1e-3, atol=0.0)
     assert np.count_nonzero(steps) >= 10, "the probe was not exercised"

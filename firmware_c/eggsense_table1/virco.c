@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 779899f18bfd5cffac50c5dde82324aafec06d9244d453796584286246a1cf47
+ * design.json SHA-256: 4de46f0290518c54a2d07785cc334a15f27e850dbcb15bf6a6e09a812fcad532
  * Real type: double
  *
  * Parameters (SI units):
@@ -36,6 +36,7 @@
  *     max_dropout = 0.2
  *     reseed_jump = 1e-06
  *     max_coast = 0.05
+ *     acquire_time = 0.03
  *     reseed_frames = 5
  *     freeze_min_run = 0.03
  *     freeze_factor = 15.0
@@ -67,13 +68,14 @@
  *     hold_tau = 0.02
  *     reacquire_speed = 0.0001
  *     reacquire_tau = 0.3
+ *     reacquire_lead = 3e-05
  *     limit_hysteresis = 0.1
  *     limit_brake = 0.05
  */
 #include "virco.h"
 
 /* Parameter table of the numeric core, printed to round-trip exactly in double. */
-static const virco_real_t virco_p[99] = {
+static const virco_real_t virco_p[100] = {
     0.5298046039070504, /* [0] Ad_00: discrete observer matrix on the scaled state, row 0 column 0 */
     0.10349087955825231, /* [1] Ad_01: discrete observer matrix on the scaled state, row 0 column 1 */
     0.008044567305108738, /* [2] Ad_02: discrete observer matrix on the scaled state, row 0 column 2 */
@@ -130,53 +132,54 @@ static const virco_real_t virco_p[99] = {
     20.0, /* [53] hold_n: samples after which the newest current is the whole hold current, hold_tau/Ts */
     0.1, /* [54] reacquire_step_s: largest step of the governed reference per sample, reacquire_speed*Ts [µm] */
     0.0033333333333333335, /* [55] reacquire_rate: fraction of the way to the host's reference per sample, Ts/reacquire_tau */
-    0.005000000000000001, /* [56] freeze_probe_step_s: step away from the oocyte per sample of the probe of a long run of identical readings with no oocyte held back, freeze_probe_speed*Ts [µm] */
-    -1000.0000000000001, /* [57] view_lo_s: lower edge of the field of view, (x_min - x_u)/x_scale [µm] */
-    1000.0000000000001, /* [58] view_hi_s: upper edge of the field of view, (x_max - x_u)/x_scale [µm] */
-    2000.0000000000002, /* [59] view_width_s: width of the field of view, the re-acquisition offset's bound [µm] */
-    14285.714285714286, /* [60] zs_bound_1: bound of |zs1|: the speed that crosses the field of view in one sample */
-    102040.81632653062, /* [61] zs_bound_2: bound of |zs2|: the acceleration that reaches that speed in one sample */
-    728862.973760933, /* [62] zs_bound_3: bound of |zs3|: the acceleration's rate that reaches it in one sample */
-    34587.26680408524, /* [63] es_bound_1: bound of |es1|: the speed that crosses the field of view in one sample */
-    598139.5124884882, /* [64] es_bound_2: bound of |es2|: the mass times the acceleration bound */
-    10344005.452252407, /* [65] es_bound_3: bound of |es3|: the mass times the acceleration's rate bound */
-    -0.7476743906106103, /* [66] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
-    20.0, /* [67] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
-    0.5349922439811376, /* [68] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
-    7.0, /* [69] brake_s: limit_brake times the GeLESO's speed per zs2 over x_scale: the brake's distance per unit of zs2 [um] */
-    -1000.0000000000001, /* [70] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
-    -18.691859765265256, /* [71] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
-    2.0, /* [72] limit_hyst_s: limit_hysteresis*F_max/(K_limit x_scale): LIMITED is released once the reference is this far below the cap [um] */
-    -14.953487812212204, /* [73] release_s: es3 below which LIMITED is released: a force of (1/2 - limit_hysteresis) F_max on the oocyte */
-    1.0000610019259515, /* [74] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
-    0.05756217919328537, /* [75] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
-    0.0016667802478019886, /* [76] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
-    3.2151400296434676e-05, /* [77] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
-    -0.1540005279346065, /* [78] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
-    0.0021066987069148333, /* [79] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
-    0.9909525500191105, /* [80] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
-    0.05756217919328537, /* [81] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
-    0.0016667802478019886, /* [82] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
-    -0.1806151254854094, /* [83] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
-    1.0, /* [84] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
-    0.057824748377162095, /* [85] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
-    -0.1475933609717008, /* [86] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
-    1.0, /* [87] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
-    -0.053813204739336616, /* [88] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
-    1.0, /* [89] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
-    -0.14376358690852714, /* [90] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
-    0.023241796097965922, /* [91] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
-    0.1540005279346065, /* [92] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
-    0.802654359222914, /* [93] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
-    0.1806151254854094, /* [94] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
-    0.1475933609717008, /* [95] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
-    0.053813204739336616, /* [96] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
-    0.14376358690852714, /* [97] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
-    2.6749612199056882e-08 /* [98] F_scale_e: ES-LKF force per scaled state es3 [N] */
+    30.000000000000004, /* [56] reacquire_lead_s: while re-acquiring the governed reference stays within reacquire_lead of the estimate [µm] */
+    0.005000000000000001, /* [57] freeze_probe_step_s: step away from the oocyte per sample of the probe of a long run of identical readings with no oocyte held back, freeze_probe_speed*Ts [µm] */
+    -1000.0000000000001, /* [58] view_lo_s: lower edge of the field of view, (x_min - x_u)/x_scale [µm] */
+    1000.0000000000001, /* [59] view_hi_s: upper edge of the field of view, (x_max - x_u)/x_scale [µm] */
+    2000.0000000000002, /* [60] view_width_s: width of the field of view, the re-acquisition offset's bound [µm] */
+    14285.714285714286, /* [61] zs_bound_1: bound of |zs1|: the speed that crosses the field of view in one sample */
+    102040.81632653062, /* [62] zs_bound_2: bound of |zs2|: the acceleration that reaches that speed in one sample */
+    728862.973760933, /* [63] zs_bound_3: bound of |zs3|: the acceleration's rate that reaches it in one sample */
+    34587.26680408524, /* [64] es_bound_1: bound of |es1|: the speed that crosses the field of view in one sample */
+    598139.5124884882, /* [65] es_bound_2: bound of |es2|: the mass times the acceleration bound */
+    10344005.452252407, /* [66] es_bound_3: bound of |es3|: the mass times the acceleration's rate bound */
+    -0.7476743906106103, /* [67] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
+    20.0, /* [68] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
+    0.5349922439811376, /* [69] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
+    7.0, /* [70] brake_s: limit_brake times the GeLESO's speed per zs2 over x_scale: the brake's distance per unit of zs2 [um] */
+    -1000.0000000000001, /* [71] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
+    -18.691859765265256, /* [72] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
+    2.0, /* [73] limit_hyst_s: limit_hysteresis*F_max/(K_limit x_scale): LIMITED is released once the reference is this far below the cap [um] */
+    -14.953487812212204, /* [74] release_s: es3 below which LIMITED is released: a force of (1/2 - limit_hysteresis) F_max on the oocyte */
+    1.0000610019259515, /* [75] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
+    0.05756217919328537, /* [76] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
+    0.0016667802478019886, /* [77] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
+    3.2151400296434676e-05, /* [78] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
+    -0.1540005279346065, /* [79] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
+    0.0021066987069148333, /* [80] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
+    0.9909525500191105, /* [81] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
+    0.05756217919328537, /* [82] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
+    0.0016667802478019886, /* [83] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
+    -0.1806151254854094, /* [84] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
+    1.0, /* [85] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
+    0.057824748377162095, /* [86] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
+    -0.1475933609717008, /* [87] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
+    1.0, /* [88] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
+    -0.053813204739336616, /* [89] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
+    1.0, /* [90] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
+    -0.14376358690852714, /* [91] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
+    0.023241796097965922, /* [92] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
+    0.1540005279346065, /* [93] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
+    0.802654359222914, /* [94] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
+    0.1806151254854094, /* [95] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
+    0.1475933609717008, /* [96] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
+    0.053813204739336616, /* [97] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
+    0.14376358690852714, /* [98] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
+    2.6749612199056882e-08 /* [99] F_scale_e: ES-LKF force per scaled state es3 [N] */
 };
 
 /* Integer table of the numeric core: the limits of the counts. */
-static const int32_t virco_ip[10] = {
+static const int32_t virco_ip[11] = {
     200, /* [0] max_dropout_n: samples without a used reading coasted through */
     5, /* [1] reseed_frames: consistent returning readings that re-seed the observer */
     4, /* [2] reseed_frames_1: reseed_frames minus 1 */
@@ -186,7 +189,8 @@ static const int32_t virco_ip[10] = {
     406, /* [6] run_max: largest run of identical readings counted */
     405, /* [7] run_max_1: largest run of identical readings not judged frozen */
     -16777216, /* [8] run_start: run of identical readings at init */
-    200 /* [9] retract_ramp_n: samples of the safe state's ramp */
+    200, /* [9] retract_ramp_n: samples of the safe state's ramp */
+    31 /* [10] acquire_n1: governing at virco_init: the acquisition window's acquire_time/Ts samples plus 1 */
 };
 
 /* ---- Numeric core: generated by CasADi 3.8.2, inlined into this unit. ---- */
@@ -194,7 +198,7 @@ static const int32_t virco_ip[10] = {
  * codegen/sx_printer.py: truth values as int, if_else as one select, literals in double,
  * every output stored after every input is read (so the state is updated in place), the
  * integer state and the status word computed as int and stored as int32_t to ires. */
-/* virco_core_step: (xs[17], ns[8] (integer, iarg[0]), x_meas[1], x_ref[1], p[99], ip[10] (integer, iarg[1])) -> (i[1], ns_next[8] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[12]): the 583 SX instructions
+/* virco_core_step: (xs[17], ns[8] (integer, iarg[0]), x_meas[1], x_ref[1], p[100], ip[11] (integer, iarg[1])) -> (i[1], ns_next[8] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[12]): the 596 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -214,23 +218,24 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_48 = arg[3][48];
   const virco_real_t p_49 = arg[3][49];
   const virco_real_t xs_14 = arg[0][14];
-  const virco_real_t p_71 = arg[3][71];
+  const virco_real_t p_72 = arg[3][72];
   const virco_real_t xs_0 = arg[0][0];
-  const virco_real_t p_67 = arg[3][67];
   const virco_real_t p_68 = arg[3][68];
+  const virco_real_t p_69 = arg[3][69];
+  const int32_t ip_10 = iarg[1][10];
   const int32_t ns_6 = iarg[0][6];
   const virco_real_t x_ref_0 = arg[2][0];
   const int32_t ns_1 = iarg[0][1];
   const virco_real_t xs_5 = arg[0][5];
   const virco_real_t xs_10 = arg[0][10];
-  const virco_real_t p_70 = arg[3][70];
+  const virco_real_t p_71 = arg[3][71];
   const virco_real_t xs_11 = arg[0][11];
   const virco_real_t p_47 = arg[3][47];
-  const virco_real_t p_66 = arg[3][66];
+  const virco_real_t p_67 = arg[3][67];
   const virco_real_t p_44 = arg[3][44];
   const virco_real_t p_29 = arg[3][29];
   const virco_real_t p_27 = arg[3][27];
-  const virco_real_t p_69 = arg[3][69];
+  const virco_real_t p_70 = arg[3][70];
   const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_28 = arg[3][28];
   const virco_real_t xs_4 = arg[0][4];
@@ -255,8 +260,8 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const int32_t ip_1 = iarg[1][1];
   const virco_real_t p_54 = arg[3][54];
   const int32_t ns_7 = iarg[0][7];
+  const virco_real_t p_74 = arg[3][74];
   const virco_real_t p_73 = arg[3][73];
-  const virco_real_t p_72 = arg[3][72];
   const virco_real_t p_0 = arg[3][0];
   const virco_real_t p_1 = arg[3][1];
   const virco_real_t p_2 = arg[3][2];
@@ -288,222 +293,225 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_45 = arg[3][45];
   const virco_real_t p_52 = arg[3][52];
   const virco_real_t p_53 = arg[3][53];
-  const virco_real_t p_56 = arg[3][56];
+  const virco_real_t p_57 = arg[3][57];
   const virco_real_t p_55 = arg[3][55];
   const virco_real_t t27 = (xs_7 < p_42) ? xs_7 : p_42;
-  const int t56 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
-  const int t58 = 0 < ns_1;
-  const int t59 = !t58;
-  const virco_real_t t61 = x_ref_0 - p_24;
-  const virco_real_t t67 = (t56 && t59) ? (t61 * p_25) : xs_5;
-  const int t52 = 0 < ns_6;
-  const int t49 = 1 < ns_6;
-  const virco_real_t t75 = t49 ? xs_0 : (t52 ? (t67 + xs_10) : t67);
-  const virco_real_t t44 = xs_0 + p_67;
-  const virco_real_t t46 = p_68 * xs_14;
+  const int t57 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
+  const int t59 = 0 < ns_1;
+  const int t60 = !t59;
+  const virco_real_t t62 = x_ref_0 - p_24;
+  const virco_real_t t68 = (t57 && t60) ? (t62 * p_25) : xs_5;
+  const int t53 = 0 < ns_6;
+  const int t50 = ip_10 <= ns_6;
+  const virco_real_t t76 = t50 ? xs_0 : (t53 ? (t68 + xs_10) : t68);
+  const virco_real_t t44 = xs_0 + p_68;
+  const virco_real_t t46 = p_69 * xs_14;
   const virco_real_t t47 = t44 + t46;
-  const int t41 = xs_14 <= p_71;
-  const int t77 = t41 && (t47 < t75);
-  const virco_real_t t87 = t77 ? ((t47 < p_70) ? p_70 : t47) : t75;
-  const virco_real_t t106 = p_69 * xs_1;
-  const virco_real_t t107 = t47 - t106;
-  const virco_real_t t118 = (t41 && (t107 < t75)) ? ((t107 < p_70) ? p_70 : t107) : t75;
-  const virco_real_t t119 = p_27 * t118;
-  const virco_real_t t122 = p_28 * xs_4;
-  const virco_real_t t123 = t119 + t122;
-  const virco_real_t t124 = p_27 * xs_0;
-  const virco_real_t t127 = p_31 * xs_2;
-  const virco_real_t t128 = t124 + t127;
-  const virco_real_t t129 = t123 - t128;
-  const virco_real_t t133 = -p_29;
-  const int t134 = t129 < t133;
-  const int t130 = p_29 < t129;
-  const virco_real_t t140 = t130 ? p_29 : (t134 ? t133 : t129);
+  const int t41 = xs_14 <= p_72;
+  const int t78 = t41 && (t47 < t76);
+  const virco_real_t t88 = t78 ? ((t47 < p_71) ? p_71 : t47) : t76;
+  const virco_real_t t107 = p_70 * xs_1;
+  const virco_real_t t108 = t47 - t107;
+  const virco_real_t t119 = (t41 && (t108 < t76)) ? ((t108 < p_71) ? p_71 : t108) : t76;
+  const virco_real_t t120 = p_27 * t119;
+  const virco_real_t t123 = p_28 * xs_4;
+  const virco_real_t t124 = t120 + t123;
+  const virco_real_t t125 = p_27 * xs_0;
+  const virco_real_t t128 = p_31 * xs_2;
+  const virco_real_t t129 = t125 + t128;
+  const virco_real_t t130 = t124 - t129;
+  const virco_real_t t134 = -p_29;
+  const int t135 = t130 < t134;
+  const int t131 = p_29 < t130;
+  const virco_real_t t141 = t131 ? p_29 : (t135 ? t134 : t130);
+  const int t151 = 1 < ns_6;
   const int t8 = (p_35 <= x_meas_0) && (x_meas_0 <= p_36);
   const virco_real_t t10 = x_meas_0 - p_24;
   const virco_real_t t12 = t10 * p_25;
-  const virco_real_t t165 = t12 - xs_6;
-  const virco_real_t t168 = -t165;
-  const int t170 = (t8 && (t165 <= p_38)) && (t168 <= p_38);
-  const int t178 = t170 ? (ip_2 <= ns_2) : (ip_2 <= 0);
-  const int t210 = ip_9 <= ns_5;
-  const virco_real_t t214 = t210 ? ((virco_real_t)ip_9) : ((virco_real_t)ns_5);
+  const virco_real_t t170 = t12 - xs_6;
+  const virco_real_t t173 = -t170;
+  const int t176 = t151 || ((t8 && (t170 <= p_38)) && (t173 <= p_38));
+  const int t184 = t176 ? (ip_2 <= ns_2) : (ip_2 <= 0);
+  const int t217 = ip_9 <= ns_5;
+  const virco_real_t t221 = t217 ? ((virco_real_t)ip_9) : ((virco_real_t)ns_5);
   const int t15 = t8 && (t12 == xs_6);
   const int t18 = ip_6 <= ns_0;
   const virco_real_t t28 = p_41 * t27;
   const virco_real_t t29 = p_40 + t28;
   const virco_real_t t31 = ((virco_real_t)ns_0) + 1.0;
   const int t37 = p_40 <= t31;
-  const virco_real_t t89 = t87 - xs_11;
-  const virco_real_t t91 = -t89;
-  const int t98 = p_66 < xs_14;
-  const virco_real_t t142 = t140 - xs_9;
-  const int t147 = t15 && ((t18 || ((t29 <= t31) && (xs_7 < p_48))) || (((t37 && ((p_49 < t89) || (p_49 < t91))) || ((p_47 <= t31) && t98)) || (t37 && (p_44 < t142))));
-  const int t149 = t8 && (!t147);
-  const virco_real_t t150 = t12 - xs_0;
-  const virco_real_t t154 = -t150;
-  const int t156 = (t149 && (t150 <= p_38)) && (t154 <= p_38);
-  const int t161 = (p_37 < t150) || (p_37 < t154);
-  const int t163 = (t156 && t59) && (!t161);
-  const int t182 = ((t58 && t149) && (t156 || t178)) || (t156 && t161);
-  const int t184 = !(t163 || t182);
-  const int t175 = !t170;
-  const int t196 = ip_5 <= ns_3;
-  const int t199 = (0 < ns_4) || ((t184 && (((ip_0 <= ns_1) && (!t149)) || (ip_4 <= ns_1))) || ((t8 && t175) && t196));
-  const int t204 = (t199 || t18) || (t184 && (ip_3 <= ns_1));
-  const virco_real_t t207 = p_51 - xs_8;
-  const virco_real_t t216 = t214 * p_50;
-  const virco_real_t t217 = t207 * t216;
-  const virco_real_t t222 = t204 ? (xs_8 + t217) : t140;
-  const virco_real_t t282 = t49 ? (xs_0 - t67) : xs_10;
-  const virco_real_t t353 = t163 ? t12 : xs_0;
-  const virco_real_t t337 = p_0 * xs_0;
-  const virco_real_t t339 = p_1 * xs_1;
-  const virco_real_t t340 = t337 + t339;
-  const virco_real_t t342 = p_2 * xs_2;
-  const virco_real_t t343 = t340 + t342;
-  const virco_real_t t346 = p_3 * xs_3;
-  const virco_real_t t347 = t343 + t346;
-  const virco_real_t t349 = p_16 * t222;
-  const virco_real_t t354 = p_17 * t353;
-  const virco_real_t t355 = t349 + t354;
-  const virco_real_t t356 = t347 + t355;
-  const virco_real_t t358 = t182 ? t12 : t356;
-  const virco_real_t t377 = p_8 * xs_0;
-  const virco_real_t t379 = p_9 * xs_1;
-  const virco_real_t t380 = t377 + t379;
-  const virco_real_t t382 = p_10 * xs_2;
-  const virco_real_t t383 = t380 + t382;
-  const virco_real_t t385 = p_11 * xs_3;
-  const virco_real_t t386 = t383 + t385;
-  const virco_real_t t388 = p_20 * t222;
-  const virco_real_t t390 = p_21 * t353;
-  const virco_real_t t391 = t388 + t390;
-  const virco_real_t t392 = t386 + t391;
-  const virco_real_t t394 = t12 - t356;
-  const virco_real_t t395 = p_46 * t394;
-  const virco_real_t t399 = t182 ? (t392 + t395) : t392;
-  const virco_real_t t401 = p_12 * xs_0;
-  const virco_real_t t403 = p_13 * xs_1;
+  const virco_real_t t90 = t88 - xs_11;
+  const virco_real_t t92 = -t90;
+  const int t99 = p_67 < xs_14;
+  const virco_real_t t143 = t141 - xs_9;
+  const int t148 = t15 && ((t18 || ((t29 <= t31) && (xs_7 < p_48))) || (((t37 && ((p_49 < t90) || (p_49 < t92))) || ((p_47 <= t31) && t99)) || (t37 && (p_44 < t143))));
+  const int t150 = t8 && (!t148);
+  const virco_real_t t152 = t12 - xs_0;
+  const virco_real_t t156 = -t152;
+  const int t158 = (t150 && (t152 <= p_38)) && (t156 <= p_38);
+  const int t163 = (p_37 < t152) || (p_37 < t156);
+  const int t167 = t150 && (t151 || ((t158 && t60) && (!t163)));
+  const int t189 = (!t151) && (((t59 && t150) && (t158 || t184)) || (t158 && t163));
+  const int t191 = !(t167 || t189);
+  const int t181 = !t176;
+  const int t203 = ip_5 <= ns_3;
+  const int t206 = (0 < ns_4) || ((t191 && (((ip_0 <= ns_1) && (!t150)) || (ip_4 <= ns_1))) || ((t8 && t181) && t203));
+  const int t211 = (t206 || t18) || (t191 && (ip_3 <= ns_1));
+  const virco_real_t t214 = p_51 - xs_8;
+  const virco_real_t t223 = t221 * p_50;
+  const virco_real_t t224 = t214 * t223;
+  const virco_real_t t229 = t211 ? (xs_8 + t224) : t141;
+  const virco_real_t t294 = t50 ? (xs_0 - t68) : xs_10;
+  const virco_real_t t366 = t167 ? t12 : xs_0;
+  const virco_real_t t350 = p_0 * xs_0;
+  const virco_real_t t352 = p_1 * xs_1;
+  const virco_real_t t353 = t350 + t352;
+  const virco_real_t t355 = p_2 * xs_2;
+  const virco_real_t t356 = t353 + t355;
+  const virco_real_t t359 = p_3 * xs_3;
+  const virco_real_t t360 = t356 + t359;
+  const virco_real_t t362 = p_16 * t229;
+  const virco_real_t t367 = p_17 * t366;
+  const virco_real_t t368 = t362 + t367;
+  const virco_real_t t369 = t360 + t368;
+  const virco_real_t t371 = t189 ? t12 : t369;
+  const virco_real_t t390 = p_8 * xs_0;
+  const virco_real_t t392 = p_9 * xs_1;
+  const virco_real_t t393 = t390 + t392;
+  const virco_real_t t395 = p_10 * xs_2;
+  const virco_real_t t396 = t393 + t395;
+  const virco_real_t t398 = p_11 * xs_3;
+  const virco_real_t t399 = t396 + t398;
+  const virco_real_t t401 = p_20 * t229;
+  const virco_real_t t403 = p_21 * t366;
   const virco_real_t t404 = t401 + t403;
-  const virco_real_t t406 = p_14 * xs_2;
-  const virco_real_t t407 = t404 + t406;
-  const virco_real_t t409 = p_15 * xs_3;
-  const virco_real_t t410 = t407 + t409;
-  const virco_real_t t412 = p_22 * t222;
-  const virco_real_t t414 = p_23 * t353;
-  const virco_real_t t415 = t412 + t414;
-  const virco_real_t t417 = t163 ? (t410 + t415) : 0.0;
-  const virco_real_t t418 = t118 - xs_0;
-  const virco_real_t t427 = p_30 * t418;
-  const virco_real_t t428 = xs_4 + t427;
-  const virco_real_t t432 = -p_39;
-  const int t220 = !t204;
-  const int t307 = t220 && (t130 || t134);
-  const virco_real_t t419 = t418 * t129;
-  const virco_real_t t441 = (t204 || (t307 && (0.0 < t419))) ? xs_4 : ((p_39 < t428) ? p_39 : ((t428 < t432) ? t432 : t428));
-  const virco_real_t t444 = t8 ? t12 : xs_6;
-  const int t446 = t8 && (!t15);
-  const int t448 = t446 && (0 <= ns_0);
-  const virco_real_t t450 = t31 - xs_7;
-  const virco_real_t t451 = p_45 * t450;
-  const virco_real_t t456 = t448 ? (xs_7 + t451) : xs_7;
-  const virco_real_t t464 = (t31 < p_53) ? t31 : p_53;
-  const virco_real_t t465 = p_52 * t464;
-  const virco_real_t t466 = t222 - xs_8;
-  const virco_real_t t467 = t465 * t466;
-  const virco_real_t t472 = (t448 && t220) ? (xs_8 + t467) : xs_8;
-  const virco_real_t t476 = t446 ? t222 : xs_9;
-  const virco_real_t t479 = t358 - t67;
-  const virco_real_t t486 = ((((virco_real_t)ns_0) < p_40) || (!t52)) ? t479 : t282;
-  const virco_real_t t491 = t282 * p_55;
-  const virco_real_t t495 = -p_54;
-  const virco_real_t t502 = (p_54 < t491) ? p_54 : ((t491 < t495) ? t495 : t491);
-  const int t276 = ((t15 && t37) && t220) && t98;
-  const virco_real_t t509 = t182 ? (t12 - t67) : (t204 ? t479 : (t276 ? (t486 - p_56) : (t282 - t502)));
-  const virco_real_t t512 = t52 ? t282 : 0.0;
-  const int t272 = !t182;
-  const virco_real_t t513 = t509 - t512;
-  const virco_real_t t520 = t446 ? t87 : ((t276 && t272) ? (xs_11 + t513) : xs_11);
-  res[0][0] = t222;
+  const virco_real_t t405 = t399 + t404;
+  const virco_real_t t407 = t12 - t369;
+  const virco_real_t t408 = p_46 * t407;
+  const virco_real_t t412 = t189 ? (t405 + t408) : t405;
+  const virco_real_t t414 = p_12 * xs_0;
+  const virco_real_t t416 = p_13 * xs_1;
+  const virco_real_t t417 = t414 + t416;
+  const virco_real_t t419 = p_14 * xs_2;
+  const virco_real_t t420 = t417 + t419;
+  const virco_real_t t422 = p_15 * xs_3;
+  const virco_real_t t423 = t420 + t422;
+  const virco_real_t t425 = p_22 * t229;
+  const virco_real_t t427 = p_23 * t366;
+  const virco_real_t t428 = t425 + t427;
+  const virco_real_t t430 = t167 ? (t423 + t428) : 0.0;
+  const virco_real_t t431 = t119 - xs_0;
+  const virco_real_t t440 = p_30 * t431;
+  const virco_real_t t441 = xs_4 + t440;
+  const virco_real_t t445 = -p_39;
+  const int t227 = !t211;
+  const int t321 = t227 && (t131 || t135);
+  const virco_real_t t432 = t431 * t130;
+  const virco_real_t t454 = (t211 || (t321 && (0.0 < t432))) ? xs_4 : ((p_39 < t441) ? p_39 : ((t441 < t445) ? t445 : t441));
+  const virco_real_t t457 = t8 ? t12 : xs_6;
+  const int t459 = t8 && (!t15);
+  const int t461 = t459 && (0 <= ns_0);
+  const virco_real_t t463 = t31 - xs_7;
+  const virco_real_t t464 = p_45 * t463;
+  const virco_real_t t469 = t461 ? (xs_7 + t464) : xs_7;
+  const virco_real_t t477 = (t31 < p_53) ? t31 : p_53;
+  const virco_real_t t478 = p_52 * t477;
+  const virco_real_t t479 = t229 - xs_8;
+  const virco_real_t t480 = t478 * t479;
+  const virco_real_t t485 = (t461 && t227) ? (xs_8 + t480) : xs_8;
+  const virco_real_t t489 = t459 ? t229 : xs_9;
+  const virco_real_t t492 = t371 - t68;
+  const virco_real_t t499 = ((((virco_real_t)ns_0) < p_40) || (!t53)) ? t492 : t294;
+  const virco_real_t t504 = t294 * p_55;
+  const virco_real_t t508 = -p_54;
+  const virco_real_t t515 = (p_54 < t504) ? p_54 : ((t504 < t508) ? t508 : t504);
+  const int t283 = ((t15 && t37) && t227) && t99;
+  const virco_real_t t522 = t189 ? (t12 - t68) : (t211 ? t492 : (t283 ? (t499 - p_57) : (t294 - t515)));
+  const virco_real_t t525 = t53 ? t294 : 0.0;
+  const int t279 = !t189;
+  const virco_real_t t526 = t522 - t525;
+  const virco_real_t t533 = t459 ? t88 : ((t283 && t279) ? (xs_11 + t526) : xs_11);
+  res[0][0] = t229;
   const int i31 = ns_0 + 1;
-  const int i229 = (ip_7 <= ns_0) ? ip_7 : i31;
-  const int i231 = t147 ? ip_6 : i229;
-  const int i232 = t15 ? i231 : 0;
-  const int i236 = t8 ? i232 : ns_0;
-  ires[0][0] = (int32_t)(i236);
-  const int i240 = ns_1 + 1;
-  const int i242 = (ip_4 < ns_1) ? ns_1 : i240;
-  const int i243 = t184 ? i242 : 0;
-  ires[0][1] = (int32_t)(i243);
-  const int i248 = ns_2 + 1;
-  const int i250 = (ip_1 <= ns_2) ? ip_1 : i248;
-  const int i253 = t170 ? i250 : 1;
-  const int i254 = t149 ? i253 : 0;
-  ires[0][2] = (int32_t)(i254);
-  const int i257 = ns_3 + 1;
-  const int i259 = t196 ? ns_3 : i257;
-  const int i260 = t175 ? i259 : 0;
-  const int i263 = t8 ? i260 : ns_3;
-  ires[0][3] = (int32_t)(i263);
-  const int i264 = t199 ? 1 : 0;
-  ires[0][4] = (int32_t)(i264);
-  const int i268 = ns_5 + 1;
-  const int i270 = (t98 || t210) ? ip_9 : i268;
-  const int i271 = t204 ? i270 : 0;
-  ires[0][5] = (int32_t)(i271);
-  const virco_real_t t285 = -t282;
-  const int i290 = (t52 && (!((t282 <= p_54) && (t285 <= p_54)))) ? 1 : 0;
-  const int i294 = ((t272 && t220) && (!t276)) ? i290 : 1;
-  ires[0][6] = (int32_t)(i294);
-  const virco_real_t t301 = t47 - p_72;
-  const int t304 = t77 || (((0 < ns_7) && (xs_14 <= p_73)) && (t301 < t75));
-  const int i305 = t304 ? 1 : 0;
-  ires[0][7] = (int32_t)(i305);
-  const int i308 = t307 ? 1 : 0;
-  const int i310 = t184 ? 2 : 0;
-  const int i311 = i308 + i310;
-  const int i314 = (!t56) ? 4 : 0;
-  const int i315 = i311 + i314;
-  const int i317 = t199 ? 8 : 0;
-  const int i318 = i315 + i317;
-  const int i320 = t147 ? 16 : 0;
-  const int i321 = i318 + i320;
-  const int i323 = t182 ? 32 : 0;
-  const int i324 = i321 + i323;
-  const int i327 = (t304 && t220) ? 64 : 0;
+  const int i236 = (ip_7 <= ns_0) ? ip_7 : i31;
+  const int i238 = t148 ? ip_6 : i236;
+  const int i239 = t15 ? i238 : 0;
+  const int i243 = t8 ? i239 : ns_0;
+  ires[0][0] = (int32_t)(i243);
+  const int i247 = ns_1 + 1;
+  const int i249 = (ip_4 < ns_1) ? ns_1 : i247;
+  const int i250 = t191 ? i249 : 0;
+  ires[0][1] = (int32_t)(i250);
+  const int i255 = ns_2 + 1;
+  const int i257 = (ip_1 <= ns_2) ? ip_1 : i255;
+  const int i260 = t176 ? i257 : 1;
+  const int i261 = t150 ? i260 : 0;
+  ires[0][2] = (int32_t)(i261);
+  const int i264 = ns_3 + 1;
+  const int i266 = t203 ? ns_3 : i264;
+  const int i267 = t181 ? i266 : 0;
+  const int i270 = t8 ? i267 : ns_3;
+  ires[0][3] = (int32_t)(i270);
+  const int i271 = t206 ? 1 : 0;
+  ires[0][4] = (int32_t)(i271);
+  const int i275 = ns_5 + 1;
+  const int i277 = (t99 || t217) ? ip_9 : i275;
+  const int i278 = t211 ? i277 : 0;
+  ires[0][5] = (int32_t)(i278);
+  const virco_real_t t297 = -t294;
+  const int i288 = ns_6 - 1;
+  const int i302 = (t53 && (!((t294 <= p_54) && (t297 <= p_54)))) ? 1 : 0;
+  const int i304 = (2 < ns_6) ? i288 : i302;
+  const int i308 = ((t279 && t227) && (!t283)) ? i304 : 1;
+  ires[0][6] = (int32_t)(i308);
+  const virco_real_t t315 = t47 - p_73;
+  const int t318 = t78 || (((0 < ns_7) && (xs_14 <= p_74)) && (t315 < t76));
+  const int i319 = t318 ? 1 : 0;
+  ires[0][7] = (int32_t)(i319);
+  const int i322 = t321 ? 1 : 0;
+  const int i323 = t191 ? 2 : 0;
+  const int i324 = i322 + i323;
+  const int i327 = (!t57) ? 4 : 0;
   const int i328 = i324 + i327;
-  ires[1][0] = (int32_t)(i328);
-  const int i332 = t182 ? -1 : 0;
-  const int i334 = t163 ? 1 : i332;
-  ires[2][0] = (int32_t)(i334);
-  res[1][0] = t358;
-  const virco_real_t t360 = p_4 * xs_0;
-  const virco_real_t t362 = p_5 * xs_1;
-  const virco_real_t t363 = t360 + t362;
-  const virco_real_t t365 = p_6 * xs_2;
-  const virco_real_t t366 = t363 + t365;
-  const virco_real_t t368 = p_7 * xs_3;
-  const virco_real_t t369 = t366 + t368;
-  const virco_real_t t371 = p_18 * t222;
-  const virco_real_t t373 = p_19 * t353;
-  const virco_real_t t374 = t371 + t373;
-  const virco_real_t t375 = t369 + t374;
-  res[1][1] = t375;
-  res[1][2] = t399;
-  res[1][3] = t417;
-  res[1][4] = t441;
-  res[1][5] = t67;
-  res[1][6] = t444;
-  res[1][7] = t456;
-  res[1][8] = t472;
-  res[1][9] = t476;
-  res[1][10] = t509;
-  res[1][11] = t520;
+  const int i330 = t206 ? 8 : 0;
+  const int i331 = i328 + i330;
+  const int i333 = t148 ? 16 : 0;
+  const int i334 = i331 + i333;
+  const int i336 = t189 ? 32 : 0;
+  const int i337 = i334 + i336;
+  const int i340 = (t318 && t227) ? 64 : 0;
+  const int i341 = i337 + i340;
+  ires[1][0] = (int32_t)(i341);
+  const int i345 = t189 ? -1 : 0;
+  const int i347 = t167 ? 1 : i345;
+  ires[2][0] = (int32_t)(i347);
+  res[1][0] = t371;
+  const virco_real_t t373 = p_4 * xs_0;
+  const virco_real_t t375 = p_5 * xs_1;
+  const virco_real_t t376 = t373 + t375;
+  const virco_real_t t378 = p_6 * xs_2;
+  const virco_real_t t379 = t376 + t378;
+  const virco_real_t t381 = p_7 * xs_3;
+  const virco_real_t t382 = t379 + t381;
+  const virco_real_t t384 = p_18 * t229;
+  const virco_real_t t386 = p_19 * t366;
+  const virco_real_t t387 = t384 + t386;
+  const virco_real_t t388 = t382 + t387;
+  res[1][1] = t388;
+  res[1][2] = t412;
+  res[1][3] = t430;
+  res[1][4] = t454;
+  res[1][5] = t68;
+  res[1][6] = t457;
+  res[1][7] = t469;
+  res[1][8] = t485;
+  res[1][9] = t489;
+  res[1][10] = t522;
+  res[1][11] = t533;
   return 0;
 }
 
-/* virco_core_init: (x_meas[1], p[99], ip[10] (integer, iarg[0])) -> (xs[17], ns[8] (integer, ires[0]), status[1] (integer, ires[1])): the 47 SX instructions
+/* virco_core_init: (x_meas[1], p[100], ip[11] (integer, iarg[0])) -> (xs[17], ns[8] (integer, ires[0]), status[1] (integer, ires[1])): the 47 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -514,6 +522,7 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_25 = arg[1][25];
   const virco_real_t p_43 = arg[1][43];
   const int32_t ip_8 = iarg[0][8];
+  const int32_t ip_10 = iarg[0][10];
   const int t6 = (p_35 <= x_meas_0) && (x_meas_0 <= p_36);
   const virco_real_t t8 = x_meas_0 - p_24;
   const virco_real_t t11 = t6 ? (t8 * p_25) : 0.0;
@@ -542,14 +551,14 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   const int i16 = t14 ? 1 : 0;
   ires[0][4] = (int32_t)(i16);
   ires[0][5] = (int32_t)(0);
-  ires[0][6] = (int32_t)(2);
+  ires[0][6] = (int32_t)(ip_10);
   ires[0][7] = (int32_t)(0);
   const int i19 = t14 ? 10 : 0;
   ires[1][0] = (int32_t)(i19);
   return 0;
 }
 
-/* virco_core_estimates: (xs[17], p[99]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
+/* virco_core_estimates: (xs[17], p[100]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -565,7 +574,7 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t p_33 = arg[1][33];
   const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_34 = arg[1][34];
-  const virco_real_t p_98 = arg[1][98];
+  const virco_real_t p_99 = arg[1][99];
   const virco_real_t xs_14 = arg[0][14];
   const virco_real_t t3 = p_27 * xs_0;
   const virco_real_t t6 = p_31 * xs_2;
@@ -580,110 +589,110 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t t19 = p_34 * xs_2;
   const virco_real_t t20 = t17 + t19;
   res[2][0] = t20;
-  const virco_real_t t23 = p_98 * xs_14;
+  const virco_real_t t23 = p_99 * xs_14;
   res[3][0] = t23;
   return 0;
 }
 
-/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[99]) -> (es_next[5]): the 157 SX instructions
+/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[100]) -> (es_next[5]): the 157 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
   (void)ires;
-  const virco_real_t p_58 = arg[3][58];
+  const virco_real_t p_59 = arg[3][59];
   const int32_t flags_0 = iarg[0][0];
   const virco_real_t x_meas_0 = arg[2][0];
   const virco_real_t p_24 = arg[3][24];
   const virco_real_t p_25 = arg[3][25];
-  const virco_real_t p_74 = arg[3][74];
-  const virco_real_t es_0 = arg[0][0];
   const virco_real_t p_75 = arg[3][75];
-  const virco_real_t es_1 = arg[0][1];
+  const virco_real_t es_0 = arg[0][0];
   const virco_real_t p_76 = arg[3][76];
-  const virco_real_t es_2 = arg[0][2];
+  const virco_real_t es_1 = arg[0][1];
   const virco_real_t p_77 = arg[3][77];
-  const virco_real_t es_3 = arg[0][3];
+  const virco_real_t es_2 = arg[0][2];
   const virco_real_t p_78 = arg[3][78];
-  const virco_real_t es_4 = arg[0][4];
-  const virco_real_t p_91 = arg[3][91];
-  const virco_real_t i_0 = arg[1][0];
-  const virco_real_t p_92 = arg[3][92];
-  const virco_real_t p_57 = arg[3][57];
-  const virco_real_t p_63 = arg[3][63];
+  const virco_real_t es_3 = arg[0][3];
   const virco_real_t p_79 = arg[3][79];
+  const virco_real_t es_4 = arg[0][4];
+  const virco_real_t p_92 = arg[3][92];
+  const virco_real_t i_0 = arg[1][0];
+  const virco_real_t p_93 = arg[3][93];
+  const virco_real_t p_58 = arg[3][58];
+  const virco_real_t p_64 = arg[3][64];
   const virco_real_t p_80 = arg[3][80];
   const virco_real_t p_81 = arg[3][81];
   const virco_real_t p_82 = arg[3][82];
   const virco_real_t p_83 = arg[3][83];
-  const virco_real_t p_93 = arg[3][93];
-  const virco_real_t p_94 = arg[3][94];
-  const virco_real_t p_64 = arg[3][64];
   const virco_real_t p_84 = arg[3][84];
-  const virco_real_t p_85 = arg[3][85];
-  const virco_real_t p_86 = arg[3][86];
+  const virco_real_t p_94 = arg[3][94];
   const virco_real_t p_95 = arg[3][95];
   const virco_real_t p_65 = arg[3][65];
+  const virco_real_t p_85 = arg[3][85];
+  const virco_real_t p_86 = arg[3][86];
   const virco_real_t p_87 = arg[3][87];
-  const virco_real_t p_88 = arg[3][88];
   const virco_real_t p_96 = arg[3][96];
+  const virco_real_t p_66 = arg[3][66];
+  const virco_real_t p_88 = arg[3][88];
   const virco_real_t p_89 = arg[3][89];
-  const virco_real_t p_90 = arg[3][90];
   const virco_real_t p_97 = arg[3][97];
+  const virco_real_t p_90 = arg[3][90];
+  const virco_real_t p_91 = arg[3][91];
+  const virco_real_t p_98 = arg[3][98];
   const virco_real_t t6 = x_meas_0 - p_24;
   const virco_real_t t8 = t6 * p_25;
   const virco_real_t t38 = (0 < flags_0) ? t8 : es_4;
   const int t3 = flags_0 < 0;
-  const virco_real_t t13 = p_74 * es_0;
-  const virco_real_t t16 = p_75 * es_1;
+  const virco_real_t t13 = p_75 * es_0;
+  const virco_real_t t16 = p_76 * es_1;
   const virco_real_t t17 = t13 + t16;
-  const virco_real_t t20 = p_76 * es_2;
+  const virco_real_t t20 = p_77 * es_2;
   const virco_real_t t21 = t17 + t20;
-  const virco_real_t t24 = p_77 * es_3;
+  const virco_real_t t24 = p_78 * es_3;
   const virco_real_t t25 = t21 + t24;
-  const virco_real_t t28 = p_78 * es_4;
+  const virco_real_t t28 = p_79 * es_4;
   const virco_real_t t29 = t25 + t28;
-  const virco_real_t t32 = p_91 * i_0;
-  const virco_real_t t39 = p_92 * t38;
+  const virco_real_t t32 = p_92 * i_0;
+  const virco_real_t t39 = p_93 * t38;
   const virco_real_t t40 = t32 + t39;
   const virco_real_t t43 = t3 ? t8 : (t29 + t40);
-  const virco_real_t t54 = (p_58 < t43) ? p_58 : ((t43 < p_57) ? p_57 : t43);
-  const virco_real_t t57 = p_79 * es_0;
-  const virco_real_t t59 = p_80 * es_1;
+  const virco_real_t t54 = (p_59 < t43) ? p_59 : ((t43 < p_58) ? p_58 : t43);
+  const virco_real_t t57 = p_80 * es_0;
+  const virco_real_t t59 = p_81 * es_1;
   const virco_real_t t60 = t57 + t59;
-  const virco_real_t t62 = p_81 * es_2;
+  const virco_real_t t62 = p_82 * es_2;
   const virco_real_t t63 = t60 + t62;
-  const virco_real_t t65 = p_82 * es_3;
+  const virco_real_t t65 = p_83 * es_3;
   const virco_real_t t66 = t63 + t65;
-  const virco_real_t t68 = p_83 * es_4;
+  const virco_real_t t68 = p_84 * es_4;
   const virco_real_t t69 = t66 + t68;
-  const virco_real_t t71 = p_93 * i_0;
-  const virco_real_t t73 = p_94 * t38;
+  const virco_real_t t71 = p_94 * i_0;
+  const virco_real_t t73 = p_95 * t38;
   const virco_real_t t74 = t71 + t73;
   const virco_real_t t75 = t69 + t74;
-  const virco_real_t t79 = -p_63;
-  const virco_real_t t86 = (p_63 < t75) ? p_63 : ((t75 < t79) ? t79 : t75);
-  const virco_real_t t89 = p_84 * es_2;
-  const virco_real_t t91 = p_85 * es_3;
+  const virco_real_t t79 = -p_64;
+  const virco_real_t t86 = (p_64 < t75) ? p_64 : ((t75 < t79) ? t79 : t75);
+  const virco_real_t t89 = p_85 * es_2;
+  const virco_real_t t91 = p_86 * es_3;
   const virco_real_t t92 = t89 + t91;
-  const virco_real_t t94 = p_86 * es_4;
+  const virco_real_t t94 = p_87 * es_4;
   const virco_real_t t95 = t92 + t94;
-  const virco_real_t t97 = p_95 * t38;
+  const virco_real_t t97 = p_96 * t38;
   const virco_real_t t98 = t95 + t97;
-  const virco_real_t t102 = -p_64;
-  const virco_real_t t109 = (p_64 < t98) ? p_64 : ((t98 < t102) ? t102 : t98);
-  const virco_real_t t112 = p_87 * es_3;
-  const virco_real_t t114 = p_88 * es_4;
+  const virco_real_t t102 = -p_65;
+  const virco_real_t t109 = (p_65 < t98) ? p_65 : ((t98 < t102) ? t102 : t98);
+  const virco_real_t t112 = p_88 * es_3;
+  const virco_real_t t114 = p_89 * es_4;
   const virco_real_t t115 = t112 + t114;
-  const virco_real_t t117 = p_96 * t38;
+  const virco_real_t t117 = p_97 * t38;
   const virco_real_t t118 = t115 + t117;
-  const virco_real_t t122 = -p_65;
-  const virco_real_t t129 = (p_65 < t118) ? p_65 : ((t118 < t122) ? t122 : t118);
-  const virco_real_t t131 = p_89 * es_0;
-  const virco_real_t t133 = p_90 * es_4;
+  const virco_real_t t122 = -p_66;
+  const virco_real_t t129 = (p_66 < t118) ? p_66 : ((t118 < t122) ? t122 : t118);
+  const virco_real_t t131 = p_90 * es_0;
+  const virco_real_t t133 = p_91 * es_4;
   const virco_real_t t134 = t131 + t133;
-  const virco_real_t t136 = p_97 * t38;
+  const virco_real_t t136 = p_98 * t38;
   const virco_real_t t139 = t3 ? t8 : (t134 + t136);
-  const virco_real_t t149 = (p_58 < t139) ? p_58 : ((t139 < p_57) ? p_57 : t139);
+  const virco_real_t t149 = (p_59 < t139) ? p_59 : ((t139 < p_58) ? p_58 : t139);
   res[0][0] = t54;
   res[0][1] = t86;
   res[0][2] = t109;
@@ -692,20 +701,19 @@ static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const 
   return 0;
 }
 
-/* virco_core_bounds: (xs[12], p[99]) -> (xs_bounded[12]): the 96 SX instructions
+/* virco_core_bounds: (xs[12], ns[8] (integer, iarg[0]), p[100]) -> (xs_bounded[12]): the 117 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
-  (void)iarg;
   (void)ires;
-  const virco_real_t p_58 = arg[1][58];
+  const virco_real_t p_59 = arg[1][59];
   const virco_real_t xs_0 = arg[0][0];
-  const virco_real_t p_57 = arg[1][57];
-  const virco_real_t p_60 = arg[1][60];
-  const virco_real_t xs_1 = arg[0][1];
+  const virco_real_t p_58 = arg[1][58];
   const virco_real_t p_61 = arg[1][61];
-  const virco_real_t xs_2 = arg[0][2];
+  const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_62 = arg[1][62];
+  const virco_real_t xs_2 = arg[0][2];
+  const virco_real_t p_63 = arg[1][63];
   const virco_real_t xs_3 = arg[0][3];
   const virco_real_t xs_4 = arg[0][4];
   const virco_real_t xs_5 = arg[0][5];
@@ -714,20 +722,26 @@ static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const
   const virco_real_t p_29 = arg[1][29];
   const virco_real_t xs_8 = arg[0][8];
   const virco_real_t xs_9 = arg[0][9];
-  const virco_real_t p_59 = arg[1][59];
+  const virco_real_t p_60 = arg[1][60];
+  const int32_t ns_6 = iarg[0][6];
+  const virco_real_t p_56 = arg[1][56];
   const virco_real_t xs_10 = arg[0][10];
   const virco_real_t xs_11 = arg[0][11];
-  const virco_real_t t13 = (p_58 < xs_0) ? p_58 : ((xs_0 < p_57) ? p_57 : xs_0);
-  const virco_real_t t19 = -p_60;
-  const virco_real_t t26 = (p_60 < xs_1) ? p_60 : ((xs_1 < t19) ? t19 : xs_1);
-  const virco_real_t t32 = -p_61;
-  const virco_real_t t39 = (p_61 < xs_2) ? p_61 : ((xs_2 < t32) ? t32 : xs_2);
-  const virco_real_t t45 = -p_62;
-  const virco_real_t t52 = (p_62 < xs_3) ? p_62 : ((xs_3 < t45) ? t45 : xs_3);
+  const virco_real_t t13 = (p_59 < xs_0) ? p_59 : ((xs_0 < p_58) ? p_58 : xs_0);
+  const virco_real_t t19 = -p_61;
+  const virco_real_t t26 = (p_61 < xs_1) ? p_61 : ((xs_1 < t19) ? t19 : xs_1);
+  const virco_real_t t32 = -p_62;
+  const virco_real_t t39 = (p_62 < xs_2) ? p_62 : ((xs_2 < t32) ? t32 : xs_2);
+  const virco_real_t t45 = -p_63;
+  const virco_real_t t52 = (p_63 < xs_3) ? p_63 : ((xs_3 < t45) ? t45 : xs_3);
   const virco_real_t t62 = -p_29;
   const virco_real_t t69 = (p_29 < xs_8) ? p_29 : ((xs_8 < t62) ? t62 : xs_8);
-  const virco_real_t t76 = -p_59;
-  const virco_real_t t83 = (p_59 < xs_10) ? p_59 : ((xs_10 < t76) ? t76 : xs_10);
+  const virco_real_t t74 = t13 - xs_5;
+  const virco_real_t t81 = t74 - p_56;
+  const virco_real_t t76 = t74 + p_56;
+  const virco_real_t t92 = (0 < ns_6) ? ((t76 < xs_10) ? t76 : ((xs_10 < t81) ? t81 : xs_10)) : xs_10;
+  const virco_real_t t96 = -p_60;
+  const virco_real_t t103 = (p_60 < t92) ? p_60 : ((t92 < t96) ? t96 : t92);
   res[0][0] = t13;
   res[0][1] = t26;
   res[0][2] = t39;
@@ -738,7 +752,7 @@ static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const
   res[0][7] = xs_7;
   res[0][8] = t69;
   res[0][9] = xs_9;
-  res[0][10] = t83;
+  res[0][10] = t103;
   res[0][11] = xs_11;
   return 0;
 }
@@ -810,10 +824,12 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     {
         const virco_real_t *barg[2];
         virco_real_t *bres[1];
+        const int32_t *biarg[1];
         barg[0] = c->xs;
         barg[1] = virco_p;
+        biarg[0] = c->ns; /* the step's new integer state */
         bres[0] = c->xs;
-        (void)(virco_core_bounds(barg, bres, NULL, NULL));
+        (void)(virco_core_bounds(barg, bres, biarg, NULL));
     }
     c->status = (uint32_t)status; /* a sum of VIRCO_STATUS_* bits */
     return current;

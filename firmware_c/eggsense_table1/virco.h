@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 779899f18bfd5cffac50c5dde82324aafec06d9244d453796584286246a1cf47
+ * design.json SHA-256: 4de46f0290518c54a2d07785cc334a15f27e850dbcb15bf6a6e09a812fcad532
  * Real type: double
  *
  * Parameters (SI units):
@@ -36,6 +36,7 @@
  *     max_dropout = 0.2
  *     reseed_jump = 1e-06
  *     max_coast = 0.05
+ *     acquire_time = 0.03
  *     reseed_frames = 5
  *     freeze_min_run = 0.03
  *     freeze_factor = 15.0
@@ -67,6 +68,7 @@
  *     hold_tau = 0.02
  *     reacquire_speed = 0.0001
  *     reacquire_tau = 0.3
+ *     reacquire_lead = 3e-05
  *     limit_hysteresis = 0.1
  *     limit_brake = 0.05
  */
@@ -137,7 +139,7 @@ struct virco {
      *   ns[3] n_bad: consecutive valid readings further than max_jump from the one before
      *   ns[4] faulted: 1 when the fault is latched
      *   ns[5] n_safe: samples in the safe state, counted up to the retract ramp's length
-     *   ns[6] governing: 1 while the law follows the governed reference (re-acquiring), 2 from virco_init to the first step (the offset starts at the estimate)
+     *   ns[6] governing: 1 while the law follows the governed reference (re-acquiring); from acquire_n + 1 at virco_init down to 2, the acquisition window (its first step anchors the offset at the estimate)
      *   ns[7] limited: 1 while the force limit's LIMITED bit is set (its hysteresis)
      */
     int32_t ns[8];

@@ -71,7 +71,7 @@ void virco_init(virco_t *c, virco_real_t x_meas)
     c->ns[3] = 0;
     c->ns[4] = ok ? 0 : 1;
     c->ns[5] = 0;
-    c->ns[6] = 2; /* re-acquiring, the offset from the estimate at the first step */
+    c->ns[6] = H_ACQUIRE_N1; /* the acquisition window; its first step anchors the offset */
     c->ns[7] = 0;
     c->status = ok ? 0u : (VIRCO_STATUS_MEAS_REJECTED | VIRCO_STATUS_FAULT);
 }
@@ -95,7 +95,10 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const virco_real_t dref = (ref_ok && !coasting) ? x_ref * H_INV_X_SCALE : s[5];
     /* Re-acquiring: the law follows the governed reference. */
     const int gov = n[6] > 0;
-    const int anchor = n[6] > 1; /* right after init: the offset starts at the estimate */
+    /* The acquisition window after init (governing counts acquire_n + 1 down to 2): every
+     * fresh reading corrects the observer; its first step anchors the offset. */
+    const int acquiring = n[6] > 1;
+    const int anchor = n[6] >= H_ACQUIRE_N1;
     const virco_real_t gb = anchor ? z0 - dref : gref;
     const virco_real_t r = anchor ? z0 : (gov ? dref + gref : dref);
     /* Force limit: armed at F_max/2 on the oocyte, the reference held at the position plus
@@ -134,14 +137,14 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const int off_frozen = n[0] >= H_RUN_MAX;
     const int fresh = valid && !frozen;
     const virco_real_t dy = dmeas - ys;
-    const int consistent = valid && dy <= H_MAX_JUMP_S && -dy <= H_MAX_JUMP_S;
+    const int consistent = acquiring || (valid && dy <= H_MAX_JUMP_S && -dy <= H_MAX_JUMP_S);
     const virco_real_t innov = dmeas - z0;
     /* Near the prediction: corrects the observer; returning after coasting: re-seeds it. */
     const int close = fresh && innov <= H_MAX_JUMP_S && -innov <= H_MAX_JUMP_S;
     const int big = H_RESEED_JUMP_S < innov || H_RESEED_JUMP_S < -innov;
-    const int near = close && !coasting && !big;
+    const int near = fresh && (acquiring || (close && !coasting && !big));
     const int confirmed = consistent ? n[2] >= H_RESEED_FRAMES_1 : H_RESEED_FRAMES_1 <= 0;
-    const int reseed = (coasting && fresh && (close || confirmed)) || (close && big);
+    const int reseed = !acquiring && ((coasting && fresh && (close || confirmed)) || (close && big));
     const int use = near || reseed;
     const int bad_limit = valid && !consistent && n[3] >= H_MAX_REJECTED_1;
     const int fault = n[4] > 0
@@ -149,8 +152,8 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
                       || bad_limit;
     /* The safe state: latched, frozen in the previous sample, or blind beyond max_coast. */
     const int off = fault || off_frozen || (!use && n[1] >= H_MAX_COAST_N);
-    virco_real_t i, e, qn, y, ye, p0, pn, p2, g, step;
-    int saturated, probing;
+    virco_real_t i, e, qn, y, ye, p0, pn, p2, g, step, here;
+    int saturated, probing, gn;
 
     saturated = !off;
     if (off) {
@@ -202,10 +205,17 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
                       : (probing ? ((run - R(1.0) < H_FREEZE_MIN_N || !gov) ? pn - dref : gb)
                                        - H_FREEZE_PROBE_STEP_S
                                  : gb - step));
+    gn = (reseed || off || probing) ? 1
+         : (n[6] > 2 ? n[6] - 1
+                     : ((gov && !(gb <= H_REACQUIRE_STEP_S && -gb <= H_REACQUIRE_STEP_S))
+                        ? 1 : 0));
+    /* Re-acquiring: within reacquire_lead of the (bounded) estimate. */
+    here = s[0] - dref;
+    if (gn > 0) {
+        g = CLAMP(g, here - H_REACQUIRE_LEAD_S, here + H_REACQUIRE_LEAD_S);
+    }
     s[10] = CLAMP(g, -H_VIEW_WIDTH_S, H_VIEW_WIDTH_S);
-    n[6] = (reseed || off || probing) ? 1
-                           : ((gov && !(gb <= H_REACQUIRE_STEP_S && -gb <= H_REACQUIRE_STEP_S))
-                              ? 1 : 0);
+    n[6] = gn;
     n[7] = limited ? 1 : 0;
     /* The ES-LKF: corrected by a near reading, coasting otherwise; a re-seed moves its
      * positions to the reading. */

@@ -35,7 +35,8 @@ EXPECTED = frozenset(
        "inv_retract_ramp_n", "i_retract_end", "hold_beta", "hold_n", "free_s",
        # The frozen-camera detector's reference move, the limit's hysteresis, re-acquisition.
        "freeze_ref_move_s", "freeze_quiet_n", "reseed_jump_s", "limit_hyst_s", "release_s",
-       "reacquire_step_s", "reacquire_rate", "freeze_probe_step_s", "freeze_probe_n",
+       "reacquire_step_s", "reacquire_rate", "reacquire_lead_s", "freeze_probe_step_s",
+       "freeze_probe_n",
        # The state bounds.
        "view_lo_s", "view_hi_s", "view_width_s", "zs_bound_1", "zs_bound_2", "zs_bound_3",
        "es_bound_1", "es_bound_2", "es_bound_3"]
@@ -46,7 +47,7 @@ EXPECTED = frozenset(
 #: Integer-table entries the hand code uses.
 EXPECTED_INT = frozenset(["max_dropout_n", "reseed_frames", "reseed_frames_1", "max_rejected_1",
                           "run_max", "run_max_1", "run_start", "retract_ramp_n", "latch_n",
-                          "max_coast_n"])
+                          "max_coast_n", "acquire_n1"])
 
 
 class HandMismatch(ValueError):
