@@ -528,9 +528,14 @@ def make_control_law(design: Design) -> ControlLaw:
     # moved the law's reference away from the oocyte for long enough with no oocyte held back
     # (below): a still indenter read by a quiet camera is not a frozen camera.
     moved = dref_cap - ref_change
-    ref_moved = _all(run >= run_min, ca.logic_or(moved > ref_move, -moved > ref_move))
-    by_length = _all(run >= threshold, run_mean < quiet_n)
+    # ... both without the probe's steps and with them (with no oocyte held back, one per
+    # sample of the run from freeze_min_run on): a host that approaches as fast as the probe
+    # retracts leaves the law's reference, and a live indenter, still.
     free = es[2] > free_s
+    moved_all = moved - probe_step * ca.if_else(_all(free, run > run_min), run - run_min, 0)
+    ref_moved = _all(run >= run_min, ca.logic_or(moved > ref_move, -moved > ref_move),
+                     ca.logic_or(moved_all > ref_move, -moved_all > ref_move))
+    by_length = _all(run >= threshold, run_mean < quiet_n)
     probed = _all(run >= probe_n, free)
     # Once judged frozen (run_max), a run stays frozen until the reading changes.
     frozen = ca.logic_and(same, ca.logic_or(ca.logic_or(n_same >= run_max, by_length),

@@ -640,10 +640,16 @@ class ReferenceController:
         # reading last changed (the probe's own steps aside), or once the probe (below) has
         # had its run with no oocyte held back: a still indenter read by a quiet camera is not
         # a frozen camera.
-        ref_moved = (run >= d.freeze_min_n
-                     and abs(x_capped - self._ref_change) > d.freeze_ref_move)
-        by_length = run >= threshold and self._mean_run < d.freeze_quiet_n
+        # Moved both without the probe's steps and with them (with no oocyte held back, one
+        # per sample of the run from freeze_min_n on): a host that approaches as fast as the
+        # probe retracts leaves the law's reference, and a live indenter, still.
         free = -self.eslkf.force() < self.F_free  # no oocyte held back (the held estimate)
+        moved = x_capped - self._ref_change
+        probed_n = run - d.freeze_min_n if free and run > d.freeze_min_n else 0.0
+        moved_all = moved - d.freeze_probe_step * probed_n
+        ref_moved = (run >= d.freeze_min_n and abs(moved) > d.freeze_ref_move
+                     and abs(moved_all) > d.freeze_ref_move)
+        by_length = run >= threshold and self._mean_run < d.freeze_quiet_n
         probed = run >= d.freeze_probe_n and free
         # Once judged frozen (run_max), a run stays frozen until the reading changes.
         frozen = same and (self._n_same >= d.run_max or by_length or ref_moved or probed

@@ -9,6 +9,7 @@ these bounds sit beside.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -215,3 +216,22 @@ def test_the_force_limit_switches_on_at_most_twice_per_approach(limited_lib, mod
     assert peak <= 1.05, peak
     # Near the measured peak, so that a change shows.
     assert abs(peak - {"elastic": 1.0316, "hertz": 1.0396, "viscoelastic": 1.0098}[model]) < 0.005
+
+
+def test_no_false_alarms_on_an_identified_plant_the_detectors_were_not_tuned_on(tmp_path):
+    """The false-alarm matrix (72 runs of 60 s: two references, three oocytes, three
+    stiffnesses, four camera noises) on the plant identified from examples/' SN0042 records,
+    with its own firmware: a mass, spring and coil the detectors' parameters were not chosen
+    on, and another pixel phase (x_u = 12.5 µm). No alarm bit in any run. (Before the
+    reference's-move rule counted the probe's steps too, 18 runs showed FROZEN: the approach
+    ramp, as fast as the probe, held the law's reference still.)"""
+    from virco.api import generate, identify
+
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    _, device = identify(examples / "SN0042_free.csv", 8.1e-6, examples / "SN0042_steps.csv")
+    generate(device, tmp_path / "fw")
+    runs = envelope.false_alarm_matrix(tmp_path / "fw", device)
+    assert len(runs) == 72
+    flagged = [(r["reference"], r["model"], r["K_Oo"], r["noise_rms"]) for r in runs
+               if r["false_alarms"] & envelope.ALARM_BITS]
+    assert not flagged, flagged

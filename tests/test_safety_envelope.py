@@ -316,6 +316,45 @@ def test_a_quiet_run_with_no_oocyte_held_back_is_probed_then_judged_frozen(make_
     assert np.all(np.diff(got["i"][k_probe + 5:frozen[0]]) < 0.0)
 
 
+@pytest.mark.parametrize("real", ["double", "float"])
+@pytest.mark.parametrize("speed", [1.0, 2.0], ids=["probe-speed", "twice"])
+def test_a_host_approaching_as_fast_as_the_probe_retracts_is_not_a_frozen_camera(
+        make_firmware, real, speed):
+    """The same quiet camera, then a still reading while the host's reference approaches the
+    oocyte at the probe's speed: the probe's steps cancel the host's, the law's reference and
+    so a live indenter stay put, and the reference's-move rule, which counts the law's own
+    move too, does not judge the run frozen; the probe does, after its freeze_probe_move. At
+    twice the probe's speed the law's reference moves towards the oocyte, and the rule judges
+    the run frozen once it has moved freeze_ref_move. Statuses are the reference's."""
+    device, fw = make_firmware(real=real)
+    ref = ReferenceController(device)
+    n_live, n_still = 1000, 400
+    x_meas = [1e-6 + 1e-9 * ((k // 10) % 2) for k in range(n_live)]
+    x_meas += [x_meas[-1]] * n_still
+    k_c = max(k for k in range(n_live) if k == 0 or x_meas[k] != x_meas[k - 1])
+    v = speed * device.freeze_probe_speed
+    x_ref = [1e-6 + (v * (k - n_live) * device.Ts if k >= n_live else 0.0)
+             for k in range(len(x_meas))]
+    fw.init(1e-6)
+    ref.init(1e-6)
+    got, want = fw.run(np.array(x_meas), np.array(x_ref)), ref.run(x_meas, x_ref)
+    np.testing.assert_array_equal(got["status"], want["status"])
+    frozen = np.flatnonzero(got["status"] & STATUS_FROZEN)
+    run_min = device.freeze_min_run / device.Ts
+    probe_n = run_min + device.freeze_probe_move / (device.freeze_probe_speed * device.Ts)
+    if speed == 1.0:
+        assert frozen[0] - k_c == math.ceil(probe_n - 1e-9)
+    else:
+        # The host's ramp began n_live - k_c samples into the run, the probe at
+        # freeze_min_run: the first run at which both moves exceed freeze_ref_move.
+        step, probe = v * device.Ts, device.freeze_probe_speed * device.Ts
+        moved_at = next(run for run in range(1, n_still) if run >= run_min
+                        and step * (run - (n_live - k_c)) > device.freeze_ref_move
+                        and step * (run - (n_live - k_c)) - probe * (run - run_min)
+                        > device.freeze_ref_move)
+        assert abs((frozen[0] - k_c) - moved_at) <= 1, (frozen[0] - k_c, moved_at)
+
+
 def camera_fault_inputs(x_u: float, n: int = 2500, seed: int = 11):
     """Readings of a live camera (0.02 µm noise on 0.05 µm pixels) with a frozen stretch, a
     50 ms dropout, a return far from the prediction and a dropout beyond max_dropout."""

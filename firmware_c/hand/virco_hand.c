@@ -120,6 +120,11 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const virco_real_t lim = u > H_I_MAX ? H_I_MAX : (u < -H_I_MAX ? -H_I_MAX : u);
     const int same = valid && dmeas == ys;
     const virco_real_t run = (virco_real_t)n[0] + R(1.0);
+    /* The law's reference's move with the probe's steps too (one per sample from
+     * freeze_min_run on). */
+    const virco_real_t moved_all = moved - H_FREEZE_PROBE_STEP_S
+                                           * ((unheld && run > H_FREEZE_MIN_N)
+                                              ? run - H_FREEZE_MIN_N : R(0.0));
     /* Frozen: a noisy camera's run far longer than the recent intervals; once it is
      * freeze_min_run long, one along which the law's reference moved (the probe aside), or the
      * law's current
@@ -130,7 +135,9 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     const int frozen = same && (n[0] >= H_RUN_MAX
                                 || (threshold <= run && mean < H_FREEZE_QUIET_N)
                                 || (H_FREEZE_MIN_N <= run
-                                    && (H_FREEZE_REF_MOVE_S < moved || H_FREEZE_REF_MOVE_S < -moved))
+                                    && (H_FREEZE_REF_MOVE_S < moved || H_FREEZE_REF_MOVE_S < -moved)
+                                    && (H_FREEZE_REF_MOVE_S < moved_all
+                                        || H_FREEZE_REF_MOVE_S < -moved_all))
                                 || (H_FREEZE_PROBE_N <= run && unheld)
                                 || (H_FREEZE_MIN_N <= run && lim - chg > H_FREEZE_PUSH_I));
     /* Frozen in the previous sample: the safe state (the observer was misled by the run). */
