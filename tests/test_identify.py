@@ -87,10 +87,13 @@ def test_recovers_the_plant_within_3_percent(identified, truth):
 
 
 def test_intervals_cover_the_truth_and_are_narrower_than_the_tolerance(identified, truth):
+    # Twelve 95 % intervals all covering would pass with probability 0.54 only: each estimate
+    # is held within twice its interval's half-width (about 3.9 sigma, a miss in 10^4), and
+    # the intervals' calibration is test_intervals_are_calibrated_over_seeds's.
     for seed, ident in identified:
         for k in ("K_v", "K_m", "K_e", "x_u"):
             e = getattr(ident, k)
-            assert e.covers(getattr(truth, k)), (seed, k, e.format())
+            assert abs(e.value - getattr(truth, k)) <= 2.0 * e.half_width, (seed, k, e.format())
         for k in ("K_v", "K_m", "K_e"):
             assert 0 < getattr(ident, k).relative < REL_TOL, (seed, k)
         # The residuals are the camera's error: sqrt(0.05² + 0.5²/12) = 0.153 µm RMS (noise

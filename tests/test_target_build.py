@@ -60,7 +60,7 @@ def test_state_size_on_target_equals_host_and_budget(reports):
 
 
 def test_step_stack_within_budget_and_complete(reports):
-    """The call graph below virco_step is fully known (every frame static) and under 100 B."""
+    """The call graph below virco_step is fully known (every frame static) and within budget."""
     s = reports["float"]["stack"]
     assert set(s) == set(ABI)
     step = s["virco_step"]
@@ -112,3 +112,17 @@ def test_cross_command_rejects_a_folder_that_is_not_generated(tmp_path):
     proc = subprocess.run(["virco", "cross", "--folder", str(tmp_path)], capture_output=True,
                           text=True)
     assert proc.returncode == 2 and "not a folder written by virco generate" in proc.stderr
+
+
+def test_the_readmes_cortex_figures_are_the_builds(reports):
+    """README's figures of the default float firmware on the Cortex-M4F (flash, state, stack)
+    are what this build measures, so that they cannot go stale."""
+    from pathlib import Path
+
+    text = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text(
+        encoding="utf-8").split())
+    m = re.search(r"force brake: (\d+) B, (\d+) B, (\d+) B;", text)
+    assert m, "README no longer states the float firmware's flash, state and stack"
+    r = reports["float"]
+    assert (int(m[1]), int(m[2]), int(m[3])) == (
+        r["flash"]["bytes"], r["ram"]["state_bytes"], r["stack"]["virco_step"]["bytes"])
