@@ -16,7 +16,9 @@ Semantics at sample k (the reference :mod:`virco.harness.reference` implements t
    frozen is *fresh*; a fresh reading within
    ``max_jump`` of the prediction ``x_hat_k`` is *used* to correct the observer. While coasting,
    ``reseed_frames`` consecutive fresh readings, each within ``max_jump`` of the one before,
-   re-seed the observer even when far from the prediction. Every other sample coasts.
+   re-seed the observer even when far from the prediction. Every other sample coasts. For
+   ``acquire_time`` after init (the acquisition window) every fresh reading is used, as a
+   correction, however far from the prediction: no re-seed and no jump rule.
    ``x_ref_k`` is rejected when not finite or outside the field of view, and is held at its last
    value while the observer coasted in the previous sample.
 1. Fault latch: more than ``max_dropout`` samples in a row without a used reading, or
@@ -42,7 +44,8 @@ Semantics at sample k (the reference :mod:`virco.harness.reference` implements t
 
 Init: ``z = [x^m - x_u, 0, 0, 0]``, ``q = 0``, every count 0 but the run of identical readings,
 which starts at ``-RUN_MAX`` (no reading is judged frozen before the reading first changed), so at
-rest with ``x_ref = x^m`` the first current is exactly 0 (bumpless). A reading outside the field
+rest with ``x_ref = x^m`` the first current is exactly 0 (bumpless); ``governing`` starts at
+``acquire_n + 1`` and counts the acquisition window down. A reading outside the field
 of view at init starts the controller faulted.
 
 The functions work on the scaled state of :mod:`virco.design.synthesis`, plus an integer state
