@@ -73,7 +73,7 @@ from .synthesis import X_SCALE, Design
 __all__ = ["Constant", "ControlLaw", "make_control_law", "STATUS_BITS", "STATE_NAMES",
            "STATUS_SATURATED", "STATUS_MEAS_REJECTED", "STATUS_REF_REJECTED", "STATUS_FAULT",
            "STATUS_FROZEN", "STATUS_RESEEDED", "STATUS_LIMITED", "INT_STATE_NAMES", "VIEW_RADIUS",
-           "COUNT_MAX", "RUN_MAX", "INT_INPUTS", "INT_OUTPUTS", "acquire_samples"]
+           "COUNT_MAX", "RUN_MAX", "INT_INPUTS", "INT_OUTPUTS"]
 
 #: The last step's command exceeded ``i_max`` and was clamped.
 STATUS_SATURATED = 1 << 0
@@ -284,11 +284,6 @@ def state_bounds(dev, x_lo: float, x_hi: float) -> tuple[float, float, float, fl
     return (W, W / Ts, W / Ts**2, W / Ts**3)
 
 
-def acquire_samples(dev) -> int:
-    """Samples of the acquisition window after ``virco_init``: ``acquire_time/Ts``, at least 1."""
-    return int(min(max(round(dev.acquire_time / dev.Ts), 1), COUNT_MAX // 2))
-
-
 def run_count_max(run_min_n: float, factor: float, mean_max_n: float,
                   probe_n: float = 0.0) -> int:
     """The largest count of a run of identical readings: one past the longest threshold,
@@ -438,8 +433,7 @@ def make_control_law(design: Design) -> ControlLaw:
         "while re-acquiring the governed reference stays within reacquire_lead of the "
         "estimate [µm]")
     # The acquisition window after virco_init: governing counts acquire_n + 1 down to 2.
-    n_acquire = acquire_samples(dev)
-    acquire_n1 = t.integer("acquire_n1", n_acquire + 1,
+    acquire_n1 = t.integer("acquire_n1", count(round(dev.acquire_time / dev.Ts)) + 1,
                            "governing at virco_init: the acquisition window's acquire_time/Ts "
                            "samples plus 1")
     probe_step = t.scalar("freeze_probe_step_s", exact.scalar(

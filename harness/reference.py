@@ -442,7 +442,7 @@ def reference_design(device) -> ReferenceDesign:
     p["reacquire_step"] = float(device.reacquire_speed) * p["Ts"]
     p["reacquire_rate"] = min(1.0, p["Ts"] / float(device.reacquire_tau))
     p["reacquire_lead"] = float(device.reacquire_lead)
-    p["acquire_n"] = max(1, min(round(float(device.acquire_time) / p["Ts"]), COUNT_MAX // 2))
+    p["acquire_n"] = _count(round(float(device.acquire_time) / p["Ts"]))
     p["limit_hysteresis"] = float(device.limit_hysteresis)
     p["limit_brake"] = float(device.limit_brake)
     W = p["x_max"] - p["x_min"]
