@@ -395,6 +395,9 @@ def make_control_law(design: Design) -> ControlLaw:
                        "freeze_min_run/Ts + freeze_probe_move/(freeze_probe_speed Ts) [samples]")
     n_run_max = run_count_max(run_min_n, factor, mean_max_n, probe_n_value)
     run_max = t.integer("run_max", n_run_max, "largest run of identical readings counted")
+    mean_bound = t.scalar("run_mean_max", float(n_run_max),
+                          "bound of the mean interval between changing readings: run_max "
+                          "[samples]")
     run_max_1 = t.integer("run_max_1", n_run_max - 1,
                           "largest run of identical readings not judged frozen")
     quiet_n = t.scalar("freeze_quiet_n", min(dev.freeze_quiet_mean / dev.Ts, float(RUN_MAX)),
@@ -570,7 +573,9 @@ def make_control_law(design: Design) -> ControlLaw:
     # A run that is not frozen counts up to run_max - 1: run_max marks a frozen run.
     n_same_next = ca.if_else(valid, ca.if_else(same, ca.if_else(
         frozen, run_max, ca.if_else(n_same >= run_max_1, run_max_1, n_same + 1)), 0), n_same)
-    n_coast_next = ca.if_else(use, 0, ca.if_else(n_coast > n_latch, n_coast, n_coast + 1))
+    # Saturated before the increment, so that the sum cannot overflow even for an analysis
+    # that does not know the count's invariant (n_coast <= latch_n + 1).
+    n_coast_next = ca.if_else(use, 0, ca.if_else(n_coast > n_latch, n_latch, n_coast) + 1)
     n_bad_next = ca.if_else(valid, ca.if_else(consistent, 0, ca.if_else(
         n_bad >= n_bad_max, n_bad, n_bad + 1)), n_bad)
     changed = ca.logic_and(valid, ca.logic_not(same))
@@ -589,7 +594,9 @@ def make_control_law(design: Design) -> ControlLaw:
     off = ca.logic_or(ca.logic_or(fault, n_same >= run_max),
                       ca.logic_and(ca.logic_not(use), n_coast >= n_coast_safe))
     ramp = ca.if_else(n_safe >= n_ramp, n_ramp, n_safe) * inv_n_ramp
-    i = ca.if_else(off, i_hold + (i_end - i_hold) * ramp, clamped)
+    # (Within +-i_max as a convex combination of two currents within it; clamped so that an
+    # interval analysis sees it too.)
+    i = ca.if_else(off, _clamp(i_hold + (i_end - i_hold) * ramp, -i_max, i_max), clamped)
     saturated = ca.logic_and(ca.logic_not(off), ca.logic_or(high, low))
     # The hold current learns from the samples whose reading changed (never from a frozen run),
     # each current weighted by the samples it stood for: an average over time, hold_tau.
@@ -687,8 +694,8 @@ def make_control_law(design: Design) -> ControlLaw:
     # Every real state within its bound (docs/firmware.md, "State bounds"), after the law and
     # the ES-LKF: finite whatever the inputs, for ever, and far beyond anything a working
     # instrument reaches. A function of its own, run last: the step's values are dead then.
-    lo = list(zs_lo) + [None] * 4 + [-i_max, None, -view_w, None]
-    hi = list(zs_hi) + [None] * 4 + [i_max, None, view_w, None]
+    lo = list(zs_lo) + [None] * 3 + [-mean_bound, -i_max, None, -view_w, None]
+    hi = list(zs_hi) + [None] * 3 + [mean_bound, i_max, None, view_w, None]
     xb = ca.SX.sym("xs", n_v)
     nb = ca.SX.sym("ns", len(INT_STATE_NAMES))
     bounded = [xb[j] if lo[j] is None else _clamp(xb[j], lo[j], hi[j]) for j in range(n_v)]

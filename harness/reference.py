@@ -661,6 +661,8 @@ class ReferenceController:
             else self._n_same
         if valid and not same and self._n_same >= 0:
             self._mean_run += d.freeze_alpha * (run - self._mean_run)
+            # Within its bound (a mean of runs of at most run_max).
+            self._mean_run = min(max(self._mean_run, -float(d.run_max)), float(d.run_max))
         fresh = valid and not frozen
         # The acquisition window after init: the host says the camera is back; an indenter
         # still moving fast after a latch is caught only by an observer that follows it, so
@@ -678,7 +680,7 @@ class ReferenceController:
                                     or (close and big))
         use = near or reseed
         blind_before = self._n_coast  # samples without a used reading before this one
-        n_coast = 0 if use else min(self._n_coast + 1, d.latch_n + 1)
+        n_coast = 0 if use else min(self._n_coast + 1, d.latch_n + 1)  # saturates
         # Readings in a row that jump from the one before; the max_rejected-th latches.
         jumped = valid and not consistent
         bad_limit = jumped and self._n_bad >= d.max_rejected - 1
@@ -706,6 +708,7 @@ class ReferenceController:
         if off:
             ramp = min(self._n_safe, d.retract_ramp_n) * (1.0 / d.retract_ramp_n)
             i = self._i_hold + (-d.i_retract - self._i_hold) * ramp
+            i = min(max(i, -d.i_max), d.i_max)  # a convex combination: never binds
             # No oocyte held back (the ES-LKF's force on it below F_free): nothing can throw
             # the indenter out, and the unstable spring is quick; the ramp ends at once.
             self._n_safe = d.retract_ramp_n if free else min(self._n_safe + 1, d.retract_ramp_n)

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 4de46f0290518c54a2d07785cc334a15f27e850dbcb15bf6a6e09a812fcad532
+ * design.json SHA-256: 4754fc9fd8d8bc08ed3e80b4b6aafd0e99422c44f1ff57a965e2dbc14f471f80
  * Real type: double
  *
  * Parameters (SI units):
@@ -75,7 +75,7 @@
 #include "virco.h"
 
 /* Parameter table of the numeric core, printed to round-trip exactly in double. */
-static const virco_real_t virco_p[100] = {
+static const virco_real_t virco_p[101] = {
     0.5298046039070504, /* [0] Ad_00: discrete observer matrix on the scaled state, row 0 column 0 */
     0.10349087955825231, /* [1] Ad_01: discrete observer matrix on the scaled state, row 0 column 1 */
     0.008044567305108738, /* [2] Ad_02: discrete observer matrix on the scaled state, row 0 column 2 */
@@ -124,58 +124,59 @@ static const virco_real_t virco_p[100] = {
     0.125, /* [45] freeze_alpha: weight of the newest interval in the running mean */
     -0.03188775510204082, /* [46] reseed_z3: change of zs2 per change of zs0 that keeps I_hat (bumpless re-seed) */
     130.0, /* [47] freeze_probe_n: run of identical readings, probed from freeze_min_run on, judged frozen: freeze_min_run/Ts + freeze_probe_move/(freeze_probe_speed Ts) [samples] */
-    1.5, /* [48] freeze_quiet_n: mean interval between changes from which the camera is quiet [samples] */
-    0.3, /* [49] freeze_ref_move_s: the law's reference moved this far (the probe aside) since the reading last changed judges a run at least freeze_min_run long frozen [µm] */
-    0.005, /* [50] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
-    -0.05, /* [51] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */
-    0.05, /* [52] hold_beta: weight per sample of the newest current in the hold current, Ts/hold_tau */
-    20.0, /* [53] hold_n: samples after which the newest current is the whole hold current, hold_tau/Ts */
-    0.1, /* [54] reacquire_step_s: largest step of the governed reference per sample, reacquire_speed*Ts [µm] */
-    0.0033333333333333335, /* [55] reacquire_rate: fraction of the way to the host's reference per sample, Ts/reacquire_tau */
-    30.000000000000004, /* [56] reacquire_lead_s: while re-acquiring the governed reference stays within reacquire_lead of the estimate [µm] */
-    0.005000000000000001, /* [57] freeze_probe_step_s: step away from the oocyte per sample of the probe of a long run of identical readings with no oocyte held back, freeze_probe_speed*Ts [µm] */
-    -1000.0000000000001, /* [58] view_lo_s: lower edge of the field of view, (x_min - x_u)/x_scale [µm] */
-    1000.0000000000001, /* [59] view_hi_s: upper edge of the field of view, (x_max - x_u)/x_scale [µm] */
-    2000.0000000000002, /* [60] view_width_s: width of the field of view, the re-acquisition offset's bound [µm] */
-    14285.714285714286, /* [61] zs_bound_1: bound of |zs1|: the speed that crosses the field of view in one sample */
-    102040.81632653062, /* [62] zs_bound_2: bound of |zs2|: the acceleration that reaches that speed in one sample */
-    728862.973760933, /* [63] zs_bound_3: bound of |zs3|: the acceleration's rate that reaches it in one sample */
-    34587.26680408524, /* [64] es_bound_1: bound of |es1|: the speed that crosses the field of view in one sample */
-    598139.5124884882, /* [65] es_bound_2: bound of |es2|: the mass times the acceleration bound */
-    10344005.452252407, /* [66] es_bound_3: bound of |es3|: the mass times the acceleration's rate bound */
-    -0.7476743906106103, /* [67] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
-    20.0, /* [68] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
-    0.5349922439811376, /* [69] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
-    7.0, /* [70] brake_s: limit_brake times the GeLESO's speed per zs2 over x_scale: the brake's distance per unit of zs2 [um] */
-    -1000.0000000000001, /* [71] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
-    -18.691859765265256, /* [72] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
-    2.0, /* [73] limit_hyst_s: limit_hysteresis*F_max/(K_limit x_scale): LIMITED is released once the reference is this far below the cap [um] */
-    -14.953487812212204, /* [74] release_s: es3 below which LIMITED is released: a force of (1/2 - limit_hysteresis) F_max on the oocyte */
-    1.0000610019259515, /* [75] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
-    0.05756217919328537, /* [76] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
-    0.0016667802478019886, /* [77] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
-    3.2151400296434676e-05, /* [78] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
-    -0.1540005279346065, /* [79] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
-    0.0021066987069148333, /* [80] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
-    0.9909525500191105, /* [81] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
-    0.05756217919328537, /* [82] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
-    0.0016667802478019886, /* [83] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
-    -0.1806151254854094, /* [84] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
-    1.0, /* [85] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
-    0.057824748377162095, /* [86] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
-    -0.1475933609717008, /* [87] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
-    1.0, /* [88] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
-    -0.053813204739336616, /* [89] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
-    1.0, /* [90] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
-    -0.14376358690852714, /* [91] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
-    0.023241796097965922, /* [92] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
-    0.1540005279346065, /* [93] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
-    0.802654359222914, /* [94] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
-    0.1806151254854094, /* [95] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
-    0.1475933609717008, /* [96] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
-    0.053813204739336616, /* [97] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
-    0.14376358690852714, /* [98] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
-    2.6749612199056882e-08 /* [99] F_scale_e: ES-LKF force per scaled state es3 [N] */
+    406.0, /* [48] run_mean_max: bound of the mean interval between changing readings: run_max [samples] */
+    1.5, /* [49] freeze_quiet_n: mean interval between changes from which the camera is quiet [samples] */
+    0.3, /* [50] freeze_ref_move_s: the law's reference moved this far (the probe aside) since the reading last changed judges a run at least freeze_min_run long frozen [µm] */
+    0.005, /* [51] inv_retract_ramp_n: 1/retract_ramp_n, the ramp's step */
+    -0.05, /* [52] i_retract_end: current at the end of the safe state's ramp, -i_retract [A] */
+    0.05, /* [53] hold_beta: weight per sample of the newest current in the hold current, Ts/hold_tau */
+    20.0, /* [54] hold_n: samples after which the newest current is the whole hold current, hold_tau/Ts */
+    0.1, /* [55] reacquire_step_s: largest step of the governed reference per sample, reacquire_speed*Ts [µm] */
+    0.0033333333333333335, /* [56] reacquire_rate: fraction of the way to the host's reference per sample, Ts/reacquire_tau */
+    30.000000000000004, /* [57] reacquire_lead_s: while re-acquiring the governed reference stays within reacquire_lead of the estimate [µm] */
+    0.005000000000000001, /* [58] freeze_probe_step_s: step away from the oocyte per sample of the probe of a long run of identical readings with no oocyte held back, freeze_probe_speed*Ts [µm] */
+    -1000.0000000000001, /* [59] view_lo_s: lower edge of the field of view, (x_min - x_u)/x_scale [µm] */
+    1000.0000000000001, /* [60] view_hi_s: upper edge of the field of view, (x_max - x_u)/x_scale [µm] */
+    2000.0000000000002, /* [61] view_width_s: width of the field of view, the re-acquisition offset's bound [µm] */
+    14285.714285714286, /* [62] zs_bound_1: bound of |zs1|: the speed that crosses the field of view in one sample */
+    102040.81632653062, /* [63] zs_bound_2: bound of |zs2|: the acceleration that reaches that speed in one sample */
+    728862.973760933, /* [64] zs_bound_3: bound of |zs3|: the acceleration's rate that reaches it in one sample */
+    34587.26680408524, /* [65] es_bound_1: bound of |es1|: the speed that crosses the field of view in one sample */
+    598139.5124884882, /* [66] es_bound_2: bound of |es2|: the mass times the acceleration bound */
+    10344005.452252407, /* [67] es_bound_3: bound of |es3|: the mass times the acceleration's rate bound */
+    -0.7476743906106103, /* [68] free_s: es3 below which the safe state ramps: a force of F_free on the oocyte */
+    20.0, /* [69] cap_a: F_max/(K_limit x_scale): the cap's headroom at zero force [um] */
+    0.5349922439811376, /* [70] cap_b: ES-LKF force per es3 over K_limit x_scale [um] */
+    7.0, /* [71] brake_s: limit_brake times the GeLESO's speed per zs2 over x_scale: the brake's distance per unit of zs2 [um] */
+    -1000.0000000000001, /* [72] dx_min: (x_min - x_u)/x_scale: the capped reference stays in the field of view [um] */
+    -18.691859765265256, /* [73] arm_s: es3 at which the limit arms: a force of F_max/2 on the oocyte */
+    2.0, /* [74] limit_hyst_s: limit_hysteresis*F_max/(K_limit x_scale): LIMITED is released once the reference is this far below the cap [um] */
+    -14.953487812212204, /* [75] release_s: es3 below which LIMITED is released: a force of (1/2 - limit_hysteresis) F_max on the oocyte */
+    1.0000610019259515, /* [76] Ae_00: ES-LKF predictor matrix on the scaled state, row 0 column 0 */
+    0.05756217919328537, /* [77] Ae_01: ES-LKF predictor matrix on the scaled state, row 0 column 1 */
+    0.0016667802478019886, /* [78] Ae_02: ES-LKF predictor matrix on the scaled state, row 0 column 2 */
+    3.2151400296434676e-05, /* [79] Ae_03: ES-LKF predictor matrix on the scaled state, row 0 column 3 */
+    -0.1540005279346065, /* [80] Ae_04: ES-LKF predictor matrix on the scaled state, row 0 column 4 */
+    0.0021066987069148333, /* [81] Ae_10: ES-LKF predictor matrix on the scaled state, row 1 column 0 */
+    0.9909525500191105, /* [82] Ae_11: ES-LKF predictor matrix on the scaled state, row 1 column 1 */
+    0.05756217919328537, /* [83] Ae_12: ES-LKF predictor matrix on the scaled state, row 1 column 2 */
+    0.0016667802478019886, /* [84] Ae_13: ES-LKF predictor matrix on the scaled state, row 1 column 3 */
+    -0.1806151254854094, /* [85] Ae_14: ES-LKF predictor matrix on the scaled state, row 1 column 4 */
+    1.0, /* [86] Ae_22: ES-LKF predictor matrix on the scaled state, row 2 column 2 */
+    0.057824748377162095, /* [87] Ae_23: ES-LKF predictor matrix on the scaled state, row 2 column 3 */
+    -0.1475933609717008, /* [88] Ae_24: ES-LKF predictor matrix on the scaled state, row 2 column 4 */
+    1.0, /* [89] Ae_33: ES-LKF predictor matrix on the scaled state, row 3 column 3 */
+    -0.053813204739336616, /* [90] Ae_34: ES-LKF predictor matrix on the scaled state, row 3 column 4 */
+    1.0, /* [91] Ae_40: ES-LKF predictor matrix on the scaled state, row 4 column 0 */
+    -0.14376358690852714, /* [92] Ae_44: ES-LKF predictor matrix on the scaled state, row 4 column 4 */
+    0.023241796097965922, /* [93] Be_00: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 0 */
+    0.1540005279346065, /* [94] Be_01: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 0 column 1 */
+    0.802654359222914, /* [95] Be_10: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 0 */
+    0.1806151254854094, /* [96] Be_11: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 1 column 1 */
+    0.1475933609717008, /* [97] Be_21: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 2 column 1 */
+    0.053813204739336616, /* [98] Be_31: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 3 column 1 */
+    0.14376358690852714, /* [99] Be_41: ES-LKF input matrix, input [i, (x^m - x_u)/x_scale], row 4 column 1 */
+    2.6749612199056882e-08 /* [100] F_scale_e: ES-LKF force per scaled state es3 [N] */
 };
 
 /* Integer table of the numeric core: the limits of the counts. */
@@ -198,7 +199,7 @@ static const int32_t virco_ip[11] = {
  * codegen/sx_printer.py: truth values as int, if_else as one select, literals in double,
  * every output stored after every input is read (so the state is updated in place), the
  * integer state and the status word computed as int and stored as int32_t to ires. */
-/* virco_core_step: (xs[17], ns[8] (integer, iarg[0]), x_meas[1], x_ref[1], p[100], ip[11] (integer, iarg[1])) -> (i[1], ns_next[8] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[12]): the 607 SX instructions
+/* virco_core_step: (xs[17], ns[8] (integer, iarg[0]), x_meas[1], x_ref[1], p[101], ip[11] (integer, iarg[1])) -> (i[1], ns_next[8] (integer, ires[0]), status[1] (integer, ires[1]), flags[1] (integer, ires[2]), xs_next[12]): the 618 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -215,28 +216,28 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_41 = arg[3][41];
   const virco_real_t xs_7 = arg[0][7];
   const virco_real_t p_42 = arg[3][42];
-  const virco_real_t p_48 = arg[3][48];
   const virco_real_t p_49 = arg[3][49];
+  const virco_real_t p_50 = arg[3][50];
   const virco_real_t xs_14 = arg[0][14];
-  const virco_real_t p_72 = arg[3][72];
+  const virco_real_t p_73 = arg[3][73];
   const virco_real_t xs_0 = arg[0][0];
-  const virco_real_t p_68 = arg[3][68];
   const virco_real_t p_69 = arg[3][69];
+  const virco_real_t p_70 = arg[3][70];
   const int32_t ip_10 = iarg[1][10];
   const int32_t ns_6 = iarg[0][6];
   const virco_real_t x_ref_0 = arg[2][0];
   const int32_t ns_1 = iarg[0][1];
   const virco_real_t xs_5 = arg[0][5];
   const virco_real_t xs_10 = arg[0][10];
-  const virco_real_t p_71 = arg[3][71];
+  const virco_real_t p_72 = arg[3][72];
   const virco_real_t xs_11 = arg[0][11];
-  const virco_real_t p_67 = arg[3][67];
-  const virco_real_t p_57 = arg[3][57];
+  const virco_real_t p_68 = arg[3][68];
+  const virco_real_t p_58 = arg[3][58];
   const virco_real_t p_47 = arg[3][47];
   const virco_real_t p_44 = arg[3][44];
   const virco_real_t p_29 = arg[3][29];
   const virco_real_t p_27 = arg[3][27];
-  const virco_real_t p_70 = arg[3][70];
+  const virco_real_t p_71 = arg[3][71];
   const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_28 = arg[3][28];
   const virco_real_t xs_4 = arg[0][4];
@@ -253,16 +254,16 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const int32_t ns_3 = iarg[0][3];
   const int32_t ip_3 = iarg[1][3];
   const virco_real_t xs_8 = arg[0][8];
-  const virco_real_t p_51 = arg[3][51];
+  const virco_real_t p_52 = arg[3][52];
   const int32_t ip_9 = iarg[1][9];
   const int32_t ns_5 = iarg[0][5];
-  const virco_real_t p_50 = arg[3][50];
+  const virco_real_t p_51 = arg[3][51];
   const int32_t ip_7 = iarg[1][7];
   const int32_t ip_1 = iarg[1][1];
-  const virco_real_t p_54 = arg[3][54];
+  const virco_real_t p_55 = arg[3][55];
   const int32_t ns_7 = iarg[0][7];
+  const virco_real_t p_75 = arg[3][75];
   const virco_real_t p_74 = arg[3][74];
-  const virco_real_t p_73 = arg[3][73];
   const virco_real_t p_0 = arg[3][0];
   const virco_real_t p_1 = arg[3][1];
   const virco_real_t p_2 = arg[3][2];
@@ -292,9 +293,9 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t p_39 = arg[3][39];
   const virco_real_t p_30 = arg[3][30];
   const virco_real_t p_45 = arg[3][45];
-  const virco_real_t p_52 = arg[3][52];
   const virco_real_t p_53 = arg[3][53];
-  const virco_real_t p_55 = arg[3][55];
+  const virco_real_t p_54 = arg[3][54];
+  const virco_real_t p_56 = arg[3][56];
   const virco_real_t t27 = (xs_7 < p_42) ? xs_7 : p_42;
   const int t57 = (p_35 <= x_ref_0) && (x_ref_0 <= p_36);
   const int t59 = 0 < ns_1;
@@ -304,19 +305,19 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const int t53 = 0 < ns_6;
   const int t50 = ip_10 <= ns_6;
   const virco_real_t t76 = t50 ? xs_0 : (t53 ? (t68 + xs_10) : t68);
-  const virco_real_t t44 = xs_0 + p_68;
-  const virco_real_t t46 = p_69 * xs_14;
+  const virco_real_t t44 = xs_0 + p_69;
+  const virco_real_t t46 = p_70 * xs_14;
   const virco_real_t t47 = t44 + t46;
-  const int t41 = xs_14 <= p_72;
+  const int t41 = xs_14 <= p_73;
   const int t78 = t41 && (t47 < t76);
-  const virco_real_t t88 = t78 ? ((t47 < p_71) ? p_71 : t47) : t76;
-  const int t97 = p_67 < xs_14;
+  const virco_real_t t88 = t78 ? ((t47 < p_72) ? p_72 : t47) : t76;
+  const int t97 = p_68 < xs_14;
   const virco_real_t t31 = ((virco_real_t)ns_0) + 1.0;
   const virco_real_t t101 = t31 - p_40;
-  const virco_real_t t103 = (t97 && (p_40 < t31)) ? (p_57 * t101) : 0.0;
-  const virco_real_t t119 = p_70 * xs_1;
+  const virco_real_t t103 = (t97 && (p_40 < t31)) ? (p_58 * t101) : 0.0;
+  const virco_real_t t119 = p_71 * xs_1;
   const virco_real_t t120 = t47 - t119;
-  const virco_real_t t131 = (t41 && (t120 < t76)) ? ((t120 < p_71) ? p_71 : t120) : t76;
+  const virco_real_t t131 = (t41 && (t120 < t76)) ? ((t120 < p_72) ? p_72 : t120) : t76;
   const virco_real_t t132 = p_27 * t131;
   const virco_real_t t135 = p_28 * xs_4;
   const virco_real_t t136 = t132 + t135;
@@ -338,6 +339,10 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const int t196 = t188 ? (ip_2 <= ns_2) : (ip_2 <= 0);
   const int t229 = ip_9 <= ns_5;
   const virco_real_t t233 = t229 ? ((virco_real_t)ip_9) : ((virco_real_t)ns_5);
+  const virco_real_t t226 = p_52 - xs_8;
+  const virco_real_t t235 = t233 * p_51;
+  const virco_real_t t236 = t226 * t235;
+  const virco_real_t t237 = xs_8 + t236;
   const int t15 = t8 && (t12 == xs_6);
   const int t18 = ip_6 <= ns_0;
   const virco_real_t t28 = p_41 * t27;
@@ -348,7 +353,7 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const virco_real_t t104 = t90 - t103;
   const virco_real_t t106 = -t104;
   const virco_real_t t155 = t153 - xs_9;
-  const int t160 = t15 && ((t18 || ((t29 <= t31) && (xs_7 < p_48))) || ((((t37 && ((p_49 < t90) || (p_49 < t92))) && ((p_49 < t104) || (p_49 < t106))) || ((p_47 <= t31) && t97)) || (t37 && (p_44 < t155))));
+  const int t160 = t15 && ((t18 || ((t29 <= t31) && (xs_7 < p_49))) || ((((t37 && ((p_50 < t90) || (p_50 < t92))) && ((p_50 < t104) || (p_50 < t106))) || ((p_47 <= t31) && t97)) || (t37 && (p_44 < t155))));
   const int t162 = t8 && (!t160);
   const virco_real_t t164 = t12 - xs_0;
   const virco_real_t t168 = -t164;
@@ -361,161 +366,158 @@ static int virco_core_step(const virco_real_t **arg, virco_real_t **res, const i
   const int t215 = ip_5 <= ns_3;
   const int t218 = (0 < ns_4) || ((t203 && (((ip_0 <= ns_1) && (!t162)) || (ip_4 <= ns_1))) || ((t8 && t193) && t215));
   const int t223 = (t218 || t18) || (t203 && (ip_3 <= ns_1));
-  const virco_real_t t226 = p_51 - xs_8;
-  const virco_real_t t235 = t233 * p_50;
-  const virco_real_t t236 = t226 * t235;
-  const virco_real_t t241 = t223 ? (xs_8 + t236) : t153;
-  const virco_real_t t306 = t50 ? (xs_0 - t68) : xs_10;
-  const virco_real_t t378 = t179 ? t12 : xs_0;
-  const virco_real_t t362 = p_0 * xs_0;
-  const virco_real_t t364 = p_1 * xs_1;
-  const virco_real_t t365 = t362 + t364;
-  const virco_real_t t367 = p_2 * xs_2;
-  const virco_real_t t368 = t365 + t367;
-  const virco_real_t t371 = p_3 * xs_3;
-  const virco_real_t t372 = t368 + t371;
-  const virco_real_t t374 = p_16 * t241;
-  const virco_real_t t379 = p_17 * t378;
-  const virco_real_t t380 = t374 + t379;
-  const virco_real_t t381 = t372 + t380;
-  const virco_real_t t383 = t201 ? t12 : t381;
-  const virco_real_t t402 = p_8 * xs_0;
-  const virco_real_t t404 = p_9 * xs_1;
-  const virco_real_t t405 = t402 + t404;
-  const virco_real_t t407 = p_10 * xs_2;
-  const virco_real_t t408 = t405 + t407;
-  const virco_real_t t410 = p_11 * xs_3;
-  const virco_real_t t411 = t408 + t410;
-  const virco_real_t t413 = p_20 * t241;
-  const virco_real_t t415 = p_21 * t378;
-  const virco_real_t t416 = t413 + t415;
-  const virco_real_t t417 = t411 + t416;
-  const virco_real_t t419 = t12 - t381;
-  const virco_real_t t420 = p_46 * t419;
-  const virco_real_t t424 = t201 ? (t417 + t420) : t417;
-  const virco_real_t t426 = p_12 * xs_0;
-  const virco_real_t t428 = p_13 * xs_1;
-  const virco_real_t t429 = t426 + t428;
-  const virco_real_t t431 = p_14 * xs_2;
-  const virco_real_t t432 = t429 + t431;
-  const virco_real_t t434 = p_15 * xs_3;
-  const virco_real_t t435 = t432 + t434;
-  const virco_real_t t437 = p_22 * t241;
-  const virco_real_t t439 = p_23 * t378;
-  const virco_real_t t440 = t437 + t439;
-  const virco_real_t t442 = t179 ? (t435 + t440) : 0.0;
-  const virco_real_t t443 = t131 - xs_0;
-  const virco_real_t t452 = p_30 * t443;
-  const virco_real_t t453 = xs_4 + t452;
-  const virco_real_t t457 = -p_39;
-  const int t239 = !t223;
-  const int t333 = t239 && (t143 || t147);
-  const virco_real_t t444 = t443 * t142;
-  const virco_real_t t466 = (t223 || (t333 && (0.0 < t444))) ? xs_4 : ((p_39 < t453) ? p_39 : ((t453 < t457) ? t457 : t453));
-  const virco_real_t t469 = t8 ? t12 : xs_6;
-  const int t471 = t8 && (!t15);
-  const int t473 = t471 && (0 <= ns_0);
-  const virco_real_t t475 = t31 - xs_7;
-  const virco_real_t t476 = p_45 * t475;
-  const virco_real_t t481 = t473 ? (xs_7 + t476) : xs_7;
-  const virco_real_t t489 = (t31 < p_53) ? t31 : p_53;
-  const virco_real_t t490 = p_52 * t489;
-  const virco_real_t t491 = t241 - xs_8;
-  const virco_real_t t492 = t490 * t491;
-  const virco_real_t t497 = (t473 && t239) ? (xs_8 + t492) : xs_8;
-  const virco_real_t t501 = t471 ? t241 : xs_9;
-  const virco_real_t t504 = t383 - t68;
-  const virco_real_t t511 = ((((virco_real_t)ns_0) < p_40) || (!t53)) ? t504 : t306;
-  const virco_real_t t515 = t306 * p_55;
-  const virco_real_t t519 = -p_54;
-  const virco_real_t t526 = (p_54 < t515) ? p_54 : ((t515 < t519) ? t519 : t515);
-  const int t295 = ((t15 && t37) && t239) && t97;
-  const virco_real_t t533 = t201 ? (t12 - t68) : (t223 ? t504 : (t295 ? (t511 - p_57) : (t306 - t526)));
-  const virco_real_t t536 = t53 ? t306 : 0.0;
-  const int t291 = !t201;
-  const virco_real_t t537 = t533 - t536;
-  const virco_real_t t544 = t471 ? t88 : ((t295 && t291) ? (xs_11 + t537) : xs_11);
-  res[0][0] = t241;
+  const virco_real_t t251 = t223 ? ((p_29 < t237) ? p_29 : ((t237 < t146) ? t146 : t237)) : t153;
+  const virco_real_t t316 = t50 ? (xs_0 - t68) : xs_10;
+  const virco_real_t t388 = t179 ? t12 : xs_0;
+  const virco_real_t t372 = p_0 * xs_0;
+  const virco_real_t t374 = p_1 * xs_1;
+  const virco_real_t t375 = t372 + t374;
+  const virco_real_t t377 = p_2 * xs_2;
+  const virco_real_t t378 = t375 + t377;
+  const virco_real_t t381 = p_3 * xs_3;
+  const virco_real_t t382 = t378 + t381;
+  const virco_real_t t384 = p_16 * t251;
+  const virco_real_t t389 = p_17 * t388;
+  const virco_real_t t390 = t384 + t389;
+  const virco_real_t t391 = t382 + t390;
+  const virco_real_t t393 = t201 ? t12 : t391;
+  const virco_real_t t412 = p_8 * xs_0;
+  const virco_real_t t414 = p_9 * xs_1;
+  const virco_real_t t415 = t412 + t414;
+  const virco_real_t t417 = p_10 * xs_2;
+  const virco_real_t t418 = t415 + t417;
+  const virco_real_t t420 = p_11 * xs_3;
+  const virco_real_t t421 = t418 + t420;
+  const virco_real_t t423 = p_20 * t251;
+  const virco_real_t t425 = p_21 * t388;
+  const virco_real_t t426 = t423 + t425;
+  const virco_real_t t427 = t421 + t426;
+  const virco_real_t t429 = t12 - t391;
+  const virco_real_t t430 = p_46 * t429;
+  const virco_real_t t434 = t201 ? (t427 + t430) : t427;
+  const virco_real_t t436 = p_12 * xs_0;
+  const virco_real_t t438 = p_13 * xs_1;
+  const virco_real_t t439 = t436 + t438;
+  const virco_real_t t441 = p_14 * xs_2;
+  const virco_real_t t442 = t439 + t441;
+  const virco_real_t t444 = p_15 * xs_3;
+  const virco_real_t t445 = t442 + t444;
+  const virco_real_t t447 = p_22 * t251;
+  const virco_real_t t449 = p_23 * t388;
+  const virco_real_t t450 = t447 + t449;
+  const virco_real_t t452 = t179 ? (t445 + t450) : 0.0;
+  const virco_real_t t453 = t131 - xs_0;
+  const virco_real_t t462 = p_30 * t453;
+  const virco_real_t t463 = xs_4 + t462;
+  const virco_real_t t467 = -p_39;
+  const int t249 = !t223;
+  const int t343 = t249 && (t143 || t147);
+  const virco_real_t t454 = t453 * t142;
+  const virco_real_t t476 = (t223 || (t343 && (0.0 < t454))) ? xs_4 : ((p_39 < t463) ? p_39 : ((t463 < t467) ? t467 : t463));
+  const virco_real_t t479 = t8 ? t12 : xs_6;
+  const int t481 = t8 && (!t15);
+  const int t483 = t481 && (0 <= ns_0);
+  const virco_real_t t485 = t31 - xs_7;
+  const virco_real_t t486 = p_45 * t485;
+  const virco_real_t t491 = t483 ? (xs_7 + t486) : xs_7;
+  const virco_real_t t499 = (t31 < p_54) ? t31 : p_54;
+  const virco_real_t t500 = p_53 * t499;
+  const virco_real_t t501 = t251 - xs_8;
+  const virco_real_t t502 = t500 * t501;
+  const virco_real_t t507 = (t483 && t249) ? (xs_8 + t502) : xs_8;
+  const virco_real_t t511 = t481 ? t251 : xs_9;
+  const virco_real_t t514 = t393 - t68;
+  const virco_real_t t521 = ((((virco_real_t)ns_0) < p_40) || (!t53)) ? t514 : t316;
+  const virco_real_t t525 = t316 * p_56;
+  const virco_real_t t529 = -p_55;
+  const virco_real_t t536 = (p_55 < t525) ? p_55 : ((t525 < t529) ? t529 : t525);
+  const int t305 = ((t15 && t37) && t249) && t97;
+  const virco_real_t t543 = t201 ? (t12 - t68) : (t223 ? t514 : (t305 ? (t521 - p_58) : (t316 - t536)));
+  const virco_real_t t546 = t53 ? t316 : 0.0;
+  const int t301 = !t201;
+  const virco_real_t t547 = t543 - t546;
+  const virco_real_t t554 = t481 ? t88 : ((t305 && t301) ? (xs_11 + t547) : xs_11);
+  res[0][0] = t251;
   const int i31 = ns_0 + 1;
-  const int i248 = (ip_7 <= ns_0) ? ip_7 : i31;
-  const int i250 = t160 ? ip_6 : i248;
-  const int i251 = t15 ? i250 : 0;
-  const int i255 = t8 ? i251 : ns_0;
-  ires[0][0] = (int32_t)(i255);
-  const int i259 = ns_1 + 1;
-  const int i261 = (ip_4 < ns_1) ? ns_1 : i259;
-  const int i262 = t203 ? i261 : 0;
-  ires[0][1] = (int32_t)(i262);
-  const int i267 = ns_2 + 1;
-  const int i269 = (ip_1 <= ns_2) ? ip_1 : i267;
-  const int i272 = t188 ? i269 : 1;
-  const int i273 = t162 ? i272 : 0;
-  ires[0][2] = (int32_t)(i273);
-  const int i276 = ns_3 + 1;
-  const int i278 = t215 ? ns_3 : i276;
-  const int i279 = t193 ? i278 : 0;
-  const int i282 = t8 ? i279 : ns_3;
-  ires[0][3] = (int32_t)(i282);
-  const int i283 = t218 ? 1 : 0;
-  ires[0][4] = (int32_t)(i283);
-  const int i287 = ns_5 + 1;
-  const int i289 = (t97 || t229) ? ip_9 : i287;
-  const int i290 = t223 ? i289 : 0;
-  ires[0][5] = (int32_t)(i290);
-  const virco_real_t t309 = -t306;
-  const int i300 = ns_6 - 1;
-  const int i314 = (t53 && (!((t306 <= p_54) && (t309 <= p_54)))) ? 1 : 0;
-  const int i316 = (2 < ns_6) ? i300 : i314;
-  const int i320 = ((t291 && t239) && (!t295)) ? i316 : 1;
-  ires[0][6] = (int32_t)(i320);
-  const virco_real_t t327 = t47 - p_73;
-  const int t330 = t78 || (((0 < ns_7) && (xs_14 <= p_74)) && (t327 < t76));
-  const int i331 = t330 ? 1 : 0;
-  ires[0][7] = (int32_t)(i331);
-  const int i334 = t333 ? 1 : 0;
-  const int i335 = t203 ? 2 : 0;
-  const int i336 = i334 + i335;
-  const int i339 = (!t57) ? 4 : 0;
-  const int i340 = i336 + i339;
-  const int i342 = t218 ? 8 : 0;
-  const int i343 = i340 + i342;
-  const int i345 = t160 ? 16 : 0;
-  const int i346 = i343 + i345;
-  const int i348 = t201 ? 32 : 0;
-  const int i349 = i346 + i348;
-  const int i352 = (t330 && t239) ? 64 : 0;
-  const int i353 = i349 + i352;
-  ires[1][0] = (int32_t)(i353);
-  const int i357 = t201 ? -1 : 0;
-  const int i359 = t179 ? 1 : i357;
-  ires[2][0] = (int32_t)(i359);
-  res[1][0] = t383;
-  const virco_real_t t385 = p_4 * xs_0;
-  const virco_real_t t387 = p_5 * xs_1;
-  const virco_real_t t388 = t385 + t387;
-  const virco_real_t t390 = p_6 * xs_2;
-  const virco_real_t t391 = t388 + t390;
-  const virco_real_t t393 = p_7 * xs_3;
-  const virco_real_t t394 = t391 + t393;
-  const virco_real_t t396 = p_18 * t241;
-  const virco_real_t t398 = p_19 * t378;
-  const virco_real_t t399 = t396 + t398;
-  const virco_real_t t400 = t394 + t399;
-  res[1][1] = t400;
-  res[1][2] = t424;
-  res[1][3] = t442;
-  res[1][4] = t466;
+  const int i258 = (ip_7 <= ns_0) ? ip_7 : i31;
+  const int i260 = t160 ? ip_6 : i258;
+  const int i261 = t15 ? i260 : 0;
+  const int i265 = t8 ? i261 : ns_0;
+  ires[0][0] = (int32_t)(i265);
+  const int i270 = (ip_4 < ns_1) ? ip_4 : ns_1;
+  const int i271 = i270 + 1;
+  const int i272 = t203 ? i271 : 0;
+  ires[0][1] = (int32_t)(i272);
+  const int i277 = ns_2 + 1;
+  const int i279 = (ip_1 <= ns_2) ? ip_1 : i277;
+  const int i282 = t188 ? i279 : 1;
+  const int i283 = t162 ? i282 : 0;
+  ires[0][2] = (int32_t)(i283);
+  const int i286 = ns_3 + 1;
+  const int i288 = t215 ? ns_3 : i286;
+  const int i289 = t193 ? i288 : 0;
+  const int i292 = t8 ? i289 : ns_3;
+  ires[0][3] = (int32_t)(i292);
+  const int i293 = t218 ? 1 : 0;
+  ires[0][4] = (int32_t)(i293);
+  const int i297 = ns_5 + 1;
+  const int i299 = (t97 || t229) ? ip_9 : i297;
+  const int i300 = t223 ? i299 : 0;
+  ires[0][5] = (int32_t)(i300);
+  const virco_real_t t319 = -t316;
+  const int i310 = ns_6 - 1;
+  const int i324 = (t53 && (!((t316 <= p_55) && (t319 <= p_55)))) ? 1 : 0;
+  const int i326 = (2 < ns_6) ? i310 : i324;
+  const int i330 = ((t301 && t249) && (!t305)) ? i326 : 1;
+  ires[0][6] = (int32_t)(i330);
+  const virco_real_t t337 = t47 - p_74;
+  const int t340 = t78 || (((0 < ns_7) && (xs_14 <= p_75)) && (t337 < t76));
+  const int i341 = t340 ? 1 : 0;
+  ires[0][7] = (int32_t)(i341);
+  const int i344 = t343 ? 1 : 0;
+  const int i345 = t203 ? 2 : 0;
+  const int i346 = i344 + i345;
+  const int i349 = (!t57) ? 4 : 0;
+  const int i350 = i346 + i349;
+  const int i352 = t218 ? 8 : 0;
+  const int i353 = i350 + i352;
+  const int i355 = t160 ? 16 : 0;
+  const int i356 = i353 + i355;
+  const int i358 = t201 ? 32 : 0;
+  const int i359 = i356 + i358;
+  const int i362 = (t340 && t249) ? 64 : 0;
+  const int i363 = i359 + i362;
+  ires[1][0] = (int32_t)(i363);
+  const int i367 = t201 ? -1 : 0;
+  const int i369 = t179 ? 1 : i367;
+  ires[2][0] = (int32_t)(i369);
+  res[1][0] = t393;
+  const virco_real_t t395 = p_4 * xs_0;
+  const virco_real_t t397 = p_5 * xs_1;
+  const virco_real_t t398 = t395 + t397;
+  const virco_real_t t400 = p_6 * xs_2;
+  const virco_real_t t401 = t398 + t400;
+  const virco_real_t t403 = p_7 * xs_3;
+  const virco_real_t t404 = t401 + t403;
+  const virco_real_t t406 = p_18 * t251;
+  const virco_real_t t408 = p_19 * t388;
+  const virco_real_t t409 = t406 + t408;
+  const virco_real_t t410 = t404 + t409;
+  res[1][1] = t410;
+  res[1][2] = t434;
+  res[1][3] = t452;
+  res[1][4] = t476;
   res[1][5] = t68;
-  res[1][6] = t469;
-  res[1][7] = t481;
-  res[1][8] = t497;
-  res[1][9] = t501;
-  res[1][10] = t533;
-  res[1][11] = t544;
+  res[1][6] = t479;
+  res[1][7] = t491;
+  res[1][8] = t507;
+  res[1][9] = t511;
+  res[1][10] = t543;
+  res[1][11] = t554;
   return 0;
 }
 
-/* virco_core_init: (x_meas[1], p[100], ip[11] (integer, iarg[0])) -> (xs[17], ns[8] (integer, ires[0]), status[1] (integer, ires[1])): the 47 SX instructions
+/* virco_core_init: (x_meas[1], p[101], ip[11] (integer, iarg[0])) -> (xs[17], ns[8] (integer, ires[0]), status[1] (integer, ires[1])): the 47 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -562,7 +564,7 @@ static int virco_core_init(const virco_real_t **arg, virco_real_t **res, const i
   return 0;
 }
 
-/* virco_core_estimates: (xs[17], p[100]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
+/* virco_core_estimates: (xs[17], p[101]) -> (I_hat[1], x_hat[1], F_hat[1], F_eslkf[1]): the 27 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -578,7 +580,7 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t p_33 = arg[1][33];
   const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_34 = arg[1][34];
-  const virco_real_t p_99 = arg[1][99];
+  const virco_real_t p_100 = arg[1][100];
   const virco_real_t xs_14 = arg[0][14];
   const virco_real_t t3 = p_27 * xs_0;
   const virco_real_t t6 = p_31 * xs_2;
@@ -593,110 +595,110 @@ static int virco_core_estimates(const virco_real_t **arg, virco_real_t **res, co
   const virco_real_t t19 = p_34 * xs_2;
   const virco_real_t t20 = t17 + t19;
   res[2][0] = t20;
-  const virco_real_t t23 = p_99 * xs_14;
+  const virco_real_t t23 = p_100 * xs_14;
   res[3][0] = t23;
   return 0;
 }
 
-/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[100]) -> (es_next[5]): the 157 SX instructions
+/* virco_core_eslkf: (es[5], i[1], x_meas[1], flags[1] (integer, iarg[0]), p[101]) -> (es_next[5]): the 157 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
   (void)ires;
-  const virco_real_t p_59 = arg[3][59];
+  const virco_real_t p_60 = arg[3][60];
   const int32_t flags_0 = iarg[0][0];
   const virco_real_t x_meas_0 = arg[2][0];
   const virco_real_t p_24 = arg[3][24];
   const virco_real_t p_25 = arg[3][25];
-  const virco_real_t p_75 = arg[3][75];
-  const virco_real_t es_0 = arg[0][0];
   const virco_real_t p_76 = arg[3][76];
-  const virco_real_t es_1 = arg[0][1];
+  const virco_real_t es_0 = arg[0][0];
   const virco_real_t p_77 = arg[3][77];
-  const virco_real_t es_2 = arg[0][2];
+  const virco_real_t es_1 = arg[0][1];
   const virco_real_t p_78 = arg[3][78];
-  const virco_real_t es_3 = arg[0][3];
+  const virco_real_t es_2 = arg[0][2];
   const virco_real_t p_79 = arg[3][79];
-  const virco_real_t es_4 = arg[0][4];
-  const virco_real_t p_92 = arg[3][92];
-  const virco_real_t i_0 = arg[1][0];
-  const virco_real_t p_93 = arg[3][93];
-  const virco_real_t p_58 = arg[3][58];
-  const virco_real_t p_64 = arg[3][64];
+  const virco_real_t es_3 = arg[0][3];
   const virco_real_t p_80 = arg[3][80];
+  const virco_real_t es_4 = arg[0][4];
+  const virco_real_t p_93 = arg[3][93];
+  const virco_real_t i_0 = arg[1][0];
+  const virco_real_t p_94 = arg[3][94];
+  const virco_real_t p_59 = arg[3][59];
+  const virco_real_t p_65 = arg[3][65];
   const virco_real_t p_81 = arg[3][81];
   const virco_real_t p_82 = arg[3][82];
   const virco_real_t p_83 = arg[3][83];
   const virco_real_t p_84 = arg[3][84];
-  const virco_real_t p_94 = arg[3][94];
-  const virco_real_t p_95 = arg[3][95];
-  const virco_real_t p_65 = arg[3][65];
   const virco_real_t p_85 = arg[3][85];
-  const virco_real_t p_86 = arg[3][86];
-  const virco_real_t p_87 = arg[3][87];
+  const virco_real_t p_95 = arg[3][95];
   const virco_real_t p_96 = arg[3][96];
   const virco_real_t p_66 = arg[3][66];
+  const virco_real_t p_86 = arg[3][86];
+  const virco_real_t p_87 = arg[3][87];
   const virco_real_t p_88 = arg[3][88];
-  const virco_real_t p_89 = arg[3][89];
   const virco_real_t p_97 = arg[3][97];
+  const virco_real_t p_67 = arg[3][67];
+  const virco_real_t p_89 = arg[3][89];
   const virco_real_t p_90 = arg[3][90];
-  const virco_real_t p_91 = arg[3][91];
   const virco_real_t p_98 = arg[3][98];
+  const virco_real_t p_91 = arg[3][91];
+  const virco_real_t p_92 = arg[3][92];
+  const virco_real_t p_99 = arg[3][99];
   const virco_real_t t6 = x_meas_0 - p_24;
   const virco_real_t t8 = t6 * p_25;
   const virco_real_t t38 = (0 < flags_0) ? t8 : es_4;
   const int t3 = flags_0 < 0;
-  const virco_real_t t13 = p_75 * es_0;
-  const virco_real_t t16 = p_76 * es_1;
+  const virco_real_t t13 = p_76 * es_0;
+  const virco_real_t t16 = p_77 * es_1;
   const virco_real_t t17 = t13 + t16;
-  const virco_real_t t20 = p_77 * es_2;
+  const virco_real_t t20 = p_78 * es_2;
   const virco_real_t t21 = t17 + t20;
-  const virco_real_t t24 = p_78 * es_3;
+  const virco_real_t t24 = p_79 * es_3;
   const virco_real_t t25 = t21 + t24;
-  const virco_real_t t28 = p_79 * es_4;
+  const virco_real_t t28 = p_80 * es_4;
   const virco_real_t t29 = t25 + t28;
-  const virco_real_t t32 = p_92 * i_0;
-  const virco_real_t t39 = p_93 * t38;
+  const virco_real_t t32 = p_93 * i_0;
+  const virco_real_t t39 = p_94 * t38;
   const virco_real_t t40 = t32 + t39;
   const virco_real_t t43 = t3 ? t8 : (t29 + t40);
-  const virco_real_t t54 = (p_59 < t43) ? p_59 : ((t43 < p_58) ? p_58 : t43);
-  const virco_real_t t57 = p_80 * es_0;
-  const virco_real_t t59 = p_81 * es_1;
+  const virco_real_t t54 = (p_60 < t43) ? p_60 : ((t43 < p_59) ? p_59 : t43);
+  const virco_real_t t57 = p_81 * es_0;
+  const virco_real_t t59 = p_82 * es_1;
   const virco_real_t t60 = t57 + t59;
-  const virco_real_t t62 = p_82 * es_2;
+  const virco_real_t t62 = p_83 * es_2;
   const virco_real_t t63 = t60 + t62;
-  const virco_real_t t65 = p_83 * es_3;
+  const virco_real_t t65 = p_84 * es_3;
   const virco_real_t t66 = t63 + t65;
-  const virco_real_t t68 = p_84 * es_4;
+  const virco_real_t t68 = p_85 * es_4;
   const virco_real_t t69 = t66 + t68;
-  const virco_real_t t71 = p_94 * i_0;
-  const virco_real_t t73 = p_95 * t38;
+  const virco_real_t t71 = p_95 * i_0;
+  const virco_real_t t73 = p_96 * t38;
   const virco_real_t t74 = t71 + t73;
   const virco_real_t t75 = t69 + t74;
-  const virco_real_t t79 = -p_64;
-  const virco_real_t t86 = (p_64 < t75) ? p_64 : ((t75 < t79) ? t79 : t75);
-  const virco_real_t t89 = p_85 * es_2;
-  const virco_real_t t91 = p_86 * es_3;
+  const virco_real_t t79 = -p_65;
+  const virco_real_t t86 = (p_65 < t75) ? p_65 : ((t75 < t79) ? t79 : t75);
+  const virco_real_t t89 = p_86 * es_2;
+  const virco_real_t t91 = p_87 * es_3;
   const virco_real_t t92 = t89 + t91;
-  const virco_real_t t94 = p_87 * es_4;
+  const virco_real_t t94 = p_88 * es_4;
   const virco_real_t t95 = t92 + t94;
-  const virco_real_t t97 = p_96 * t38;
+  const virco_real_t t97 = p_97 * t38;
   const virco_real_t t98 = t95 + t97;
-  const virco_real_t t102 = -p_65;
-  const virco_real_t t109 = (p_65 < t98) ? p_65 : ((t98 < t102) ? t102 : t98);
-  const virco_real_t t112 = p_88 * es_3;
-  const virco_real_t t114 = p_89 * es_4;
+  const virco_real_t t102 = -p_66;
+  const virco_real_t t109 = (p_66 < t98) ? p_66 : ((t98 < t102) ? t102 : t98);
+  const virco_real_t t112 = p_89 * es_3;
+  const virco_real_t t114 = p_90 * es_4;
   const virco_real_t t115 = t112 + t114;
-  const virco_real_t t117 = p_97 * t38;
+  const virco_real_t t117 = p_98 * t38;
   const virco_real_t t118 = t115 + t117;
-  const virco_real_t t122 = -p_66;
-  const virco_real_t t129 = (p_66 < t118) ? p_66 : ((t118 < t122) ? t122 : t118);
-  const virco_real_t t131 = p_90 * es_0;
-  const virco_real_t t133 = p_91 * es_4;
+  const virco_real_t t122 = -p_67;
+  const virco_real_t t129 = (p_67 < t118) ? p_67 : ((t118 < t122) ? t122 : t118);
+  const virco_real_t t131 = p_91 * es_0;
+  const virco_real_t t133 = p_92 * es_4;
   const virco_real_t t134 = t131 + t133;
-  const virco_real_t t136 = p_98 * t38;
+  const virco_real_t t136 = p_99 * t38;
   const virco_real_t t139 = t3 ? t8 : (t134 + t136);
-  const virco_real_t t149 = (p_59 < t139) ? p_59 : ((t139 < p_58) ? p_58 : t139);
+  const virco_real_t t149 = (p_60 < t139) ? p_60 : ((t139 < p_59) ? p_59 : t139);
   res[0][0] = t54;
   res[0][1] = t86;
   res[0][2] = t109;
@@ -705,47 +707,50 @@ static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const 
   return 0;
 }
 
-/* virco_core_bounds: (xs[12], ns[8] (integer, iarg[0]), p[100]) -> (xs_bounded[12]): the 117 SX instructions
+/* virco_core_bounds: (xs[12], ns[8] (integer, iarg[0]), p[101]) -> (xs_bounded[12]): the 129 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
   (void)ires;
-  const virco_real_t p_59 = arg[1][59];
+  const virco_real_t p_60 = arg[1][60];
   const virco_real_t xs_0 = arg[0][0];
-  const virco_real_t p_58 = arg[1][58];
-  const virco_real_t p_61 = arg[1][61];
-  const virco_real_t xs_1 = arg[0][1];
+  const virco_real_t p_59 = arg[1][59];
   const virco_real_t p_62 = arg[1][62];
-  const virco_real_t xs_2 = arg[0][2];
+  const virco_real_t xs_1 = arg[0][1];
   const virco_real_t p_63 = arg[1][63];
+  const virco_real_t xs_2 = arg[0][2];
+  const virco_real_t p_64 = arg[1][64];
   const virco_real_t xs_3 = arg[0][3];
   const virco_real_t xs_4 = arg[0][4];
   const virco_real_t xs_5 = arg[0][5];
   const virco_real_t xs_6 = arg[0][6];
+  const virco_real_t p_48 = arg[1][48];
   const virco_real_t xs_7 = arg[0][7];
   const virco_real_t p_29 = arg[1][29];
   const virco_real_t xs_8 = arg[0][8];
   const virco_real_t xs_9 = arg[0][9];
-  const virco_real_t p_60 = arg[1][60];
+  const virco_real_t p_61 = arg[1][61];
   const int32_t ns_6 = iarg[0][6];
-  const virco_real_t p_56 = arg[1][56];
+  const virco_real_t p_57 = arg[1][57];
   const virco_real_t xs_10 = arg[0][10];
   const virco_real_t xs_11 = arg[0][11];
-  const virco_real_t t13 = (p_59 < xs_0) ? p_59 : ((xs_0 < p_58) ? p_58 : xs_0);
-  const virco_real_t t19 = -p_61;
-  const virco_real_t t26 = (p_61 < xs_1) ? p_61 : ((xs_1 < t19) ? t19 : xs_1);
-  const virco_real_t t32 = -p_62;
-  const virco_real_t t39 = (p_62 < xs_2) ? p_62 : ((xs_2 < t32) ? t32 : xs_2);
-  const virco_real_t t45 = -p_63;
-  const virco_real_t t52 = (p_63 < xs_3) ? p_63 : ((xs_3 < t45) ? t45 : xs_3);
-  const virco_real_t t62 = -p_29;
-  const virco_real_t t69 = (p_29 < xs_8) ? p_29 : ((xs_8 < t62) ? t62 : xs_8);
-  const virco_real_t t74 = t13 - xs_5;
-  const virco_real_t t81 = t74 - p_56;
-  const virco_real_t t76 = t74 + p_56;
-  const virco_real_t t92 = (0 < ns_6) ? ((t76 < xs_10) ? t76 : ((xs_10 < t81) ? t81 : xs_10)) : xs_10;
-  const virco_real_t t96 = -p_60;
-  const virco_real_t t103 = (p_60 < t92) ? p_60 : ((t92 < t96) ? t96 : t92);
+  const virco_real_t t13 = (p_60 < xs_0) ? p_60 : ((xs_0 < p_59) ? p_59 : xs_0);
+  const virco_real_t t19 = -p_62;
+  const virco_real_t t26 = (p_62 < xs_1) ? p_62 : ((xs_1 < t19) ? t19 : xs_1);
+  const virco_real_t t32 = -p_63;
+  const virco_real_t t39 = (p_63 < xs_2) ? p_63 : ((xs_2 < t32) ? t32 : xs_2);
+  const virco_real_t t45 = -p_64;
+  const virco_real_t t52 = (p_64 < xs_3) ? p_64 : ((xs_3 < t45) ? t45 : xs_3);
+  const virco_real_t t61 = -p_48;
+  const virco_real_t t68 = (p_48 < xs_7) ? p_48 : ((xs_7 < t61) ? t61 : xs_7);
+  const virco_real_t t74 = -p_29;
+  const virco_real_t t81 = (p_29 < xs_8) ? p_29 : ((xs_8 < t74) ? t74 : xs_8);
+  const virco_real_t t86 = t13 - xs_5;
+  const virco_real_t t93 = t86 - p_57;
+  const virco_real_t t88 = t86 + p_57;
+  const virco_real_t t104 = (0 < ns_6) ? ((t88 < xs_10) ? t88 : ((xs_10 < t93) ? t93 : xs_10)) : xs_10;
+  const virco_real_t t108 = -p_61;
+  const virco_real_t t115 = (p_61 < t104) ? p_61 : ((t104 < t108) ? t108 : t104);
   res[0][0] = t13;
   res[0][1] = t26;
   res[0][2] = t39;
@@ -753,10 +758,10 @@ static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const
   res[0][4] = xs_4;
   res[0][5] = xs_5;
   res[0][6] = xs_6;
-  res[0][7] = xs_7;
-  res[0][8] = t69;
+  res[0][7] = t68;
+  res[0][8] = t81;
   res[0][9] = xs_9;
-  res[0][10] = t103;
+  res[0][10] = t115;
   res[0][11] = xs_11;
   return 0;
 }

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 4de46f0290518c54a2d07785cc334a15f27e850dbcb15bf6a6e09a812fcad532
+ * design.json SHA-256: 4754fc9fd8d8bc08ed3e80b4b6aafd0e99422c44f1ff57a965e2dbc14f471f80
  * Real type: double
  *
  * Parameters (SI units):

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 8ff212421aead97d08140c6cba1cdc3c6dfc07d232f0a1c1da87cf68387c9120
+ * design.json SHA-256: 5dfd3efac77524cf7a475485c5c4b7b92efed01f3414d6bdc8e266424e36d75e
  * Real type: float
  *
  * Parameters (SI units):

@@ -165,9 +165,9 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     saturated = !off;
     if (off) {
         /* The safe state: from the hold current to -i_retract; the observer keeps estimating. */
-        i = hold + (H_I_RETRACT_END - hold)
-                   * ((virco_real_t)(n[5] >= H_RETRACT_RAMP_N ? H_RETRACT_RAMP_N : n[5])
-                      * H_INV_RETRACT_RAMP_N);
+        i = CLAMP(hold + (H_I_RETRACT_END - hold)
+                         * ((virco_real_t)(n[5] >= H_RETRACT_RAMP_N ? H_RETRACT_RAMP_N : n[5])
+                            * H_INV_RETRACT_RAMP_N), -H_I_MAX, H_I_MAX);
     } else if (u > H_I_MAX) {
         i = H_I_MAX;
     } else if (u < -H_I_MAX) {
@@ -251,13 +251,14 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     }
     if (valid) {
         s[6] = dmeas;
-        s[7] = (same || n[0] < 0) ? mean : mean + H_FREEZE_ALPHA * (run - mean);
+        s[7] = CLAMP((same || n[0] < 0) ? mean : mean + H_FREEZE_ALPHA * (run - mean),
+                     -H_RUN_MEAN_MAX, H_RUN_MEAN_MAX);
         /* A frozen run counts the most (past every threshold) until the reading changes; one
          * that is not frozen counts up to run_max - 1. */
         n[0] = same ? (frozen ? H_RUN_MAX : (n[0] >= H_RUN_MAX_1 ? H_RUN_MAX_1 : n[0] + 1)) : 0;
         n[3] = consistent ? 0 : (n[3] >= H_MAX_REJECTED_1 ? n[3] : n[3] + 1);
     }
-    n[1] = use ? 0 : (n[1] > H_LATCH_N ? n[1] : n[1] + 1);
+    n[1] = use ? 0 : (n[1] > H_LATCH_N ? H_LATCH_N : n[1]) + 1;
     n[2] = fresh ? (consistent ? (n[2] >= H_RESEED_FRAMES ? H_RESEED_FRAMES : n[2] + 1) : 1)
                  : 0;
     n[4] = fault ? 1 : 0;
