@@ -38,8 +38,8 @@ EXPECTED = frozenset(
        "reacquire_step_s", "reacquire_rate", "reacquire_lead_s", "freeze_probe_step_s",
        "freeze_probe_n",
        # The state bounds.
-       "view_lo_s", "view_hi_s", "view_width_s", "run_mean_max", "zs_bound_1", "zs_bound_2", "zs_bound_3",
-       "es_bound_1", "es_bound_2", "es_bound_3"]
+       "view_lo_s", "view_hi_s", "view_width_s", "run_mean_max", "zs_bound_1", "zs_bound_2",
+       "zs_bound_3", "es_bound_1", "es_bound_2", "es_bound_3"]
     + [f"Ae_{r}{c}" for r, c in ((0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (1, 0), (1, 1), (1, 2),
                                  (1, 3), (1, 4), (2, 2), (2, 3), (2, 4), (3, 3), (3, 4), (4, 0),
                                  (4, 4))]
