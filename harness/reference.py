@@ -48,7 +48,11 @@ With the observer state ``z_k``, integrator ``q_k``, last valid reference, last 
     status  = 1*sat + 2*(not use) + 4*(not ref_ok) + 8*fault + 16*frozen + 32*reseed
 
 In the safe state the observer keeps running with the current applied (its estimates stay
-meaningful).
+meaningful). Beyond this summary, each in :meth:`ReferenceController.step` and in
+docs/firmware.md: the governed reference (re-acquisition, held within reacquire_lead of the
+estimate), the acquisition window after init (for acquire_n samples near = fresh, no re-seed,
+every reading consistent), the probe, blind coasting beyond max_coast, the state bounds, and
+the force limit with its brake (below).
 The measurement of sample k therefore reaches the current only at sample k+1 (docs/firmware.md,
 "Timing"): the current is computed from the prediction, then the prediction is corrected.
 
