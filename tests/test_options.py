@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -69,8 +70,56 @@ def _shown_actions(command):
 
 
 def test_every_reporting_command_offers_json():
-    for command in ("generate", "simulate", "sweep", "tune", "identify", "build", "cross"):
+    for command in ("generate", "simulate", "sweep", "tune", "identify", "build", "verify",
+                    "cross"):
         assert "--json" in options_of(command), command
+
+
+def test_the_docs_use_no_old_spelling():
+    """A hidden alias is for scripts already written: no page teaches it."""
+    root = Path(__file__).resolve().parents[1]
+    pages = [root / "README.md", root / "examples" / "README.md",
+             *sorted((root / "docs").glob("*.md"))]
+    for page in pages:
+        text = page.read_text(encoding="utf-8")
+        for _, old, _ in ALIASES:
+            assert not re.search(rf"{re.escape(old)}(?![\w-])", text), (page.name, old)
+
+
+def test_help_texts_cite_no_source_file():
+    """From a wheel the sources are not where a checkout has them: the help names modules."""
+    for command in COMMANDS:
+        assert not re.search(r"[\w/]+\.py\b", help_of(command)), command
+
+
+def test_one_help_for_the_device_option():
+    from virco.commands.device_options import device_help
+
+    for command in ("generate", "simulate", "sweep", "tune"):
+        assert " ".join(device_help().split()) in " ".join(help_of(command).split()), command
+
+
+def test_sweep_help_states_the_ranges_it_draws():
+    from virco.harness.experiments.monte_carlo import Ranges
+    from virco.harness.experiments.scenarios import LOST_DISTANCE
+
+    text = " ".join(help_of("sweep").split())
+    r = Ranges()
+    assert f"stiffness {r.stiffness[0]:g}-{r.stiffness[1]:g} N/m" in text
+    assert f"relaxation time {r.tau[0]:g}-{r.tau[1]:g} s" in text
+    assert f"camera noise {r.noise_rms[0] * 1e6:g}-{r.noise_rms[1] * 1e6:g} µm RMS" in text
+    assert f"a tracking error beyond {LOST_DISTANCE * 1e6:g} µm" in text
+
+
+def test_simulate_help_states_the_envelopes_durations():
+    import inspect
+
+    from virco.harness.experiments.envelope import DURATIONS, false_alarm_matrix
+
+    text = " ".join(help_of("simulate").split())
+    assert f"dropouts ({min(DURATIONS) * 1e3:g} ms to {max(DURATIONS):g} s)" in text
+    quiet = inspect.signature(false_alarm_matrix).parameters["duration"].default
+    assert f"and {quiet:g} s runs without a fault for false alarms" in text
 
 
 def test_an_error_names_the_option_as_typed(capsys):

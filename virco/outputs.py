@@ -8,7 +8,7 @@ The rules (``docs/outputs.md`` explains them for users):
   be missing), or if it is empty. Anything else -- a file the record does not list, a modified
   file, a link, a folder without files of the record, no record at all -- is refused, naming the
   first such entry.
-* **Files** (``--csv``, ``--plot``, ``--report``, ``--json``, ``identify --out``) get a record
+* **Files** (``--csv``, ``--plot``, ``--json``, ``identify --out``) get a record
   beside them, ``.NAME.virco-owned.json``, holding the SHA-256 of what virco wrote. An existing
   file is replaced only if its bytes have a hash in that record, or with ``force``. A hash beside
   the file, not a signature inside it, because it works for every format (PNG, CSV, JSON, TOML)

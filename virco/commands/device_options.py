@@ -8,7 +8,7 @@ import math
 from ..design.device import SCHEMA, Device, DeviceError, default_device_path, load_device
 
 __all__ = ["add_device_arguments", "bundled_devices", "device_file", "device_from_args",
-           "override_words"]
+           "device_help", "override_words", "set_help"]
 
 
 def bundled_devices() -> dict:
@@ -31,16 +31,24 @@ def device_file(text: str):
     return path
 
 
+def device_help() -> str:
+    """The help of ``--device``, one text for every command that takes it."""
+    return ("device file (TOML, SI units), or the name of a bundled one (virco device list); "
+            f"default: the paper's Table I ({default_device_path().stem})")
+
+
+def set_help() -> str:
+    """The help of ``--set``, one text for every command that takes it."""
+    return ("override any device parameter by key (repeatable): "
+            + ", ".join(f.key for f in SCHEMA))
+
+
 def add_device_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--device", metavar="FILE",
-                        help="device file (TOML, SI units), or the name of a bundled one "
-                             "(virco device list); default: the paper's Table I "
-                             f"({default_device_path().stem})")
+    parser.add_argument("--device", metavar="FILE", help=device_help())
     parser.add_argument("--w0", type=float, metavar="W",
                         help="override observer.w0, the GeLESO setting parameter [rad/s]")
-    keys = ", ".join(f.key for f in SCHEMA)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help=f"override any device parameter by key (repeatable): {keys}")
+                        help=set_help())
 
 
 def _parse_override(text: str) -> tuple[str, object]:

@@ -8,7 +8,7 @@ writes a device file: the identified plant, every other section from --base (def
 paper's Table I), and --serial as [device] serial (which `virco build` requires; a serial of the
 base file is not carried over to another indenter). --json FILE writes the values, their
 intervals and the fits' figures (SI units; keys in docs/results.md). Writes nothing on error.
-See design/identification.py for the method.
+The method: the module virco.design.identification.
 """
 
 from __future__ import annotations

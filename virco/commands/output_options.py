@@ -1,5 +1,5 @@
-"""Options that name files a command writes (``--csv``, ``--plot``, ``--report``, ``--json``,
-``identify --out``) and ``--force``: checked and claimed before the work (:mod:`virco.outputs`).
+"""Options that name files a command writes (``--csv``, ``--plot``, ``--json``, ``identify
+--out``) and ``--force``: checked and claimed before the work (:mod:`virco.outputs`).
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ as generated, on the plant of FILE, and the output says so. Scenarios:
   camera-envelope    not the paper's: the camera-fault envelope, a matrix of freezes and
                      dropouts (1 ms to 3 s) in every phase of load-unload, every oocyte model,
                      stiffness and camera noise, and 60 s runs without a fault for false alarms
-                     (virco/commands/camera_envelope.py)
+                     (the module virco.commands.camera_envelope)
 
 force-indentation and stiffness-sweep report both force estimates against the plant's true
 force: the GeLESO's (F RMS) and the ES-LKF's (the extended-state Kalman filter of the force),

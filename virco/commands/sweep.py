@@ -1,7 +1,7 @@
 """Monte Carlo certification: N load/unload trials of the generated firmware on a varied plant.
 
 Each trial runs the paper's 10 µm load/unload test (as `virco simulate`) on an indenter and an
-oocyte drawn at random, in C with every core (harness/runners/batch.py):
+oocyte drawn at random, in C with every core (the module virco.harness.runners.batch):
 
   oocyte model     elastic, Hertz or viscoelastic (standard linear solid), equally likely
   stiffness        0.006-0.05 N/m (the paper's range): K_Oo; Hertz: F/d at 10 µm;

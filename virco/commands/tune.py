@@ -22,12 +22,12 @@ import numpy as np
 
 from ..design.certificate import certify
 from ..design.convergence import convergence_time, slowest_mode_time
-from ..design.device import SCHEMA, Device
+from ..design.device import Device
 from ..design.noise import noise_figures
 from ..design.synthesis import make_design
 from ..progress import bar, emit
 from .aliases import hidden_alias, spelled
-from .device_options import device_from_args
+from .device_options import device_from_args, device_help, set_help
 from .output_options import add_force_argument, claim_outputs, write_claimed
 
 __all__ = ["TuneRow", "parse_values", "sweep", "iter_sweep", "tracking_rms", "format_table",
@@ -38,21 +38,20 @@ TRACKING_STIFFNESSES = (0.006, 0.02, 0.05)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--device", metavar="FILE",
-                        help="device file (TOML, SI units); default: the paper's Table I")
-    keys = ", ".join(f.key for f in SCHEMA)
+    parser.add_argument("--device", metavar="FILE", help=device_help())
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help=f"override a device parameter by key (repeatable): {keys}")
+                        help=set_help())
     parser.add_argument("--w0", default="80:300:20", metavar="SPEC",
                         help="w0 values [rad/s]: START:STOP:STEP (STOP included) or a "
-                             "comma-separated list (default 80:300:20)")
+                             "comma-separated list (default %(default)s)")
     parser.add_argument("--k-i", dest="K_i", default=None, metavar="LIST",
                         help="integral gains K_i [A/(m*s)], comma-separated (default: the "
                              "device's)")
     hidden_alias(parser, "--K_i", dest="K_i")
     parser.add_argument("--stiffness", action="append", default=None, metavar="K[,K...]",
                         help="oocyte stiffnesses K_Oo [N/m] of the tracking test, "
-                             "comma-separated or repeated (default 0.006,0.02,0.05)")
+                             "comma-separated or repeated (default "
+                             + ",".join(f"{k:g}" for k in TRACKING_STIFFNESSES) + ")")
     parser.add_argument("--no-tracking", action="store_true",
                         help="skip the load-unload simulations (the other columns are fast)")
     parser.add_argument("--plot", metavar="FILE.png",
