@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from .loop import PLANT_PARAMETERS, closed_loop
-from .spectral import Deferred, RadiiJob
+from .spectral import Deferred, ExactRadii, RadiiJob, largest, time_constant
 from .synthesis import Design
 
 __all__ = ["CertificateError", "Certificate", "certify", "start_certify", "spectral_radius",
@@ -119,6 +119,10 @@ class Certificate:
         The device's values of ``m, K_v, K_m, K_e``.
     uncertainty : float
         Half-width of the box, relative.
+    exact : ExactRadii, optional
+        The exact radii of the cases the certificate reports (its worst, the worst of each
+        latency, the nominal plant's): LAPACK's ``rho`` only chooses them. Without it (a
+        certificate made from radii alone) the reported figures are LAPACK's.
     """
 
     passed: bool
@@ -131,34 +135,50 @@ class Certificate:
     Ts: float
     nominal: dict
     uncertainty: float
+    exact: ExactRadii | None = dataclasses.field(default=None, compare=False, repr=False)
+
+    def _worst(self, mask=None) -> tuple[tuple, float]:
+        return largest(self.rho, mask) if self.exact is None else self.exact.worst(mask)
 
     @property
     def worst_index(self) -> tuple[int, int, int]:
         """(corner, stiffness, latency) indices of the largest radius (NaN counts as largest)."""
-        r = np.where(np.isfinite(self.rho), self.rho, np.inf)
-        return tuple(int(i) for i in np.unravel_index(np.argmax(r), r.shape))
+        c, k, j = self._worst()[0]
+        return c, k, j
 
     @property
     def worst_rho(self) -> float:
-        c, k, j = self.worst_index
-        return float(self.rho[c, k, j])
+        return self._worst()[1]
 
     def worst_case(self) -> dict:
         """The worst case: stiffness, latency, plant corner (factors and values), radius."""
-        c, k, j = self.worst_index
+        (c, k, j), rho = self._worst()
         f = self.factors[c]
         return {
             "K_Oo": float(self.K_Oo[k]),
             "latency": int(self.latencies[j]),
             "factors": {p: float(v) for p, v in zip(PLANT_PARAMETERS, f)},
             "parameters": {p: float(self.nominal[p] * v) for p, v in zip(PLANT_PARAMETERS, f)},
-            "spectral_radius": float(self.rho[c, k, j]),
-            "time_constant": _time_constant(float(self.rho[c, k, j]), self.Ts),
+            "spectral_radius": rho,
+            "time_constant": _time_constant(rho, self.Ts),
         }
+
+    def _region(self, corner: int | None, latency: int) -> np.ndarray:
+        mask = np.zeros(self.rho.shape, dtype=bool)
+        j = list(self.latencies).index(latency)
+        if corner is None:
+            mask[:, :, j] = True
+        else:
+            mask[corner, :, j] = True
+        return mask
 
     def nominal_rho(self, latency: int = 0) -> float:
         """Largest radius over the stiffness grid for the nominal plant at one latency."""
-        return float(self.rho[0, :, list(self.latencies).index(latency)].max())
+        return self._worst(self._region(0, latency))[1]
+
+    def worst_rho_by_latency(self) -> dict[int, float]:
+        """Largest radius of each camera latency."""
+        return {int(j): self._worst(self._region(None, int(j)))[1] for j in self.latencies}
 
     def describe_corner(self, factors) -> str:
         """``m = 7.2e-06 kg (-10 %), ...``: the plant of a corner, readable."""
@@ -189,14 +209,13 @@ class Certificate:
 
     def to_json(self) -> dict:
         """For ``design.json``: pass, bound, worst case, the nominal figure and the grid."""
-        by_latency = self.rho.max(axis=(0, 1))
         return {
             "passed": bool(self.passed),
             "bound": float(self.bound),
             "tau_max": float(self.tau_max),
             "worst_case": self.worst_case(),
-            "worst_spectral_radius_by_latency": {str(int(j)): float(r)
-                                                 for j, r in zip(self.latencies, by_latency)},
+            "worst_spectral_radius_by_latency": {str(j): r for j, r in
+                                                 self.worst_rho_by_latency().items()},
             # The nominal plant (the device's parameters), its worst stiffness, latency 0.
             "nominal_plant_spectral_radius": self.nominal_rho(0),
             "grid": {
@@ -220,7 +239,7 @@ def _time_constant(rho: float, Ts: float) -> float | None:
     """``-Ts/ln(rho)`` [s]: the decay time of the slowest mode (negative: growth time)."""
     if not math.isfinite(rho) or rho == 1.0 or rho <= 0.0:
         return None
-    return -Ts / math.log(rho)
+    return time_constant(rho, Ts)
 
 
 def certify(design: Design) -> Certificate:
@@ -243,11 +262,17 @@ def start_certify(design: Design) -> Deferred:
                            dev.latency_max)
     bound = math.exp(-dev.Ts / dev.tau_max)
 
+    def matrix_of(index):
+        c, k, j = index
+        return closed_loop(design, K[k], f[c], lat[j], dev.latency_max).F
+
     def finish(rho):
-        passed = bool(np.all(np.isfinite(rho)) and rho.max() <= bound)
+        exact = ExactRadii(rho, matrix_of)
+        worst = exact.worst()[1]
+        passed = bool(np.all(np.isfinite(rho)) and worst <= bound)
         return Certificate(passed=passed, rho=rho, K_Oo=K, factors=f, latencies=lat,
                            bound=bound, tau_max=float(dev.tau_max), Ts=float(dev.Ts),
                            nominal={p: float(getattr(dev, p)) for p in PLANT_PARAMETERS},
-                           uncertainty=float(dev.uncertainty))
+                           uncertainty=float(dev.uncertainty), exact=exact)
 
     return radius.then(finish)

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-__all__ = ["METHODS", "discretize", "expm"]
+__all__ = ["METHODS", "discretize", "expm", "product"]
 
 METHODS = ("zoh", "tustin", "euler")
 
@@ -33,19 +33,52 @@ def expm(M: np.ndarray) -> np.ndarray:
     One scaling by a power of two for the whole stack, to a norm of at most 1/2; a Taylor series
     of order 18 (truncation below ``0.5**19/19! ~ 2e-23``); as many squarings. Accurate to a few
     ulps for matrices of moderate norm (the balanced observer has ``|M Ts| ~ 1``).
+
+    Every operation is an IEEE 754 product, sum or quotient of two doubles in an order fixed
+    here (:func:`product`; the scaling from the exponent of the norm), never BLAS: the result is
+    the same to the last bit on every machine, whatever the BLAS kernel or the processor's
+    instruction set (docs/design.md, "Reproducible constants").
+
+    >>> float(expm(np.array([[0.0, 1.0], [0.0, 0.0]]))[0, 1])
+    1.0
     """
     M = np.asarray(M, dtype=float)
-    norm = float(np.abs(M).sum(axis=-1).max(initial=0.0))
-    squarings = max(0, math.ceil(math.log2(norm)) + 1) if norm > 0.5 else 0
+    n = M.shape[-1]
+    norm = float(_row_sums(np.abs(M)).max(initial=0.0)) if M.size else 0.0
+    # ceil(log2(norm)) + 1 from the binary exponent, exactly: norm = f 2^e, 0.5 <= f < 1.
+    f, e = math.frexp(norm)
+    squarings = max(0, (e if f > 0.5 else e - 1) + 1) if norm > 0.5 else 0
     X = M / 2.0**squarings
-    term = np.broadcast_to(np.eye(M.shape[-1]), M.shape).copy()
+    term = np.broadcast_to(np.eye(n), M.shape).copy()
     total = term.copy()
     for k in range(1, _TAYLOR_ORDER + 1):
-        term = term @ X / k
-        total += term
+        term = product(term, X) / k
+        total = total + term
     for _ in range(squarings):
-        total = total @ total
+        total = product(total, total)
     return total
+
+
+def product(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A @ B`` of two (stacks of) matrices, each entry ``sum_k A[i, k] B[k, j]`` summed in
+    the order of ``k``: one rounded product and one rounded sum at a time, the same bits on every
+    machine (``@`` goes to BLAS, whose kernels order and fuse the operations each their own way).
+
+    >>> product(np.array([[1.0, 2.0], [3.0, 4.0]]), np.array([[5.0], [6.0]])).tolist()
+    [[17.0], [39.0]]
+    """
+    out = A[..., :, 0, None] * B[..., None, 0, :]
+    for k in range(1, A.shape[-1]):
+        out = out + A[..., :, k, None] * B[..., None, k, :]
+    return out
+
+
+def _row_sums(M: np.ndarray) -> np.ndarray:
+    """``M.sum(axis=-1)``, the entries added from the first to the last."""
+    out = M[..., 0]
+    for k in range(1, M.shape[-1]):
+        out = out + M[..., k]
+    return out
 
 
 def discretize(A: np.ndarray, B: np.ndarray, Ts: float, method: str = "zoh"

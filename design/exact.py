@@ -19,7 +19,8 @@ The building blocks work on :class:`mpmath.matrix` under the precision in force:
 * :func:`expm`, :func:`zoh`: the matrix exponential (Taylor series after scaling by a power of
   two, then squaring) and the zero-order hold of ``x' = A x + B u``;
 * :func:`solve_dare`: the discrete algebraic Riccati equation by the structure-preserving
-  doubling algorithm;
+  doubling algorithm; :func:`solve_discrete_lyapunov`: the discrete Lyapunov equation by
+  doubling;
 * :func:`eigvals`: eigenvalues (:func:`mpmath.eig`, QR iteration on the Hessenberg form).
 """
 
@@ -330,6 +331,36 @@ def solve_dare(a, b, q, r) -> mpmath.matrix:
             return (H + H.T) / 2
     raise ArithmeticError("the Riccati equation's doubling did not converge: no stabilising "
                           "solution")
+
+
+def solve_discrete_lyapunov(a, q) -> mpmath.matrix:
+    """The ``X`` of ``X = a X a' + q`` for a stable ``a``, exactly.
+
+    Doubling (Smith's method): ``X = sum_k a^k q a'^k`` summed as ``X <- X + A X A'``,
+    ``A <- A^2`` from ``A = a``, ``X = q``: after ``k`` steps the first ``2^k`` terms, the error
+    falling like ``rho(a)^(2^(k+1))``. Iterates until ``X`` no longer changes at the working
+    precision.
+
+    >>> import mpmath
+    >>> float(solve_discrete_lyapunov(mpmath.matrix([[0.5]]), mpmath.matrix([[3.0]]))[0, 0])
+    4.0
+
+    Raises
+    ------
+    ArithmeticError
+        If it has not converged within 80 doublings (``a`` not stable).
+    """
+    m = mp()
+    A, X = matrix(a), matrix(q)
+    eps = m.mpf(2) ** (-m.mp.prec + 4)
+    for _ in range(80):
+        step = A * X * A.T
+        X = X + step
+        A = A * A
+        if _norm1_rows(step) <= eps * _norm1_rows(X):
+            return (X + X.T) / 2
+    raise ArithmeticError("the Lyapunov equation's doubling did not converge: the matrix is not "
+                          "stable")
 
 
 def eigvals(M) -> list:

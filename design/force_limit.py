@@ -34,7 +34,7 @@ import numpy as np
 from .certificate import corners
 from .eslkf import ESLKF
 from .loop import PLANT_PARAMETERS, closed_loop, latencies
-from .spectral import Deferred, RadiiJob
+from .spectral import Deferred, ExactRadii, RadiiJob, largest, time_constant
 from .synthesis import X_SCALE, Design
 
 __all__ = ["LimitCheck", "limited_loop", "check_limited_loop", "start_check_limited_loop",
@@ -130,6 +130,9 @@ class LimitCheck:
     K_reach : float
         ``F_max / (x_max - x_u)``: below it the force cannot reach ``F_max`` in the field of view.
     Ts : float
+    exact : ExactRadii, optional
+        The exact radii of the reported cases (the worst, the worst at the stiffest oocyte);
+        LAPACK's ``rho`` only chooses them.
     """
 
     passed: bool
@@ -139,21 +142,25 @@ class LimitCheck:
     factors: np.ndarray
     latencies: np.ndarray
     Ts: float
+    exact: ExactRadii | None = dataclasses.field(default=None, compare=False, repr=False)
 
     def _tau(self, r: float) -> float:
-        return -self.Ts / math.log(r) if 0.0 < r < 1.0 else math.inf
+        return time_constant(r, self.Ts) if 0.0 < r < 1.0 else math.inf
+
+    def _worst(self, mask=None) -> tuple[tuple, float]:
+        return largest(self.rho, mask) if self.exact is None else self.exact.worst(mask)
 
     def worst_case(self) -> dict:
-        r = np.where(np.isfinite(self.rho), self.rho, np.inf)
-        c, k, j = np.unravel_index(np.argmax(r), r.shape)
-        rho = float(self.rho[c, k, j])
+        (c, k, j), rho = self._worst()
         return {"K_Oo": float(self.K_Oo[k]), "latency": int(self.latencies[j]),
                 "factors": {p: float(v) for p, v in zip(PLANT_PARAMETERS, self.factors[c])},
                 "spectral_radius": rho, "time_constant": self._tau(rho)}
 
     def at_stiffest(self) -> dict:
         """Worst radius and time constant at the stiffest oocyte of the grid."""
-        rho = float(self.rho[:, -1, :].max())
+        mask = np.zeros(self.rho.shape, dtype=bool)
+        mask[:, -1, :] = True
+        rho = self._worst(mask)[1]
         return {"K_Oo": float(self.K_Oo[-1]), "spectral_radius": rho,
                 "time_constant": self._tau(rho)}
 
@@ -223,10 +230,15 @@ def start_check_limited_loop(design: Design, eslkf: ESLKF) -> Deferred:
     if lat.size > 1:
         jobs.append(RadiiJob(stack(lat[1:], np.arange(size))))
 
+    def matrix_of(index):
+        c, k, j = index
+        return limited_loop(design, eslkf, K[k], f[c], lat[j], dev.latency_max)
+
     def finish(radii):
         rho = np.concatenate([radii[0][..., None], *radii[1:]], axis=-1)
-        passed = bool(np.all(np.isfinite(rho)) and rho.max() < 1.0)
+        exact = ExactRadii(rho, matrix_of)
+        passed = bool(np.all(np.isfinite(rho)) and exact.worst()[1] < 1.0)
         return LimitCheck(passed=passed, rho=rho, K_Oo=K, K_reach=float(K_reach), factors=f,
-                          latencies=lat, Ts=float(dev.Ts))
+                          latencies=lat, Ts=float(dev.Ts), exact=exact)
 
     return Deferred(jobs, finish)

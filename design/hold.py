@@ -138,10 +138,25 @@ def reference(x_u: float, Ts: float) -> np.ndarray:
                            np.linspace(hi, lo, n_ramp), np.full(n_hold, lo)])
 
 
+#: Uniform draws summed per noise sample (:func:`camera_noise`).
+UNIFORMS = 12
+
+
 def camera_noise(n: int) -> np.ndarray:
     """The check's camera noise of samples ``0 .. n-1`` [m]: white, :data:`CAMERA_NOISE` RMS,
-    seeded."""
-    return CAMERA_NOISE * np.random.default_rng(CAMERA_SEED).standard_normal(n)
+    seeded.
+
+    Each sample is the sum of :data:`UNIFORMS` uniform draws on [0, 1) less 6 (Irwin-Hall:
+    mean 0, variance 1, near-Gaussian, bounded by 6 RMS), added in a fixed order: only IEEE
+    sums of the generator's exact dyadic draws, so the same bits on every machine. A Gaussian
+    generator's ziggurat calls the C library's ``exp`` and ``log``, whose last bits differ
+    between processors (docs/design.md, "Reproducible constants").
+    """
+    u = np.random.default_rng(CAMERA_SEED).random((UNIFORMS, n))
+    total = u[0]
+    for row in u[1:]:
+        total = total + row
+    return CAMERA_NOISE * (total - UNIFORMS / 2)
 
 
 #: Samples per CasADi ``mapaccum`` in :func:`run_steps`.

@@ -28,6 +28,12 @@ Everything is returned on a *scaled* state (positions in µm, velocities in µm 
 observer as in :mod:`virco.design.synthesis`): in SI units the matrices span ~14 decades
 (docs/design.md, "Scaling"), which costs the Lyapunov solver and the eigenvalue routine accuracy.
 Inputs and outputs stay in SI units.
+
+Every entry is an IEEE-754 sum, product or quotient of the design's doubles in an order this
+code fixes (the plant's exponential included, :func:`virco.design.discretize.expm`), never a
+BLAS routine: the same device gives the same matrices to the last bit on every machine, and
+the figures computed exactly from them are the same numbers everywhere (docs/design.md,
+"Reproducible constants").
 """
 
 from __future__ import annotations

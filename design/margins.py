@@ -25,7 +25,12 @@ On the unit circle ``z = e^{j w Ts}``, ``0 < w <= pi/Ts``:
 
 The frequency axis is searched on a dense logarithmic grid and each crossing refined by
 :func:`_bracketed_root` (bisection and secant; not scipy.optimize, whose import alone costs
-``virco generate`` a quarter of a second: benchmarks/).
+``virco generate`` a quarter of a second: benchmarks/). That search runs in double precision
+through LAPACK, whose last bits differ between machines; it only finds the crossings. Each is
+then found again in :mod:`mpmath` from there, on the same double matrices taken exactly, and
+every margin is computed from the exact crossings and rounded once
+(:func:`virco.design.exact.rounded`): the margins are the same numbers on every machine
+(docs/design.md, "Reproducible constants").
 """
 
 from __future__ import annotations
@@ -35,7 +40,9 @@ import math
 
 import numpy as np
 
+from . import exact
 from .loop import PLANT_PARAMETERS, Loop, closed_loop
+from .spectral import is_stable
 from .synthesis import Design
 from .threads import one_blas_thread
 
@@ -108,7 +115,8 @@ class Margins:
 
     @staticmethod
     def _db(g: float | None) -> float | None:
-        return None if g is None else 20.0 * math.log10(g)
+        # In mpmath, correctly rounded: the C library's log10 may differ in its last bit.
+        return None if g is None else exact.scalar(lambda mp: 20 * mp.log10(mp.mpf(g)))
 
     def to_json(self) -> dict:
         return {
@@ -199,7 +207,7 @@ def margins(design: Design, K_Oo: float = 0.0, factors=None, latency: int = 0) -
     fac = np.ones(4) if factors is None else np.asarray(factors, dtype=float)
     case = dict(K_Oo=float(K_Oo), latency=int(latency),
                 factors={p: float(v) for p, v in zip(PLANT_PARAMETERS, fac)}, Ts=Ts)
-    stable = bool(np.abs(np.linalg.eigvals(loop.F)).max() < 1.0)
+    stable = is_stable(loop.F)
     if not stable:
         return Margins(stable=False, gain_margin_high=None, gain_margin_low=None,
                        phase_margin=None, gain_crossover=None, delay_margin=None,
@@ -216,28 +224,63 @@ def margins(design: Design, K_Oo: float = 0.0, factors=None, latency: int = 0) -
     w = np.geomspace(w_nyq * _W_MIN_FRACTION, w_nyq, N_FREQUENCIES)
     Lw = loop_response(loop, Ts, w)
 
-    # Phase crossovers: L real and negative. Im L also vanishes where L is real positive;
-    # those are no threat to a positive coil gain and are dropped.
-    critical = []
-    for wc in _crossings(lambda x: L1(x).imag, w, Lw.imag):
-        v = L1(wc)
-        if v.real < 0.0:
-            critical.append(1.0 / abs(v))
-    # At w = pi/Ts, L is real: a negative value there is a phase crossover too.
-    if Lw[-1].real < 0.0:
-        critical.append(1.0 / abs(Lw[-1]))
-    high = min((g for g in critical if g > 1.0), default=None)
-    low = max((g for g in critical if g < 1.0), default=None)
-
-    pm, pm_w, dm, dm_w = None, None, None, None
-    for wc in _crossings(lambda x: abs(L1(x)) - 1.0, w, np.abs(Lw) - 1.0):
-        phi = math.degrees(np.angle(L1(wc))) + 180.0
-        phi = (phi + 180.0) % 360.0 - 180.0            # wrapped to [-180, 180)
-        if pm is None or abs(phi) < abs(pm):
-            pm, pm_w = phi, wc
-        delay = math.radians(phi % 360.0) / wc
-        if dm is None or delay < dm:
-            dm, dm_w = delay, wc
+    # Phase crossovers: L real and negative (Im L also vanishes where L is real positive:
+    # those are no threat to a positive coil gain and are dropped, below); gain crossovers.
+    phase = _crossings(lambda x: L1(x).imag, w, Lw.imag)
+    gain = _crossings(lambda x: abs(L1(x)) - 1.0, w, np.abs(Lw) - 1.0)
+    high, low, pm, pm_w, dm, dm_w = exact.rounded(lambda: _exact_margins(loop, Ts, phase, gain))
     return Margins(stable=True, gain_margin_high=high, gain_margin_low=low,
                    phase_margin=pm, gain_crossover=pm_w, delay_margin=dm,
                    delay_crossover=dm_w, **case)
+
+
+def _exact_margins(loop: Loop, Ts: float, phase: list[float], gain: list[float]) -> tuple:
+    """``(high, low, pm, pm_w, dm, dm_w)`` of the module notes, in :mod:`mpmath`: each crossing
+    found again by the secant method from its double estimate, on ``L`` of the loop's double
+    matrices taken exactly."""
+    m = exact.mp()
+    A = exact.matrix(loop.A_open)
+    B = exact.matrix(loop.B_plant)
+    H = [m.mpf(float(h)) for h in loop.H_current]
+    n = A.rows
+    T = m.mpf(Ts)
+
+    def L(x):
+        M = m.expj(x * T) * m.eye(n) - A
+        X = m.lu_solve(M, B)
+        return -m.fsum(H[i] * X[i] for i in range(n))
+
+    def root(f, x0: float):
+        x0 = m.mpf(x0)
+        return m.findroot(f, (x0, x0 * (1 + m.mpf(2) ** -30)), solver="secant")
+
+    critical = []
+    for x0 in phase:
+        wc = root(lambda x: m.im(L(x)), x0)
+        v = L(wc)
+        if m.re(v) < 0:
+            critical.append(1 / abs(v))
+    # At w = pi/Ts, L is real: a negative value there is a phase crossover too.
+    v = m.re(L(m.pi / T))
+    if v < 0:
+        critical.append(1 / abs(v))
+    high = min((g for g in critical if g > 1), default=None)
+    low = max((g for g in critical if g < 1), default=None)
+
+    pm, pm_w, dm, dm_w = None, None, None, None
+    for x0 in gain:
+        wc = root(lambda x: abs(L(x)) - 1, x0)
+        phi = m.degrees(m.arg(L(wc))) + 180
+        phi = _wrap(phi + 180, 360) - 180             # wrapped to [-180, 180)
+        if pm is None or abs(phi) < abs(pm):
+            pm, pm_w = phi, wc
+        delay = m.radians(_wrap(phi, 360)) / wc
+        if dm is None or delay < dm:
+            dm, dm_w = delay, wc
+    return high, low, pm, pm_w, dm, dm_w
+
+
+def _wrap(x, period):
+    """``x mod period`` in ``[0, period)``."""
+    r = x - period * exact.mp().floor(x / period)
+    return r if r < period else r - period

@@ -23,8 +23,9 @@ import dataclasses
 
 import numpy as np
 
+from . import exact
 from .loop import PLANT_PARAMETERS, closed_loop
-from .matrix_equations import solve_discrete_lyapunov
+from .spectral import is_stable
 from .synthesis import Design
 
 __all__ = ["NoiseFigures", "noise_figures"]
@@ -96,15 +97,25 @@ def noise_figures(design: Design, K_Oo: float = 0.0, factors=None, latency: int 
     fac = np.ones(4) if factors is None else np.asarray(factors, dtype=float)
     case = dict(K_Oo=float(K_Oo), latency=int(latency),
                 factors={p: float(v) for p, v in zip(PLANT_PARAMETERS, fac)})
-    if np.abs(np.linalg.eigvals(F)).max() >= 1.0:
+    if not is_stable(F):
         return NoiseFigures(current=np.inf, position=np.inf, estimate=np.inf, stable=False,
                             **case)
     G = loop.G_noise * PER           # 1 µm of noise, on the scaled state (entries near 1)
-    P = solve_discrete_lyapunov(F, np.outer(G, G))
-    P = 0.5 * (P + P.T)
+    current, position, estimate = exact.rounded(
+        lambda: _rms(F, G, (loop.H_current, loop.H_position / PER, loop.H_estimate / PER)))
+    return NoiseFigures(current=current, position=position, estimate=estimate, stable=True,
+                        **case)
 
-    def rms(H):
-        return float(np.sqrt(max(H @ P @ H, 0.0)))
 
-    return NoiseFigures(current=rms(loop.H_current), position=rms(loop.H_position) / PER,
-                        estimate=rms(loop.H_estimate) / PER, stable=True, **case)
+def _rms(F, G, outputs) -> list:
+    """``sqrt(H P H')`` of each output ``H``, with ``P = F P F' + G G'``, in :mod:`mpmath` (the
+    loop's double matrices taken exactly): a function of their bits alone, which a LAPACK
+    solver's result is not."""
+    m = exact.mp()
+    g = exact.matrix(np.asarray(G, dtype=float))
+    P = exact.solve_discrete_lyapunov(F, g * g.T)
+    out = []
+    for H in outputs:
+        h = exact.matrix(np.asarray(H, dtype=float))
+        out.append(m.sqrt(max((h.T * P * h)[0, 0], m.mpf(0))))
+    return out

@@ -9,17 +9,35 @@ before its result is needed (:class:`RadiiJob`): ``virco generate`` builds its f
 functions and runs its hold check while the radii are computed. Every matrix goes through the
 same routine with the same arguments as in one call, so the radii are the same to the last bit
 whatever the number of threads.
+
+LAPACK's radii differ between machines in their last bits (its kernels order and fuse their
+operations as the processor allows), so they only *choose*: a radius that is reported, or
+that decides a pass, is the exact one (:class:`ExactRadii`), the largest modulus of the
+eigenvalues of the same double matrix computed in :mod:`mpmath` and correctly rounded. The
+matrices themselves are built by IEEE operations in a fixed order (:mod:`virco.design.loop`),
+so the exact radius is the same number on every machine (docs/design.md, "Reproducible
+constants").
 """
 
 from __future__ import annotations
 
+import math
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
+from . import exact
 from .threads import workers
 
-__all__ = ["RadiiJob", "Deferred", "spectral_radii"]
+__all__ = ["RadiiJob", "Deferred", "spectral_radii", "exact_radius", "ExactRadii", "largest",
+           "RTOL",
+           "time_constant", "is_stable"]
+
+#: Two LAPACK radii closer than this (relative) may be ordered either way on another machine:
+#: every case within it of the largest is computed exactly before one is called the worst.
+#: (LAPACK's radii of these loops agree with the exact ones to ~1e-15.)
+RTOL = 1e-9
 
 #: Matrices per slice: a slice is what one thread takes at a time (a few ms of LAPACK).
 CHUNK = 512
@@ -147,3 +165,100 @@ def spectral_radii(M: np.ndarray, threads: int | None = None) -> np.ndarray:
 
 def _radii(M: np.ndarray) -> np.ndarray:
     return np.abs(np.linalg.eigvals(M)).max(axis=-1)
+
+
+def exact_radius(M: np.ndarray) -> float:
+    """``max |eig(M)|`` of one double matrix (its entries taken exactly), in :mod:`mpmath` and
+    correctly rounded to a double (:func:`virco.design.exact.rounded`): a function of ``M``'s
+    bits alone.
+
+    >>> exact_radius(np.array([[0.5, 1.0], [0.0, -0.9]]))
+    0.9
+    """
+    A = exact.matrix(np.asarray(M, dtype=float))
+    return float(exact.rounded(lambda: max(abs(v) for v in exact.eigvals(A))))
+
+
+class ExactRadii:
+    """The exact radius of the largest of a stack's cases, chosen with LAPACK's radii.
+
+    Parameters
+    ----------
+    rho : ndarray
+        LAPACK's radii of the stack (:class:`RadiiJob`).
+    matrix_of : callable
+        ``matrix_of(index)``: the double matrix of the case at ``index`` (a tuple into ``rho``),
+        built as deterministically as the stack was.
+    """
+
+    def __init__(self, rho: np.ndarray, matrix_of: Callable[[tuple], np.ndarray]):
+        self.rho = np.asarray(rho, dtype=float)
+        self._matrix_of = matrix_of
+        self._exact: dict[tuple, float] = {}
+
+    def radius(self, index: tuple) -> float:
+        """The exact radius of one case (computed once)."""
+        index = tuple(int(i) for i in index)
+        if index not in self._exact:
+            self._exact[index] = exact_radius(self._matrix_of(index))
+        return self._exact[index]
+
+    def worst(self, mask: np.ndarray | None = None) -> tuple[tuple, float]:
+        """``(index, radius)`` of the largest radius (of the cases where ``mask`` is true).
+
+        Every case within :data:`RTOL` of LAPACK's largest is computed exactly; the largest
+        exact radius wins, the first in the stack's order among equals. A non-finite LAPACK
+        radius (NaN counts as largest) is returned as it is: nothing to round.
+        """
+        r = _candidates(self.rho, mask)
+        top = float(r.max())
+        if not math.isfinite(top) or top <= 0.0:
+            return largest(self.rho, mask)
+        best: tuple[tuple, float] | None = None
+        for flat in np.flatnonzero(r.ravel() >= top * (1.0 - RTOL)):
+            index = tuple(int(i) for i in np.unravel_index(flat, r.shape))
+            value = self.radius(index)
+            if best is None or value > best[1]:
+                best = (index, value)
+        assert best is not None
+        return best
+
+
+def largest(rho: np.ndarray, mask: np.ndarray | None = None) -> tuple[tuple, float]:
+    """``(index, radius)`` of the largest of ``rho`` as it is (where ``mask`` is true; NaN counts
+    as largest, the first in order among equals).
+
+    >>> largest(np.array([[0.5, np.nan], [0.9, 0.2]]))
+    ((0, 1), nan)
+    """
+    r = _candidates(rho, mask)
+    index = tuple(int(i) for i in np.unravel_index(np.argmax(r), r.shape))
+    return index, float(rho[index])
+
+
+def _candidates(rho: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    r = np.where(np.isfinite(rho), rho, np.inf)
+    return r if mask is None else np.where(mask, r, -np.inf)
+
+
+def time_constant(rho: float, Ts: float) -> float:
+    """``-Ts / ln(rho)`` [s] for ``0 < rho != 1``, correctly rounded (in :mod:`mpmath`; the
+    C library's ``log`` may differ in its last bit between processors).
+
+    >>> time_constant(0.5, 1.0) == 1.0 / math.log(2.0)
+    True
+    """
+    return float(exact.scalar(lambda mp: -mp.mpf(Ts) / mp.log(mp.mpf(rho))))
+
+
+def is_stable(M: np.ndarray) -> bool:
+    """``max |eig(M)| < 1`` of one matrix: LAPACK's radius where it is clearly on one side,
+    the exact radius within :data:`RTOL` of 1.
+
+    >>> is_stable(np.array([[0.5, 1.0], [0.0, -0.9]])), is_stable(np.eye(2))
+    (True, False)
+    """
+    r = float(_radii(np.asarray(M, dtype=float)[None])[0])
+    if math.isfinite(r) and abs(r - 1.0) > RTOL:
+        return r < 1.0
+    return math.isfinite(r) and exact_radius(M) < 1.0

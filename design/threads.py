@@ -6,10 +6,8 @@ The design's matrices are small (at most 13 x 13). Two things follow:
   cutting into one slice per core, each slice in a thread of its own
   (:mod:`virco.design.spectral`);
 * :func:`one_blas_thread`: a single small problem is not worth OpenBLAS's threads. Its
-  triangular solve (``trsm``, inside the Riccati equation's solves,
-  :func:`virco.design.matrix_equations.solve_discrete_are`) splits even a 5 x 5 system over
-  every core, and so does its matrix-vector product of a margin's 3000 frequencies by 8
-  states; the woken threads then spin for about 0.1 s of CPU waiting for more work: a core
+  matrix-vector product of a margin's 3000 frequencies by 8 states is split over every
+  core; the woken threads then spin for about 0.1 s of CPU waiting for more work: a core
   taken from the design's own threads. Within the block the BLAS libraries loaded
   (numpy's and scipy's OpenBLAS) use one thread, so none is woken; every entry of the result
   is computed as before. ``virco generate`` goes further: it starts OpenBLAS with one thread

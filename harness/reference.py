@@ -882,7 +882,7 @@ class ReferenceController:
 # device and derives the filter on its own, with :func:`scipy.linalg.expm` for the exact
 # discretisation and :func:`scipy.linalg.solve_discrete_are` (generalised Schur vectors) for the
 # Riccati equation (the design solves it by a doubling iteration of its own,
-# ``design/matrix_equations.py``).
+# ``design/exact.py``).
 #
 # The ES-LKF (extended-state linear Kalman filter)
 # ------------------------------------------------

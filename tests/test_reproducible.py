@@ -216,3 +216,139 @@ def test_reported_poles_are_rounded_exact_eigenvalues():
                         for e in mpmath.eig(mpmath.matrix(Ad_s), left=False, right=False)),
                        key=lambda c: (c.real, c.imag))
     assert poles == again
+
+
+# -- the analysis of the loop: reported figures that no LAPACK kernel can move ----------------
+
+def _default_design():
+    from virco.design.device import default_device_path, load_device
+    from virco.design.synthesis import make_design
+
+    return make_design(load_device(default_device_path()))
+
+
+def _raw_figures(assurance) -> dict:
+    """Every reported number of an assessment at full double precision (design.json rounds
+    them to 7 digits, which would hide a change in the last bits)."""
+    cert, limit = assurance.certificate, assurance.force_limit
+    out = {"worst": cert.worst_case(), "by_latency": cert.worst_rho_by_latency(),
+           "nominal": cert.nominal_rho(0), "limit": limit.worst_case(),
+           "stiffest": limit.at_stiffest(), "passed": (cert.passed, limit.passed)}
+    for name, m in assurance.margins.items():
+        out[f"margins {name}"] = m.to_json()
+    for name, n in assurance.noise.items():
+        out[f"noise {name}"] = n.to_json()
+    out["hold"] = assurance.hold.to_json()
+    return out
+
+
+def _perturbing(fn, rel):
+    """``fn`` with its result moved by up to ``rel`` (relative), entry by entry, as another
+    BLAS kernel's rounding would (a fixed pattern, not random: the test is repeatable)."""
+    def wrapped(*args, **kwargs):
+        out = np.asarray(fn(*args, **kwargs))
+        pattern = np.cos(np.arange(out.size) * 2.3).reshape(out.shape)
+        return out * (1.0 + rel * pattern)
+    return wrapped
+
+
+@pytest.mark.slow
+def test_reported_figures_do_not_move_when_lapack_does(monkeypatch):
+    """The certificate's, the force-limited loop's, the margins', the noise figures' and the hold
+    check's numbers, at full precision, are the same bits when every eigenvalue and every
+    linear solve LAPACK returns is moved by up to 1e-13: a hundred times what separates two
+    kernels. (Before the exact recomputation, the worst radius alone moved by ~1e-13.)"""
+    from virco.design.assurance import assess
+
+    from virco.design.certificate import certify
+
+    design = _default_design()
+    reference = _raw_figures(assess(design))
+    lapack = certify(design).rho.max()
+    monkeypatch.setattr(np.linalg, "eigvals", _perturbing(np.linalg.eigvals, 1e-13))
+    monkeypatch.setattr(np.linalg, "solve", _perturbing(np.linalg.solve, 1e-13))
+    perturbed = _raw_figures(assess(design))
+    assert perturbed == reference
+    # The perturbation reaches what LAPACK returns: its own largest radius moves.
+    assert certify(design).rho.max() != lapack
+
+
+def test_reported_radii_are_mpmaths_eigenvalues_correctly_rounded():
+    """The worst radius of the certificate and of the force-limited loop are the largest moduli
+    of mpmath's eigenvalues (80 digits, this test's own call) of the very matrices of their
+    cases, rounded to the nearest double; design.json holds them to 7 digits."""
+    from virco.design.certificate import certify
+    from virco.design.eslkf import make_eslkf
+    from virco.design.force_limit import check_limited_loop, limited_loop
+    from virco.design.loop import closed_loop
+
+    design = _default_design()
+    dev = design.device
+    cert = certify(design)
+    c, k, j = cert.worst_index
+    F = closed_loop(design, cert.K_Oo[k], cert.factors[c], cert.latencies[j], dev.latency_max).F
+    limit = check_limited_loop(design, make_eslkf(dev))
+    w = limit.worst_case()
+    c2 = [tuple(f) for f in limit.factors].index(tuple(w["factors"].values()))
+    M = limited_loop(design, make_eslkf(dev), w["K_Oo"], limit.factors[c2], w["latency"],
+                     dev.latency_max)
+    doc = golden("eggsense_table1")
+    for matrix, value, reported in (
+            (F, cert.worst_rho, doc["certificate"]["worst_case"]["spectral_radius"]),
+            (M, w["spectral_radius"], doc["force_limit"]["worst_case"]["spectral_radius"])):
+        with mpmath.workdps(80):
+            r = max(abs(e) for e in mpmath.eig(mpmath.matrix(matrix.tolist()), left=False,
+                                               right=False))
+        assert value == nearest(r)
+        assert reported == float(f"{nearest(r):.7g}")
+        # LAPACK's radius of the same matrix is close, not the same bits in general.
+        assert np.abs(np.linalg.eigvals(matrix)).max() == pytest.approx(value, rel=1e-13)
+
+
+def test_fixed_order_products_are_plain_ieee_sums():
+    """design/discretize.py's matrix products and exponential are the same bits as the same
+    sums and products in plain Python floats (no BLAS, no fused multiply-add): what the loops'
+    matrices are built from."""
+    from virco.design.discretize import expm, product
+
+    rng = np.random.default_rng(5)
+    A, B = rng.standard_normal((2, 3, 5, 5))
+    P = product(A, B)
+    for s in range(3):
+        for i in range(5):
+            for j in range(5):
+                acc = float(A[s, i, 0]) * float(B[s, 0, j])
+                for k in range(1, 5):
+                    acc = acc + float(A[s, i, k]) * float(B[s, k, j])
+                assert P[s, i, j] == acc
+    # The exponential: Taylor terms and squarings through product(), on the plant's matrix of
+    # one 1 ms sample at the certificate's stiffest oocyte (as design/loop.py discretises it),
+    # against mpmath's at 50 digits: within ~10 ulps.
+    m, K_v, K_m, K_e, K_Oo, Ts = 8e-6, 7.32e-5, -9.79e-4, 3.73e-7, 0.05, 1e-3
+    M = np.array([[0.0, Ts, 0.0], [-(K_m + K_Oo) / m * Ts, -K_v / m * Ts, K_e / m * Ts],
+                  [0.0, 0.0, 0.0]])
+    E = expm(M)
+    with mpmath.workdps(50):
+        exact_E = mpmath.expm(mpmath.matrix(M.tolist()))
+    assert np.allclose(E, [[nearest(exact_E[r, c]) for c in range(3)] for r in range(3)],
+                       rtol=4e-15, atol=0.0)
+
+
+def test_the_hold_checks_camera_noise_is_built_from_exact_draws():
+    """The hold check's noise: each sample the sum, in order, of 12 of the generator's exact
+    dyadic uniform draws less 6 (no C library function), white with the stated RMS."""
+    from virco.design import hold
+
+    n = 5700
+    noise = hold.camera_noise(n)
+    u = np.random.default_rng(hold.CAMERA_SEED).random((hold.UNIFORMS, n))
+    for k in (0, 1, 2837, n - 1):
+        acc = 0.0
+        for r in range(hold.UNIFORMS):
+            acc = float(u[r, k]) if r == 0 else acc + float(u[r, k])
+        assert noise[k] == hold.CAMERA_NOISE * (acc - 6.0)
+    # Irwin-Hall: variance 1, bounded by 6 RMS; the lag-1 correlation of white noise.
+    assert noise.std() / hold.CAMERA_NOISE == pytest.approx(1.0, abs=0.04)  # 0.973 measured
+    assert abs(noise.mean()) < 0.05 * hold.CAMERA_NOISE
+    assert abs(noise).max() <= 6.0 * hold.CAMERA_NOISE
+    assert abs(np.corrcoef(noise[:-1], noise[1:])[0, 1]) < 0.04

@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
-#: What a generate must not load: plotting, scipy (its matrix equations are numpy's,
-#: design/matrix_equations.py), process pools, the progress bar, the simulated instrument.
+#: What a generate must not load: plotting, scipy (its matrix equations are mpmath's,
+#: design/exact.py), process pools, the progress bar, the simulated instrument.
 NOT_FOR_GENERATE = ("matplotlib", "scipy", "multiprocessing", "tqdm", "control",
                     "virco.harness")
 

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 4754fc9fd8d8bc08ed3e80b4b6aafd0e99422c44f1ff57a965e2dbc14f471f80
+ * design.json SHA-256: f43385abe4f256b904c91275c881fb26b4faaab14f6daa0689370c23e70c7669
  * Real type: double
  *
  * Parameters (SI units):

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 5dfd3efac77524cf7a475485c5c4b7b92efed01f3414d6bdc8e266424e36d75e
+ * design.json SHA-256: 33a8a893e9d47216d1dcb5ef1b6848bd8ef125f1831cb74de4ae3cf80ce6504e
  * Real type: float
  *
  * Parameters (SI units):
