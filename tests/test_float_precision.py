@@ -1,7 +1,6 @@
 """Single precision: the float firmware against the float64 reference, and why the bound holds.
 
-The bound (README, "On the microcontroller"), for the float firmware closing the loop on the
-simulated indenter, against
+The bound, for the float firmware closing the loop on the simulated indenter, against
 the reference closing the loop on its own copy of the plant with an identically seeded camera:
 
 * coil current within ``CURRENT_BOUND = 1e-3 * i_max`` (2 mA),

@@ -144,6 +144,16 @@ def test_cross_help_states_the_budget_the_cross_build_applies():
     assert "KiB" not in text
 
 
+def test_the_firmware_doc_states_the_budget_the_cross_build_applies():
+    page = (Path(__file__).resolve().parents[1] / "docs" / "firmware.md").read_text(
+        encoding="utf-8")
+    text = " ".join(page.split())
+    m = re.search(r"\(flash ≤ (\d+) KiB, state ≤ (\d+) B, stack ≤ (\d+) B\)", text)
+    assert m, "docs/firmware.md no longer states the Cortex-M4F budget"
+    assert (int(m[1]) * 1024, int(m[2]), int(m[3])) == (
+        BUDGET["flash"], BUDGET["state"], BUDGET["step_stack"])
+
+
 def test_help_texts_are_plain_text():
     texts = [build_parser().format_help()] + [help_of(c) for c in COMMANDS]
     for text in texts:
