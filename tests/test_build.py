@@ -303,6 +303,14 @@ def test_each_check_is_shown_as_it_finishes_with_its_time(cli_build, manifest):
     assert "checks that apply ran and passed" in text or manifest["result"] != "passed"
 
 
+def test_the_json_document_names_only_documented_keys(cli_build, manifest):
+    """docs/results.md names every key of build's --json document."""
+    from test_results_doc import undocumented_build
+
+    _, out = cli_build
+    assert undocumented_build(_json_of(out)) == set()
+
+
 def test_regenerating_in_the_folder_gives_the_same_firmware(cli_build, tmp_path, monkeypatch,
                                                            capsys):
     """The report's 'Reproduce' claim: virco generate on the folder's device file (run

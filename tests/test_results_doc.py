@@ -96,6 +96,21 @@ def test_every_key_of_every_json_document_is_documented(tmp_path):
     assert {c: sorted(m) for c, m in missing.items() if m} == {}
 
 
+def undocumented_build(path: Path) -> set[str]:
+    """``undocumented`` for a ``virco build`` document: its ``checks`` are keyed by the checks'
+    names (data: ``virco.build.CHECKS``), and each check's ``measured`` holds the numbers the
+    manifest records of it, as ``manifest.json`` has them."""
+    from virco.build import CHECKS
+
+    doc = json.loads(path.read_text())
+    checks = doc.pop("checks")
+    assert set(checks) <= set(CHECKS), set(checks) - set(CHECKS)
+    doc["checks"] = [{k: v for k, v in c.items() if k != "measured"} for c in checks.values()]
+    plain_path = path.with_name(path.name + ".keys.json")
+    plain_path.write_text(json.dumps(doc))
+    return undocumented(plain_path, "build")
+
+
 def test_a_missing_key_is_found(tmp_path):
     """The check itself: a key the doc does not name is reported."""
     doc = {"virco": "0", "command": "sweep", "units": "SI", "trials": {"no_such_column": [1],
@@ -103,3 +118,18 @@ def test_a_missing_key_is_found(tmp_path):
     path = tmp_path / "probe.json"
     path.write_text(json.dumps(doc))
     assert undocumented(path, "sweep") == {"no_such_column"}
+
+
+def test_a_missing_key_of_a_build_is_found(tmp_path):
+    """The build's check: a check's own key the doc does not name is reported; the check names
+    and the manifest's numbers are not keys to document."""
+    doc = {"virco": "0", "command": "build", "units": "SI", "folder": "b", "result": "passed",
+           "checks": {"certificate": {"status": "passed", "seconds": 1.0, "reason": None,
+                                      "measured": {"worst_radius": 0.99}, "no_such_key": 1}}}
+    path = tmp_path / "build.json"
+    path.write_text(json.dumps(doc))
+    assert undocumented_build(path) == {"no_such_key"}
+    doc["checks"]["no_such_check"] = {}
+    path.write_text(json.dumps(doc))
+    with pytest.raises(AssertionError, match="no_such_check"):
+        undocumented_build(path)

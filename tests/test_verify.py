@@ -28,6 +28,8 @@ from virco.outputs import RECORD
 from virco.signing import SIGNATURE, generate_key_pair, load_private_key, load_public_key
 from virco.verification import escape, verify
 
+from test_results_doc import undocumented
+
 pytestmark = pytest.mark.slow
 
 
@@ -277,6 +279,7 @@ def test_verify_writes_json(plain, tmp_path, capsys):
     assert (doc["serial"], doc["files"], doc["flash"]) == ("SN0007", len(m["files"]), "float")
     assert doc["integrity"] is True and doc["authenticity"] is False
     assert doc["signed_by"] is None and doc["proven"] == capsys.readouterr().out.splitlines()[-1]
+    assert undocumented(out, "verify") == set()  # docs/results.md names every key
     (plain / "float" / "virco.h").write_text("/* */\n")
     assert cli.main(["verify", str(plain), *_allow(plain), "--json", str(out)]) == 1
     doc = json.loads(out.read_text())
