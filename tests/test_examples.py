@@ -54,3 +54,37 @@ def test_walkthrough_identify_then_generate(tmp_path):
     r = virco("generate", "--device", device, "--out", out)
     assert r.returncode == 0, r.stderr
     assert json.loads((out / "design.json").read_text())["hold"]["passed"] is True
+
+
+def test_the_page_states_the_records_and_the_truth():
+    """examples/README.md's figures of the indenter and its records are make_records.py's and
+    the records' own."""
+    import inspect
+    import re
+
+    import numpy as np
+
+    from virco.harness.experiments.simulated_records import free_response_record, steps_record
+    from virco.harness.world.camera import Camera
+
+    text = " ".join((EXAMPLES / "README.md").read_text(encoding="utf-8").split())
+    truth = _maker().TRUTH
+    sentence = text.split("Its true plant is", 1)[1].split(";", 1)[0]
+    stated = dict(re.findall(r"`(m|K_v|K_m|K_e|x_u) = ([-+0-9.e]+) ", sentence))
+    assert {k: float(v) * (1e-6 if k == "x_u" else 1.0) for k, v in stated.items()} == \
+        pytest.approx(truth, rel=1e-12)
+    free = np.loadtxt(EXAMPLES / "SN0042_free.csv", delimiter=",", skiprows=1)
+    steps = np.loadtxt(EXAMPLES / "SN0042_steps.csv", delimiter=",", skiprows=1)
+    # make_records.py takes the records' defaults but for the currents.
+    defaults = {name: p.default for name, p in inspect.signature(free_response_record)
+                .parameters.items()} | {f"steps_{name}": p.default for name, p in
+                                        inspect.signature(steps_record).parameters.items()}
+    assert f"recorded until {defaults['edge'] * 1e3:g} mm away ({free[-1, 0]:.2f} s)" in text
+    assert f"the controller recatching in between ({steps[-1, 0]:.1f} s)" in text
+    assert f"held {defaults['offset'] * 1e6:g} µm from `x_u`" in text
+    values, frames = np.unique(steps[:, 2], return_counts=True)
+    held = values[frames >= defaults["steps_held"] / 1e-3]  # a step's current, frame after frame
+    assert sorted(held) == [-max(held), max(held)]
+    assert f"±{max(held):g} A held for {defaults['steps_held']:g} s each" in text
+    camera = Camera(Ts=1e-3, quantum="pixel", seed=0)
+    assert f"{camera.pixel * 1e6:g} µm pixels, {camera.noise_rms * 1e6:g} µm RMS noise" in text
