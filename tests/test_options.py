@@ -222,3 +222,29 @@ def test_a_bundled_device_is_named_by_name(tmp_path, capsys):
     docs = [json.loads((tmp_path / f / "design.json").read_text()) for f in ("a", "b")]
     assert docs[0]["device"] == docs[1]["device"]
     assert docs[0]["parameter_table"] == docs[1]["parameter_table"]
+
+
+def test_simulate_help_gives_the_defaults_the_scenarios_run():
+    """The defaults --help states for --stiffness and --hold are the scenarios' own, and its
+    description of load-unload is the test's."""
+    import inspect
+
+    from virco.commands import simulate as cmd
+    from virco.harness.experiments import scenarios
+
+    def default(function, name):
+        return inspect.signature(function).parameters[name].default
+
+    assert default(scenarios.stiffness_sweep, "stiffnesses") == cmd.SWEEP_STIFFNESSES
+    for name in ("load_unload_test", "force_indentation", "contact_loss", "camera_faults"):
+        assert default(getattr(scenarios, name), "K_Oo") == cmd.SINGLE_STIFFNESS, name
+    for name in ("load_unload_test", "contact_loss"):
+        assert default(getattr(scenarios, name), "hold") == cmd.DEFAULT_HOLD, name
+    assert default(scenarios.free_response, "hold") == cmd.FREE_RESPONSE_HOLD
+    text = " ".join(help_of("simulate").split())
+    lu = scenarios.load_unload_test
+    assert (f"{default(lu, 'approach') * 1e6:g} µm before an oocyte, loaded "
+            f"{default(lu, 'depth') * 1e6:g} µm over {default(lu, 'ramp_time'):g} s") in text
+    assert f"instead of {default(lu, 'approach') * 1e6:g} µm before it" in text
+    assert f"(default {cmd.DEFAULT_HOLD:g}; for free" in text
+    assert f"the free indenter, default {cmd.FREE_RESPONSE_HOLD:g})" in text

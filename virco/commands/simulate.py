@@ -56,6 +56,18 @@ from .output_options import add_force_argument, claim_outputs, write_claimed
 
 #: Stiffnesses of the load-unload table when --stiffness is not given [N/m].
 DEFAULT_STIFFNESSES = (0.006, 0.02, 0.05)
+#: Stiffnesses of the stiffness sweep when --stiffness is not given [N/m].
+SWEEP_STIFFNESSES = (0.006, 0.01, 0.02, 0.035, 0.05)
+#: The stiffness of every other scenario when --stiffness is not given [N/m].
+SINGLE_STIFFNESS = 0.02
+#: Each hold's duration when --hold is not given [s]: the paper's tests, and free-response's
+#: hold of the free indenter before the controller is switched off.
+DEFAULT_HOLD = 0.3
+FREE_RESPONSE_HOLD = 0.5
+
+
+def _listed(values) -> str:
+    return ", ".join(f"{v:g}" for v in values)
 CONTROLLERS = ("virco", "pid", "both")
 _NAMES = {"virco": "VIRCO", "pid": "PID"}
 
@@ -84,9 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="real type of the firmware generated when --firmware is not given")
     parser.add_argument("--stiffness", type=_float_list, action="extend", metavar="K[,K...]",
                         help="oocyte stiffnesses K_Oo [N/m], comma-separated or repeated "
-                             "(default 0.006, 0.02, "
-                             "0.05 for load-unload, 0.006, 0.01, 0.02, 0.035, 0.05 for "
-                             "stiffness-sweep, 0.02 otherwise)")
+                             f"(default {_listed(DEFAULT_STIFFNESSES)} for load-unload, "
+                             f"{_listed(SWEEP_STIFFNESSES)} for stiffness-sweep, "
+                             f"{SINGLE_STIFFNESS:g} otherwise)")
     parser.add_argument("--model", choices=OOCYTE_MODELS, action="append",
                         help="oocyte model (repeatable for stiffness-sweep, default all three; "
                              "default elastic for load-unload and contact-loss, viscoelastic "
@@ -96,14 +108,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "oocyte instead of 2 µm before it (load-unload, "
                              "force-indentation, stiffness-sweep)")
     parser.add_argument("--hold", type=float, metavar="T",
-                        help="duration of each hold [s] (default 0.3; for free-response, how "
-                             "long the controller holds the free indenter, default 0.5)")
+                        help=f"duration of each hold [s] (default {DEFAULT_HOLD:g}; for "
+                             "free-response, how long the controller holds the free indenter, "
+                             f"default {FREE_RESPONSE_HOLD:g})")
     parser.add_argument("--noise", type=float, default=0.05e-6, metavar="RMS",
-                        help="camera tracking noise RMS [m] (default 5e-08; 0 for an ideal "
-                             "camera)")
+                        help="camera tracking noise RMS [m] (default %(default)g; 0 for an "
+                             "ideal camera)")
     parser.add_argument("--latency", type=int, default=0, metavar="N",
-                        help="camera latency in frames (default 0)")
-    parser.add_argument("--seed", type=int, default=0, help="camera noise seed (default 0)")
+                        help="camera latency in frames (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="camera noise seed (default %(default)s)")
     parser.add_argument("--plot", metavar="FILE.png",
                         help="write the scenario's figure (needs matplotlib)")
     parser.add_argument("--csv", metavar="FILE",
@@ -292,7 +306,7 @@ def _load_unload_table(args, device, fw, label: str, name: str, progress) -> tup
 
 
 def _sweep_grid(args) -> tuple[list[float], list[str]]:
-    return args.stiffness or [0.006, 0.01, 0.02, 0.035, 0.05], args.model or list(OOCYTE_MODELS)
+    return args.stiffness or list(SWEEP_STIFFNESSES), args.model or list(OOCYTE_MODELS)
 
 
 def _sweep_table(args, device, fw, label: str, progress) -> tuple[dict, bool]:
@@ -319,7 +333,7 @@ def _sweep_table(args, device, fw, label: str, progress) -> tuple[dict, bool]:
 
 def _single(args, device, fw, label: str, progress) -> tuple[dict, bool]:
     camera = _camera(args, device)
-    K = (args.stiffness or [0.02])[0]
+    K = (args.stiffness or [SINGLE_STIFFNESS])[0]
     options = {}
     if args.scenario != "free-response":
         default_model = "viscoelastic" if args.scenario == "force-indentation" else "elastic"
