@@ -248,3 +248,20 @@ def test_simulate_help_gives_the_defaults_the_scenarios_run():
     assert f"instead of {default(lu, 'approach') * 1e6:g} µm before it" in text
     assert f"(default {cmd.DEFAULT_HOLD:g}; for free" in text
     assert f"the free indenter, default {cmd.FREE_RESPONSE_HOLD:g})" in text
+
+
+def test_tune_identify_and_sweep_help_figures_are_the_codes():
+    import inspect
+
+    from virco.design.convergence import convergence_time
+    from virco.design.estimate import CONFIDENCE
+    from virco.harness.experiments.monte_carlo import Ranges
+    from virco.harness.world.camera import Camera
+
+    tol = inspect.signature(convergence_time).parameters["tol"].default
+    assert f"({tol * 100:g} % settling of I_hat" in " ".join(help_of("tune").split())
+    assert f"with its {CONFIDENCE * 100:g} % confidence interval" in \
+        " ".join(help_of("identify").split())
+    pixel = inspect.signature(Camera).parameters["pixel"].default
+    assert Ranges().noise_rms[1] / pixel == pytest.approx(1 / 5)
+    assert f"(up to a fifth of the {pixel * 1e6:g} µm pixel)" in " ".join(help_of("sweep").split())
