@@ -53,3 +53,14 @@ def test_render_writes_rows_notes_and_the_run():
     assert "| 1 a\\|b | 2 ns | hand 1 ns | 2.00x | <= 1.2x | instr 3/2 |" in text
     assert _rows(text)[0][0] == "1 a\\|b"
     assert "* figure 1: a note" in text and "* `1.00 s  tests/test_x.py::test_y`" in text
+
+
+def test_a_page_whose_folder_is_missing_is_refused_before_the_run(tmp_path):
+    import subprocess
+    import sys
+
+    target = tmp_path / "no_such_folder" / "performance.md"
+    r = subprocess.run([sys.executable, "-m", "benchmarks", "--markdown", str(target)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr == f"python -m benchmarks: --markdown {target}: its folder does not exist\n"
