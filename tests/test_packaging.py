@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import zipfile
@@ -105,3 +106,18 @@ def test_the_pil_image_links_from_the_wheel(wheel, tmp_path):
     got = _child(unpacked, tmp_path, "link")
     elf = tmp_path / got["elf"]  # relative to the child's working folder
     assert elf.is_file() and elf.stat().st_size > 0
+
+
+def test_ci_runs_the_factory_flow_on_the_wheel_alone():
+    """.ci/run's factory flow takes nothing from the checkout: the device is the wheel's own
+    bundled one, and every command is the virtual environment's virco."""
+    text = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    flow = text.split('mkdir "$work/factory"\n(\n', 1)[1].split("\n)\n", 1)[0]
+    lines = [line.strip() for line in flow.splitlines()
+             if line.strip() and not line.strip().startswith("#")]
+    assert not re.search(r"\$checkout|\$\(pwd\)|\b(design|firmware_c|examples)/", flow), flow
+    assert any('bin/virco" device export eggsense_table1 ' in line for line in lines)
+    for line in lines:
+        if line.startswith("echo "):
+            continue
+        assert "virco " not in line or '"$work/venv/bin/virco" ' in line, line
