@@ -7,6 +7,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 from benchmarks import page
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,6 +57,7 @@ def test_render_writes_rows_notes_and_the_run():
     assert "* figure 1: a note" in text and "* `1.00 s  tests/test_x.py::test_y`" in text
 
 
+@pytest.mark.slow  # a subprocess
 def test_a_page_whose_folder_is_missing_is_refused_before_the_run(tmp_path):
     import subprocess
     import sys
