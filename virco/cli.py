@@ -35,6 +35,9 @@ COMMANDS = {
 #: those threads need (design/threads.py), so it is not started. A thread count the user's
 #: environment sets is kept.
 ONE_BLAS_THREAD = ("generate",)
+#: Commands that draw a bar of their own (:func:`virco.progress.bar`); every other command shows
+#: how long it has been working once that passes 2 s (:func:`virco.progress.working`).
+OWN_BAR = ("simulate", "sweep", "tune", "build")
 _BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
 
 
@@ -123,6 +126,15 @@ def main(argv: list[str] | None = None) -> int:
     """Run one command; a user's error is one line on stderr and exit status 2, never a
     traceback."""
     words = sys.argv[1:] if argv is None else argv
+    if words and words[0] in COMMANDS and words[0] not in OWN_BAR:
+        from .progress import working
+
+        with working(f"virco {words[0]}"):  # from here: the command's imports count
+            return _main(argv, words)
+    return _main(argv, words)
+
+
+def _main(argv: list[str] | None, words: list[str]) -> int:
     if words and words[0] in ONE_BLAS_THREAD:
         _one_blas_thread()
     from .design.device import DeviceError

@@ -140,7 +140,7 @@ def _run(args: argparse.Namespace) -> int:
         print(ident.format())
         name = f"{device.name}.toml"
     # Each check's line as it finishes, with its time; a bar on stderr in a terminal.
-    progress = bar(len(CHECKS) - (ident is None), "virco build", unit="check")
+    progress = bar(len(CHECKS) - (ident is None), "virco build", unit="check", tick=True)
 
     def log(line: str) -> None:
         emit("  " + line)
