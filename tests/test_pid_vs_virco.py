@@ -15,6 +15,7 @@ harness. The PID is designed for K_Oo = 0.02 N/m by exact discrete pole placemen
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -108,6 +109,7 @@ def test_generated_pid_is_its_transfer_function(controllers):
     assert fw.force_estimate() == pytest.approx(-device.K_e * out["i"][-1], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_pid_headers_say_baseline_not_for_flashing(default_device):
     """The PID is rendered without the VIRCO certificate and says so; VIRCO is certified."""
     pid = render(default_device, FirmwareConfig(controller="pid"))
@@ -137,6 +139,7 @@ def test_pid_is_stable_only_where_it_was_tuned(controllers):
     assert all(rho[K] < 1.0 for K in (0.006, 0.02, 0.05))
 
 
+@pytest.mark.slow
 def test_one_tuning_vs_one_stiffness(controllers):
     """The paper's load-unload test (Fig. 5, from out of contact), 0.05 µm camera noise.
 
@@ -195,3 +198,36 @@ def test_preload_and_residual_indentation(controllers):
     assert p["preload"] > 0.0 and p["residual_indentation"] > 0.0 and not p["lost"]
     # The preload is the resting oocyte's force at that depth, F = K_Oo d (elastic).
     assert p["preload"] == pytest.approx(0.02 * d_min, rel=1e-9)
+
+
+def _printed(text: str) -> tuple[float, float]:
+    """A figure as the page prints it and half a unit of its last digit."""
+    decimals = len(text.split(".")[1]) if "." in text else 0
+    return float(text), 0.5 * 10.0 ** -decimals
+
+
+@pytest.mark.slow
+def test_the_docs_table_is_what_the_runs_give(controllers):
+    """docs/experiments.md, "PID vs VIRCO": each RMS / max tracking error of the load-unload
+    table and the coil current noise, as printed, is the run's figure rounded (seed 0, the
+    camera noise `virco simulate` defaults to)."""
+    from pathlib import Path
+
+    device, virco, pid = controllers
+    page = (Path(__file__).resolve().parents[1] / "docs" / "experiments.md").read_text(
+        encoding="utf-8").split("## PID vs VIRCO", 1)[1].split("\n## ", 1)[0]
+    rows = {float(k): v for k, v in re.findall(
+        r"^\| (0\.\d+) \| ([\d.]+ / [\d.]+ \| [\d.]+ / [\d.]+) \|$", page, re.M)}
+    assert sorted(rows) == [0.006, 0.02, 0.05], page
+    noise = re.search(r"^\| coil current noise \| ([\d.]+) mA \| ([\d.]+) mA \|$", page, re.M)
+    assert noise, "the page no longer gives the coil current noise"
+    for K, cells in rows.items():
+        for controller, cell in zip((virco, pid), cells.split(" | ")):
+            f = load_unload_test(controller, device, "elastic", K, Camera(seed=0)).figures
+            for key, text in zip(("rms_error", "max_error"), cell.split(" / ")):
+                value, half = _printed(text)
+                assert abs(f[key] * 1e6 - value) <= half + 1e-12, (K, key, f[key], text)
+            if K == 0.02:
+                value, half = _printed(noise.group(1 if controller is virco else 2))
+                assert abs(f["current_noise"] * 1e3 - value) <= half + 1e-12, (
+                    "current noise", f["current_noise"], value)
