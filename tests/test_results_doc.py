@@ -84,11 +84,16 @@ def test_every_key_of_every_json_document_is_documented(tmp_path):
         "simulate": ["simulate", "--stiffness", "0.02"],
         "generate": ["generate", "--out", tmp_path / "fw"],
     }
+    # Every scenario's figures (the elastic oocyte's force-indentation has its true stiffness).
+    for scenario in ("free-response", "force-indentation", "contact-loss", "camera-faults"):
+        runs[f"simulate {scenario}"] = ["simulate", "--scenario", scenario, "--model", "elastic"]
+    runs["simulate stiffness-sweep"] = ["simulate", "--scenario", "stiffness-sweep",
+                                        "--stiffness", "0.02", "--start-depth", "1e-6"]
     missing = {}
-    for command, words in runs.items():
-        out = tmp_path / f"{command}.json"
+    for label, words in runs.items():
+        out = tmp_path / f"{label.replace(' ', '_')}.json"
         virco(*words, "--json", out)
-        missing[command] = undocumented(out, command)
+        missing[label] = undocumented(out, label.split()[0])
     if shutil.which("arm-none-eabi-gcc"):
         out = tmp_path / "cross.json"
         virco("cross", "--firmware", tmp_path / "fw", "--json", out)
