@@ -89,11 +89,14 @@ def test_every_key_of_every_json_document_is_documented(tmp_path):
         runs[f"simulate {scenario}"] = ["simulate", "--scenario", scenario, "--model", "elastic"]
     runs["simulate stiffness-sweep"] = ["simulate", "--scenario", "stiffness-sweep",
                                         "--stiffness", "0.02", "--start-depth", "1e-6"]
+    runs["simulate camera-envelope"] = ["simulate", "--scenario", "camera-envelope"]
     missing = {}
     for label, words in runs.items():
         out = tmp_path / f"{label.replace(' ', '_')}.json"
         virco(*words, "--json", out)
         missing[label] = undocumented(out, label.split()[0])
+    # The envelope's own keys have a section of their own beside simulate's.
+    missing["simulate camera-envelope"] -= documented("simulate --scenario camera-envelope")
     if shutil.which("arm-none-eabi-gcc"):
         out = tmp_path / "cross.json"
         virco("cross", "--firmware", tmp_path / "fw", "--json", out)
