@@ -9,16 +9,23 @@ without a serial) must write nothing; `virco verify` names every difference from
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import importlib.metadata
 import json
 import os
 import platform
+import pty
 import re
 import shutil
+import struct
 import subprocess
 import sys
+import termios
+import threading
+import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -90,21 +97,54 @@ def _json_of(out: Path) -> Path:
     return out.parent.with_name(out.parent.name + ".json")
 
 
+def virco_on_a_terminal(*args):
+    """Run virco as a person at a terminal does: stderr a terminal (80 columns), stdout read
+    line by line as it comes. ``stdout``, ``stderr`` (text), ``returncode``, and ``arrived``:
+    each stdout line with the seconds since the start at which it was read."""
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    start = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "virco", *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=slave, stdin=subprocess.DEVNULL)
+    os.close(slave)
+    err: list[bytes] = []
+
+    def read_terminal():
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:  # the other end closed
+                return
+            if not chunk:
+                return
+            err.append(chunk)
+    reader = threading.Thread(target=read_terminal, daemon=True)
+    reader.start()
+    arrived = [(line.decode(), time.perf_counter() - start) for line in proc.stdout]
+    proc.wait()
+    reader.join(timeout=30)
+    os.close(master)
+    return SimpleNamespace(returncode=proc.returncode, arrived=arrived,
+                           stdout="".join(line for line, _ in arrived),
+                           stderr=b"".join(err).decode(errors="replace"))
+
+
 @pytest.fixture(scope="module")
 def cli_build(tmp_path_factory, device_file):
     out = tmp_path_factory.mktemp("cli") / "SN0001"
     # --json outside the folder and its parent, which the other tests look at.
-    r = virco("build", "--device", device_file, "--out", out, "--json", _json_of(out),
-              *(["--allow-skip"] if ALLOW_SKIP else []))
+    r = virco_on_a_terminal("build", "--device", device_file, "--out", out, "--json",
+                            _json_of(out), *(["--allow-skip"] if ALLOW_SKIP else []))
     return r, out
 
 
 @pytest.fixture(scope="module")
 def second_build(tmp_path_factory, device_file):
-    """The same device built again, in-process, into another folder."""
+    """The same device built again, in-process, into another folder, its checks one after
+    another (``concurrent=False``)."""
     out = tmp_path_factory.mktemp("again") / "build"
     return vbuild.build(load_device(device_file), device_file.read_text(encoding="utf-8"),
-                        device_file.name, out, allow_skip=ALLOW_SKIP)
+                        device_file.name, out, allow_skip=ALLOW_SKIP, concurrent=False)
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +176,8 @@ def test_build_passes_and_writes_everything(cli_build, manifest):
 
 def test_two_builds_are_byte_identical(cli_build, second_build):
     """Same inputs, same bytes: every file, manifest and report figures included, though the two
-    builds ran in different folders (no absolute path leaks) and processes."""
+    builds ran in different folders (no absolute path leaks) and processes, one with its checks
+    at once and the other with them one after another."""
     _, out = cli_build
     a, b = files_of(out), files_of(second_build.out)
     assert set(a) == set(b)
@@ -301,6 +342,40 @@ def test_each_check_is_shown_as_it_finishes_with_its_time(cli_build, manifest):
     text = (out / "report" / "report.md").read_text()
     assert not any(f"({seconds} s)" in text for _, _, seconds in shown)  # times: not here
     assert "checks that apply ran and passed" in text or manifest["result"] != "passed"
+
+
+def test_each_check_line_arrives_when_its_check_is_done(cli_build, manifest):
+    """Read as they come, not all at the end: every check started after the certificate's line
+    was out, so a check's line arrives at least its own time after that line (1 s allowed for
+    the pipe and the reader)."""
+    r, _ = cli_build
+    came = {m.group(1): t for line, t in r.arrived
+            if (m := re.match(r"  (?:PASSED|SKIPPED|FAILED) +(\w+) \((\d+\.\d) s\)", line))}
+    took = dict(re.findall(r"^  (?:PASSED|SKIPPED|FAILED) +(\w+) \((\d+\.\d) s\)", r.stdout,
+                           re.M))
+    assert set(came) == set(took) and "certificate" in came
+    late = {name: (round(came[name] - came["certificate"], 1), took[name]) for name in came
+            if name != "certificate"
+            and came[name] - came["certificate"] < float(took[name]) - 1.0}
+    assert late == {}
+    assert max(map(float, took.values())) > 1.0  # some check took long enough to tell
+
+
+def test_a_terminal_sees_the_bar_count_the_checks_and_its_time_run(cli_build, manifest):
+    """On a terminal, tqdm's bar on stderr counts the checks; it is redrawn between them (its
+    elapsed time runs while a long check works) and cleared at the end."""
+    r, _ = cli_build
+    frames = [f for f in re.split(r"[\r\n]", r.stderr) if f.startswith("virco build:")]
+    applied = len(vbuild.CHECKS) - 1  # no identification: its check does not apply
+    shown = [(int(m.group(1)), m.group(2)) for f in frames
+             if (m := re.search(rf"(\d+)/{applied} \[(\d+:\d\d)", f))]
+    counts = [count for count, _ in shown]
+    assert counts and counts == sorted(counts) and counts[0] == 0 and counts[-1] >= 1
+    # A count that stood while a check worked was shown at several elapsed times (a redraw
+    # after each line alone would show each count at one or two).
+    times = {count: {t for c, t in shown if c == count} for count in counts}
+    assert max(map(len, times.values())) >= 3, times
+    assert "PASSED" not in r.stderr  # the check lines go to stdout
 
 
 def test_the_json_document_names_only_documented_keys(cli_build, manifest):

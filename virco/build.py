@@ -55,7 +55,7 @@ import subprocess
 import tempfile
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -412,8 +412,27 @@ def _timed(make, log, lock: threading.Lock):
     return out
 
 
+class _AtOnce:
+    """What :class:`ThreadPoolExecutor` does, in the calling thread: each call runs when it is
+    submitted (a sequential build)."""
+
+    def __enter__(self) -> _AtOnce:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def submit(self, fn, *args) -> Future:
+        done: Future = Future()
+        try:
+            done.set_result(fn(*args))
+        except BaseException as exc:  # noqa: BLE001 - re-raised by result(), as a pool would
+            done.set_exception(exc)
+        return done
+
+
 def _run_checks(device: Device, tmp: Path, copy: str, folders: dict, work: Path,
-                log) -> tuple[list[Check], dict, dict | None, Check]:
+                log, concurrent: bool = True) -> tuple[list[Check], dict, dict | None, Check]:
     """The checks of the written folders (host build to PIL), concurrently where they can be.
 
     cppcheck (two processes, one per folder) starts at once; the sanitized builds and their
@@ -421,13 +440,15 @@ def _run_checks(device: Device, tmp: Path, copy: str, folders: dict, work: Path,
     check load them); the closed-loop checks, the cross build and PIL run meanwhile in this
     thread, then the report's figures. Returns the checks in the order of :data:`CHECKS`, the
     double runs of the closed loop (for the report), the cross build's report and the
-    ``report_figures`` check.
+    ``report_figures`` check. Without ``concurrent`` every check runs in this thread, one
+    after another, in the same order of submission: the same results.
     """
     from .report import draw_figures
 
     dirs = {real: tmp / real for real in ("double", "float")}
     lock = threading.Lock()
-    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="virco-check") as pool:
+    with (ThreadPoolExecutor(max_workers=2, thread_name_prefix="virco-check") if concurrent
+          else _AtOnce()) as pool:
         misra = pool.submit(_timed, lambda: _misra_check(dirs), log, lock)
         host, fws = _timed(lambda: _host_check(dirs["double"], dirs["float"]), log, lock)
         sanitizers = pool.submit(_timed, lambda: _sanitizer_check(device, tmp / copy, dirs), log,
@@ -604,7 +625,7 @@ def manifest(folder: Path, device: dict, inputs: dict, folders: dict[str, Genera
 
 def build(device: Device, device_text: str, device_file: str, out: str | Path,
           allow_skip: bool = False, identification=None, records: dict | None = None,
-          log=None, sign_key=None) -> BuildResult:
+          log=None, sign_key=None, concurrent: bool = True) -> BuildResult:
     """Build, check and document the firmware of one device into ``out``.
 
     Parameters
@@ -631,6 +652,9 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
     sign_key : Ed25519PrivateKey, optional
         Signs ``manifest.json`` (:mod:`virco.signing`): the signature goes beside it, and
         ``virco verify --trust`` checks it.
+    concurrent : bool
+        Run the independent checks at once (the default), or one after another in this thread:
+        the same folder, byte for byte, only slower (the checks' lines come in another order).
 
     Raises
     ------
@@ -651,11 +675,12 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
                           f"[device] serial = \"...\"")
     with claim_folder(out, "--out") as claim:
         return _build(claim, device, device_text, device_file, allow_skip, identification,
-                      records, log, sign_key)
+                      records, log, sign_key, concurrent)
 
 
 def _build(claim: FolderClaim, device: Device, device_text: str, device_file: str,
-           allow_skip: bool, identification, records, log, sign_key=None) -> BuildResult:
+           allow_skip: bool, identification, records, log, sign_key=None,
+           concurrent: bool = True) -> BuildResult:
     from .report import write_text
 
     copy = f"{device.name}.toml"  # the device's name is its file's stem: keep it
@@ -687,7 +712,8 @@ def _build(claim: FolderClaim, device: Device, device_text: str, device_file: st
         (tmp / copy).write_text(device_text, encoding="utf-8")
         for real, folder in folders.items():
             write_tree(tmp / real, folder.files)
-        made, runs, target, figures = _run_checks(device, tmp, copy, folders, work, log)
+        made, runs, target, figures = _run_checks(device, tmp, copy, folders, work, log,
+                                                    concurrent)
         checks += made
         verdict(checks, allow_skip)  # raises BuildFailed before the report is written
         # The report comes last: it shows every check, its own (the figures) included.
