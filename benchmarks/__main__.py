@@ -103,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true",
                         help="fewer rounds and 1000 Monte Carlo trials (a smoke run)")
-    parser.add_argument("--skip-suite", action="store_true", help="do not time the test suite")
+    parser.add_argument("--skip-suite", action="store_true",
+                        help="do not time the test suite and its quick loop")
     parser.add_argument("--skip-target", action="store_true", help="skip the QEMU figure")
     parser.add_argument("--skip-commands", action="store_true",
                         help="do not time the commands (figure 5)")
@@ -207,6 +208,13 @@ def main(argv: list[str] | None = None) -> int:
                   note=f"{suite.summary}; slowest:")
         for seconds, name in suite.slowest[:8]:
             table.note(f"    {seconds:6.2f} s  {name}")
+        quick = tool_latency.measure_quick_loop()
+        record["quick_loop"] = dataclasses.asdict(quick)
+        table.row("4 quick loop (python -m pytest -q -m \"not slow\")", f"{quick.seconds:.0f} s",
+                  target_=f"<= {tool_latency.QUICK_LOOP_SECONDS:g} s",
+                  note=f"{'met' if quick.met else 'NOT MET'}: {quick.ran} of {quick.total} "
+                       f"tests ({quick.share:.0%}, at least "
+                       f"{tool_latency.QUICK_LOOP_SHARE:.0%}); {quick.summary}")
     print("\n".join([f"machine: {record['machine']}", *table.text()]))
     if args.json:
         Path(args.json).write_text(json.dumps(record, indent=2, default=str) + "\n")

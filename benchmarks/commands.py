@@ -11,7 +11,8 @@ machine may be shared: its speed drifts, the ratio much less), with the median s
   on ``harness/world/plant.py``, ``scenarios.COMPILED = False``), the "before";
 * ``virco tune --w0 100:300:20``;
 * ``virco generate``, and its imports (``python -X importtime``): the modules it loads beyond the
-  bare import and the heaviest of them.
+  bare import and the heaviest of them;
+* ``virco build`` of the default device (with a serial), every check included.
 
 The processes run with Python's bytecode cache on (as an installed virco has it), after one
 warm-up round that also fills the compiled-library and template caches.
@@ -43,6 +44,8 @@ COMMANDS = [
      ["simulate", "--scenario", "force-indentation", "--controller", "both"], "10"),
     ("virco tune --w0 100:300:20", ["tune", "--w0", "100:300:20"], "10"),
     ("virco generate", ["generate", "--out", "{out}"], "1.5x"),
+    # The default device with a serial; every check, on 2 cores its independent ones at once.
+    ("virco build", ["build", "--device", "{device}", "--out", "{out}-build"], "20"),
 ]
 #: Rows also timed with the Python closed loop (once: it is the slow "before").
 PYTHON_LOOP = ("stiffness-sweep", "force-indentation")
@@ -96,9 +99,14 @@ def measure(work: Path, rounds: int = 5, python_loop: bool = True) -> list[Comma
     work.mkdir(parents=True, exist_ok=True)
     virco = _virco()
     bare = [sys.executable, "-c", BARE_IMPORT]
+    from virco.design.device import default_device_path, load_device
+
+    device = work / "SN0001.toml"  # virco build needs a serial
+    device.write_text(load_device(default_device_path()).with_overrides(serial="SN0001")
+                      .to_toml(), encoding="utf-8")
 
     def command(args, r):
-        return virco + [a.format(out=work / f"out_{r}") for a in args]
+        return virco + [a.format(out=work / f"out_{r}", device=device) for a in args]
 
     for _, args, _ in COMMANDS:  # warm-up: bytecode, compiled libraries, template cache
         _seconds(command(args, "warm"), work)

@@ -1,6 +1,9 @@
-"""Figure 4: the certificate inside every ``virco generate`` against its eigenvalue work, and
-the whole test suite (``python -m pytest -q --durations=N``) with the slowest tests named.
-(``virco generate`` end to end is a row of figure 5, :mod:`benchmarks.commands`.)
+"""Figure 4: the certificate inside every ``virco generate`` against its eigenvalue work, the
+whole test suite (``python -m pytest -q --durations=N``) with the slowest tests named, and the
+quick loop (``python -m pytest -q -m "not slow"``) against the README's promise for it
+(:data:`QUICK_LOOP_SECONDS`, :data:`QUICK_LOOP_SHARE`; ``tests/test_quick_loop.py`` holds the
+README to these and counts the share). (``virco generate`` end to end is a row of figure 5,
+:mod:`benchmarks.commands`.)
 """
 
 from __future__ import annotations
@@ -13,9 +16,16 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["CertificateFigures", "SuiteFigures", "measure_certificate", "measure_suite"]
+__all__ = ["CertificateFigures", "SuiteFigures", "QuickLoopFigures", "QUICK_LOOP",
+           "QUICK_LOOP_SECONDS", "QUICK_LOOP_SHARE", "measure_certificate", "measure_suite",
+           "measure_quick_loop", "summary_counts"]
 
 ROOT = Path(__file__).resolve().parent.parent
+#: The quick loop of the README's "Tests" section, and what it promises on a 2-core machine:
+#: at most this long [s], with at least this share of the tests.
+QUICK_LOOP = [sys.executable, "-m", "pytest", "-q", "-m", "not slow"]
+QUICK_LOOP_SECONDS = 45.0
+QUICK_LOOP_SHARE = 0.60
 
 
 def _seconds(cmd: list[str], cwd: Path) -> float:
@@ -45,6 +55,51 @@ def measure_suite(durations: int = 10) -> SuiteFigures:
     summary = next((line.strip("= ") for line in reversed(proc.stdout.splitlines())
                     if re.search(r"\d+ (passed|failed)", line)), "no summary")
     return SuiteFigures(seconds=seconds, summary=summary, slowest=slowest)
+
+
+def summary_counts(output: str) -> dict[str, int]:
+    """The counts of pytest's last summary line (``passed``, ``deselected``, ``failed``, ...)."""
+    line = next((line for line in reversed(output.splitlines())
+                 if re.search(r"\d+ (passed|failed|error|deselected|tests? collected)", line)),
+                "")
+    return {word: int(n) for n, word in re.findall(r"(\d+) (\w+)", line)}
+
+
+@dataclasses.dataclass
+class QuickLoopFigures:
+    """The quick loop's wall time [s], its summary line, the tests it ran and all of them."""
+
+    seconds: float
+    summary: str
+    ran: int
+    total: int
+
+    @property
+    def share(self) -> float:
+        return self.ran / self.total if self.total else 0.0
+
+    @property
+    def met(self) -> bool:
+        return self.seconds <= QUICK_LOOP_SECONDS and self.share >= QUICK_LOOP_SHARE
+
+
+def measure_quick_loop() -> QuickLoopFigures:
+    """Run the quick loop once, as the README gives it (its cache off, so that no run before
+    it changes what it does)."""
+    t0 = time.perf_counter()
+    proc = subprocess.run([*QUICK_LOOP, "-p", "no:cacheprovider"], cwd=ROOT,
+                          capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    counts = summary_counts(proc.stdout)
+    ran = sum(counts.get(word, 0) for word in ("passed", "failed", "skipped", "xfailed",
+                                                "xpassed", "error", "errors"))
+    summary = next((line.strip("= ") for line in reversed(proc.stdout.splitlines())
+                    if re.search(r"\d+ (passed|failed)", line)), "no summary")
+    # Its workers (pytest-xdist) do not report what they deselected: all tests, collected.
+    every = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q",
+                            "-p", "no:cacheprovider"], cwd=ROOT, capture_output=True, text=True)
+    return QuickLoopFigures(seconds=seconds, summary=summary, ran=ran,
+                            total=summary_counts(every.stdout).get("tests", 0))
 
 
 @dataclasses.dataclass
