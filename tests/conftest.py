@@ -14,6 +14,21 @@ import pytest
 from virco.design.device import default_device_path, load_device
 
 
+#: The quick loop's marker expression (the README's "Tests": python -m pytest -q -m "not slow").
+QUICK_LOOP = "not slow"
+
+
+def pytest_xdist_auto_num_workers(config):
+    """Worker processes of ``-n auto`` (pyproject.toml's addopts): one per core for the quick
+    loop over the whole of ``tests/``, whose tests are many and short; none (this process alone)
+    for any other run: the full suite, whose whole builds and timed concurrency want the cores
+    to themselves, and a run of a few files or tests, which workers would only slow down."""
+    whole = getattr(config, "args_source", None) is pytest.Config.ArgsSource.TESTPATHS
+    if config.getoption("markexpr", "") != QUICK_LOOP or not whole:
+        return 0
+    return os.cpu_count() or 1
+
+
 def pytest_addoption(parser):
     parser.addoption("--update-golden", action="store_true", default=False,
                      help="rewrite the checked-in generated firmware under firmware_c/ "

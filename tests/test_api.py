@@ -50,6 +50,7 @@ def test_unknown_name_is_an_attribute_error():
         virco.nope  # noqa: B018
 
 
+@pytest.mark.slow
 def test_simulate_a_device_generates_for_it_and_names_it(default_device):
     import virco
 

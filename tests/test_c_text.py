@@ -199,6 +199,7 @@ def _preprocessed(folder) -> str:
                           check=True).stdout
 
 
+@pytest.mark.slow
 def test_4kb_names_and_a_hostile_serial_reach_c_escaped(tmp_path, default_device):
     """render() directly, past the device file's rules: a 4 KB name, a 4 KB command line and a
     serial no device file would accept. The header stays within C99's 4095-character lines,
@@ -228,6 +229,7 @@ def test_4kb_names_and_a_hostile_serial_reach_c_escaped(tmp_path, default_device
     assert data == serial.encode("utf-8", "surrogatepass")
 
 
+@pytest.mark.slow
 def test_serial_rule_and_header_constant(tmp_path, default_device, capsys):
     """The device file's serial: refused with one line unless it follows the rule; when given,
     the header has it as VIRCO_SERIAL (and the banner names it); without it, neither."""

@@ -98,6 +98,7 @@ def naive_closed_loop(device, K_Oo, factors, latency):
     return F
 
 
+@pytest.mark.slow
 def test_vectorised_loop_equals_a_naive_construction(default_device):
     design = make_design(default_device)
     cases = [(K, f, lat) for K in (0.0, 9.79e-4, 0.02, 0.05)
@@ -168,6 +169,7 @@ def test_zero_integral_gain_is_not_refused_for_its_idle_integrator(default_devic
     assert cert.passed and cert.worst_rho < 0.999
 
 
+@pytest.mark.slow
 def test_render_refuses_and_design_json_records_the_certificate(default_device, device_ki_1e5):
     with pytest.raises(CertificateError) as err:
         gen.render(default_device.with_overrides(K_i=3e5))

@@ -39,6 +39,7 @@ def test_load_unload_tracks_within_half_a_micron(make_firmware, real, K_Oo):
     assert f["peak_current"] <= device.i_max
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("overrides", [{"w0": 100.0}, {"x_u": 3.3e-4},
                                        {"gains": "exact"}],
                          ids=["w0=100", "x_u!=0", "exact"])
@@ -55,6 +56,7 @@ def test_retuned_and_shifted_devices_track(make_firmware, overrides):
         assert r.figures["rms_error"] <= REGRESSION * want, r.format()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("overrides", [{}, {"w0": 100.0}, {"x_u": 3.3e-4}],
                          ids=["default", "w0=100", "x_u!=0"])
 def test_closed_loop_matches_reference(make_firmware, overrides):

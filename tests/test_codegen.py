@@ -55,6 +55,7 @@ def test_float_literals_use_nine_significant_digits():
         c_literal(float("nan"), "double")
 
 
+@pytest.mark.slow
 def test_render_is_deterministic_and_has_no_timestamp(default_device):
     a = gen.render(default_device)
     b = gen.render(default_device)
@@ -63,6 +64,7 @@ def test_render_is_deterministic_and_has_no_timestamp(default_device):
         assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", text), name
 
 
+@pytest.mark.slow
 def test_headers_name_device_parameters_version_and_design_hash(default_device):
     folder = gen.render(default_device.with_overrides(w0=100.0),
                         command="virco generate --w0 100.0 --out DIR")
@@ -77,6 +79,7 @@ def test_headers_name_device_parameters_version_and_design_hash(default_device):
         assert "virco generate --w0 100.0 --out DIR" in text
 
 
+@pytest.mark.slow
 def test_design_json_holds_device_values_under_their_keys(default_device):
     folder = gen.render(default_device)
     doc = folder.design_json
@@ -94,6 +97,7 @@ def test_design_json_holds_device_values_under_their_keys(default_device):
     assert table["i_max"] == 2.0 and table["Ts"] == 1e-3
 
 
+@pytest.mark.slow
 def test_parameter_table_in_c_equals_the_design_to_the_bit(default_device, tmp_path):
     """Every constant printed in virco.c reads back to the exact design value."""
     for config in (FirmwareConfig(), FLOAT):
@@ -114,6 +118,7 @@ def test_parameter_table_in_c_equals_the_design_to_the_bit(default_device, tmp_p
                 assert float(lit) == const.value
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", [FirmwareConfig(), FLOAT], ids=["double", "float"])
 def test_generated_code_builds_clean(default_device, tmp_path, config):
     folder = gen.generate(default_device, tmp_path / "fw", config)
@@ -129,6 +134,7 @@ def test_generated_code_builds_clean(default_device, tmp_path, config):
     assert not re.search(r"\b(fmin|fmax|fabs|sqrt)\s*\(", folder.files["virco.c"])
 
 
+@pytest.mark.slow
 def test_no_mutable_globals_or_dynamic_memory(default_device, tmp_path):
     gen.generate(default_device, tmp_path / "fw")
     obj = tmp_path / "virco.o"
@@ -146,6 +152,7 @@ def test_strict_templates_reject_undefined_variables():
         env.from_string("{{ not_defined }}").render()
 
 
+@pytest.mark.slow
 def test_generate_writes_nothing_when_it_fails(default_device, tmp_path, monkeypatch):
     out = tmp_path / "fw"
 
@@ -158,6 +165,7 @@ def test_generate_writes_nothing_when_it_fails(default_device, tmp_path, monkeyp
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_write_folder_replaces_only_virco_output(default_device, tmp_path):
     from virco.outputs import RECORD, OutputError
 
@@ -180,6 +188,7 @@ def test_write_folder_replaces_only_virco_output(default_device, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fw", "other"]
 
 
+@pytest.mark.slow
 def test_retuning_changes_gains_and_table(default_device):
     a = gen.render(default_device).design_json
     b = gen.render(default_device.with_overrides(w0=100.0)).design_json

@@ -44,6 +44,7 @@ def test_paper_gains_do_not_place_the_poles_at_minus_w0(default_device):
     np.testing.assert_allclose(mod, [0.794, 0.794, 0.939, 0.939], atol=5e-4)
 
 
+@pytest.mark.slow
 def test_exact_gains_put_all_four_poles_at_minus_w0(default_device):
     for w0 in (140.0, 100.0, 333.0):
         d = make_design(default_device.with_overrides(w0=w0, gains="exact"))

@@ -44,6 +44,7 @@ def test_the_default_run(section, default_device):
     assert needed and needed[1] == f"{h.i_needed:.3g}"
 
 
+@pytest.mark.slow
 def test_the_current_limit_variants(section, default_device):
     m = re.search(r"`i_max = 1\.4 A` still holds \((\d+) saturated samples, ([\d.]+) µm\)",
                   section)
@@ -78,6 +79,7 @@ def test_the_page_says_the_camera_is_not_rounded(section):
     assert "rounded to the pixel grid" not in section
 
 
+@pytest.mark.slow
 def test_the_force_limits_loop_figures(default_device):
     """"Force-limited indentation": the capped loop's spectral radii and the stiffness up to
     which its nominal loop (one frame of latency) stays stable, as design/force_limit.py

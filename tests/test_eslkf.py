@@ -94,6 +94,7 @@ def test_eslkf_accuracy_on_the_paper_load_unload(default_device, model, K_Oo):
     assert es["max"] <= 10e-9, es
 
 
+@pytest.mark.slow
 def test_eslkf_accuracy_another_seed(default_device):
     """The same bounds hold with other camera noise (elastic, the stiff end, two seeds)."""
     for seed in (1, 2):
@@ -102,6 +103,7 @@ def test_eslkf_accuracy_another_seed(default_device):
         assert es["rms"] <= 2.0e-9 and es["max"] <= 10e-9, (seed, es)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model,truth,tol", [("elastic", 0.02, 0.01),
                                              ("hertz", 0.02 / np.sqrt(10e-6), 0.02)])
 def test_stiffness_from_the_eslkf_without_averaging(default_device, model, truth, tol):

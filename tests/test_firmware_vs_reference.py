@@ -74,6 +74,7 @@ def assert_every_path_visited(status: np.ndarray, n_fault: int = 100) -> None:
     assert np.all(status[-90:] & 8)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", VARIANTS, ids=list(VARIANTS))
 def test_open_loop_matches_reference(make_firmware, variant):
     device, fw = make_firmware(**VARIANTS[variant])
@@ -118,6 +119,7 @@ def test_two_controllers_do_not_share_state(make_firmware):
     assert ia == ib
 
 
+@pytest.mark.slow
 def test_anti_windup_holds_the_integrator_only_when_it_would_wind_up(make_firmware):
     """A reference far out saturates; the first unsaturated current after it returns must match
     the reference implementation, which it cannot if the integrator wound up. (Open loop, the

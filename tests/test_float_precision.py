@@ -89,6 +89,7 @@ def closed_loop_rho(device, stiffnesses=RHO_STIFFNESSES) -> float:
     return worst
 
 
+@pytest.mark.slow
 def test_closed_loop_rho_is_0_9980_at_K_i_1e5(device_ki_1e5):
     # docs/design.md quotes 0.9980 (four decimals) for K_i = 1e5 over [0, 0.05] N/m.
     assert closed_loop_rho(device_ki_1e5) == pytest.approx(0.9980, abs=5e-5)
@@ -165,6 +166,7 @@ def test_float_error_against_double_reference_in_closed_loop(closed_loop_runs):
     print(f"worst: {worst_i:.2e} A = {worst_i / 2.0:.1e} i_max, {worst_x * 1e6:.1e} µm")
 
 
+@pytest.mark.slow
 def test_double_firmware_error_is_rounding_free_by_comparison(closed_loop_runs, make_firmware):
     """The same comparison for the double firmware gives ~1e-12 A: the float error above is
     single-precision rounding, not a difference in what the two implement."""
@@ -178,6 +180,7 @@ def test_double_firmware_error_is_rounding_free_by_comparison(closed_loop_runs, 
     assert np.max(np.abs(got_f.trace["i"] - want.trace["i"])) > 100 * di
 
 
+@pytest.mark.slow
 def test_replay_drift_is_the_marginal_mode(closed_loop_runs, make_firmware):
     """Replaying recorded measurements open loop, float and double drift apart along the
     controller's eigenvalue at 1 (docs/design.md, "The rejection integrates"): the current and the
@@ -203,6 +206,7 @@ def test_replay_drift_is_the_marginal_mode(closed_loop_runs, make_firmware):
     assert di.max() >= 10 * dsum.max()
 
 
+@pytest.mark.slow
 def test_float_source_has_no_double_arithmetic(make_firmware):
     """No double in the float source: the type never appears, no libm function is called, and
     every floating literal carries the f suffix. (CasADi's own printer, the fallback, writes
@@ -224,6 +228,7 @@ def test_float_source_has_no_double_arithmetic(make_firmware):
 
 
 
+@pytest.mark.slow
 def test_float_eslkf_within_a_tenth_of_a_nanonewton_of_double(closed_loop_runs):
     """The ES-LKF's force in the float firmware against the double reference along the same
     closed-loop runs (ideal camera, noise and latency, x_u != 0; 0.006-0.05 N/m). The

@@ -75,6 +75,7 @@ def test_limit_holds_on_the_other_oocyte_models(default_device, model):
     assert _ripple(tr)[0] <= 2.7e-9
 
 
+@pytest.mark.slow
 def test_tracking_unchanged_when_not_limited(default_device):
     """The paper's load/unload at 0.05 N/m (500 nN < F_max = 1 µN) with the instrument's
     camera: the current of every sample is bit-identical to the controller's alone and the
@@ -91,6 +92,7 @@ def test_tracking_unchanged_when_not_limited(default_device):
     assert not np.any(runs[0]["status"] & LIMITED)
 
 
+@pytest.mark.slow
 def test_limited_loop_check_passes_for_the_default_and_refuses_a_weak_limit(default_device):
     """Default device: stable over the certificate's grid from the stiffness that can reach
     F_max in the field of view (1e-3 N/m) up to 0.05 N/m, every latency and plant corner.
@@ -120,6 +122,7 @@ def _set_state(ctrl, plant, cam, s):
     ctrl.eslkf.s = s[8:].copy()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("K_Oo", [0.006, 0.05])
 def test_limited_loop_eigenvalues_match_the_reference(default_device, K_Oo):
     """The reference controller, its ES-LKF and limiter, an ideal camera of one frame's
@@ -217,6 +220,7 @@ def test_not_armed_below_half_F_max(default_device):
     assert not np.any(runs[0]["status"] & LIMITED) and np.any(runs[0]["status"] & 1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_the_generated_firmware_limits_the_force(make_firmware, real):
     """The same outcome from the generated firmware (double and float) on the plant: 15 µm

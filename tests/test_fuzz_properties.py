@@ -87,6 +87,7 @@ def test_physical_inputs_give_a_finite_current_within_i_max(controller, x0, pair
     _drive(fw, x0, pairs, mask, i_max)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(pairs=st.lists(st.tuples(MIXED, MIXED), min_size=1, max_size=30),
        x0=PHYSICAL, tail=st.lists(st.tuples(PHYSICAL, PHYSICAL), min_size=1, max_size=20))

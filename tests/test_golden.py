@@ -16,6 +16,7 @@ from virco.codegen.golden import GOLDEN
 from virco.outputs import RECORD, check_folder
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("golden", GOLDEN, ids=lambda g: g.folder)
 def test_checked_in_firmware_is_fresh(golden, default_device, update_golden):
     fresh = render(default_device, golden.config,

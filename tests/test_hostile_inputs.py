@@ -467,6 +467,7 @@ def test_a_read_only_file_system_is_named_so(hostile, capsys, mounts):
         assert "permission denied" not in err
 
 
+@pytest.mark.slow
 def test_a_full_disk_names_the_output_and_writes_nothing(hostile, capsys, mounts):
     point = mounts("full", "size=16k")
     _, err = _one_line_exit_2(capsys, ["generate", "--out", str(point / "fw")])
@@ -475,6 +476,7 @@ def test_a_full_disk_names_the_output_and_writes_nothing(hostile, capsys, mounts
     assert list(point.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_an_old_folder_that_cannot_be_removed_is_left_with_a_note_not_a_failure(
         hostile, capsys, mounts):
     """The new folder is in place: the run succeeded (exit 0), and says what it left."""
@@ -560,6 +562,7 @@ def test_implausible_combinations_of_keys_are_refused(hostile, capsys, setting, 
     assert not (hostile / "fw").exists()
 
 
+@pytest.mark.slow
 def test_a_device_file_with_a_byte_order_mark_is_read(hostile, capsys):
     (hostile / "bom.toml").write_bytes(b"\xef\xbb\xbf" + (hostile / "dev.toml").read_bytes())
     assert cli.main(["generate", "--device", "bom.toml", "--out", "fw"]) == 0, \
@@ -608,6 +611,7 @@ def test_messages_print_plain_numbers_not_numpy_reprs(default_device):
         assert f"= {float(next(iter(override.values())))!r}" in message, message
 
 
+@pytest.mark.slow
 def test_the_regeneration_command_in_the_headers_is_shell_quoted(hostile, capsys):
     import shlex
     name = "my dev's.toml"

@@ -72,6 +72,7 @@ def identified(truth):
     return out
 
 
+@pytest.mark.slow
 def test_recovers_the_plant_within_3_percent(identified, truth):
     for seed, ident in identified:
         err = errors(ident, truth)
@@ -253,6 +254,7 @@ def test_free_response_current_must_be_held(tmp_path, truth):
         identify_files(path, truth.m)
 
 
+@pytest.mark.slow
 def test_bad_steps_records(tmp_path, truth):
     free = _free_csv(tmp_path, truth)
     t, x, i = steps_record(truth, pixel_camera(5))

@@ -66,6 +66,7 @@ def test_gain_margins_are_the_stability_boundary(design, case):
     assert m.gain_margin_low < 1.0 < m.gain_margin_high
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", CASES, ids=list(CASES))
 def test_delay_margin_in_samples_is_where_a_transport_delay_destabilises(design, case):
     K, f, lat = CASES[case]

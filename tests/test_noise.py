@@ -53,6 +53,7 @@ def test_lyapunov_matches_a_monte_carlo_run_of_the_linear_loop(design, K_Oo, lat
         assert abs(mean - want) <= 4 * se + 5e-3 * want, (mean, want, se)
 
 
+@pytest.mark.slow
 def test_noise_grows_with_w0_and_is_in_design_json(default_device):
     """w0 trades convergence speed for noise (docs/design.md, "Noise")."""
     low = noise_figures(make_design(default_device.with_overrides(w0=120.0)), 0.0)

@@ -181,6 +181,7 @@ def test_stiffness_lists_are_given_alike():
         assert values == [0.006, 0.02, 0.05], command
 
 
+@pytest.mark.slow
 def test_pid_runs_print_no_w0():
     r = virco("simulate", "--controller", "pid", "--stiffness", "0.02")
     assert r.returncode == 0, r.stderr
@@ -190,6 +191,7 @@ def test_pid_runs_print_no_w0():
     assert "w0 = 140.0 rad/s" in r.stdout.splitlines()[0]
 
 
+@pytest.mark.slow
 def test_generate_writes_micrometres_with_the_micro_sign(tmp_path):
     r = virco("generate", "--out", tmp_path / "out")
     assert r.returncode == 0, r.stderr
@@ -197,6 +199,7 @@ def test_generate_writes_micrometres_with_the_micro_sign(tmp_path):
     assert not re.search(r"\bum\b", r.stdout), r.stdout
 
 
+@pytest.mark.slow
 def test_a_bundled_device_is_named_by_name(tmp_path, capsys):
     assert main(["device", "list"]) == 0
     assert "eggsense_table1" in capsys.readouterr().out

@@ -473,6 +473,7 @@ def test_a_note_saved_into_the_folder_during_the_work_is_kept(tmp_path, monkeypa
         assert sorted(p.name for p in out.parent.iterdir()) == ["fw"], when
 
 
+@pytest.mark.slow
 def test_virco_generate_keeps_a_note_saved_at_the_instant_of_the_swap(tmp_path):
     out = tmp_path / "fw"
     assert subprocess.run([sys.executable, "-m", "virco", "generate", "--w0", "100", "--out",

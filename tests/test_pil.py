@@ -49,6 +49,7 @@ def target_run(image, recorded):
     return pil.run_image(image, run.trace["x_meas"], run.trace["x_ref"], "float")
 
 
+@pytest.mark.slow
 def test_target_is_bit_identical_to_the_host_build(recorded, target_run):
     host, run, _ = recorded
     xm, xr = run.trace["x_meas"], run.trace["x_ref"]
@@ -63,6 +64,7 @@ def test_target_is_bit_identical_to_the_host_build(recorded, target_run):
     print(f"QEMU: {target_run.steps} steps in {target_run.seconds:.3f} s")
 
 
+@pytest.mark.slow
 def test_target_matches_host_on_arbitrary_inputs(image):
     """NaN (with payloads), infinities, float-overflowing values, denormals and jumps: the
     target's VFP and the host's SSE take the same paths and round alike, bit for bit (no
@@ -77,6 +79,7 @@ def test_target_matches_host_on_arbitrary_inputs(image):
         (*pil.OUTPUTS, "status"), 0)
 
 
+@pytest.mark.slow
 def test_target_closed_loop_is_within_the_float_bound(default_device, recorded, target_run):
     _, run, ref = recorded
     out, want = target_run.outputs, ref.trace
@@ -89,6 +92,7 @@ def test_target_closed_loop_is_within_the_float_bound(default_device, recorded, 
     assert run.figures["rms_error"] <= RMS_BOUND and not run.figures["lost"]
 
 
+@pytest.mark.slow
 def test_target_state_and_stack_agree_with_the_static_report(target_run):
     """sizeof(virco_t) on the emulated target equals the cross build's figure, and the stack
     virco_step really used (painted below the caller, deepest over all 5701 steps) is at most
@@ -100,6 +104,7 @@ def test_target_state_and_stack_agree_with_the_static_report(target_run):
     print(f"step stack: {target_run.step_stack_bytes} B used, {static} B static")
 
 
+@pytest.mark.slow
 def test_instructions_per_step(image, recorded):
     """Instructions from entry to return of virco_step, counted in QEMU's execution trace, lie
     between the shortest and the longest path through the function's control-flow graph, found
@@ -117,6 +122,7 @@ def test_instructions_per_step(image, recorded):
           f"{paths['instructions']} instructions")
 
 
+@pytest.mark.slow
 def test_instruction_count_sees_the_rejection_path(image):
     """NaN, infinities and out-of-frame readings take other paths than valid ones: the counter
     distinguishes them (a counter stuck on one value would not), and stays within the bounds."""

@@ -325,6 +325,7 @@ def test_coil_driver():
 
 # -- closed loop with the reference controller ----------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("K_Oo", [0.006, 0.02, 0.05])
 def test_closed_loop_load_unload(dev, K_Oo):
     """Acceptance: RMS tracking <= 0.5 um, never lost, starting out of contact."""
@@ -343,6 +344,7 @@ def test_closed_loop_load_unload(dev, K_Oo):
     assert worst <= 20e-6
 
 
+@pytest.mark.slow
 def test_closed_loop_noise_gives_design_note_current_noise(dev):
     """docs/design.md, "Noise": 0.05 um RMS camera noise -> ~12 mA RMS coil current at w0 = 140, K_i
     = 1e5."""
@@ -356,6 +358,7 @@ def test_closed_loop_noise_gives_design_note_current_noise(dev):
     assert i_rms == pytest.approx(12e-3, rel=0.1)
 
 
+@pytest.mark.slow
 def test_closed_loop_survives_withdrawal(dev):
     """Oocyte withdrawn (contact lost) and brought back: the indenter is never lost.
     (The final-error bound was set at K_i = 1e5.)"""

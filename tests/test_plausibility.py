@@ -119,6 +119,7 @@ def _hold(device):
     return hold_check(design, make_control_law(design))
 
 
+@pytest.mark.slow
 def test_hold_check_agrees_with_the_independent_reference(default_device):
     """The same protocol run by the numpy reference controller on the exact piecewise plant,
     reading the same camera noise: the maximum tracking error agrees within 0.05 µm."""
@@ -218,6 +219,7 @@ def test_hold_check_passes_just_above_the_static_need(default_device):
     assert res.passed and res.saturated > 0  # saturates on the way in, still holds
 
 
+@pytest.mark.slow
 def test_a_max_jump_finer_than_the_pixels_rejects_readings(default_device):
     """Below the schema's range (which refuses it first): the closed loop finds it too."""
     values = dict(default_device.values)

@@ -32,6 +32,7 @@ def _rows_printed(text: str, first_words) -> int:
                line.split()[0] in first_words)
 
 
+@pytest.mark.slow
 def test_simulate_prints_each_sweep_row_before_the_next_run(monkeypatch):
     out, err = io.StringIO(), _Terminal()
     monkeypatch.setattr(sys, "stdout", out)
@@ -51,6 +52,7 @@ def test_simulate_prints_each_sweep_row_before_the_next_run(monkeypatch):
     assert "simulate stiffness-sweep" in err.getvalue()  # the bar, on the terminal
 
 
+@pytest.mark.slow
 def test_tune_prints_each_row_before_the_next_design(monkeypatch):
     monkeypatch.setattr(os, "cpu_count", lambda: 1)  # rows in this process, one after another
     out = io.StringIO()

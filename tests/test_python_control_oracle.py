@@ -19,6 +19,7 @@ def design(default_device):
     return make_design(default_device)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gains", ["paper", "exact"])
 def test_gains_and_observer_poles(default_device, gains):
     dev = default_device.with_overrides(gains=gains)
@@ -47,6 +48,7 @@ def test_discretisation(default_device, method, c2d):
     np.testing.assert_allclose(d.Bd, sys.B, rtol=1e-9, atol=1e-12 * np.abs(d.Bd).max())
 
 
+@pytest.mark.slow
 def test_certificate_radii(design):
     """Every latency at both ends of the stiffness grid and in the middle, every 4th corner."""
     cert = certify(design)
@@ -67,6 +69,7 @@ def test_certificate_radii(design):
     (0.02, (1.0, 1.0, 1.0, 1.0), 1),
     (0.05, (0.9, 1.1, 0.9, 0.9), 1),
 ])
+@pytest.mark.slow
 def test_stability_margins(design, K_Oo, factors, latency):
     dev = design.device
     m = margins(design, K_Oo, factors, latency)

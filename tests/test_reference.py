@@ -253,6 +253,7 @@ def test_x_u_shift_invariance(dev):
     assert np.abs(oa["force_estimate"] - ob["force_estimate"]).max() <= 1e-9 * fs
 
 
+@pytest.mark.slow
 def test_force_estimate_converges_at_rest_in_contact(dev):
     """Held in contact, F_hat -> true F_Oo = -K_Oo*d (eq. (3) sign), for x_u != 0 too."""
     for x_u, K in ((0.0, 0.02), (1e-4, 0.05)):

@@ -157,6 +157,7 @@ def _quiet_then_frozen(fw, device, speed: float, n_frozen: int = 400):
     return np.array(currents), np.array(statuses), readings, np.array(forces), k_change, mean
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_a_run_along_which_the_current_grows_is_frozen_before_its_length_would_be(
         make_firmware, real):
@@ -256,6 +257,7 @@ def test_self_inconsistent_readings_latch_the_fault(make_firmware, real):
     assert i == pytest.approx(hold, rel=1e-6 if real == "float" else 1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_the_largest_count_limit_latches_exactly(make_firmware, real):
     """The schema's largest max_rejected, 2**24, in both real types: the counts are int32 in
@@ -274,6 +276,7 @@ def test_the_largest_count_limit_latches_exactly(make_firmware, real):
     assert fw.status() & STATUS_FAULT
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("real", ["double", "float"])
 @pytest.mark.parametrize("probe", [{}, {"freeze_probe_speed": 2e-6, "freeze_probe_move": 0.3e-6},
                                    {"freeze_probe_speed": 0.0}],
@@ -370,6 +373,7 @@ def camera_fault_inputs(x_u: float, n: int = 2500, seed: int = 11):
     return x_meas, x_ref
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", [{}, {"x_u": 3.3e-4}, {"reseed_frames": 1},
                                      {"freeze_factor": 0.0}],
                          ids=["default", "x_u!=0", "reseed_frames=1", "freeze_factor=0"])

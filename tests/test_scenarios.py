@@ -194,6 +194,7 @@ def test_stiffness_sweep_cli_and_python(firmware):
     assert res.figures["preload"] == 0.0 and res.figures["residual_indentation"] == 0.0
 
 
+@pytest.mark.slow
 def test_force_indentation_reports_both_force_estimates(firmware, tmp_path):
     """force-indentation (elastic, 0.02 N/m, the instrument's 0.05 µm camera noise) reports the
     ES-LKF beside the GeLESO estimate: within 1 nN RMS and half the GeLESO's error (measured
@@ -222,6 +223,7 @@ def test_force_indentation_reports_both_force_estimates(firmware, tmp_path):
     assert runs[0].figures["eslkf_error_rms"] < 0.5 * runs[0].figures["force_error_rms"]
 
 
+@pytest.mark.slow
 def test_stiffness_sweep_reports_both_force_estimates(firmware, tmp_path):
     """The sweep's table has a column per force estimate; with camera noise the ES-LKF's RMS
     error is below half the GeLESO's on every row; the figure draws both."""

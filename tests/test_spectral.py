@@ -84,6 +84,7 @@ def test_the_slices_run_at_once_and_the_job_runs_beside_its_caller():
     assert workers() >= 1
 
 
+@pytest.mark.slow
 def test_certificate_and_limited_loop_radii_are_eigvals_of_their_loops(default_device):
     """The certificate and the force-limit check, against eigvals of the loops one by one
     (built alone, their matrix exponential is scaled for one matrix, not the stack: 1e-12)."""
@@ -120,6 +121,7 @@ def test_riccati_solution_is_the_same_with_one_blas_thread(default_device):
     assert np.allclose(e.P / e.S[:, None] / e.S[None, :], P, rtol=1e-10, atol=0.0)
 
 
+@pytest.mark.slow
 def test_assessment_under_way_refuses_as_assess_in_order_and_leaves_no_thread(default_device):
     """K_i = 3e5 fails the certificate, i_max = 1 A passes it and fails the hold check: the
     work done ahead of the certificate changes neither refusal, and no thread is left."""

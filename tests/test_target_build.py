@@ -28,6 +28,7 @@ def reports():
     return {real: cross_build(path) for real, path in FOLDERS.items()}
 
 
+@pytest.mark.slow
 def test_float_build_is_warning_free_and_purely_single_precision(reports):
     """The float build compiled under -Wall -Wextra -Werror -pedantic -Wdouble-promotion
     -Wfloat-conversion (cross_build raises on any warning) and references no symbol at all:
@@ -39,6 +40,7 @@ def test_float_build_is_warning_free_and_purely_single_precision(reports):
     assert not any(n.startswith("__aeabi_") for n in r["flash"]["functions"])
 
 
+@pytest.mark.slow
 def test_the_single_precision_check_detects_software_double(reports):
     """The same measurement on the double build finds the software double helpers, so an empty
     list for float means something, and the unknown libgcc frames make its stack incomplete."""

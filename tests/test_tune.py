@@ -23,6 +23,7 @@ def test_parse_values():
             parse_values(bad, "--w0")
 
 
+@pytest.mark.slow
 def test_sweep_figures_are_the_design_modules(device_ki_1e5):
     default_device = device_ki_1e5  # K_i = 1e5: w0 = 100 is refused there
     rows = sweep(default_device, [100.0, 140.0], tracking=False)
@@ -75,6 +76,7 @@ def test_convergence_time_at_large_w0_is_found(default_device, w0):
     assert settle < 0.5
 
 
+@pytest.mark.slow
 def test_tracking_rms_of_the_default_design(default_device):
     """Below the tracking bound, and the RMS of run_closed_loop's run of the same loop (the
     reference controller, the simulated indenter, an ideal camera), exactly."""
