@@ -26,12 +26,13 @@ import math
 
 import numpy as np
 
+from . import exact
 from .loop import PLANT_PARAMETERS, closed_loop
 from .spectral import Deferred, ExactRadii, RadiiJob, largest, time_constant
 from .synthesis import Design
 
 __all__ = ["CertificateError", "Certificate", "certify", "start_certify", "spectral_radius",
-           "corners"]
+           "corners", "decay_bound"]
 
 _UNITS = {"m": "kg", "K_v": "N*s/m", "K_m": "N/m", "K_e": "N/A"}
 
@@ -235,6 +236,16 @@ class Certificate:
         }
 
 
+def decay_bound(Ts: float, tau_max: float) -> float:
+    """``exp(-Ts/tau_max)``, the largest radius the certificate passes, correctly rounded (in
+    mpmath: the C library's ``exp`` may differ in its last bit between processors).
+
+    >>> decay_bound(1e-3, 1.0)
+    0.999000499833375
+    """
+    return exact.scalar(lambda mp: mp.exp(-mp.mpf(Ts) / mp.mpf(tau_max)))
+
+
 def _time_constant(rho: float, Ts: float) -> float | None:
     """``-Ts/ln(rho)`` [s]: the decay time of the slowest mode (negative: growth time)."""
     if not math.isfinite(rho) or rho == 1.0 or rho <= 0.0:
@@ -260,7 +271,7 @@ def start_certify(design: Design) -> Deferred:
     lat = np.arange(dev.latency_max + 1)
     radius = _start_radius(design, K[None, :, None], f[:, None, None, :], lat[None, None, :],
                            dev.latency_max)
-    bound = math.exp(-dev.Ts / dev.tau_max)
+    bound = decay_bound(dev.Ts, dev.tau_max)
 
     def matrix_of(index):
         c, k, j = index

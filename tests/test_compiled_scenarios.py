@@ -4,7 +4,7 @@
 call
 (``Firmware.run_compiled``, ``harness/runners/c/virco_batch.c``: the generated firmware, the C
 plant, the
-camera's own numpy draws).
+camera's own draws).
 Every check here runs the same scenario twice, compiled and with the Python closed loop
 (``harness/experiments/closed_loop.py`` on ``harness/world/plant.py``), independently, and compares:
 
@@ -16,9 +16,9 @@ Every check here runs the same scenario twice, compiled and with the Python clos
   (measured worst 2e-8 over every scenario of ``virco simulate`` with both controllers);
   counts and flags equal.
 
-The camera's random stream is the same in both (the C reads the camera's numpy draws). The
-Monte Carlo's own stream (xoshiro256**, polar method) is checked against the normal
-distribution and against the numpy stream through the figure it drives, the current noise.
+The camera's random stream is the same in both (the C reads the camera's draws). The
+Monte Carlo's own stream (xoshiro256**, ziggurat) is checked against the normal
+distribution and against the camera's stream through the figure it drives, the current noise.
 """
 
 from __future__ import annotations
@@ -196,7 +196,7 @@ def test_what_the_c_does_not_model_runs_in_python(firmware, default_device, monk
 
 
 def test_the_monte_carlo_camera_stream_is_normal_and_drives_the_same_noise(firmware):
-    """The sweep's camera (xoshiro256**, polar method) against the camera's numpy stream: its
+    """The sweep's camera (xoshiro256**, ziggurat) against numpy's own normal stream: its
     readings minus the truth are N(0, noise_rms^2) (Kolmogorov-Smirnov, 5700 samples), and the
     coil-current noise it causes in the paper's test, averaged over 24 seeds of each stream,
     matches the numpy stream's within 2 % (one seed's RMS scatters by 1.2 %, the mean of 24 by

@@ -32,6 +32,7 @@ from virco.harness.experiments.closed_loop import load_unload_reference, run_clo
 from virco.harness.experiments.scenarios import make_oocyte
 from virco.harness.runners import batch
 from virco.harness.runners.firmware import Firmware
+from virco.harness.world.elementary import Gaussian
 from virco.harness.world.camera import Camera
 from virco.harness.world.plant import Indenter
 
@@ -183,7 +184,7 @@ def test_fault_injection_runs_as_the_python_closed_loop(lib, default_device, cel
     x_ref = reference(dev, n)
     py, reinit_k = python_loop(dev, kind, k0, length, model, K, noise, offset, reinit, x_ref)
     row = trial_row(dev, kind, k0, length, model, K, noise, offset, reinit, x_ref[0])
-    draws = np.random.default_rng(3).standard_normal(n) if noise > 0 else None
+    draws = Gaussian(3).draws(n) if noise > 0 else None  # the Python camera's stream
     # RK4 substeps of 1/32 sample: the bumped camera throws the indenter out of a Hertz contact
     # and back at 0.15 m/s, where the scenarios' 2 substeps leave 1e-12 m to DOP853, which the
     # unstable spring then grows to 1e-10 m (8: 6e-12 m; 32: 1e-13 m)

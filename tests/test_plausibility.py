@@ -251,6 +251,6 @@ def test_an_implausible_identified_value_names_its_records_and_the_mass(tmp_path
     r = virco("identify", "--free-response", examples / "SN0042_free.csv", "--mass", "1e-3",
               "--out", out)
     assert r.returncode == 2 and not out.exists()
-    assert "free response SN0042_free.csv: identified plant.K_m = -0.12548 N/m is outside the " \
+    assert "free response SN0042_free.csv: identified plant.K_m = -0.125622 N/m is outside the " \
         "plausible range [-0.1, 0.1] N/m (is the mass, 0.001 kg, right?" in r.stderr, r.stderr
     assert "did you type" not in r.stderr

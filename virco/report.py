@@ -19,7 +19,6 @@ formatted to fixed digits. matplotlib is imported only here, and only when a rep
 
 from __future__ import annotations
 
-import math
 import shlex
 from pathlib import Path
 
@@ -28,6 +27,8 @@ import numpy as np
 from .check import Check
 from .harness.experiments.plots import figure, save
 from .codegen.generate import LAWS
+from .design import exact
+from .design.certificate import decay_bound
 from .design.device import SCHEMA
 
 
@@ -96,7 +97,7 @@ def _plot_poles(path: Path, design) -> None:
     cb = fig.colorbar(sc, ax=ax_s, pad=0.02)
     cb.set_label("K_Oo [N/m]", fontsize=8)
 
-    bound = math.exp(-dev.Ts / dev.tau_max)
+    bound = decay_bound(dev.Ts, dev.tau_max)
     theta = np.linspace(0.0, 2.0 * np.pi, 721)
     obs_d = design.observer_poles_d
     for ax, _zoom in ((ax_z, False), (ax_zz, True)):
@@ -205,6 +206,13 @@ def _cplx(p: complex, digits: int = 4) -> str:
     if abs(p.imag) < 1e-12 * max(1.0, abs(p.real)):
         return f"{p.real:.{digits}g}"
     return f"{p.real:.{digits}g} {'+' if p.imag >= 0 else '-'} {abs(p.imag):.{digits}g}j"
+
+
+def _sampled(poles, Ts: float) -> list[complex]:
+    """``exp(s Ts)`` of each pole, in mpmath and correctly rounded (the C library's ``exp``,
+    ``cos`` and ``sin`` may differ in their last bits between processors)."""
+    return exact.rounded(lambda: [exact.mp().exp(exact.mp().mpc(complex(s)) * Ts)
+                                  for s in poles])
 
 
 def _pairs(poles) -> str:
@@ -381,9 +389,9 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
     for K in sorted({device.K_Oo_min, 0.006, 0.02, device.K_Oo_max}):
         if device.K_Oo_min <= K <= device.K_Oo_max:
             p = design.plant_poles_at(K)
-            rows.append([f"plant (4), K_Oo = {K:g} N/m", _pairs(p), _pairs(np.exp(p * Ts))])
+            rows.append([f"plant (4), K_Oo = {K:g} N/m", _pairs(p), _pairs(_sampled(p, Ts))])
     rows.append(["target model (5)", _pairs(design.target_poles),
-                 _pairs(np.exp(design.target_poles * Ts))])
+                 _pairs(_sampled(design.target_poles, Ts))])
     rows.append([f"GeLESO (10), w0 = {device.w0:g} rad/s, {device.gains} gains",
                  _pairs(design.observer_poles), _pairs(design.observer_poles_d)
                  + f" (discretised, {device.method})"])

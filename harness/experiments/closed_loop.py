@@ -140,7 +140,7 @@ def run_closed_loop(controller, plant, x_ref, camera: Camera | None = None,
 
 #: Camera attributes the compiled loop reproduces; any other attribute must be off (falsy), or
 #: the run stays in Python: a camera feature the C does not model is never dropped.
-CAMERA_ATTRIBUTES = frozenset({"Ts", "pixel", "noise_rms", "quantum", "latency", "seed", "rng",
+CAMERA_ATTRIBUTES = frozenset({"Ts", "pixel", "noise_rms", "quantum", "latency", "seed", "noise",
                                "_frames", "_k", "_last"})
 # (``_k`` and ``_last``, the frame count and the last reading, serve the camera's injected faults;
 # with no fault (``faults`` empty) they do not change a reading, and the run below leaves them as
@@ -183,9 +183,9 @@ def run_compiled(controller, plant, x_ref, camera: Camera | None = None,
     ``harness/runners/c/virco_batch.c``, elastic exact, Hertz and viscoelastic by RK4 with contact
     location, within ``tests/test_compiled_scenarios.py``'s tolerance of
     :class:`~virco.harness.world.plant.Indenter`). The camera's readings are its own: the C takes
-    its
-    numpy draws. Afterwards the plant and the camera are where :func:`run_closed_loop` leaves
-    them (the controller object is not stepped: the compiled run has its own state).
+    its draws (:class:`~virco.harness.world.elementary.Gaussian`). Afterwards the plant and the
+    camera are where :func:`run_closed_loop` leaves them (the controller object is not stepped:
+    the compiled run has its own state).
 
     Parameters
     ----------
@@ -214,21 +214,21 @@ def run_compiled(controller, plant, x_ref, camera: Camera | None = None,
     Ts = camera.Ts if Ts is None else float(Ts)
     numbers.update(noise_rms=camera.noise_rms, latency=camera.latency,
                    quantum=camera.quantum or 0.0)
-    state = camera.rng.bit_generator.state
-    noise = camera.rng.standard_normal(n) if camera.noise_rms > 0.0 else None
+    state = camera.noise.state
+    noise = camera.noise.draws(n) if camera.noise_rms > 0.0 else None
     if surface is not None:
         surface = np.asarray(surface, dtype=float).ravel()
     rec = run(numbers, x_ref, Ts, noise, surface, x_min, x_max, chunk)
     if rec is None:
-        camera.rng.bit_generator.state = state
+        camera.noise.restore(state)
         return None
     done = rec["x_true"].size
     # Leave the camera as the Python loop would: the draws of `done` exposures taken, and the
     # last latency + 1 exposures in its buffer (taken again by the camera itself).
-    camera.rng.bit_generator.state = state
+    camera.noise.restore(state)
     keep = min(done, camera.latency + 1)
     if camera.noise_rms > 0.0:
-        camera.rng.standard_normal(done - keep)
+        camera.noise.draws(done - keep)
     camera._k += done - keep
     for x in rec["x_true"][done - keep:]:
         camera.measure(x)

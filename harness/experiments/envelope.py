@@ -27,6 +27,7 @@ import numpy as np
 
 from ..runners.batch import (FAULT_KINDS, GRACE_TIME, MODELS, RESULT_DTYPE, STATUS_BITS,
                              SWEEP_SUBSTEPS, TRIAL_DTYPE, run_parallel)
+from ..world import elementary as el
 from ..world.oocyte import ElasticOocyte, HertzOocyte, ViscoelasticOocyte
 from .closed_loop import load_unload_reference
 from .scenarios import OOCYTE_MODELS, make_oocyte
@@ -207,7 +208,7 @@ def false_alarm_references(device, duration: float = 60.0) -> dict:
     n_lead = int(round((hold + t_in) / Ts))
     lead = np.interp(np.arange(n_lead) * Ts, [0.0, hold, hold + t_in], [lo, lo, x_c])
     t = np.arange(int(round(duration / Ts))) * Ts
-    sine = x_c + 0.5 * d * (1.0 - np.cos(2.0 * np.pi * 0.1 * t))
+    sine = x_c + 0.5 * d * (1.0 - el.cos(2.0 * el.PI * 0.1 * t))
     tail_t = np.arange(int(round((t_in + hold) / Ts)) + 1) * Ts
     start = sine[-1] if sine.size else x_c
     tail = np.interp(tail_t, [0.0, (start - lo) / speed, (start - lo) / speed + hold],

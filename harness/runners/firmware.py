@@ -24,8 +24,11 @@ __all__ = ["BuildError", "build_shared", "Firmware", "HOST_FLAGS", "WARNING_FLAG
 
 _HARNESS_C = Path(__file__).with_name("c") / "virco_harness.c"
 
-#: The build docs/firmware.md promises works: ``cc -std=c99 -O2 -shared -fPIC DIR/*.c -lm``.
-HOST_FLAGS = ("-std=c99", "-O2", "-shared", "-fPIC")
+#: The build docs/firmware.md promises works: ``cc -std=c99 -O2 -shared -fPIC DIR/*.c -lm``,
+#: with products and sums never fused into one rounding (``-ffp-contract=off``: a compiler for
+#: a processor with FMA, as on every 64-bit ARM, fuses them by default), so that a simulation
+#: gives the same bits on every machine.
+HOST_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-shared", "-fPIC")
 #: Warnings the generated code must be clean under, as errors.
 WARNING_FLAGS = ("-Wall", "-Wextra", "-Werror", "-pedantic")
 
@@ -128,7 +131,10 @@ def build_shared(folder: str | Path, extra_sources: tuple[Path, ...] = (_HARNESS
     key = hashlib.sha256()
     for part in [compiler, *flags]:
         key.update(part.encode() + b"\0")
-    for path in sources + sorted(folder.glob("*.h")):
+    # The headers of the folder and of the extra sources' folders (virco_elementary.h).
+    headers = sorted({h for d in {folder, *(p.parent for p in extra_sources)}
+                      for h in Path(d).glob("*.h")})
+    for path in sources + headers:
         key.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     lib = _cache_dir() / f"virco-{key.hexdigest()[:24]}.so"
     if _cached(lib):

@@ -40,8 +40,9 @@ __all__ = ["PIL_DIR", "QEMU", "HOST_PIL_FLAGS", "PilRun", "build_image", "qemu_c
 PIL_DIR = firmware_c.path("pil")
 #: QEMU system emulator (override with the environment variable ``QEMU``).
 QEMU = "qemu-system-arm"
-#: The host build the target is compared with: the harness build plus -ffp-contract=off.
-HOST_PIL_FLAGS = HOST_FLAGS + WARNING_FLAGS + ("-ffp-contract=off",)
+#: The host build the target is compared with: the harness build (-ffp-contract=off, as the
+#: target's).
+HOST_PIL_FLAGS = HOST_FLAGS + WARNING_FLAGS
 #: Output columns of the image, in file order (then the status words).
 OUTPUTS = ("i", "virtual_input", "position_estimate", "force_estimate", "force_eslkf")
 

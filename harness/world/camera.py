@@ -1,7 +1,8 @@
 """Sensor and actuator models around the controller: the tracking camera and the coil driver.
 
 Both are seeded and deterministic, and both are ideal with their defaults switched off, so a
-test can add one imperfection at a time.
+test can add one imperfection at a time. The camera's noise is :class:`~.elementary.Gaussian`,
+the coil's lag :func:`~.elementary.exp`: the same bits on every machine.
 """
 
 from __future__ import annotations
@@ -9,7 +10,8 @@ from __future__ import annotations
 import collections
 import math
 
-import numpy as np
+from . import elementary as el
+from .elementary import Gaussian
 
 __all__ = ["Camera", "CoilDriver", "FAULT_KINDS"]
 
@@ -80,7 +82,7 @@ class Camera:
         """Forget past frames and restart the noise sequence (from ``seed`` if given)."""
         if seed is not None:
             self.seed = seed
-        self.rng = np.random.default_rng(self.seed)
+        self.noise = Gaussian(self.seed)
         self._frames: collections.deque = collections.deque(maxlen=self.latency + 1)
         self._k = 0
         self._last = math.nan
@@ -89,7 +91,7 @@ class Camera:
         """The tracked position of one exposure, without latency [m]."""
         x = float(x_true)
         if self.noise_rms > 0.0:
-            x += self.noise_rms * float(self.rng.standard_normal())
+            x += self.noise_rms * self.noise.draw()
         if self.quantum is not None:
             x = self.quantum * math.floor(x / self.quantum + 0.5)
         return x
@@ -144,6 +146,7 @@ class CoilDriver:
         self.tau = float(tau)
         self.substeps = int(substeps)
         self.current = float(i0)
+        self._decays: dict[float, list[float]] = {}
 
     def command(self, i_cmd: float) -> float:
         """The current the amplifier aims at for a command i_cmd [A] (limit, then DAC)."""
@@ -163,9 +166,20 @@ class CoilDriver:
         out = []
         h = dt / self.substeps
         i0 = self.current
+        decay = self._decay(dt)
         for j in range(self.substeps):
-            a = math.exp(-j * h / self.tau)
-            b = math.exp(-(j + 1) * h / self.tau)
+            a, b = decay[j], decay[j + 1]
             out.append((h, target + (i0 - target) * self.tau * (a - b) / h))
-        self.current = target + (i0 - target) * math.exp(-dt / self.tau)
+        self.current = target + (i0 - target) * el.exp(-dt / self.tau)
         return out
+
+    def _decay(self, dt: float) -> list[float]:
+        """``exp(-j h/tau)``, ``j = 0 .. substeps``, ``h = dt/substeps`` (computed once per
+        ``dt``)."""
+        cached = self._decays.get(dt)
+        if cached is None:
+            h = dt / self.substeps
+            cached = [el.exp(-j * h / self.tau) for j in range(self.substeps + 1)]
+            if len(self._decays) < 8:
+                self._decays[dt] = cached
+        return cached

@@ -20,6 +20,7 @@ import numpy as np
 import scipy.integrate
 import scipy.optimize
 
+from . import elementary as el
 from .oocyte import Oocyte
 
 __all__ = ["Indenter", "LinearRegion"]
@@ -72,12 +73,12 @@ class LinearRegion:
         if c is not None:
             return c
         if self.delta2 > 0.0:
-            C, S = math.cosh(self.root * t), math.sinh(self.root * t) / self.root
+            C, S = el.cosh(self.root * t), el.sinh(self.root * t) / self.root
         elif self.delta2 < 0.0:
-            C, S = math.cos(self.root * t), math.sin(self.root * t) / self.root
+            C, S = el.cos(self.root * t), el.sin(self.root * t) / self.root
         else:
             C, S = 1.0, t
-        c = (math.exp(self.mu * t), C, S)
+        c = (el.exp(self.mu * t), C, S)
         if cache and len(self._cache) < 8:  # the sample period and a few driver sub-steps
             self._cache[t] = c
         return c
@@ -104,7 +105,7 @@ class LinearRegion:
         w = -self.a0 * e1 - 0.5 * self.a1 * e2      # (N e)_2: v ~ C(t) e2 + S(t) w
         if self.delta2 < 0.0:
             om = self.root
-            phi = math.atan2(w / om, e2)            # v ~ cos(om t - phi)
+            phi = el.atan2(w / om, e2)              # v ~ cos(om t - phi)
             theta = (phi + 0.5 * math.pi) % math.pi
             if theta <= 0.0:
                 theta = math.pi
@@ -113,7 +114,7 @@ class LinearRegion:
             return math.inf
         if self.delta2 > 0.0:
             r = -e2 * self.root / w                 # tanh(delta t) = r
-            return math.atanh(r) / self.root if 0.0 < r < 1.0 else math.inf
+            return el.atanh(r) / self.root if 0.0 < r < 1.0 else math.inf
         t = -e2 / w
         return t if t > 0.0 else math.inf
 

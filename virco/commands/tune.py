@@ -20,7 +20,7 @@ import os
 
 import numpy as np
 
-from ..design.certificate import certify
+from ..design.certificate import certify, decay_bound
 from ..design.convergence import convergence_time, slowest_mode_time
 from ..design.device import Device
 from ..design.noise import noise_figures
@@ -243,7 +243,7 @@ def format_table(rows: list[TuneRow], device: Device) -> str:
 
 def format_footer(rows: list[TuneRow], device: Device) -> str:
     """The line under the table: the certificate's bound and box, the noise's scale."""
-    bound = rows[0].bound if rows else math.exp(-device.Ts / device.tau_max)
+    bound = rows[0].bound if rows else decay_bound(device.Ts, device.tau_max)
     return (
         f"certificate: refused when worst rho > {bound:.6f} = exp(-Ts/tau_max), over K_Oo in "
         f"[{device.K_Oo_min:g}, {device.K_Oo_max:g}] N/m ({device.n_K_Oo} points), latency "

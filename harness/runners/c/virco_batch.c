@@ -20,7 +20,7 @@
  * The camera adds Gaussian noise, optional rounding to a quantum, and whole frames of latency,
  * exactly as harness/world/camera.py's Camera does. The Monte Carlo draws its noise from xoshiro256**
  * seeded per trial (ziggurat method): its random stream differs from numpy's. A scenario run
- * (virco_batch_scenario) takes the camera's own numpy draws as an array instead, so that its
+ * (virco_batch_scenario) takes the camera's own draws as an array instead, so that its
  * readings are those of the Python closed loop, and records the whole trajectory.
  *
  * A trial may carry one camera fault, injected as Camera.measure injects its faults (a freeze
@@ -29,12 +29,17 @@
  * runs (virco_batch_envelope, traces, and any trial with a fault) add the figures of the
  * camera-fault envelope (harness/experiments/envelope.py), computed sample by sample; the
  * Monte Carlo's loop (virco_batch_run, no fault) compiles without them.
+ *
+ * Every exponential, logarithm and trigonometric function is virco_elementary.h's, not the C
+ * library's, and the library is compiled with -ffp-contract=off: the same trial gives the same
+ * bits on every machine.
  */
 #include <math.h>
 #include <stddef.h>
 #include <stdint.h>
 
 #include "virco.h"
+#include "virco_elementary.h"
 
 enum { ELASTIC = 0, HERTZ = 1, VISCOELASTIC = 2 };
 enum { FAULT_NONE = 0, FAULT_FREEZE = 1, FAULT_DROPOUT = 2 };
@@ -188,14 +193,14 @@ static int zig_ready;
 
 static void zig_init(void)
 {
-    double f = exp(-0.5 * ZIG_R * ZIG_R);
+    double f = ve_exp(-0.5 * ZIG_R * ZIG_R);
     int i;
     zig_x[0] = ZIG_V / f; /* the base box holds the tail beyond R */
     zig_x[1] = ZIG_R;
     zig_x[ZIG_BOXES] = 0.0;
     for (i = 2; i < ZIG_BOXES; ++i) {
-        zig_x[i] = sqrt(-2.0 * log(ZIG_V / zig_x[i - 1] + f));
-        f = exp(-0.5 * zig_x[i] * zig_x[i]);
+        zig_x[i] = sqrt(-2.0 * ve_log(ZIG_V / zig_x[i - 1] + f));
+        f = ve_exp(-0.5 * zig_x[i] * zig_x[i]);
     }
     for (i = 0; i < ZIG_BOXES; ++i) {
         zig_ratio[i] = zig_x[i + 1] / zig_x[i];
@@ -217,14 +222,14 @@ static double rng_normal_rest(rng_t *r, uint64_t bits)
         if (i == 0) { /* the tail beyond R (Marsaglia, 1964) */
             double t, y;
             do {
-                t = log(rng_uniform(r)) / ZIG_R;
-                y = log(rng_uniform(r));
+                t = ve_log(rng_uniform(r)) / ZIG_R;
+                y = ve_log(rng_uniform(r));
             } while (-2.0 * y < t * t);
             return u < 0.0 ? t - ZIG_R : ZIG_R - t;
         }
         x = u * zig_x[i]; /* in the wedge: accept under the density */
-        f0 = exp(-0.5 * (zig_x[i] * zig_x[i] - x * x));
-        f1 = exp(-0.5 * (zig_x[i + 1] * zig_x[i + 1] - x * x));
+        f0 = ve_exp(-0.5 * (zig_x[i] * zig_x[i] - x * x));
+        f1 = ve_exp(-0.5 * (zig_x[i + 1] * zig_x[i + 1] - x * x));
         if (f1 + rng_uniform(r) * (f0 - f1) < 1.0) {
             return x;
         }
@@ -257,16 +262,16 @@ static void region_gcs(const region_t *r, double t, double *g, double *C, double
         return;
     }
     if (r->delta2 > 0.0) {
-        *C = cosh(r->root * t);
-        *S = sinh(r->root * t) / r->root;
+        *C = ve_cosh(r->root * t);
+        *S = ve_sinh(r->root * t) / r->root;
     } else if (r->delta2 < 0.0) {
-        *C = cos(r->root * t);
-        *S = sin(r->root * t) / r->root;
+        *C = ve_cos(r->root * t);
+        *S = ve_sin(r->root * t) / r->root;
     } else {
         *C = 1.0;
         *S = t;
     }
-    *g = exp(r->mu * t);
+    *g = ve_exp(r->mu * t);
 }
 
 static void region_init(region_t *r, double a0, double a1, double Ts)
@@ -299,7 +304,7 @@ static double region_extremum(const region_t *r, double e1, double e2)
     if (r->delta2 < 0.0) {
         const double om = r->root;
         const double pi = 3.14159265358979323846;
-        double theta = fmod(atan2(w / om, e2) + 0.5 * pi, pi);
+        double theta = fmod(ve_atan2(w / om, e2) + 0.5 * pi, pi);
         if (theta < 0.0) {
             theta += pi;
         }
@@ -313,7 +318,7 @@ static double region_extremum(const region_t *r, double e1, double e2)
     }
     if (r->delta2 > 0.0) {
         const double q = -e2 * r->root / w;
-        return (q > 0.0 && q < 1.0) ? atanh(q) / r->root : INFINITY;
+        return (q > 0.0 && q < 1.0) ? ve_atanh(q) / r->root : INFINITY;
     }
     {
         const double t = -e2 / w;
