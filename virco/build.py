@@ -94,7 +94,7 @@ DIGITS = 7
 MANIFEST = "manifest.json"
 #: The checks, in the order they run.
 CHECKS = ("certificate", "identification_within_box", "host_build", "double_vs_reference",
-          "tracking", "float_vs_reference", "sanitizers", "misra", "cross_build", "pil",
+          "tracking", "float_vs_reference", "sanitizers", "misra", "proof", "cross_build", "pil",
           "camera_envelope", "report_figures")
 #: The manifest's ``result``: every check ran and passed, or some were skipped (``allow_skip``).
 PASSED = "passed"
@@ -398,6 +398,35 @@ def _misra_check(folders: dict[str, Path]) -> Check:
                  f"deviations: " + "; ".join(problems))
 
 
+def _proof_check(folders: dict[str, Path]) -> Check:
+    from .proof import ASSERTIONS, INPUT_RANGE, PRECISION, ProofUnavailable, prove
+
+    lo, hi = INPUT_RANGE
+    req = (f"Frama-C EVA (-eva-precision {PRECISION}) over virco_init and an unbounded loop of "
+           f"virco_step, every reading and reference in [{lo:g}, {hi:g}] m, in both folders: no "
+           f"alarm (no overflow, non-finite value, invalid access or undefined behaviour), "
+           f"|i| <= VIRCO_I_MAX and every accessor finite proven after every step, every "
+           f"statement reached")
+    measured: dict = {}
+    problems = []
+    try:
+        for real, folder in folders.items():
+            p = prove(folder)
+            measured["frama_c"] = p.frama_c
+            measured[real] = {"alarms": p.alarms, "assertions_valid": p.valid,
+                              "assertions_unknown": p.unknown, "assertions_invalid": p.invalid,
+                              "statements_reached_percent": p.coverage, "proven": p.proven}
+            if not p.proven:
+                problems.append(f"{real}: {p.alarms} alarm(s), {p.valid} of {ASSERTIONS} "
+                                f"assertions valid, {p.coverage:g} % reached")
+    except ProofUnavailable as exc:
+        return Check("proof", "skipped", req, reason=str(exc))
+    except (RuntimeError, OSError, subprocess.SubprocessError) as exc:
+        return Check("proof", "failed", req, reason=str(exc).splitlines()[0])
+    return Check("proof", "failed" if problems else "passed", req, measured,
+                 "; ".join(problems) or None)
+
+
 def _timed(make, log, lock: threading.Lock):
     """``make()`` -> a check or a list of checks (or a tuple whose first item is one), each
     given the time ``make`` took and logged (under ``lock``: the checks run in threads)."""
@@ -435,7 +464,8 @@ def _run_checks(device: Device, tmp: Path, copy: str, folders: dict, work: Path,
                 log, concurrent: bool = True) -> tuple[list[Check], dict, dict | None, Check]:
     """The checks of the written folders (host build to PIL), concurrently where they can be.
 
-    cppcheck (two processes, one per folder) starts at once; the sanitized builds and their
+    cppcheck (two processes, one per folder) and Frama-C's proof start at once; the sanitized
+    builds and their
     child process once the ordinary host builds are made (the reference runs of the sanitizer
     check load them); the closed-loop checks, the cross build and PIL run meanwhile in this
     thread, then the report's figures. Returns the checks in the order of :data:`CHECKS`, the
@@ -450,6 +480,7 @@ def _run_checks(device: Device, tmp: Path, copy: str, folders: dict, work: Path,
     with (ThreadPoolExecutor(max_workers=2, thread_name_prefix="virco-check") if concurrent
           else _AtOnce()) as pool:
         misra = pool.submit(_timed, lambda: _misra_check(dirs), log, lock)
+        proof = pool.submit(_timed, lambda: _proof_check(dirs), log, lock)
         host, fws = _timed(lambda: _host_check(dirs["double"], dirs["float"]), log, lock)
         sanitizers = pool.submit(_timed, lambda: _sanitizer_check(device, tmp / copy, dirs), log,
                                  lock)
@@ -464,8 +495,8 @@ def _run_checks(device: Device, tmp: Path, copy: str, folders: dict, work: Path,
         start = time.perf_counter()
         figures = draw_figures(tmp / "report", device, folders, runs, env)
         figures.seconds = time.perf_counter() - start
-        checks = [host, *loop_checks, sanitizers.result(), misra.result(), cross, pil_check,
-                  env_check]
+        checks = [host, *loop_checks, sanitizers.result(), misra.result(), proof.result(), cross,
+                  pil_check, env_check]
     return checks, runs, target, figures
 
 

@@ -25,6 +25,7 @@ COMMANDS = {
     "identify": "identify",
     "build": "build",
     "verify": "verify",
+    "prove": "prove",
     "device": "device",
     "keygen": "keygen",
 }

@@ -255,6 +255,12 @@ def _check_numbers(c) -> str:
     if c.name == "host_build":
         s = m.get("state_bytes", {})
         return ", ".join(f"sizeof(virco_t) {k} {v} B" for k, v in s.items())
+    if c.name == "proof":
+        return (f"Frama-C {m['frama_c']} EVA: " + ", ".join(
+            f"{real} {m[real]['alarms']} alarms, |i| <= i_max and the accessors finite "
+            f"{'proven' if m[real]['proven'] else 'not proven'}"
+            for real in ("double", "float") if real in m)
+            + ", every reading and reference in [-1, 1] m, an unbounded run")
     if c.name == "double_vs_reference":
         return ", ".join(f"{k} N/m: {v['max_relative_deviation']:.2g}" for k, v in m.items())
     if c.name == "tracking":
@@ -346,7 +352,7 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
                  f"manifest); the certificate covers deviations of the true plant of up to "
                  f"±{cert.uncertainty * 100:g} % on m, K_v, K_m, K_e.")
     code = [by[n] for n in ("double_vs_reference", "float_vs_reference", "sanitizers", "misra",
-                            "cross_build", "pil") if n in by]
+                            "proof", "cross_build", "pil") if n in by]
     L.append("4. **The C is the design.** " + "; ".join(
         f"`{c.name}` {c.status}" + (f" ({_check_numbers(c)})" if c.status == "passed" else
                                     f" ({c.reason})") for c in code) + ".")
