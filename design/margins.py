@@ -251,8 +251,18 @@ def _exact_margins(loop: Loop, Ts: float, phase: list[float], gain: list[float])
         return -m.fsum(H[i] * X[i] for i in range(n))
 
     def root(f, x0: float):
+        # The double search's crossing is within ~1e-13 of the exact one: bracketed within
+        # +-2^-27 of it, Illinois' method cannot leave the bracket. Without a sign change there
+        # (a crossing the grid only grazed) the secant method from the estimate; if that does
+        # not settle either, the estimate itself (a double, taken exactly).
         x0 = m.mpf(x0)
-        return m.findroot(f, (x0, x0 * (1 + m.mpf(2) ** -30)), solver="secant")
+        d = x0 * m.mpf(2) ** -27
+        for start, solver in (((x0 - d, x0 + d), "illinois"), ((x0, x0 + d), "secant")):
+            try:
+                return m.findroot(f, start, solver=solver)
+            except (ValueError, ZeroDivisionError):
+                continue
+        return x0
 
     critical = []
     for x0 in phase:
