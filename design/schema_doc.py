@@ -60,8 +60,9 @@ def markdown() -> str:
         "* Then `virco generate` proves the design before it writes anything: the robust-stability",
         "  certificate (`[certificate]`) and the hold check (the firmware's arithmetic in a "
         "nonlinear",
-        "  closed loop on the nominal plant, coils saturating, readings on the camera's pixels,",
-        "  holding the stiffest certified oocyte 10 µm deep); see `docs/design.md`.",
+        "  closed loop on the nominal plant, coils saturating, readings with the sub-pixel",
+        "  tracker's noise, holding the stiffest certified oocyte 10 µm deep); see",
+        "  `docs/design.md`.",
         "",
     ]
     sections: dict[str, list[Field]] = {}
