@@ -63,7 +63,7 @@ class Assurance:
         return _rounded({
             "certificate": self.certificate.to_json(),
             "margins": {k: m.to_json() for k, m in self.margins.items()},
-            "noise": {"unit": "RMS per 1 um RMS of white camera noise",
+            "noise": {"unit": "RMS per 1 µm RMS of white camera noise",
                       **{k: n.to_json() for k, n in self.noise.items()}},
             **({} if self.hold is None else {"hold": self.hold.to_json()}),
             **({} if self.eslkf is None else {"eslkf": self.eslkf.to_json()}),

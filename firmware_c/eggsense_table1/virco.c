@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: f43385abe4f256b904c91275c881fb26b4faaab14f6daa0689370c23e70c7669
+ * design.json SHA-256: 1983ee89e66d66f0265080ff4b51322fd28859fb222d7e4274f7ee7d6ade8f95
  * Real type: double
  *
  * Parameters (SI units):

@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 33a8a893e9d47216d1dcb5ef1b6848bd8ef125f1831cb74de4ae3cf80ce6504e
+ * design.json SHA-256: b1bf12d28da4f811b74372e82968c3302a526ff3c4a6841af3b331efdd54292b
  * Real type: float
  *
  * Parameters (SI units):
