@@ -105,7 +105,11 @@ def test_the_walkthrough_runs_verbatim_from_the_wheel(venv, tmp_path):
     assert manifest["device"]["name"] == "SN0042" and manifest["device"]["serial"] == "SN0042"
     assert manifest["checks"]["identification_within_box"]["status"] == "passed"
     report = (work / "builds/SN0042/report/report.md").read_text()
-    assert "All 12 checks ran and passed." in report  # camera_envelope included
+    # Every check of a build ran: the identification's, the proof and camera_envelope included.
+    from virco.build import CHECKS
+
+    assert manifest["checks"]["proof"]["status"] == "passed"
+    assert f"All {len(CHECKS)} checks ran and passed." in report and len(CHECKS) == 13
     assert (work / "builds/SN0042/report/load_unload.png").is_file()  # drawn: no extra needed
     # The one-shot build of the page's prose: the same device name, the same checks.
     one_shot = tmp_path / "one_shot"
