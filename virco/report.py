@@ -256,11 +256,14 @@ def _check_numbers(c) -> str:
         s = m.get("state_bytes", {})
         return ", ".join(f"sizeof(virco_t) {k} {v} B" for k, v in s.items())
     if c.name == "proof":
+        from .proof import INPUT_RANGE
+
+        lo, hi = INPUT_RANGE
         return (f"Frama-C {m['frama_c']} EVA: " + ", ".join(
             f"{real} {m[real]['alarms']} alarms, |i| <= i_max and the accessors finite "
             f"{'proven' if m[real]['proven'] else 'not proven'}"
             for real in ("double", "float") if real in m)
-            + ", every reading and reference in [-1, 1] m, an unbounded run")
+            + f", every reading and reference in [{lo:g}, {hi:g}] m, an unbounded run")
     if c.name == "double_vs_reference":
         return ", ".join(f"{k} N/m: {v['max_relative_deviation']:.2g}" for k, v in m.items())
     if c.name == "tracking":
