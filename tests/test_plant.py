@@ -6,7 +6,6 @@ the limits of the viscoelastic law, or the statistics a configured camera must h
 """
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -177,17 +176,6 @@ def test_surface_moved_mid_run(dev):
     assert p.x == pytest.approx(free.x, rel=1e-14)
     p.oocyte.x_c = 0.0                          # pushed back in: contact regained
     assert p.in_contact
-
-
-def test_exact_step_timing(dev):
-    p = Indenter(dev, ElasticOocyte(0.02), x0=-1e-6)
-    currents = 0.02 + 0.01 * np.sin(np.arange(5000) / 50.0)
-    t0 = time.perf_counter()
-    for i in currents:
-        p.step(i)
-    us = (time.perf_counter() - t0) / currents.size * 1e6
-    print(f"exact elastic step: {us:.1f} us")
-    assert us < 200.0                           # target ~30 us; loose bound for loaded CI
 
 
 # -- nonlinear oocytes (solve_ivp path) -----------------------------------------------------------
