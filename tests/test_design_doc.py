@@ -130,3 +130,55 @@ def test_the_firmware_pages_defaults_are_the_schemas():
     assert len(found) >= 25, found
     for key, value, unit in found:
         assert float(value) * units[unit] == pytest.approx(defaults[key], rel=1e-12), key
+
+
+@pytest.mark.slow
+def test_a_loop_too_slow_for_the_ramp_is_refused_by_its_stray_alone(section, default_device):
+    """The page's stray limit (2 µm) is what refuses w0 = 60 rad/s in design/hold.py (run
+    alone: the certificate refuses both designs before the hold check): nothing saturates, no
+    reading is rejected, nothing latches and the coils could hold the deepest point, yet the
+    indenter lags the 5 µm/s ramp by more than the limit; w0 = 80 rad/s holds."""
+    from virco.design.control_law import make_control_law
+    from virco.design.hold import hold_check
+    from virco.design.synthesis import make_design
+
+    def hold(w0):
+        design = make_design(default_device.with_overrides(w0=w0))
+        return hold_check(design, make_control_law(design))
+
+    limit = re.search(r"lets the indenter stray more than ([\d.]+) µm from the reference",
+                      section)
+    m = re.search(r"`w0 = 60 rad/s` strays ([\d.]+) µm with no saturated sample, no rejected "
+                  r"reading and no latch, where `w0 = 80 rad/s` holds \(([\d.]+) µm\)", section)
+    assert limit and m
+    slow, fast = hold(60.0), hold(80.0)
+    assert (slow.saturated, slow.rejected, slow.faulted) == (0, 0, False)
+    assert slow.i_needed <= slow.i_max
+    assert m[1] == _µm(slow.max_error) and m[2] == f"{fast.max_error * 1e6:.3f}"
+    # Between the limit and ten times it: a looser limit would pass it.
+    assert float(limit[1]) * 1e-6 < slow.max_error < 10 * float(limit[1]) * 1e-6
+    assert not slow.passed and fast.passed
+    assert slow.refusal().endswith(f"the indenter strays {_µm(slow.max_error)} µm from the "
+                                   f"reference (held means within {limit[1]} µm)")
+
+
+@pytest.mark.parametrize("limit", ["current", "rejected", "latched", "stray"])
+def test_each_limit_alone_refuses_and_is_named(section, limit):
+    """A run that passes everything but one of the page's four limits is refused, and the
+    refusal names that limit alone: the coils short of the deepest point, a rejected reading,
+    a latched fault, a stray past the page's limit."""
+    from virco.design.hold import HoldResult
+
+    stray = float(re.search(r"stray more than ([\d.]+) µm", section)[1]) * 1e-6
+    ok = dict(K_Oo=0.05, depth=10e-6, i_needed=1.3, i_max=2.0, hold_range=7e-4,
+              max_error=0.5 * stray, peak_current=1.4, saturated=0, rejected=0,
+              faulted=False, samples=5700)
+    assert HoldResult(**ok).passed and HoldResult(**ok).refusal() == ""
+    bad = {"current": dict(i_needed=2.1), "rejected": dict(rejected=1),
+           "latched": dict(faulted=True), "stray": dict(max_error=1.01 * stray)}[limit]
+    result = HoldResult(**{**ok, **bad})
+    assert not result.passed
+    named = {"current": "the coils must give", "rejected": "ordinary readings rejected",
+             "latched": "the fault latched", "stray": "the indenter strays"}
+    text = result.refusal()
+    assert [name for name, words in named.items() if words in text] == [limit], text
