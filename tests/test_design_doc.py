@@ -182,3 +182,63 @@ def test_each_limit_alone_refuses_and_is_named(section, limit):
              "latched": "the fault latched", "stray": "the indenter strays"}
     text = result.refusal()
     assert [name for name, words in named.items() if words in text] == [limit], text
+
+
+@pytest.mark.parametrize("at", ["current", "stray"])
+def test_a_figure_exactly_at_its_limit_is_within_it(section, at):
+    """The coils giving exactly i_max, or a stray of exactly the page's limit, is within the
+    limit: a run refused for another reason does not name it."""
+    from virco.design.hold import HoldResult
+
+    stray = float(re.search(r"stray more than ([\d.]+) µm", section)[1]) * 1e-6
+    run = dict(K_Oo=0.05, depth=10e-6, i_needed=1.3, i_max=2.0, hold_range=7e-4,
+               max_error=0.5 * stray, peak_current=1.4, saturated=0, rejected=0,
+               faulted=False, samples=5700)
+    run.update(i_needed=2.0) if at == "current" else run.update(max_error=stray)
+    assert HoldResult(**run).passed
+    text = HoldResult(**{**run, "faulted": True}).refusal()
+    assert "the coils must give" not in text and "the indenter strays" not in text, text
+
+
+@pytest.mark.slow
+def test_the_hold_check_does_not_depend_on_where_x_u_is(default_device):
+    """The hold check runs relative to x_u (the oocyte's surface there, the readings, the
+    reference and the stray measured from it): moved by 12.5 µm (and its field of view with
+    it), the same device holds the same way, to rounding."""
+    from virco.design.control_law import make_control_law
+    from virco.design.hold import hold_check
+    from virco.design.synthesis import make_design
+
+    def hold(device):
+        design = make_design(device)
+        return hold_check(design, make_control_law(design))
+
+    shift = 12.5e-6
+    d = default_device
+    moved = d.with_overrides(x_u=d.x_u + shift, x_min=d.x_min + shift, x_max=d.x_max + shift)
+    here, there = hold(d), hold(moved)
+    assert (there.saturated, there.rejected, there.faulted) == (here.saturated, here.rejected,
+                                                                here.faulted)
+    assert there.max_error == pytest.approx(here.max_error, rel=1e-6)
+    assert there.peak_current == pytest.approx(here.peak_current, rel=1e-6)
+
+
+def test_the_hold_lines_give_their_figures_in_the_units_they_name(section, default_device):
+    """generate's hold: line and a refusal's reasons, in µm, A and mm, from the SI figures;
+    the free indenter's hold range is the page's K_e i_max / |K_m| (0.76 mm for Table I)."""
+    from virco.design.hold import CAMERA_NOISE, DEPTH, HoldResult
+
+    d = default_device
+    h = _hold(d).hold
+    reach = d.K_e * d.i_max / abs(d.K_m)
+    assert h.hold_range == pytest.approx(reach, rel=1e-12)
+    m = re.search(r"held up to `K_e i_max / \|K_m\|` = ([\d.]+) mm", section)
+    assert m and m[1] == f"{reach * 1e3:.2f}"
+    assert h.summary().startswith(f"hold: {DEPTH * 1e6:g} µm into K_Oo = {h.K_Oo:g} N/m needs "
+                                  f"{h.i_needed:.3g} A of i_max {d.i_max:g} A;")
+    assert h.summary().endswith(f"held up to {reach * 1e3:.3g} mm from x_u")
+    assert f"{DEPTH * 1e6:g}" == "10" and f"{CAMERA_NOISE * 1e6:g}" == "0.05"
+    text = HoldResult(**{**{f: getattr(h, f) for f in h.__dataclass_fields__},
+                         "i_needed": 2.5, "rejected": 3}).refusal()
+    assert "at 10 µm into the stiffest certified oocyte" in text
+    assert "with 0.05 µm RMS of camera noise" in text
