@@ -255,3 +255,35 @@ def load_device_roundtrip(device, tmp_path):
     path = tmp_path / "SN.toml"
     path.write_text(device.to_toml(), encoding="utf-8")
     return load_device(path)
+
+
+@pytest.mark.parametrize("ch, escaped", [("\x7f", "\\x7f"), ("\x80", "\\u0080"),
+                                         ("\uffff", "\\uffff"), ("\U00010000", "\\U00010000")])
+def test_each_escape_is_used_up_to_its_limit_and_no_further(ch, escaped):
+    """The module's escapes: \\xHH below 0x80 only, \\uHHHH up to U+FFFF, \\UHHHHHHHH above; at
+    each boundary the escape its rule names (a \\x80 would not be one byte below 0x80)."""
+    assert comment(ch) == escaped and uncomment(escaped) == ch
+
+
+def test_comment_lines_fill_to_the_width_less_the_blanks_room_and_refuse_a_narrow_one():
+    """Pieces are cut when the next token would pass width - 6 (room for a blank escaped at
+    each end): plain text fills them to exactly that, at the default width of 96 too; a width
+    of 10 (the longest escape) is accepted, 9 refused."""
+    text = "a" * 1000
+    assert {len(p) for p in comment_lines(text)[:-1]} == {96 - 6}
+    assert {len(p) for p in comment_lines(text, width=40)[:-1]} == {40 - 6}
+    assert "".join(comment_lines(text, width=10)) == text
+    with pytest.raises(ValueError, match="at least 10"):
+        comment_lines(text, width=9)
+
+
+def test_plain_ascii_stays_plain_in_a_string_literal_and_a_malformed_one_is_refused():
+    assert string_literal("SN-0042 ok") == '"SN-0042 ok"'
+    for bad in ('', '"', 'x"', '"x', "x"):
+        with pytest.raises(ValueError, match="not a C string literal"):
+            unstring(bad)
+
+
+def test_user_text_equals_only_user_text_of_the_same_text():
+    assert UserText("a") == UserText("a")
+    assert UserText("a") != UserText("b") and UserText("a") != "a"
