@@ -162,6 +162,14 @@ def test_a_loop_too_slow_for_the_ramp_is_refused_by_its_stray_alone(section, def
                                    f"reference (held means within {limit[1]} µm)")
 
 
+def _within_limits(section) -> tuple[dict, float]:
+    """HoldResult fields of a run within every limit, and the page's stray limit [m]."""
+    stray = float(re.search(r"stray more than ([\d.]+) µm", section)[1]) * 1e-6
+    return dict(K_Oo=0.05, depth=10e-6, i_needed=1.3, i_max=2.0, hold_range=7e-4,
+                max_error=0.5 * stray, peak_current=1.4, saturated=0, rejected=0,
+                faulted=False, samples=5700), stray
+
+
 @pytest.mark.parametrize("limit", ["current", "rejected", "latched", "stray"])
 def test_each_limit_alone_refuses_and_is_named(section, limit):
     """A run that passes everything but one of the page's four limits is refused, and the
@@ -169,10 +177,7 @@ def test_each_limit_alone_refuses_and_is_named(section, limit):
     a latched fault, a stray past the page's limit."""
     from virco.design.hold import HoldResult
 
-    stray = float(re.search(r"stray more than ([\d.]+) µm", section)[1]) * 1e-6
-    ok = dict(K_Oo=0.05, depth=10e-6, i_needed=1.3, i_max=2.0, hold_range=7e-4,
-              max_error=0.5 * stray, peak_current=1.4, saturated=0, rejected=0,
-              faulted=False, samples=5700)
+    ok, stray = _within_limits(section)
     assert HoldResult(**ok).passed and HoldResult(**ok).refusal() == ""
     bad = {"current": dict(i_needed=2.1), "rejected": dict(rejected=1),
            "latched": dict(faulted=True), "stray": dict(max_error=1.01 * stray)}[limit]
@@ -190,10 +195,7 @@ def test_a_figure_exactly_at_its_limit_is_within_it(section, at):
     limit: a run refused for another reason does not name it."""
     from virco.design.hold import HoldResult
 
-    stray = float(re.search(r"stray more than ([\d.]+) µm", section)[1]) * 1e-6
-    run = dict(K_Oo=0.05, depth=10e-6, i_needed=1.3, i_max=2.0, hold_range=7e-4,
-               max_error=0.5 * stray, peak_current=1.4, saturated=0, rejected=0,
-               faulted=False, samples=5700)
+    run, stray = _within_limits(section)
     run.update(i_needed=2.0) if at == "current" else run.update(max_error=stray)
     assert HoldResult(**run).passed
     text = HoldResult(**{**run, "faulted": True}).refusal()
