@@ -30,6 +30,7 @@ from .codegen.generate import LAWS
 from .design import exact
 from .design.certificate import decay_bound
 from .design.device import SCHEMA
+from .proof import INPUT_RANGE
 
 
 def _code(text) -> str:
@@ -256,8 +257,6 @@ def _check_numbers(c) -> str:
         s = m.get("state_bytes", {})
         return ", ".join(f"sizeof(virco_t) {k} {v} B" for k, v in s.items())
     if c.name == "proof":
-        from .proof import INPUT_RANGE
-
         lo, hi = INPUT_RANGE
         return (f"Frama-C {m['frama_c']} EVA: " + ", ".join(
             f"{real} {m[real]['alarms']} alarms, |i| <= i_max and the accessors finite "
