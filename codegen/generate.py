@@ -17,13 +17,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import casadi as ca
+import numpy as np
 
 if TYPE_CHECKING:  # for the annotations; imported where used (see _environment)
     import jinja2
 
 from .. import __version__
 from ..outputs import replace_folder
-from ..design.control_law import ControlLaw, make_control_law
+from ..design.control_law import ControlLaw, make_control_law, rejected_readings
 from ..design.device import Device, device_from_mapping
 from ..design.assurance import Assurance, Attempt, start_assessment
 from ..design.synthesis import Design, make_design
@@ -116,6 +117,8 @@ def _design_json(design: Design, law: ControlLaw, config: FirmwareConfig,
         ],
         "state": list(law.state_names),
         "int_state": list(law.int_state_names),
+        # docs/firmware.md, "State bounds": each state's bound and why the step keeps it.
+        "state_bounds": [b.to_json() for b in law.state_bounds],
         "int_table": [{"name": c.name, "value": c.value, "meaning": c.meaning}
                       for c in law.int_constants],
         "status_bits": {name: {"bit": bit, "meaning": meaning}
@@ -209,6 +212,7 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
         "int_constants": [{"name": c.name, "meaning": c.meaning, "value": c.value,
                            "literal": c_literal(float(c.value), config.real)}
                           for c in law.int_constants],
+        "view": _view_literals(law, config.real),
         "core": core.text,
         "core_printer": core.printer,
         "body": core.body,
@@ -221,6 +225,20 @@ def render(device: Device, config: FirmwareConfig = FirmwareConfig(),
     files["design.json"] = design_json
     return GeneratedFolder(files=files, design=design, law=law, config=config,
                            assurance=assurance)
+
+
+def _view_literals(law, real: str) -> dict | None:
+    """The C literals of the two values that bound what the core is given, below and above the
+    field of view it accepts (:func:`rejected_readings`)."""
+    if law.view is None:
+        return None
+    lo, hi = law.view
+    below, above = rejected_readings(lo, hi)
+    as_real = np.float32 if real == "float" else np.float64
+    if not as_real(below) < as_real(lo) <= as_real(hi) < as_real(above):
+        raise AssertionError(f"the rejected readings {below!r}, {above!r} are not outside "
+                             f"[{lo!r}, {hi!r}] in {real}")
+    return {"below": c_literal(below, real), "above": c_literal(above, real)}
 
 
 def write_folder(folder: GeneratedFolder, out: str | Path, option: str = "--out") -> Path:

@@ -70,7 +70,8 @@ from .eslkf import make_eslkf
 from .force_law import eslkf_bounds, eslkf_force, eslkf_state_names, eslkf_step, force_limit
 from .synthesis import X_SCALE, Design
 
-__all__ = ["Constant", "ControlLaw", "make_control_law", "STATUS_BITS", "STATE_NAMES",
+__all__ = ["Constant", "ControlLaw", "StateBound", "rejected_readings", "make_control_law",
+           "STATUS_BITS", "STATE_NAMES",
            "STATUS_SATURATED", "STATUS_MEAS_REJECTED", "STATUS_REF_REJECTED", "STATUS_FAULT",
            "STATUS_FROZEN", "STATUS_RESEEDED", "STATUS_LIMITED", "INT_STATE_NAMES", "VIEW_RADIUS",
            "COUNT_MAX", "RUN_MAX", "INT_INPUTS", "INT_OUTPUTS"]
@@ -150,6 +151,38 @@ INT_STATE_NAMES = ("n_same: consecutive valid readings equal to the one before",
 
 
 @dataclasses.dataclass(frozen=True)
+class StateBound:
+    """The bound of one state entry, ``lo <= state <= hi`` in the state's own (scaled) unit,
+    and why the step keeps it (recorded in design.json, asserted by the proof)."""
+
+    state: str
+    lo: float
+    hi: float
+    reason: str
+    integer: bool = False
+
+    def to_json(self) -> dict:
+        return {"state": self.state, "lo": self.lo, "hi": self.hi, "reason": self.reason,
+                "integer": self.integer}
+
+
+def rejected_readings(x_lo: float, x_hi: float) -> tuple[float, float]:
+    """The bounds [m] of what the generated step gives its core, ``x_lo - W`` and ``x_hi + W``
+    (``W = x_hi - x_lo``, the field of view ``[x_lo, x_hi]``).
+
+    A reading or reference within the view is passed on unchanged; one outside it is clamped to
+    these bounds (NaN to the upper one), still outside the view and rejected by the core as the
+    value it stands for would be. So nothing that is not finite enters the core's arithmetic,
+    and an interval analysis sees it (docs/firmware.md, "State bounds").
+
+    >>> rejected_readings(-1e-3, 1e-3)
+    (-0.003, 0.003)
+    """
+    W = x_hi - x_lo
+    return (x_lo - W, x_hi + W)
+
+
+@dataclasses.dataclass(frozen=True)
 class Constant:
     """One entry of the parameter table: its C-identifier-safe name, value and meaning."""
 
@@ -184,6 +217,11 @@ class _Table:
 
     def vector(self) -> ca.SX:
         return ca.vertcat(*self.symbols)
+
+    def value(self, s: ca.SX) -> float:
+        """The value of a table entry (a real or an integer one), by its symbol."""
+        name = s.name()
+        return next(c.value for c in (*self.constants, *self.int_constants) if c.name == name)
 
     def integer(self, name: str, value: int, meaning: str) -> ca.SX:
         """An entry of the integer table (a count's limit)."""
@@ -234,6 +272,11 @@ class ControlLaw:
     #: ``bounds(xs[n_law_state], p) -> xs[n_law_state]``: the law's states within their bounds,
     #: run last (the ES-LKF bounds its own).
     bounds: ca.Function | None = None
+    #: ``(x_lo, x_hi)`` [m]: the readings and references the core accepts; the generated step
+    #: passes any other value as one of :func:`rejected_readings`.
+    view: tuple[float, float] | None = None
+    #: Every state's bound (real states, then integer ones), for design.json and the proof.
+    state_bounds: tuple[StateBound, ...] = ()
 
     @property
     def n_state(self) -> int:
@@ -694,8 +737,8 @@ def make_control_law(design: Design) -> ControlLaw:
     # Every real state within its bound (docs/firmware.md, "State bounds"), after the law and
     # the ES-LKF: finite whatever the inputs, for ever, and far beyond anything a working
     # instrument reaches. A function of its own, run last: the step's values are dead then.
-    lo = list(zs_lo) + [None] * 3 + [-mean_bound, -i_max, None, -view_w, None]
-    hi = list(zs_hi) + [None] * 3 + [mean_bound, i_max, None, view_w, None]
+    lo = list(zs_lo) + [None] * 3 + [-mean_bound, -i_max, None, -view_w, -view_w]
+    hi = list(zs_hi) + [None] * 3 + [mean_bound, i_max, None, view_w, view_w]
     xb = ca.SX.sym("xs", n_v)
     nb = ca.SX.sym("ns", len(INT_STATE_NAMES))
     bounded = [xb[j] if lo[j] is None else _clamp(xb[j], lo[j], hi[j]) for j in range(n_v)]
@@ -721,10 +764,48 @@ def make_control_law(design: Design) -> ControlLaw:
                             [I_hat, x_scale * zs[0] + x_u, (cF @ zs)[0],
                              F_eslkf],
                             ["xs", "p"], ["I_hat", "x_hat", "F_hat", "F_eslkf"])
+    # What design.json records of each bound and the proof asserts (docs/firmware.md, "State
+    # bounds"): the clamps above, and what each other state is made of.
+    v = t.value
+    clamped = "clamped at the end of every step: "
+    out_lo, out_hi = (v(dx_lo) + (r - x_lo) / X_SCALE for r in rejected_readings(x_lo, x_hi))
+    real_bounds = [
+        (v(dx_lo), v(dx_hi), clamped + BOUND_MEANING[0]),
+        *((-v(zs_hi[j]), v(zs_hi[j]), clamped + BOUND_MEANING[j]) for j in (1, 2, 3)),
+        (-v(qs_max), v(qs_max), "the integrator's anti-windup: i_max/(K_i x_scale)"),
+        (v(dx_lo), v(dx_hi), "a reference within the field of view, or the one held"),
+        (out_lo, out_hi, "a reading the core was given, within x_min - W and x_max + W (W "
+                         "the field of view's width; it keeps only those within the view)"),
+        (-v(mean_bound), v(mean_bound), clamped + "the longest run counted, run_max"),
+        (-v(i_max), v(i_max), clamped + "+-i_max"),
+        (-v(i_max), v(i_max), "a current of the step, within +-i_max"),
+        (-v(view_w), v(view_w), clamped + "the width of the field of view"),
+        (-v(view_w), v(view_w), clamped + "the width of the field of view (a reference in "
+                                          "it, moved by the probe's steps)"),
+        (v(dx_lo), v(dx_hi), clamped + "the field of view"),
+        *((-v(es_hi[j]), v(es_hi[j]), clamped + m) for j, m in (
+            (1, BOUND_MEANING[1]), (2, "the mass times the acceleration bound"),
+            (3, "the mass times the acceleration's rate bound"))),
+        *((v(dx_lo), v(dx_hi), clamped + "the field of view"),) * eslkf.latency]
+    int_bounds = [
+        (v(run_start), v(run_max), "from run_start at init; saturated at run_max"),
+        (0, v(n_latch) + 1, "saturated at latch_n before its increment"),
+        (0, v(n_reseed), "saturated at reseed_frames"),
+        (0, v(n_bad_max), "saturated at max_rejected - 1"),
+        (0, 1, "a flag"),
+        (0, v(n_ramp), "saturated at retract_ramp_n"),
+        (0, v(acquire_n1), "from acquire_n1 at init, counted down"),
+        (0, 1, "a flag")]
+    every_bound = tuple(
+        [StateBound(n.split(":")[0], float(lo_), float(hi_), why)
+         for n, (lo_, hi_, why) in zip(state_names, real_bounds, strict=True)]
+        + [StateBound(n.split(":")[0], float(lo_), float(hi_), why, integer=True)
+           for n, (lo_, hi_, why) in zip(INT_STATE_NAMES, int_bounds, strict=True)])
     return ControlLaw(step=step, init=init, estimates=estimates, constants=tuple(t.constants),
                       state_names=state_names, status_bits=STATUS_BITS,
                       int_constants=tuple(t.int_constants), int_state_names=INT_STATE_NAMES,
-                      eslkf=eslkf_f, n_law_state=n_v, bounds=bounds_f)
+                      eslkf=eslkf_f, n_law_state=n_v, bounds=bounds_f, view=(x_lo, x_hi),
+                      state_bounds=every_bound)
 
 
 def _clamp(x: ca.SX, lo: ca.SX, hi: ca.SX) -> ca.SX:

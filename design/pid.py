@@ -304,4 +304,4 @@ def make_pid_law(design) -> ControlLaw:
                             ["xs", "p"], ["I_hat", "x_hat", "F_hat", "F_eslkf"])
     return ControlLaw(step=step, init=init, estimates=estimates, constants=tuple(t.constants),
                       state_names=state_names, status_bits=PID_STATUS_BITS, eslkf=eslkf_f,
-                      n_law_state=len(PID_STATE_NAMES))
+                      n_law_state=len(PID_STATE_NAMES), view=(dev.x_min, dev.x_max))

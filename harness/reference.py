@@ -788,6 +788,8 @@ class ReferenceController:
             self._gref = min(max(self._gref, here - d.reacquire_lead), here + d.reacquire_lead)
         width = d.x_max - d.x_min
         self._gref = min(max(self._gref, -width), width)
+        # The reference at the last change within the field of view's width of x_u.
+        self._ref_change = min(max(self._ref_change, d.x_u - width), d.x_u + width)
         self._limited = limited
         # The ES-LKF: corrected by a used reading, coasting otherwise; a re-seed moves its
         # positions to the reading and keeps its velocity and force.

@@ -116,6 +116,8 @@ def test_instructions_per_step(image, recorded):
     paths = pil.static_path_lengths(image, "virco_step")
     assert counts.shape == (n,)
     assert paths["calls"] == [], "a float step calls no helper"
+    # The input guard, once for the reading and once for the reference, counted in the paths.
+    assert paths["callees"] == ["virco_finite", "virco_finite"]
     assert paths["shortest"] <= counts.min() and counts.max() <= paths["longest"]
     print(f"instructions per step: mean {counts.mean():.1f}, min {counts.min()}, "
           f"max {counts.max()}; paths {paths['shortest']}..{paths['longest']} of "

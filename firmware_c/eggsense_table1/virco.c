@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 1983ee89e66d66f0265080ff4b51322fd28859fb222d7e4274f7ee7d6ade8f95
+ * design.json SHA-256: 6f2ccc8857487a7a3aaa879146d9d45e05de65cce7880b2dc27ed799b104360a
  * Real type: double
  *
  * Parameters (SI units):
@@ -707,7 +707,7 @@ static int virco_core_eslkf(const virco_real_t **arg, virco_real_t **res, const 
   return 0;
 }
 
-/* virco_core_bounds: (xs[12], ns[8] (integer, iarg[0]), p[101]) -> (xs_bounded[12]): the 129 SX instructions
+/* virco_core_bounds: (xs[12], ns[8] (integer, iarg[0]), p[101]) -> (xs_bounded[12]): the 140 SX instructions
  * of CasADi 3.8.2, printed by codegen/sx_printer.py. */
 static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const int32_t **iarg, int32_t **ires)
 {
@@ -751,6 +751,7 @@ static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const
   const virco_real_t t104 = (0 < ns_6) ? ((t88 < xs_10) ? t88 : ((xs_10 < t93) ? t93 : xs_10)) : xs_10;
   const virco_real_t t108 = -p_61;
   const virco_real_t t115 = (p_61 < t104) ? p_61 : ((t104 < t108) ? t108 : t104);
+  const virco_real_t t126 = (p_61 < xs_11) ? p_61 : ((xs_11 < t108) ? t108 : xs_11);
   res[0][0] = t13;
   res[0][1] = t26;
   res[0][2] = t39;
@@ -762,11 +763,37 @@ static int virco_core_bounds(const virco_real_t **arg, virco_real_t **res, const
   res[0][8] = t81;
   res[0][9] = xs_9;
   res[0][10] = t115;
-  res[0][11] = xs_11;
+  res[0][11] = t126;
   return 0;
 }
 
 /* ---- End of the numeric core. ---- */
+
+/* Any reading or reference as a finite value that the core treats alike: one within the field
+ * of view [x_min, x_max] unchanged; one outside it, NaN and the infinities included (the first
+ * test is false for NaN alone), clamped to [x_min - W, x_max + W] (W its width), still outside it
+ * and rejected. So no value that is not finite enters the core's arithmetic, and an interval
+ * analysis can see that (docs/firmware.md, "State bounds"). Not inlined: called three times, it
+ * costs less flash once. */
+#if defined(__GNUC__)
+#define VIRCO_NOINLINE __attribute__((noinline))
+#else
+#define VIRCO_NOINLINE
+#endif
+VIRCO_NOINLINE static virco_real_t virco_finite(virco_real_t x)
+{
+    virco_real_t y = 0.003;
+    if (x == x) {
+        y = x;
+        if (x < -0.003) {
+            y = -0.003;
+        }
+        if (x > 0.003) {
+            y = 0.003;
+        }
+    }
+    return y;
+}
 
 size_t virco_size(void)
 {
@@ -775,12 +802,13 @@ size_t virco_size(void)
 
 void virco_init(virco_t *c, virco_real_t x_meas)
 {
+    const virco_real_t x_in = virco_finite(x_meas);
     virco_real_t *res[1];
     const virco_real_t *arg[2];
     const int32_t *iarg[1];
     int32_t *ires[2];
     int32_t status = 0;
-    arg[0] = &x_meas;
+    arg[0] = &x_in;
     arg[1] = virco_p;
     res[0] = c->xs;
     iarg[0] = virco_ip;
@@ -792,6 +820,8 @@ void virco_init(virco_t *c, virco_real_t x_meas)
 
 virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
 {
+    const virco_real_t x_in = virco_finite(x_meas);
+    const virco_real_t r_in = virco_finite(x_ref);
     virco_real_t *res[2];
     /* Set by the core; initialised for static analysis (MISRA 9.1), the stores are dead. */
     virco_real_t current = 0.0;
@@ -803,8 +833,8 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
     int32_t flags[1] = {0};
     /* In place: the core stores its outputs only after it has read every input. */
     arg[0] = c->xs;
-    arg[1] = &x_meas;
-    arg[2] = &x_ref;
+    arg[1] = &x_in;
+    arg[2] = &r_in;
     arg[3] = virco_p;
     iarg[0] = c->ns;
     iarg[1] = virco_ip;
@@ -822,7 +852,7 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
         const int32_t *eiarg[1];
         earg[0] = &c->xs[12];
         earg[1] = &current;
-        earg[2] = &x_meas;
+        earg[2] = &x_in;
         earg[3] = virco_p;
         eiarg[0] = flags;
         eres[0] = &c->xs[12];

@@ -6,7 +6,7 @@
  *   virco generate --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: 1983ee89e66d66f0265080ff4b51322fd28859fb222d7e4274f7ee7d6ade8f95
+ * design.json SHA-256: 6f2ccc8857487a7a3aaa879146d9d45e05de65cce7880b2dc27ed799b104360a
  * Real type: double
  *
  * Parameters (SI units):

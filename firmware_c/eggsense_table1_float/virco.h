@@ -6,7 +6,7 @@
  *   virco generate --real float --out DIR
  *
  * Device: eggsense_table1
- * design.json SHA-256: b1bf12d28da4f811b74372e82968c3302a526ff3c4a6841af3b331efdd54292b
+ * design.json SHA-256: f6e5da183c76b0edc702194205fc0df983c706270747a2282769cb8e59632fef
  * Real type: float
  *
  * Parameters (SI units):

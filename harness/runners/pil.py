@@ -325,15 +325,18 @@ def static_path_lengths(elf: str | Path, function: str = "virco_step") -> dict:
     The control-flow graph is built from the disassembly: a conditional branch (``b<cond>``,
     ``cbz``, ``cbnz``) has two successors, ``b`` one, a return (``bx lr``, ``pop {..pc}``,
     ``ldr pc, ...``) none; an instruction under an IT block still executes (as a no-op when its
-    condition fails), so it counts either way. On an acyclic graph the longest path is the
-    worst-case instruction count of a call: a bound the measured counts must respect.
+    condition fails), so it counts either way. A call of one of the firmware's own functions
+    (``virco_*``, e.g. its input guard, which is not inlined) counts that function's shortest and
+    longest paths, found the same way. On an acyclic graph the longest path is the worst-case
+    instruction count of a call: a bound the measured counts must respect.
 
     Returns
     -------
     dict
         ``instructions`` in the function, ``shortest`` and ``longest`` entry-to-return path
-        [instructions], ``calls`` (targets of ``bl``/``blx``: their instructions are not in
-        these paths).
+        [instructions], ``calls`` (targets of ``bl``/``blx`` outside the firmware, such as a
+        compiler's helpers: their instructions are not in these paths), ``callees`` (the
+        firmware's own functions called, whose paths are).
 
     Raises
     ------
@@ -343,7 +346,9 @@ def static_path_lengths(elf: str | Path, function: str = "virco_step") -> dict:
     code = _objdump(Path(elf), function)
     index = {addr: k for k, (addr, _, _) in enumerate(code)}
     succ: list[list[int]] = []
-    calls = []
+    calls: list[str] = []
+    callees: list[str] = []
+    low, high = [1] * len(code), [1] * len(code)  # instructions of a node, callees included
     for k, (addr, mnemonic, operands) in enumerate(code):
         base = mnemonic.split(".")[0]
         target = re.search(r"\b([0-9a-f]+) <", operands)
@@ -351,7 +356,15 @@ def static_path_lengths(elf: str | Path, function: str = "virco_step") -> dict:
         if base in ("tbb", "tbh") or (base in ("mov", "add") and operands.startswith("pc,")):
             raise ValueError(f"{function}: computed branch at {addr:#x} ({mnemonic})")
         if base in ("bl", "blx"):
-            calls.append(operands.split()[-1])
+            name = operands.split()[-1]
+            if name.startswith("<virco_") and name.endswith(">"):
+                inner = static_path_lengths(elf, name[1:-1])
+                low[k] += inner["shortest"]
+                high[k] += inner["longest"]
+                calls.extend(inner["calls"])
+                callees.append(name[1:-1])
+            else:
+                calls.append(name)
             succ.append(nxt)
         elif base == "b" or base in ("cbz", "cbnz") or (
                 base[:1] == "b" and base[1:] in _CONDITIONS):
@@ -384,12 +397,13 @@ def static_path_lengths(elf: str | Path, function: str = "virco_step") -> dict:
                     stack.append((child, 0))
                 continue
             nxt = succ[node]
-            shortest[node] = 1 + (min(shortest[c] for c in nxt) if nxt else 0)
-            longest[node] = 1 + (max(longest[c] for c in nxt) if nxt else 0)
+            shortest[node] = low[node] + (min(shortest[c] for c in nxt) if nxt else 0)
+            longest[node] = high[node] + (max(longest[c] for c in nxt) if nxt else 0)
             state[node] = 2
 
     visit(0)
-    return {"instructions": n, "shortest": shortest[0], "longest": longest[0], "calls": calls}
+    return {"instructions": n, "shortest": shortest[0], "longest": longest[0], "calls": calls,
+            "callees": callees}
 
 
 def bit_identical(a: dict, b: dict, real: str) -> dict[str, int]:
