@@ -399,13 +399,12 @@ def _misra_check(folders: dict[str, Path]) -> Check:
 
 
 def _proof_check(folders: dict[str, Path]) -> Check:
-    from .proof import ASSERTIONS, INPUT_RANGE, PRECISION, ProofUnavailable, prove
+    from .proof import INPUTS, PRECISION, ProofUnavailable, prove
 
-    lo, hi = INPUT_RANGE
     req = (f"Frama-C EVA (-eva-precision {PRECISION}) over virco_init and an unbounded loop of "
-           f"virco_step, every reading and reference in [{lo:g}, {hi:g}] m, in both folders: no "
-           f"alarm (no overflow, non-finite value, invalid access or undefined behaviour), "
-           f"|i| <= VIRCO_I_MAX and every accessor finite proven after every step, every "
+           f"virco_step, {INPUTS}, in both folders: no alarm (no overflow, invalid access or "
+           f"undefined behaviour), |i| <= VIRCO_I_MAX, every accessor finite and every state "
+           f"within its bound (design.json's state_bounds) proven after every step, every "
            f"statement reached")
     measured: dict = {}
     problems = []
@@ -413,11 +412,12 @@ def _proof_check(folders: dict[str, Path]) -> Check:
         for real, folder in folders.items():
             p = prove(folder)
             measured["frama_c"] = p.frama_c
-            measured[real] = {"alarms": p.alarms, "assertions_valid": p.valid,
+            measured[real] = {"alarms": p.alarms, "assertions": p.assertions,
+                              "assertions_valid": p.valid,
                               "assertions_unknown": p.unknown, "assertions_invalid": p.invalid,
                               "statements_reached_percent": p.coverage, "proven": p.proven}
             if not p.proven:
-                problems.append(f"{real}: {p.alarms} alarm(s), {p.valid} of {ASSERTIONS} "
+                problems.append(f"{real}: {p.alarms} alarm(s), {p.valid} of {p.assertions} "
                                 f"assertions valid, {p.coverage:g} % reached")
     except ProofUnavailable as exc:
         return Check("proof", "skipped", req, reason=str(exc))

@@ -1,22 +1,26 @@
-"""Frama-C EVA over a generated folder: no run-time error and ``|i| <= i_max`` at every step.
+"""Frama-C EVA over a generated folder: no run-time error, ``|i| <= i_max`` and every state
+within its bound at every step.
 
-The driver calls ``virco_init`` with any reading of [-1, 1] m, then ``virco_step`` any number of
-times, each with any reading and any reference of [-1, 1] m (EVA's ``Frama_C_*_interval`` and
-``Frama_C_nondet``: an unbounded loop), and asserts after every step the current's bound and
-that every accessor (``virco_virtual_input``, ``virco_position_estimate``,
-``virco_force_estimate``, ``virco_force_eslkf``) is finite: :data:`ASSERTIONS` in all. EVA
-(``-eva-precision 2``) computes an over-approximation of every value every variable can take
-on every path; the proof holds when it reports no alarm (no overflow, no non-finite value, no
-invalid memory access, no undefined behaviour) and every assertion valid (docs/firmware.md,
-"State bounds", says what is proved and under which assumptions).
+The driver calls ``virco_init`` with any value of the real type, then ``virco_step`` any number
+of times, each with any reading and any reference (EVA's ``Frama_C_*_interval`` over every
+finite value, NaN and both infinities: an unbounded loop), and asserts after every step the
+current's bound, every accessor (``virco_virtual_input``, ``virco_position_estimate``,
+``virco_force_estimate``, ``virco_force_eslkf``) finite and every state within the bound that
+design.json's ``state_bounds`` records. EVA (``-eva-precision 2``) computes an
+over-approximation of every value every variable can take on every path; the proof holds when it
+reports no alarm (no overflow, no invalid memory access, no undefined behaviour) and every
+assertion valid. NaN and the infinities are values of the analysis
+(``-warn-special-float none``): what must stay finite is asserted (docs/firmware.md, "State
+bounds", says what is proved and under which assumptions).
 
->>> DRIVER.count("virco_step"), ASSERTIONS
+>>> DRIVER.count("virco_step"), FIXED_ASSERTIONS
 (1, 5)
 """
 
 from __future__ import annotations
 
 import dataclasses
+import decimal
 import json
 import re
 import shutil
@@ -25,26 +29,43 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["ASSERTIONS", "DRIVER", "INPUT_RANGE", "PRECISION", "Proof", "ProofUnavailable",
-           "prove", "frama_c_version"]
+import numpy as np
 
-#: Every reading and reference the analysis covers [m].
-INPUT_RANGE = (-1.0, 1.0)
+__all__ = ["DRIVER", "FIXED_ASSERTIONS", "INPUTS", "PRECISION", "Proof", "ProofUnavailable",
+           "prove", "frama_c_version", "state_assertions"]
+
+#: What the analysis feeds ``virco_init`` and ``virco_step``.
+INPUTS = "every value of the real type, NaN and the infinities included"
 #: EVA's precision level (0 to 11): the lowest at which the proof holds for the shipped folders.
 PRECISION = 2
 #: Longest analysis of one folder [s] (measured ~30 s on a 2-core machine).
 TIMEOUT = 900
 
-DRIVER = """#include "virco.h"
+DRIVER = """/* The whole firmware in this unit: the assertions read its state. */
+#include "virco.c"
 #include "__fc_builtin.h"
+/* Any value of the real type: every finite one, NaN, +inf or -inf. */
+static virco_real_t virco_any(void)
+{
+    virco_real_t x = Frama_C_@REAL@_interval(-@MAX@, @MAX@);
+    int k = Frama_C_interval(0, 3);
+    if (k == 1) {
+        x = @ONE@ / @ZERO@;
+    } else if (k == 2) {
+        x = -@ONE@ / @ZERO@;
+    } else if (k == 3) {
+        x = @ZERO@ / @ZERO@;
+    }
+    return x;
+}
 int main(void)
 {
     virco_t c;
     virco_real_t i;
-    virco_init(&c, Frama_C_@REAL@_interval(@LO@, @HI@));
+    virco_init(&c, virco_any());
     while (Frama_C_nondet(0, 1)) {
-        virco_real_t x_meas = Frama_C_@REAL@_interval(@LO@, @HI@);
-        virco_real_t x_ref = Frama_C_@REAL@_interval(@LO@, @HI@);
+        virco_real_t x_meas = virco_any();
+        virco_real_t x_ref = virco_any();
         virco_real_t I_hat, x_hat, F_hat, F_eslkf;
         i = virco_step(&c, x_meas, x_ref);
         /*@ assert -VIRCO_I_MAX <= i <= VIRCO_I_MAX; */
@@ -56,14 +77,51 @@ int main(void)
         /*@ assert \\is_finite(x_hat); */
         /*@ assert \\is_finite(F_hat); */
         /*@ assert \\is_finite(F_eslkf); */
+@STATES@
     }
     return 0;
 }
 """
 
+#: The driver's assertions before the states': the current's bound, and four accessors finite.
+FIXED_ASSERTIONS = DRIVER.count("assert ")
 
-#: The driver's assertions: the current's bound, and four accessors finite.
-ASSERTIONS = DRIVER.count("assert ")
+
+def _exact(value: float) -> str:
+    """A value's exact decimal (ACSL reads constants as real numbers)."""
+    return format(decimal.Decimal(float(value)), "f")
+
+
+def state_assertions(design: dict) -> list[str]:
+    """One ACSL assertion per entry of design.json's ``state_bounds``.
+
+    A real state's bound is rounded outward to the firmware's real type (its clamps compare with
+    the table's value in that type); an integer's is exact.
+
+    >>> state_assertions({"real": "float", "state": ["a: x"], "int_state": ["n: k"],
+    ...     "state_bounds": [{"state": "a", "lo": -0.1, "hi": 0.1, "integer": False},
+    ...                      {"state": "n", "lo": 0, "hi": 3, "integer": True}]})
+    ... # doctest: +NORMALIZE_WHITESPACE
+    ['/*@ assert -0.100000001490116119384765625 <= c.xs[0] <= 0.100000001490116119384765625; */',
+     '/*@ assert 0 <= c.ns[0] <= 3; */']
+    """
+    real = np.float32 if design["real"] == "float" else np.float64
+    names = [n.split(":")[0] for n in design["state"]]
+    int_names = [n.split(":")[0] for n in design["int_state"]]
+    out = []
+    for b in design["state_bounds"]:
+        if b["integer"]:
+            where = f"c.ns[{int_names.index(b['state'])}]"
+            lo, hi = str(int(b["lo"])), str(int(b["hi"]))
+        else:
+            lo_r, hi_r = real(b["lo"]), real(b["hi"])
+            # (Compared as Python floats: NumPy would compare in the real type.)
+            lo_r = lo_r if float(lo_r) <= b["lo"] else np.nextafter(lo_r, real(-np.inf))
+            hi_r = hi_r if float(hi_r) >= b["hi"] else np.nextafter(hi_r, real(np.inf))
+            where = f"c.xs[{names.index(b['state'])}]"
+            lo, hi = _exact(float(lo_r)), _exact(float(hi_r))
+        out.append(f"/*@ assert {lo} <= {where} <= {hi}; */")
+    return out
 
 
 class ProofUnavailable(RuntimeError):
@@ -80,9 +138,10 @@ class Proof:
         ``double`` or ``float``.
     alarms : int
         Alarms EVA generated (0 for a proof).
+    assertions : int
+        The driver's assertions: :data:`FIXED_ASSERTIONS` and one per state bound.
     valid, unknown, invalid : int
-        The driver's assertions EVA proved, could not decide, refuted (of
-        :data:`ASSERTIONS`).
+        The driver's assertions EVA proved, could not decide, refuted.
     coverage : float
         Share of the analysed functions' statements EVA reached [%].
     frama_c : str
@@ -93,6 +152,7 @@ class Proof:
 
     real: str
     alarms: int
+    assertions: int
     valid: int
     unknown: int
     invalid: int
@@ -102,24 +162,23 @@ class Proof:
 
     @property
     def proven(self) -> bool:
-        return (self.alarms == 0 and self.valid == ASSERTIONS and self.unknown == 0
+        return (self.alarms == 0 and self.valid == self.assertions and self.unknown == 0
                 and self.invalid == 0 and self.coverage == 100.0)
 
     def summary(self) -> str:
         """One line."""
-        lo, hi = INPUT_RANGE
-        verdict = ("no run-time error, |i| <= i_max and every accessor finite, proven at every "
-                   "step" if self.proven else
-                   f"NOT proven: {self.alarms} alarms, {self.valid} of {ASSERTIONS} assertions "
-                   f"valid ({self.unknown} unknown, {self.invalid} invalid)")
+        states = self.assertions - FIXED_ASSERTIONS
+        verdict = (f"no run-time error, |i| <= i_max, every accessor finite and the {states} "
+                   f"states within their bounds, proven at every step" if self.proven else
+                   f"NOT proven: {self.alarms} alarms, {self.valid} of {self.assertions} "
+                   f"assertions valid ({self.unknown} unknown, {self.invalid} invalid)")
         return (f"proof {self.real}: Frama-C {self.frama_c} EVA (-eva-precision {PRECISION}), "
-                f"virco_init then an unbounded loop of virco_step, every reading and reference "
-                f"in [{lo:g}, {hi:g}] m: {verdict}; {self.coverage:g} % of the statements "
-                f"reached ({self.seconds:.0f} s)")
+                f"virco_init then an unbounded loop of virco_step, {INPUTS}: {verdict}; "
+                f"{self.coverage:g} % of the statements reached ({self.seconds:.0f} s)")
 
     def to_json(self) -> dict:
         return {**dataclasses.asdict(self), "proven": self.proven, "precision": PRECISION,
-                "inputs_m": list(INPUT_RANGE)}
+                "inputs": INPUTS}
 
 
 def _frama_c() -> str:
@@ -164,21 +223,27 @@ def prove(folder: str | Path) -> Proof:
         When Frama-C fails or its report cannot be read.
     """
     folder = Path(folder)
-    real = json.loads((folder / "design.json").read_text(encoding="utf-8"))["real"]
+    design = json.loads((folder / "design.json").read_text(encoding="utf-8"))
+    real = design["real"]
+    states = state_assertions(design)
     frama_c = _frama_c()
     version = frama_c_version()
-    lo, hi = INPUT_RANGE
+    suffix = "f" if real == "float" else ""
+    largest = np.finfo(np.float32 if real == "float" else np.float64).max
     with tempfile.TemporaryDirectory(prefix="virco-proof-") as tmp:
         work = Path(tmp)
         for name in ("virco.c", "virco.h"):
             shutil.copyfile(folder / name, work / name)
-        driver = (DRIVER.replace("@REAL@", real).replace("@LO@", repr(lo))
-                  .replace("@HI@", repr(hi)))
+        driver = (DRIVER.replace("@REAL@", real).replace("@MAX@", repr(float(largest)) + suffix)
+                  .replace("@ONE@", "1.0" + suffix).replace("@ZERO@", "0.0" + suffix)
+                  .replace("@STATES@", "\n".join("        " + a for a in states)))
         (work / "driver.c").write_text(driver, encoding="utf-8")
         start = time.monotonic()
-        # Absolute names: frama-c runs its preprocessor from a folder of its own.
+        # Absolute names: frama-c runs its preprocessor from a folder of its own. NaN and the
+        # infinities are values of the analysis, not alarms: the assertions say what is finite.
         out = subprocess.run([frama_c, "-eva", "-eva-precision", str(PRECISION),
-                              str(work / "driver.c"), str(work / "virco.c"), "-main", "main"],
+                              "-warn-special-float", "none", str(work / "driver.c"),
+                              "-main", "main"],
                              cwd=work, capture_output=True, text=True, timeout=TIMEOUT)
         seconds = time.monotonic() - start
     log = out.stdout
@@ -187,6 +252,7 @@ def prove(folder: str | Path) -> Proof:
     alarms = _count(r"(\d+) alarms? generated by the analysis", log)
     assertions = _count(r"Assertions\s+(\d+) valid\s+(\d+) unknown\s+(\d+) invalid", log)
     coverage = _count(r"statements reached \(out of \d+\): (\d+)% coverage", log)
-    return Proof(real=real, alarms=int(alarms[1]), valid=int(assertions[1]),
+    return Proof(real=real, alarms=int(alarms[1]),
+                 assertions=FIXED_ASSERTIONS + len(states), valid=int(assertions[1]),
                  unknown=int(assertions[2]), invalid=int(assertions[3]),
                  coverage=float(coverage[1]), frama_c=version, seconds=round(seconds, 1))

@@ -30,7 +30,7 @@ from .codegen.generate import LAWS
 from .design import exact
 from .design.certificate import decay_bound
 from .design.device import SCHEMA
-from .proof import INPUT_RANGE
+from .proof import INPUTS
 
 
 def _code(text) -> str:
@@ -257,12 +257,11 @@ def _check_numbers(c) -> str:
         s = m.get("state_bytes", {})
         return ", ".join(f"sizeof(virco_t) {k} {v} B" for k, v in s.items())
     if c.name == "proof":
-        lo, hi = INPUT_RANGE
         return (f"Frama-C {m['frama_c']} EVA: " + ", ".join(
-            f"{real} {m[real]['alarms']} alarms, |i| <= i_max and the accessors finite "
-            f"{'proven' if m[real]['proven'] else 'not proven'}"
+            f"{real} {m[real]['alarms']} alarms, |i| <= i_max, the accessors finite and the "
+            f"states within their bounds {'proven' if m[real]['proven'] else 'not proven'}"
             for real in ("double", "float") if real in m)
-            + f", every reading and reference in [{lo:g}, {hi:g}] m, an unbounded run")
+            + f", {INPUTS}, an unbounded run")
     if c.name == "double_vs_reference":
         return ", ".join(f"{k} N/m: {v['max_relative_deviation']:.2g}" for k, v in m.items())
     if c.name == "tracking":

@@ -1,14 +1,14 @@
-"""Prove a generated folder free of run-time errors, |i| <= i_max at every step (Frama-C EVA).
+"""Prove a folder free of run-time errors, |i| <= i_max, states bounded (Frama-C EVA).
 
 `virco prove DIR [DIR ...]` runs Frama-C's EVA over each folder's virco.c: virco_init with any
-reading, then an unbounded loop of virco_step with any reading and any reference of [-1, 1] m.
-It passes when EVA reports no alarm (overflow, non-finite value, invalid access, undefined
-behaviour), proves |i| <= VIRCO_I_MAX and every accessor (virtual input, position and force
-estimates, the ES-LKF's force) finite after every step, and reaches every statement. One line
+reading, then an unbounded loop of virco_step with any reading and any reference, every value
+of the real type, NaN and the infinities included. It passes when EVA reports no alarm
+(overflow, invalid access, undefined behaviour), proves |i| <= VIRCO_I_MAX, every accessor
+(virtual input, position and force estimates, the ES-LKF's force) finite and every state within
+its bound of design.json's state_bounds after every step, and reaches every statement. One line
 per folder; exit 0 when every folder is proven, 1 when one is not, 2 when a folder is not a
 generated one or Frama-C is not installed (Debian: apt-get install frama-c-base). About 30 s
-per folder. What is proved, and under which assumptions: docs/firmware.md, "State bounds".
-"""
+per folder. What is proved, and under which assumptions: docs/firmware.md, "State bounds"."""
 
 from __future__ import annotations
 
