@@ -747,6 +747,9 @@ class ReferenceController:
         # Every estimate within its bound (finite whatever the inputs, for ever).
         W, V, A, J = d.bounds
         lo, hi = d.x_min - d.x_u, d.x_max - d.x_u
+        # The governed reference below starts from the estimate before this bound (the bounds
+        # come last in the firmware's step); only the lead's clamp uses the bounded one.
+        z0_unbounded = z_next[0]
         z_next = np.array([min(max(z_next[0], lo), hi), min(max(z_next[1], -V), V),
                            min(max(z_next[2], -A), A), min(max(z_next[3], -J), J)])
         self._i_hold = min(max(self._i_hold, -d.i_max), d.i_max)
@@ -760,14 +763,14 @@ class ReferenceController:
             self._gref, self._governing = y + d.x_u - x_ref, True
             window_left = 0
         elif off:
-            self._gref, self._governing = z_next[0] + d.x_u - x_ref, True
+            self._gref, self._governing = z0_unbounded + d.x_u - x_ref, True
             window_left = 0
         elif d.freeze_probe_step > 0.0 and same and run >= d.freeze_min_n and free:
             # The probe: a long run with no oocyte held back moves the law's reference away
             # from the oocyte (towards -x), slowly, from where the indenter is believed to be
             # at the run's freeze_min_n-th sample; a live camera sees the indenter follow.
             start = run - 1 < d.freeze_min_n or not self._governing
-            base = z_next[0] + d.x_u - x_ref if start else self._gref
+            base = z0_unbounded + d.x_u - x_ref if start else self._gref
             probed_gref = base - d.freeze_probe_step
             # The reference's-move rule does not count the probe's own move of the reference.
             self._ref_change += probed_gref - (self._gref if self._governing else 0.0)

@@ -247,7 +247,8 @@ virco_real_t virco_step(virco_t *c, virco_real_t x_meas, virco_real_t x_ref)
         s[9] = i;
         s[11] = dcap;
     } else if (probing && !reseed) {
-        s[11] = rchg + (g - (gov ? gb : R(0.0))); /* the probe's own move is not counted */
+        /* The probe's own move is not counted; within the view's width, as gref. */
+        s[11] = CLAMP(rchg + (g - (gov ? gb : R(0.0))), -H_VIEW_WIDTH_S, H_VIEW_WIDTH_S);
     }
     if (valid) {
         s[6] = dmeas;
