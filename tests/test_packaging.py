@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 NEEDED = ("virco/firmware_c/pil/startup.c", "virco/firmware_c/pil/pil_main.c",
           "virco/firmware_c/pil/mps2_an386.ld", "virco/firmware_c/misra/deviations.md",
           "virco/firmware_c/misra/suppressions.txt", "virco/firmware_c/hand/virco_hand.c",
+          "virco/firmware_c/coverage/justifications.md",
           "virco/codegen/templates/_banner.j2", "virco/codegen/templates/virco.h.j2",
           "virco/codegen/templates/virco.c.j2", "virco/harness/runners/c/virco_harness.c",
           "virco/design/devices/eggsense_table1.toml")

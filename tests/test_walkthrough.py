@@ -109,7 +109,7 @@ def test_the_walkthrough_runs_verbatim_from_the_wheel(venv, tmp_path):
     from virco.build import CHECKS
 
     assert manifest["checks"]["proof"]["status"] == "passed"
-    assert f"All {len(CHECKS)} checks ran and passed." in report and len(CHECKS) == 13
+    assert f"All {len(CHECKS)} checks ran and passed." in report and len(CHECKS) == 14
     assert (work / "builds/SN0042/report/load_unload.png").is_file()  # drawn: no extra needed
     # The one-shot build of the page's prose: the same device name, the same checks.
     one_shot = tmp_path / "one_shot"

@@ -94,8 +94,8 @@ DIGITS = 7
 MANIFEST = "manifest.json"
 #: The checks, in the order they run.
 CHECKS = ("certificate", "identification_within_box", "host_build", "double_vs_reference",
-          "tracking", "float_vs_reference", "sanitizers", "misra", "proof", "cross_build", "pil",
-          "camera_envelope", "report_figures")
+          "tracking", "float_vs_reference", "sanitizers", "misra", "proof", "mcdc", "cross_build",
+          "pil", "camera_envelope", "report_figures")
 #: The manifest's ``result``: every check ran and passed, or some were skipped (``allow_skip``).
 PASSED = "passed"
 INCOMPLETE = "incomplete"
@@ -427,6 +427,40 @@ def _proof_check(folders: dict[str, Path]) -> Check:
                  "; ".join(problems) or None)
 
 
+def _mcdc_check(folders: dict[str, Path]) -> Check:
+    from . import firmware_c
+    from .harness.experiments import mcdc
+    from .harness.runners.mcdc import ToolsMissing
+
+    req = ("clang's MC/DC instrumentation of virco_step, its input guard and its core, driven "
+           "by the vectors of harness/experiments/mcdc.py (the double firmware back to back "
+           f"with the reference, within {mcdc.REL_TOL:g}): every decision and condition outcome "
+           "covered, every MC/DC pair shown but the ones firmware_c/coverage/justifications.md "
+           "lists, and none of those covered")
+    measured: dict = {}
+    problems = []
+    try:
+        justified = mcdc.justifications(firmware_c.path("coverage", "justifications.md"))
+        for real, folder in folders.items():
+            cov, rows = mcdc.measure(folder)
+            measured["clang"] = cov.clang
+            worst = [r["worst"] for r in rows.values() if r["worst"] is not None]
+            measured[real] = {
+                **{f"{k}_covered": list(cov.total(k)) for k in ("decisions", "conditions",
+                                                                  "outcomes")},
+                "justified": len(justified), "sets": len(rows),
+                "steps": sum(r["steps"] for r in rows.values()),
+                "worst_relative_deviation": max(worst)}
+            problems += [f"{real}: {p}" for p in
+                         mcdc.judge(cov, rows, justified, against_reference=real == "double")]
+    except (ToolsMissing, FileNotFoundError) as exc:
+        return Check("mcdc", "skipped", req, reason=str(exc))
+    except (RuntimeError, OSError, subprocess.SubprocessError) as exc:
+        return Check("mcdc", "failed", req, reason=str(exc).splitlines()[0])
+    return Check("mcdc", "failed" if problems else "passed", req, measured,
+                 "; ".join(problems[:3]) or None)
+
+
 def _timed(make, log, lock: threading.Lock):
     """``make()`` -> a check or a list of checks (or a tuple whose first item is one), each
     given the time ``make`` took and logged (under ``lock``: the checks run in threads)."""
@@ -465,13 +499,13 @@ def _run_checks(device: Device, tmp: Path, copy: str, folders: dict, work: Path,
     """The checks of the written folders (host build to PIL), concurrently where they can be.
 
     cppcheck (two processes, one per folder) and Frama-C's proof start at once; the sanitized
-    builds and their
-    child process once the ordinary host builds are made (the reference runs of the sanitizer
-    check load them); the closed-loop checks, the cross build and PIL run meanwhile in this
-    thread, then the report's figures. Returns the checks in the order of :data:`CHECKS`, the
-    double runs of the closed loop (for the report), the cross build's report and the
-    ``report_figures`` check. Without ``concurrent`` every check runs in this thread, one
-    after another, in the same order of submission: the same results.
+    builds and their child process, then the MC/DC coverage, once the ordinary host builds are
+    made (the reference runs of the sanitizer check load them); the closed-loop checks, the
+    cross build and PIL run meanwhile in this thread, then the report's figures. Returns the
+    checks in the order of :data:`CHECKS`, the double runs of the closed loop (for the report),
+    the cross build's report and the ``report_figures`` check. Without ``concurrent`` every
+    check runs in this thread, one after another, in the same order of submission: the same
+    results.
     """
     from .report import draw_figures
 
@@ -484,6 +518,7 @@ def _run_checks(device: Device, tmp: Path, copy: str, folders: dict, work: Path,
         host, fws = _timed(lambda: _host_check(dirs["double"], dirs["float"]), log, lock)
         sanitizers = pool.submit(_timed, lambda: _sanitizer_check(device, tmp / copy, dirs), log,
                                  lock)
+        coverage = pool.submit(_timed, lambda: _mcdc_check(dirs), log, lock)
         loop_checks, runs = [], {}
         if fws is not None:
             loop_checks, runs = _timed(lambda: _closed_loop_checks(device, *fws), log, lock)
@@ -495,8 +530,8 @@ def _run_checks(device: Device, tmp: Path, copy: str, folders: dict, work: Path,
         start = time.perf_counter()
         figures = draw_figures(tmp / "report", device, folders, runs, env)
         figures.seconds = time.perf_counter() - start
-        checks = [host, *loop_checks, sanitizers.result(), misra.result(), proof.result(), cross,
-                  pil_check, env_check]
+        checks = [host, *loop_checks, sanitizers.result(), misra.result(), proof.result(),
+                  coverage.result(), cross, pil_check, env_check]
     return checks, runs, target, figures
 
 
@@ -508,11 +543,11 @@ def _run_checks(device: Device, tmp: Path, copy: str, folders: dict, work: Path,
 _PACKAGES = ("virco", "virco.commands", "virco.design", "virco.codegen", "virco.harness",
              "virco.harness.world", "virco.harness.runners", "virco.harness.experiments",
              "virco.firmware_c")
-_FIRMWARE_C = ("pil", "misra", "hand")
+_FIRMWARE_C = ("pil", "misra", "hand", "coverage")
 _SOURCE_SUFFIXES = {".py", ".j2", ".c", ".h", ".ld", ".toml", ".md", ".txt"}
 #: The same files in a checkout, for git (relative to the checkout's root).
 _SOURCES = ("virco", "design", "codegen", "harness", "firmware_c/__init__.py", "firmware_c/pil",
-            "firmware_c/misra", "firmware_c/hand", "pyproject.toml")
+            "firmware_c/misra", "firmware_c/hand", "firmware_c/coverage", "pyproject.toml")
 
 
 def _qemu() -> str:

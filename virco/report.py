@@ -262,6 +262,13 @@ def _check_numbers(c) -> str:
             f"states within their bounds {'proven' if m[real]['proven'] else 'not proven'}"
             for real in ("double", "float") if real in m)
             + f", {INPUTS}, an unbounded run")
+    if c.name == "mcdc":
+        return f"{m['clang']}: " + ", ".join(
+            f"{real} MC/DC {m[real]['conditions_covered'][0]}/{m[real]['conditions_covered'][1]}"
+            f" conditions ({m[real]['justified']} justified), decisions "
+            f"{m[real]['decisions_covered'][0]}/{m[real]['decisions_covered'][1]}, outcomes "
+            f"{m[real]['outcomes_covered'][0]}/{m[real]['outcomes_covered'][1]}"
+            for real in ("double", "float") if real in m)
     if c.name == "double_vs_reference":
         return ", ".join(f"{k} N/m: {v['max_relative_deviation']:.2g}" for k, v in m.items())
     if c.name == "tracking":
@@ -353,7 +360,7 @@ def _markdown(device, folders, checks, runs, identification, figures: bool) -> s
                  f"manifest); the certificate covers deviations of the true plant of up to "
                  f"±{cert.uncertainty * 100:g} % on m, K_v, K_m, K_e.")
     code = [by[n] for n in ("double_vs_reference", "float_vs_reference", "sanitizers", "misra",
-                            "proof", "cross_build", "pil") if n in by]
+                            "proof", "mcdc", "cross_build", "pil") if n in by]
     L.append("4. **The C is the design.** " + "; ".join(
         f"`{c.name}` {c.status}" + (f" ({_check_numbers(c)})" if c.status == "passed" else
                                     f" ({c.reason})") for c in code) + ".")
