@@ -43,9 +43,13 @@ CPU_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d1
 #: (with them the default float step took 4344 B of flash and 128 B of stack, without them
 #: 3940 B and 120 B; the arithmetic, and so the PIL comparison, is the same). Jump threading
 #: duplicates them too: with the frozen-camera probe the step took 4256 B with it, 3600 B
-#: without (-Os: 3872 B, but 144 B of stack). ``-fno-tree-loop-distribute-patterns``: no
-#: call to a memcpy that a bare-metal image without libc does not have.
+#: without (-Os: 3872 B, but 144 B of stack). If-conversion turns the selects' short branches
+#: into IT blocks whose both sides execute: with the input guard it took the float step to
+#: 4076 B and 739 instructions a step, without it 3956 B and 696 (stack 128 B either way; a
+#: device with x_u != 0, 4108 B with it, over budget). ``-fno-tree-loop-distribute-patterns``:
+#: no call to a memcpy that a bare-metal image without libc does not have.
 TARGET_FLAGS = CPU_FLAGS + ("-O2", "-fno-tree-pre", "-fno-reorder-blocks", "-fno-thread-jumps",
+                            "-fno-if-conversion",
                             "-fno-tree-loop-distribute-patterns", "-std=c99",
                             "-ffp-contract=off", "-ffunction-sections", "-fdata-sections")
 #: A float build must not promote to double anywhere (software double on this FPU).
