@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from virco.harness.experiments.mcdc import open_loop_inputs
 from virco.harness.reference import ReferenceController
 
 REL_TOL = 1e-9
@@ -38,31 +39,6 @@ VARIANTS = {
 def rel_dev(got: np.ndarray, ref: np.ndarray) -> float:
     scale = np.max(np.abs(ref))
     return float(np.max(np.abs(got - ref)) / scale) if scale > 0 else float(np.max(np.abs(got)))
-
-
-def open_loop_inputs(x_u: float, n: int = 3000, seed: int = 7):
-    """Inputs that visit every path of the firmware while it is running.
-
-    Readings wander over +-20 µm; short bursts of impossible readings (NaN, +-inf) make the
-    observer coast; a reading that jumps 30 µm and stays there is rejected, then re-seeds the
-    observer; a stretch of identical readings is judged frozen, and the readings that follow
-    re-acquire; references step, saturate the current (400 µm away: Kff * 400 µm = 5.4 A) and
-    are rejected for a few samples (NaN, out of view); the last 300 samples are a dropout longer
-    than max_dropout (200 samples), which latches the fault.
-    """
-    rng = np.random.default_rng(seed)
-    x_meas = x_u + np.cumsum(rng.normal(0.0, 0.4e-6, n)) + 5e-6 * np.sin(np.arange(n) / 50)
-    x_meas[600:640] += 30e-6
-    x_meas[700:703] = np.nan
-    x_meas[800] = np.inf
-    x_meas[801] = -np.inf
-    x_meas[1000:1100] = x_meas[1000]
-    x_ref = x_u + np.repeat(rng.uniform(-15e-6, 15e-6, n // 100), 100)
-    x_ref[1200:1300] = x_u + 400e-6
-    x_ref[1400:1403] = np.nan
-    x_ref[1500:1505] = x_u + 5e-3
-    x_meas[n - 300:] = np.nan
-    return x_meas, x_ref
 
 
 def assert_every_path_visited(status: np.ndarray, n_fault: int = 100) -> None:
