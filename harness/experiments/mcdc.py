@@ -216,7 +216,7 @@ def _closed_loop_sets() -> dict:
     }
 
 
-#: The sets, by name (open loop, then closed loop; built for a device by :func:`_run_all`).
+#: What the open-loop and closed-loop sets are (built for a device by :func:`_run_all`).
 VECTORS = ("open loop: the back-to-back inputs, frozen cameras (quiet, noisy, judged by the "
            "probe, by the current's growth, by the reference's move), bad readings, dropouts, "
            "far and reversed references, references outside the view, the field of view's "
@@ -228,6 +228,15 @@ VECTORS = ("open loop: the back-to-back inputs, frozen cameras (quiet, noisy, ju
 #: falls below its release (the reference has no such states).
 STATE_SETS = ("one step from each real state at 10 times its bound, of either sign, re-acquiring "
               "or not, in the safe state or not, the reference at, above and below the indenter")
+
+
+def _settle(fw: Firmware, steps: int) -> int:
+    """Init at x_u's reading and 40 samples of a live camera at rest, past the acquisition
+    window (the reading alternates with the running count ``steps``); the new count."""
+    fw.init(0.0)
+    for k in range(steps, steps + 40):
+        fw.step(1e-9 * (k % 2), 0.0)
+    return steps + 40
 
 
 def _state_sets(fw: Firmware, design: dict) -> int:
@@ -243,10 +252,7 @@ def _state_sets(fw: Firmware, design: dict) -> int:
         for value in (10 * b["hi"], 10 * b["lo"] if b["lo"] < 0 else -10 * b["hi"]):
             for governing, faulted, x_ref in itertools.product((0, 1), (0, 1),
                                                                (0.0, 50e-6, -50e-6)):
-                fw.init(0.0)
-                for _ in range(40):  # past the acquisition window
-                    fw.step(1e-9 * (steps % 2), 0.0)
-                    steps += 1
+                steps = _settle(fw, steps)
                 xs = fw.state()
                 xs[j] = value
                 fw.set_state(xs)
@@ -270,10 +276,7 @@ def _long_run_held(fw: Firmware, design: dict) -> int:
     itable = {c["name"]: c["value"] for c in design["int_table"]}
     steps = 0
     for es3 in (4 * table["free_s"], 0.0):
-        fw.init(0.0)
-        for _ in range(40):
-            fw.step(1e-9 * (steps % 2), 0.0)
-            steps += 1
+        steps = _settle(fw, steps)
         fw.step(0.0, 0.0)
         steps += 1
         xs, ns = fw.state(), fw.int_state()
@@ -300,10 +303,7 @@ def _limit_released(fw: Firmware, design: dict) -> int:
     release = table["release_s"]  # es3 at (1/2 - limit_hysteresis) F_max
     steps = 0
     for share in (1.1, 0.8):
-        fw.init(0.0)
-        for _ in range(40):
-            fw.step(1e-9 * (steps % 2), 0.0)
-            steps += 1
+        steps = _settle(fw, steps)
         xs = fw.state()
         xs[names.index("es3")] = share * release
         fw.set_state(xs)
