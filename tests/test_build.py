@@ -446,18 +446,6 @@ def test_failed_check_fails_the_build_naming_it(tmp_path, monkeypatch, serial_de
     assert list(tmp_path.iterdir()) == []
 
 
-def test_verdict():
-    """passed only when every check passed; a skipped check fails unless allowed, and then the
-    result is incomplete; a failed check fails whatever is allowed."""
-    ok, skip, bad = (vbuild.Check(n, s, "r") for n, s in (("a", "passed"), ("b", "skipped"),
-                                                          ("c", "failed")))
-    assert vbuild.verdict([ok]) == vbuild.verdict([ok], allow_skip=True) == "passed"
-    assert vbuild.verdict([ok, skip], allow_skip=True) == "incomplete"
-    for checks, allow in (([ok, skip], False), ([ok, bad], True), ([skip, bad], True)):
-        with pytest.raises(vbuild.BuildFailed):
-            vbuild.verdict(checks, allow_skip=allow)
-
-
 def test_a_check_that_cannot_run_fails_the_build(tmp_path, monkeypatch, device_file, capsys):
     """Without --allow-skip, a missing cross compiler (cross_build and pil cannot run) is exit
     1 naming both checks, with nothing written."""

@@ -155,15 +155,54 @@ def _rel_dev(got, want, offset=0.0) -> float:
     return diff / scale if scale > 0 else diff
 
 
+def _compare_row(devs: dict[str, float], status_same: bool) -> tuple[dict, str | None]:
+    """double_vs_reference at one stiffness: the row of the largest relative deviation of the
+    outputs ``devs`` (name -> deviation), and the problem, if any."""
+    worst = max(devs, key=devs.__getitem__)
+    row = {"max_relative_deviation": devs[worst], "worst_output": worst,
+           "status_identical": status_same}
+    if devs[worst] <= REL_TOL and status_same:
+        return row, None
+    return row, (f"{worst} deviates by {devs[worst]:.3g}"
+                 + (f" (> {REL_TOL:g})" if devs[worst] > REL_TOL else "")
+                 + ("" if status_same else ", status words differ"))
+
+
+def _tracking_row(figures: dict) -> tuple[dict, str | None]:
+    """tracking at one stiffness: the row of the run's ``figures`` and the problem, if any."""
+    row = {"rms_error_m": figures["rms_error"], "max_error_m": figures["max_error"],
+           "peak_current_A": figures["peak_current"], "lost": figures["lost"]}
+    if figures["rms_error"] <= RMS_BOUND and not figures["lost"]:
+        return row, None
+    return row, (f"RMS {figures['rms_error'] * 1e6:.4g} µm" + (", lost" if figures["lost"]
+                                                                else ""))
+
+
+def _float_row(di: float, dx: float, figures: dict, i_max: float) -> tuple[dict, str | None]:
+    """float_vs_reference at one stiffness: the largest current and position estimate errors
+    ``di`` [A] and ``dx`` [m] against the double reference, the float run's ``figures``; the row
+    and the problem, if any."""
+    row = {"max_current_error_A": di, "max_position_estimate_error_m": dx,
+           "rms_error_m": figures["rms_error"], "lost": figures["lost"]}
+    if (di <= FLOAT_CURRENT_FRACTION * i_max and dx <= FLOAT_POSITION_BOUND
+            and figures["rms_error"] <= RMS_BOUND and not figures["lost"]):
+        return row, None
+    return row, (f"|di| {di:.3g} A, |dx_hat| {dx:.3g} m, RMS {figures['rms_error'] * 1e6:.4g} µm"
+                 + (", lost" if figures["lost"] else ""))
+
+
 def _closed_loop_checks(device: Device, double_fw, float_fw) -> tuple[list[Check], dict]:
     """double vs reference, tracking, float vs reference; and the double runs (for the report)."""
     from .harness.reference import ReferenceController
     from .harness.experiments.scenarios import load_unload
 
-    cmp_rows, track_rows, float_rows = {}, {}, {}
+    cmp_rows: dict[str, dict] = {}
+    track_rows: dict[str, dict] = {}
+    float_rows: dict[str, dict] = {}
     runs = {}
-    bad_cmp, bad_track, bad_float = [], [], []
-    i_bound = FLOAT_CURRENT_FRACTION * device.i_max
+    bad_cmp: list[str] = []
+    bad_track: list[str] = []
+    bad_float: list[str] = []
     for K_Oo in STIFFNESSES:
         key = f"{K_Oo:g}"
         ref = load_unload(ReferenceController(device), device, K_Oo, camera=_camera())
@@ -173,27 +212,16 @@ def _closed_loop_checks(device: Device, double_fw, float_fw) -> tuple[list[Check
         want, got = ref.trace, dbl.trace
         devs = {k: _rel_dev(got[k], want[k], device.x_u if k in ("x_true", "position_estimate")
                             else 0.0) for k in _OUTPUTS}
-        status_same = bool(np.array_equal(got["status"], want["status"]))
-        worst = max(devs, key=devs.__getitem__)
-        cmp_rows[key] = {"max_relative_deviation": devs[worst], "worst_output": worst,
-                         "status_identical": status_same}
-        if devs[worst] > REL_TOL or not status_same:
-            bad_cmp.append(f"K_Oo = {key} N/m: {worst} deviates by {devs[worst]:.3g} (> "
-                           f"{REL_TOL:g})" + ("" if status_same else ", status words differ"))
-        f = dbl.figures
-        track_rows[key] = {"rms_error_m": f["rms_error"], "max_error_m": f["max_error"],
-                           "peak_current_A": f["peak_current"], "lost": f["lost"]}
-        if not f["rms_error"] <= RMS_BOUND or f["lost"]:
-            bad_track.append(f"K_Oo = {key} N/m: RMS {f['rms_error'] * 1e6:.4g} µm"
-                             + (", lost" if f["lost"] else ""))
         di = float(np.max(np.abs(flt.trace["i"] - want["i"])))
         dx = float(np.max(np.abs(flt.trace["position_estimate"] - want["position_estimate"])))
-        frms, flost = flt.figures["rms_error"], flt.figures["lost"]
-        float_rows[key] = {"max_current_error_A": di, "max_position_estimate_error_m": dx,
-                           "rms_error_m": frms, "lost": flost}
-        if not (di <= i_bound and dx <= FLOAT_POSITION_BOUND and frms <= RMS_BOUND) or flost:
-            bad_float.append(f"K_Oo = {key} N/m: |di| {di:.3g} A, |dx_hat| {dx:.3g} m, RMS "
-                             f"{frms * 1e6:.4g} µm")
+        for rows, bad, (row, problem) in (
+                (cmp_rows, bad_cmp, _compare_row(devs, bool(np.array_equal(got["status"],
+                                                                           want["status"])))),
+                (track_rows, bad_track, _tracking_row(dbl.figures)),
+                (float_rows, bad_float, _float_row(di, dx, flt.figures, device.i_max))):
+            rows[key] = row
+            if problem is not None:
+                bad.append(f"K_Oo = {key} N/m: {problem}")
     cam = (f"load-unload test (2 µm approach, 10 µm indentation at 5 µm/s) at K_Oo = "
            f"{', '.join(f'{k:g}' for k in STIFFNESSES)} N/m, camera 0.05 µm RMS noise, latency "
            f"{CAMERA_LATENCY} frame, seed {CAMERA_SEED}")
@@ -208,7 +236,8 @@ def _closed_loop_checks(device: Device, double_fw, float_fw) -> tuple[list[Check
               "; ".join(bad_track) or None),
         Check("float_vs_reference", "failed" if bad_float else "passed",
               f"generated float C against the double reference with the same camera: coil "
-              f"current within {FLOAT_CURRENT_FRACTION:g} i_max = {i_bound:g} A, position "
+              f"current within {FLOAT_CURRENT_FRACTION:g} i_max = "
+              f"{FLOAT_CURRENT_FRACTION * device.i_max:g} A, position "
               f"estimate within {FLOAT_POSITION_BOUND * 1e6:g} µm, RMS tracking <= "
               f"{RMS_BOUND * 1e6:g} µm; {cam}", float_rows, "; ".join(bad_float) or None),
     ]

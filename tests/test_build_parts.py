@@ -1,0 +1,271 @@
+"""The parts of ``virco build`` that judge and record, each on its own and quickly: the verdict,
+the closed-loop checks' thresholds (just inside and just past each), the identification box,
+the manifest's rounding and hashes, the git state of the toolchain. tests/test_build.py makes
+whole builds; these tests are what catches a threshold moved or a record miswritten without one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import subprocess
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from virco import build as vbuild
+from virco.check import Check
+from virco.design.loop import PLANT_PARAMETERS
+from virco.harness.experiments.scenarios import load_unload
+from virco.harness.reference import ReferenceController
+from virco.harness.world.camera import Camera
+
+ROOT = Path(__file__).resolve().parent.parent
+FACTORY = (ROOT / "docs" / "factory.md").read_text(encoding="utf-8")
+
+
+def _stated(pattern: str) -> float:
+    """A tolerance as docs/factory.md states it ("The checks of a build")."""
+    found = re.search(pattern, FACTORY)
+    assert found, pattern
+    return float(found[1]) * (1e-6 if found[0].endswith("µm") else 1.0)
+
+
+REL_TOL = _stated(r"every output within relative (\S+) of the reference")
+RMS_BOUND = _stated(r"RMS of `x - x_ref` at most (\S+) µm")
+CURRENT_FRACTION = _stated(r"the coil current within (\S+) `i_max`")
+POSITION_BOUND = _stated(r"the position estimate within (\S+) µm")
+#: The paper's range of oocytes (Section II).
+PAPER_STIFFNESSES = ("0.006", "0.02", "0.05")
+
+
+def test_the_page_states_the_tolerances_the_build_applies():
+    assert (REL_TOL, RMS_BOUND, CURRENT_FRACTION, POSITION_BOUND) == (
+        vbuild.REL_TOL, vbuild.RMS_BOUND, vbuild.FLOAT_CURRENT_FRACTION,
+        vbuild.FLOAT_POSITION_BOUND)
+    assert tuple(f"{k:g}" for k in vbuild.STIFFNESSES) == PAPER_STIFFNESSES
+    assert "noise seed 3" in FACTORY and "one frame of latency" in FACTORY
+
+
+def test_verdict_and_its_message():
+    """passed only when every check passed; a skipped check fails unless allowed, and then the
+    result is incomplete; a failed check fails whatever is allowed. The message names every
+    bad check, and hints at --allow-skip only where a skipped one failed the build."""
+    ok, skip, bad = (Check(n, s, "r", reason=f"why {n}") for n, s in
+                     (("a", "passed"), ("b", "skipped"), ("c", "failed")))
+    assert vbuild.verdict([ok]) == vbuild.verdict([ok], allow_skip=True) == "passed"
+    assert vbuild.verdict([ok, skip], allow_skip=True) == "incomplete"
+    messages = {}
+    for checks, allow in (([ok, skip], False), ([ok, bad], True), ([ok, bad], False),
+                          ([skip, bad], True), ([skip, bad], False)):
+        with pytest.raises(vbuild.BuildFailed) as err:
+            vbuild.verdict(checks, allow_skip=allow)
+        messages[tuple(c.name for c in checks), allow] = str(err.value)
+        assert err.value.checks == checks
+    assert messages[("a", "b"), False] == (
+        "build failed, nothing written; check b skipped: why b (a check that could not run "
+        "fails the build; --allow-skip writes it as incomplete, not for flashing)")
+    assert messages[("a", "c"), True] == messages[("a", "c"), False] == \
+        "build failed, nothing written; check c failed: why c"
+    assert messages[("b", "c"), True] == "build failed, nothing written; check c failed: why c"
+    assert messages[("b", "c"), False].startswith(
+        "build failed, nothing written; check b skipped: why b; check c failed: why c (a check")
+
+
+def test_relative_deviation():
+    """max |got - want| over max |want - offset|; the absolute deviation where want is all at
+    the offset."""
+    want, got = np.array([1.0, -4.0, 2.0]), np.array([1.5, -4.0, 1.0])
+    assert vbuild._rel_dev(got, want) == pytest.approx(1.0 / 4.0, rel=1e-15)
+    assert vbuild._rel_dev(got, want, offset=-4.0) == pytest.approx(1.0 / 6.0, rel=1e-15)
+    assert vbuild._rel_dev(np.array([0.25, 2.0]), np.full(2, 2.0), offset=2.0) == 1.75
+
+
+@pytest.mark.parametrize("devs, same, problem", [
+    ({"i": 0.3 * REL_TOL, "x_true": REL_TOL}, True, None),
+    ({"i": 0.3 * REL_TOL, "x_true": 1.02 * REL_TOL}, True, "x_true deviates by 1.02e-09 (> 1e-09)"),
+    ({"i": 1e-13, "x_true": 2e-13}, False, "x_true deviates by 2e-13, status words differ"),
+    ({"i": math.nan, "x_true": 0.0}, True, "i deviates by nan"),
+])
+def test_double_vs_reference_at_its_tolerance(devs, same, problem):
+    row, got = vbuild._compare_row(devs, same)
+    assert got == problem
+    if not math.isnan(devs["i"]):
+        worst = max(devs, key=devs.__getitem__)
+        assert row == {"max_relative_deviation": devs[worst], "worst_output": worst,
+                       "status_identical": same}
+
+
+def _figures(rms, lost=False):
+    return {"rms_error": rms, "max_error": 1.5e-6, "peak_current": 1.25, "lost": lost}
+
+
+@pytest.mark.parametrize("figures, problem", [
+    (_figures(RMS_BOUND), None),
+    (_figures(1.0002 * RMS_BOUND), "RMS 0.5001 µm"),
+    (_figures(0.1e-6, lost=True), "RMS 0.1 µm, lost"),
+    (_figures(math.nan), "RMS nan µm"),
+])
+def test_tracking_at_its_bound(figures, problem):
+    row, got = vbuild._tracking_row(figures)
+    assert got == problem
+    assert row["max_error_m"] == figures["max_error"] and row["peak_current_A"] == 1.25
+
+
+@pytest.mark.parametrize("di, dx, rms, lost, problem", [
+    (CURRENT_FRACTION * 2.0, POSITION_BOUND, RMS_BOUND, False, None),
+    (1.001 * CURRENT_FRACTION * 2.0, 0.0, 0.0, False, "|di| 0.002 A, |dx_hat| 0 m, RMS 0 µm"),
+    (0.0, 1.001 * POSITION_BOUND, 0.0, False, "|di| 0 A, |dx_hat| 1e-08 m, RMS 0 µm"),
+    (0.0, 0.0, 1.0002 * RMS_BOUND, False, "|di| 0 A, |dx_hat| 0 m, RMS 0.5001 µm"),
+    (0.0, 0.0, 0.0, True, "|di| 0 A, |dx_hat| 0 m, RMS 0 µm, lost"),
+])
+def test_float_vs_reference_at_its_bounds(di, dx, rms, lost, problem):
+    """At i_max = 2 A: 2 mA of current, 0.01 µm of position estimate, 0.5 µm RMS."""
+    row, got = vbuild._float_row(di, dx, _figures(rms, lost), i_max=2.0)
+    assert got == problem
+    assert row == {"max_current_error_A": di, "max_position_estimate_error_m": dx,
+                   "rms_error_m": rms, "lost": lost}
+
+
+@pytest.mark.slow
+def test_closed_loop_checks_of_the_shipped_design(make_firmware):
+    """The three checks on the default device's firmware pass, at the paper's stiffnesses, by
+    the figures an independent run gives: the reference's own tracking on the checks' camera
+    (seed 3, one frame late) is what the double firmware's row records, to 1e-9; the double C
+    sits within 1e-12 of the reference (measured 1.5e-13), the float within 5 µA and 0.05 nm."""
+    device, double_fw = make_firmware("double")
+    _, float_fw = make_firmware("float")
+    checks, runs = vbuild._closed_loop_checks(device, double_fw, float_fw)
+    assert [(c.name, c.status) for c in checks] == [
+        ("double_vs_reference", "passed"), ("tracking", "passed"), ("float_vs_reference", "passed")]
+    cmp_rows, track_rows, float_rows = (c.measured for c in checks)
+    assert tuple(cmp_rows) == tuple(track_rows) == tuple(float_rows) == PAPER_STIFFNESSES
+    assert sorted(runs) == [float(k) for k in PAPER_STIFFNESSES]
+    for key in PAPER_STIFFNESSES:
+        ref = load_unload(ReferenceController(device), device, float(key),
+                          camera=Camera(seed=3, latency=1)).figures
+        assert track_rows[key]["rms_error_m"] == pytest.approx(ref["rms_error"], rel=1e-9)
+        assert track_rows[key]["peak_current_A"] == pytest.approx(ref["peak_current"], rel=1e-9)
+        assert 0.05e-6 < ref["rms_error"] < 0.1e-6 and not track_rows[key]["lost"]
+        assert cmp_rows[key]["max_relative_deviation"] < 1e-12
+        assert cmp_rows[key]["status_identical"]
+        assert float_rows[key]["max_current_error_A"] < 5e-6
+        assert float_rows[key]["max_position_estimate_error_m"] < 5e-11
+
+
+@pytest.mark.slow
+def test_closed_loop_checks_fail_on_another_design(make_firmware, monkeypatch):
+    """The firmware of another w0 against the reference of this device: the comparisons fail,
+    naming the stiffness and the output; the other design still tracks."""
+    monkeypatch.setattr(vbuild, "STIFFNESSES", (0.02,))
+    device, _ = make_firmware("double")
+    _, other = make_firmware("double", w0=150.0)
+    checks, _ = vbuild._closed_loop_checks(device, other, other)
+    status = {c.name: c for c in checks}
+    assert status["tracking"].status == "passed"
+    assert status["double_vs_reference"].status == "failed"
+    assert status["double_vs_reference"].reason.startswith("K_Oo = 0.02 N/m: ")
+    assert "deviates by" in status["double_vs_reference"].reason
+    assert status["float_vs_reference"].status == "failed"
+    assert status["float_vs_reference"].reason.startswith("K_Oo = 0.02 N/m: |di| ")
+
+
+def _identification(relative: dict[str, float]):
+    return SimpleNamespace(**{p: SimpleNamespace(relative=r, std=0.0 if r is None else 1.0)
+                              for p, r in relative.items()})
+
+
+def test_identification_box(default_device):
+    """Each parameter's 95 % half-width within the box passes, just past it fails naming it; a
+    parameter known exactly (std 0) counts as 0."""
+    box = default_device.uncertainty
+    inside = {p: box for p in PLANT_PARAMETERS}
+    check = vbuild._box_check(_identification(inside), default_device)
+    assert check.status == "passed" and check.measured["relative_half_width"] == inside
+    past = dict(inside, **{PLANT_PARAMETERS[1]: 1.001 * box, PLANT_PARAMETERS[0]: None})
+    check = vbuild._box_check(_identification(past), default_device)
+    assert check.status == "failed"
+    assert check.reason == f"{PLANT_PARAMETERS[1]} known less precisely than the box"
+    assert check.measured["relative_half_width"][PLANT_PARAMETERS[0]] == 0.0
+    assert f"±{box * 100:g} %" in check.requirement
+
+
+def test_manifest_hashes_every_file_but_itself_and_rounds_to_seven_digits(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "b.bin").write_bytes(b"\x00\x01")
+    (tmp_path / "a.txt").write_text("alpha", encoding="utf-8")
+    (tmp_path / vbuild.MANIFEST).write_text("{}", encoding="utf-8")
+    design = {"certificate": {"rho": 0.123456789}, "margins": {}, "noise": {}}
+    checks = [Check("x", "passed", "r", {"v": np.float64(2.0 / 3.0), "n": np.int64(3),
+                                         "ok": np.bool_(True), "t": (1.0, math.inf)}),
+              Check("y", "skipped", "r", reason="tool")]
+    doc = vbuild.manifest(tmp_path, {"serial": "SN1"}, {}, {"float": SimpleNamespace(
+        design_json=design)}, checks, None, {"virco": "1"}, result="incomplete")
+    assert doc["files"] == {"a.txt": hashlib.sha256(b"alpha").hexdigest(),
+                            "sub/b.bin": hashlib.sha256(b"\x00\x01").hexdigest()}
+    assert doc["result"] == "incomplete" and doc["skipped"] == ["y"]
+    assert doc["certificate"] == {"rho": 0.1234568}
+    measured = doc["checks"]["x"]["measured"]
+    assert measured == {"v": 0.6666667, "n": 3, "ok": True, "t": [1.0, math.inf]}
+    assert type(measured["n"]) is int and type(measured["ok"]) is bool
+    assert vbuild._rounded({1: 0.0, "k": -1.23456749e-300}) == {"1": 0.0, "k": -1.234567e-300}
+
+
+def _git(root: Path, *args: str) -> str:
+    return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
+                          check=True).stdout.strip()
+
+
+def test_toolchain_git_state(tmp_path, monkeypatch):
+    """The commit of the checkout, and dirty exactly when a source of the toolchain is
+    modified or untracked: not for a file elsewhere in the checkout."""
+    _git(tmp_path, "init", "-q")
+    for rel in ("design/model.py", "README.md"):
+        (tmp_path / rel).parent.mkdir(exist_ok=True)
+        (tmp_path / rel).write_text("x = 1\n", encoding="utf-8")
+    _git(tmp_path, "add", ".")
+    _git(tmp_path, "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "one")
+    monkeypatch.setattr(vbuild, "_root", lambda: tmp_path)
+    git = vbuild.toolchain_info()["git"]
+    assert git["commit"] == _git(tmp_path, "rev-parse", "HEAD") and git["dirty"] is False
+    (tmp_path / "README.md").write_text("changed\n", encoding="utf-8")
+    (tmp_path / "notes.txt").write_text("new\n", encoding="utf-8")
+    assert vbuild.toolchain_info()["git"]["dirty"] is False
+    (tmp_path / "harness").mkdir()
+    (tmp_path / "harness" / "new.py").write_text("y = 2\n", encoding="utf-8")
+    assert vbuild.toolchain_info()["git"]["dirty"] is True
+    (tmp_path / "harness" / "new.py").unlink()
+    (tmp_path / "design" / "model.py").write_text("x = 2\n", encoding="utf-8")
+    assert vbuild.toolchain_info()["git"]["dirty"] is True
+    monkeypatch.setattr(vbuild, "_root", lambda: tmp_path / "design")  # no .git there
+    assert vbuild.toolchain_info()["git"]["commit"] is None
+
+
+def test_the_source_fingerprint_follows_every_byte_and_name(tmp_path, monkeypatch):
+    files = {"virco/a.py": tmp_path / "a.py", "virco/b.j2": tmp_path / "b.j2"}
+    for q in files.values():
+        q.write_text("same\n", encoding="utf-8")
+    monkeypatch.setattr(vbuild, "_source_files", lambda: files)
+    first = vbuild.toolchain_info()["git"]["source_sha256"]
+    files["virco/a.py"].write_text("samE\n", encoding="utf-8")
+    second = vbuild.toolchain_info()["git"]["source_sha256"]
+    files["virco/a.py"].write_text("same\n", encoding="utf-8")
+    files["virco/c.py"] = files.pop("virco/a.py")
+    third = vbuild.toolchain_info()["git"]["source_sha256"]
+    assert len({first, second, third}) == 3
+    files["virco/a.py"] = files.pop("virco/c.py")
+    assert vbuild.toolchain_info()["git"]["source_sha256"] == first
+
+
+def test_timed_gives_each_check_its_time_and_logs_it():
+    lines = []
+    lock = vbuild.threading.Lock()
+    one, two = Check("a", "passed", "r"), Check("b", "failed", "r", reason="no")
+    assert vbuild._timed(lambda: ([one, two], {"runs": 1}), lines.append, lock)[1] == {"runs": 1}
+    assert vbuild._timed(lambda: one, lines.append, lock) is one
+    assert one.seconds is not None and one.seconds >= 0.0 and two.seconds is not None
+    assert [line.split(" (")[0] for line in lines] == ["PASSED  a", "FAILED  b", "PASSED  a"]
+    assert lines[1].endswith("s): no")
