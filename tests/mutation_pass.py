@@ -8,8 +8,10 @@ Each mutant changes one site of the file's syntax tree: a comparison made strict
 The file is rewritten from the mutated tree (``ast.unparse``; the unmutated rewrite must pass
 the tests, which is checked first), the tests run with ``-x`` and one process, and the file is
 restored, also when the pass is interrupted. A mutant is *killed* when the tests fail. Prints
-one line per mutant and the score; ``--json FILE`` writes them. Not collected by pytest (its
-name does not start with ``test_``): a pass takes minutes per file.
+one line per mutant and the score; ``--json FILE`` writes them. ``--survivors-of FILE`` runs
+only the survivors of an earlier pass's ``--json``, for a second, slower selection of tests.
+Not collected by pytest (its name does not start with ``test_``): a pass takes minutes per
+file.
 """
 
 from __future__ import annotations
@@ -72,6 +74,9 @@ def main(argv=None) -> int:
     parser.add_argument("source")
     parser.add_argument("tests", nargs="+")
     parser.add_argument("--json", metavar="FILE")
+    parser.add_argument("--survivors-of", metavar="FILE",
+                        help="run only the mutants that survived in this earlier --json (of the "
+                             "same source): a second, slower selection of tests for them")
     args = parser.parse_args(argv)
     path = (ROOT / args.source).resolve()
     original = path.read_text(encoding="utf-8")
@@ -85,7 +90,15 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 2
         count = len(sites(tree))
-        for k in range(count):
+        chosen = range(count)
+        if args.survivors_of:
+            earlier = json.loads(Path(args.survivors_of).read_text(encoding="utf-8"))
+            if len(earlier) != count:
+                print(f"{args.survivors_of}: {len(earlier)} mutants, {args.source} makes "
+                      f"{count}: not the same source", file=sys.stderr)
+                return 2
+            chosen = [k for k in range(count) if not earlier[k]["killed"]]
+        for k in chosen:
             mutant = copy.deepcopy(tree)
             node, kind = sites(mutant)[k]
             mutate(node, kind)
@@ -93,7 +106,8 @@ def main(argv=None) -> int:
             start = time.monotonic()
             killed = not run_tests(args.tests)
             code = lines[node.lineno - 1].strip()
-            results.append({"line": node.lineno, "kind": kind, "killed": killed, "code": code})
+            results.append({"site": k + 1, "line": node.lineno, "kind": kind, "killed": killed,
+                            "code": code})
             print(f"{k + 1}/{count} line {node.lineno} {kind}: "
                   f"{'killed' if killed else 'SURVIVED'} ({time.monotonic() - start:.0f} s) "
                   f"{code[:80]}", flush=True)

@@ -115,3 +115,20 @@ def test_anti_windup_holds_the_integrator_only_when_it_would_wind_up(make_firmwa
     assert np.all(want["status"][start:start + 200] == 1)
     for key in OUTPUTS:
         assert rel_dev(got[key], want[key]) <= REL_TOL, key
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["default", "x_u!=0"])
+def test_every_vector_set_matches_reference(make_firmware, variant):
+    """The vectors of the MC/DC run (every path: rejected, frozen by each rule, re-seeded,
+    latched, safe state, force limit, saturation, the field of view's edges, impossible inits,
+    the paper's closed-loop tests) on firmware generated here from the device, not the
+    checked-in folders: every output within 1e-9 of the reference, relative to its largest
+    value floored at 1 mA, 1 µm and 1 nN, and the same status word at every sample."""
+    from virco.harness.experiments.mcdc import back_to_back
+
+    device, fw = make_firmware(**VARIANTS[variant])
+    rows = back_to_back(fw, device)
+    assert len(rows) >= 20 and sum(r["steps"] for r in rows.values()) > 50_000
+    bad = {name: r for name, r in rows.items() if not r["worst"] <= REL_TOL or r["status_differs"]}
+    assert not bad

@@ -315,15 +315,12 @@ def _limit_released(fw: Firmware, design: dict) -> int:
     return steps
 
 
-def _run_all(library: str, folder: str) -> dict:
-    """Every set on the instrumented library (in this process); what the twins measured."""
-    from ...design.device import device_from_mapping
+def back_to_back(fw: Firmware, device) -> dict:
+    """The open-loop and closed-loop sets on ``fw`` and the independent reference of ``device``
+    stepped together: set name -> steps, the largest relative deviation (:meth:`Twin.worst`)
+    and the samples whose status words differ."""
     from . import scenarios
 
-    fw = Firmware(folder, library)
-    sections = dict(fw.design["device"])
-    device = device_from_mapping(sections, name=sections.pop("name"), source="design.json")
-    scenarios.COMPILED = False  # the Python loop steps this library
     rows = {}
     for name, segments in _open_loop_sets(device).items():
         twin = Twin(fw, ReferenceController(device))
@@ -333,11 +330,26 @@ def _run_all(library: str, folder: str) -> dict:
                 twin.step(float(xm), float(xr))
         rows[name] = {"steps": twin.steps, "worst": twin.worst(),
                       "status_differs": twin.status_differs}
-    for name, (scenario, options) in _closed_loop_sets().items():
-        twin = Twin(fw, ReferenceController(device))
-        getattr(scenarios, scenario)(twin, device, **options)
-        rows[name] = {"steps": twin.steps, "worst": twin.worst(),
-                      "status_differs": twin.status_differs}
+    compiled, scenarios.COMPILED = scenarios.COMPILED, False  # the Python loop steps fw
+    try:
+        for name, (scenario, options) in _closed_loop_sets().items():
+            twin = Twin(fw, ReferenceController(device))
+            getattr(scenarios, scenario)(twin, device, **options)
+            rows[name] = {"steps": twin.steps, "worst": twin.worst(),
+                          "status_differs": twin.status_differs}
+    finally:
+        scenarios.COMPILED = compiled
+    return rows
+
+
+def _run_all(library: str, folder: str) -> dict:
+    """Every set on the instrumented library (in this process); what the twins measured."""
+    from ...design.device import device_from_mapping
+
+    fw = Firmware(folder, library)
+    sections = dict(fw.design["device"])
+    device = device_from_mapping(sections, name=sections.pop("name"), source="design.json")
+    rows = back_to_back(fw, device)
     rows["states beyond their bounds"] = {"steps": _state_sets(fw, fw.design), "worst": None,
                                           "status_differs": None}
     rows["a long run, an oocyte held back or not"] = {
