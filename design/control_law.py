@@ -321,7 +321,8 @@ def state_bounds(dev, x_lo: float, x_hi: float) -> tuple[float, float, float, fl
     ``W/Ts^3``. Nothing in the field of view moves faster than across it in one sample; the
     observers' states (velocity, acceleration, its rate; the ES-LKF's force as the mass times
     that acceleration) are held within them, so that they stay finite whatever the inputs and
-    however long the camera is gone. A working instrument stays below a millionth of each.
+    however long the camera is gone. A working instrument stays far below each
+    (docs/firmware.md, "State bounds").
     """
     W, Ts = float(x_hi - x_lo), float(dev.Ts)
     return (W, W / Ts, W / Ts**2, W / Ts**3)
