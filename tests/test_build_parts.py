@@ -10,6 +10,7 @@ import hashlib
 import math
 import re
 import subprocess
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -265,7 +266,98 @@ def test_timed_gives_each_check_its_time_and_logs_it():
     lock = vbuild.threading.Lock()
     one, two = Check("a", "passed", "r"), Check("b", "failed", "r", reason="no")
     assert vbuild._timed(lambda: ([one, two], {"runs": 1}), lines.append, lock)[1] == {"runs": 1}
-    assert vbuild._timed(lambda: one, lines.append, lock) is one
-    assert one.seconds is not None and one.seconds >= 0.0 and two.seconds is not None
+    start = time.perf_counter()
+    assert vbuild._timed(lambda: time.sleep(0.05) or one, lines.append, lock) is one
+    assert 0.05 <= one.seconds <= time.perf_counter() - start and two.seconds is not None
     assert [line.split(" (")[0] for line in lines] == ["PASSED  a", "FAILED  b", "PASSED  a"]
     assert lines[1].endswith("s): no")
+
+
+# -- the analyses' checks: how a result is judged and recorded ------------------------------
+# The analyses themselves run in tests/test_proof.py, test_mcdc.py and test_static_analysis.py;
+# here each check is handed a result, as the tool would report it, and judged.
+
+def _proof(real, **changes):
+    from virco.proof import Proof
+    fields = dict(real=real, alarms=0, assertions=30, valid=30, unknown=0, invalid=0,
+                  coverage=100.0, frama_c="25.0", seconds=1.0)
+    return Proof(**{**fields, **changes})
+
+
+def test_the_proof_check_records_each_folder_and_names_what_is_not_proven(monkeypatch):
+    from virco import proof
+    results = {"double": _proof("double"), "float": _proof("float")}
+    monkeypatch.setattr(proof, "prove", lambda folder: results[Path(folder).name])
+    folders = {real: Path(real) for real in results}
+    check = vbuild._proof_check(folders)
+    assert (check.status, check.reason) == ("passed", None)
+    assert check.measured["frama_c"] == "25.0"
+    assert check.measured["float"] == {"alarms": 0, "assertions": 30, "assertions_valid": 30,
+                                       "assertions_unknown": 0, "assertions_invalid": 0,
+                                       "statements_reached_percent": 100.0, "proven": True}
+    results["float"] = _proof("float", alarms=2, valid=29, unknown=1, coverage=99.5)
+    check = vbuild._proof_check(folders)
+    assert check.status == "failed"
+    assert check.reason == "float: 2 alarm(s), 29 of 30 assertions valid, 99.5 % reached"
+
+
+def test_the_mcdc_check_records_the_coverage_and_names_each_problem(monkeypatch):
+    from virco import firmware_c
+    from virco.harness.experiments import mcdc
+    from virco.harness.runners.mcdc import Coverage
+
+    justified = mcdc.justifications(firmware_c.path("coverage", "justifications.md"))
+    n = len(justified)
+    functions = {"virco_step": {"decisions": 10, "decisions_covered": 10, "conditions": 8,
+                                "conditions_covered": 8 - n, "outcomes": 20,
+                                "outcomes_covered": 20}}
+    rows = {"a set": {"steps": 100, "worst": 2e-11, "status_differs": 0},
+            "white box": {"steps": 5, "worst": None, "status_differs": None}}
+    state = {"gaps": tuple(justified), "rows": rows}
+    monkeypatch.setattr(mcdc, "measure", lambda folder: (Coverage(
+        functions, tuple(SimpleNamespace(key=k) for k in state["gaps"]), "19.1"),
+        state["rows"]))
+    folders = {"double": Path("double"), "float": Path("float")}
+    check = vbuild._mcdc_check(folders)
+    assert (check.status, check.reason) == ("passed", None)
+    assert check.measured["clang"] == "19.1"
+    assert check.measured["float"] == {
+        "decisions_covered": [10, 10], "conditions_covered": [8 - n, 8],
+        "outcomes_covered": [20, 20], "justified": n, "sets": 2, "steps": 105,
+        "worst_relative_deviation": 2e-11}
+    # Only the double firmware is held to the reference.
+    state["rows"] = {**rows, "a set": {"steps": 100, "worst": 2e-9, "status_differs": 3}}
+    check = vbuild._mcdc_check(folders)
+    assert (check.status, check.reason) == (
+        "failed", "double: a set: 2e-09 from the reference, 3 status words differ")
+    # Every justified gap now covered, in both folders: the first three problems are named.
+    state["rows"], state["gaps"] = rows, ()
+    check = vbuild._mcdc_check(folders)
+    assert check.status == "failed"
+    named = check.reason.split("; ")
+    assert len(named) == min(3, 2 * n) and all("justified, but covered now: " in p for p in named)
+
+
+def test_the_misra_check_counts_findings_by_rule_and_names_the_first_three(monkeypatch):
+    from virco.harness.runners import misra
+    from virco.harness.runners.misra import Finding, MisraResult
+
+    found = [Finding("double", f"misra-c2012-{r}", "core", f"line {k}", "m")
+             for k, r in enumerate(("10.4", "10.4", "12.1", "15.5", "17.7"))]
+    state = {"uncovered": [], "unused": set()}
+    monkeypatch.setattr(misra, "analyse", lambda folders: MisraResult(
+        found, state["uncovered"], [], state["unused"], []))
+    monkeypatch.setattr(misra, "cppcheck_version", lambda: "2.13")
+    check = vbuild._misra_check({"double": Path("double")})
+    assert (check.status, check.reason) == ("passed", None)
+    assert check.measured == {
+        "cppcheck": "2.13", "findings": 5, "uncovered": 0, "unused_functions_outside_abi": [],
+        "deviated_findings_by_rule": {"misra-c2012-10.4 (core)": 2, "misra-c2012-12.1 (core)": 1,
+                                      "misra-c2012-15.5 (core)": 1, "misra-c2012-17.7 (core)": 1}}
+    state["uncovered"], state["unused"] = found[1:], {"helper_b", "helper_a"}
+    check = vbuild._misra_check({"double": Path("double")})
+    assert check.status == "failed"
+    assert check.reason == ("4 finding(s) not recorded as deviations: "
+                            + "; ".join(f.describe() for f in found[1:4])
+                            + "; unused function helper_a outside the ABI; unused function "
+                              "helper_b outside the ABI")
