@@ -10,6 +10,7 @@ import hashlib
 import math
 import re
 import subprocess
+import sys
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -361,3 +362,49 @@ def test_the_misra_check_counts_findings_by_rule_and_names_the_first_three(monke
                             + "; ".join(f.describe() for f in found[1:4])
                             + "; unused function helper_a outside the ABI; unused function "
                               "helper_b outside the ABI")
+
+
+@pytest.mark.slow
+def test_the_pil_check_names_the_samples_where_the_target_differs(make_firmware, monkeypatch,
+                                                                   tmp_path):
+    """The emulator's part handed back as the target would report it: the host's own outputs
+    pass; one sample of the current off by one bit fails, naming the stiffness and the count.
+    Without the cross compiler the check is skipped, naming it."""
+    from virco.harness.runners import pil
+
+    monkeypatch.setattr(vbuild, "STIFFNESSES", (0.02,))
+    device, fw = make_firmware("float")
+    state = {"flip": False, "host": None}
+
+    def run_image(elf, x_meas, x_ref, real, workdir=None):
+        outputs = {k: np.array(v) for k, v in state["host"].trace.items()}  # the host's run
+        if state["flip"]:
+            outputs["i"][100] = np.nextafter(np.float32(outputs["i"][100]), np.float32(9))
+        return SimpleNamespace(outputs=outputs, steps=x_meas.size, state_bytes=104,
+                               step_stack_bytes=96)
+
+    real_load_unload = load_unload
+
+    def recording(*args, **kwargs):
+        state["host"] = real_load_unload(*args, **kwargs)
+        return state["host"]
+
+    import virco.harness.experiments.scenarios as scenarios
+    monkeypatch.setattr(scenarios, "load_unload", recording)
+    monkeypatch.setattr(pil, "build_image", lambda folder, work: tmp_path / "image.elf")
+    monkeypatch.setattr(pil, "run_image", run_image)
+    monkeypatch.setenv("CROSS_CC", sys.executable)
+    monkeypatch.setenv("QEMU", sys.executable)
+    check = vbuild._pil_check(device, fw.folder, tmp_path)
+    assert (check.status, check.reason) == ("passed", None)
+    steps = check.measured["0.02"]["steps"]
+    assert check.measured["0.02"] == {"steps": steps, "differing_samples": dict.fromkeys(
+        pil.OUTPUTS + ("status",), 0), "state_bytes": 104, "step_stack_bytes_used": 96}
+    state["flip"] = True
+    check = vbuild._pil_check(device, fw.folder, tmp_path)
+    assert check.status == "failed"
+    assert check.reason == "K_Oo = 0.02 N/m: differing samples " + str(
+        {**dict.fromkeys(pil.OUTPUTS, 0), "i": 1, "status": 0})
+    monkeypatch.setenv("CROSS_CC", "no-such-arm-gcc")
+    check = vbuild._pil_check(device, fw.folder, tmp_path)
+    assert check.status == "skipped" and check.reason.startswith("no-such-arm-gcc not found")
