@@ -173,6 +173,11 @@ def test_closed_loop_checks_fail_on_another_design(make_firmware, monkeypatch):
     assert "deviates by" in status["double_vs_reference"].reason
     assert status["float_vs_reference"].status == "failed"
     assert status["float_vs_reference"].reason.startswith("K_Oo = 0.02 N/m: |di| ")
+    monkeypatch.setattr(vbuild, "RMS_BOUND", 1e-9)
+    checks, _ = vbuild._closed_loop_checks(device, other, other)
+    rms = checks[1].measured["0.02"]["rms_error_m"]
+    assert (checks[1].status, checks[1].reason) == (
+        "failed", f"K_Oo = 0.02 N/m: RMS {rms * 1e6:.4g} µm")
 
 
 def _identification(relative: dict[str, float]):
@@ -408,3 +413,93 @@ def test_the_pil_check_names_the_samples_where_the_target_differs(make_firmware,
     monkeypatch.setenv("CROSS_CC", "no-such-arm-gcc")
     check = vbuild._pil_check(device, fw.folder, tmp_path)
     assert check.status == "skipped" and check.reason.startswith("no-such-arm-gcc not found")
+
+
+def test_the_cross_check_names_what_is_over_budget(monkeypatch, tmp_path):
+    from virco.harness.runners import target
+
+    def report(**within):
+        return {"within_budget": {"flash": True, "state": True, "step_stack": True, **within},
+                "flash": {"bytes": 3956}, "ram": {"state_bytes": 104, "static_bytes": 0},
+                "stack": {"virco_step": {"bytes": 128, "complete": True}}, "compiler": "gcc"}
+
+    state = {"report": report()}
+    monkeypatch.setattr(target, "cross_build", lambda folder: state["report"])
+    monkeypatch.setenv("CROSS_CC", sys.executable)
+    check, got = vbuild._cross_check(tmp_path)
+    assert (check.status, check.reason, got["folder"]) == ("passed", None, "float")
+    assert check.measured["flash_bytes"] == 3956 and check.measured["step_stack_complete"]
+    state["report"] = report(flash=False, step_stack=False)
+    check, _ = vbuild._cross_check(tmp_path)
+    assert (check.status, check.reason) == ("failed", "over budget: flash, step_stack")
+
+
+@pytest.mark.slow
+def test_the_envelope_check_fails_on_each_safety_line(make_firmware, monkeypatch):
+    """A small matrix of the real runs, judged by the real judge: it passes; a cell made 3 µm
+    past the reference, or a force past F_max, fails it naming the line."""
+    from virco.harness.experiments import envelope
+
+    device, fw = make_firmware("float")
+    real_matrix = envelope.envelope_matrix
+    state = {"spoil": None}
+
+    def small(folder, dev):
+        res = real_matrix(folder, dev, envelope.Grid(
+            kinds=("freeze",), durations=(0.05,), phases=("loading",), models=("elastic",),
+            stiffnesses=(0.02,), noises=(20e-9,)), false_alarms=False)
+        if state["spoil"]:
+            res.rows[0][state["spoil"][0]] = state["spoil"][1]
+        return res
+
+    monkeypatch.setattr(envelope, "envelope_matrix", small)
+    check, _ = vbuild._envelope_check(device, fw.folder)
+    assert (check.status, check.reason) == ("passed", None)
+    assert check.measured["cells"] == 1 and check.measured["past_reference_max"] < 1e-6
+    for key, value, line in (("past_reference", 3e-6, "past the reference"),
+                             ("force_ratio", 1.2, "peak force")):
+        state["spoil"] = (key, value)
+        check, _ = vbuild._envelope_check(device, fw.folder)
+        assert check.status == "failed" and check.reason.startswith(f"FAIL {line}: "), key
+
+
+@pytest.mark.slow
+def test_the_host_check_loads_both_folders_and_names_a_compile_error(make_firmware, tmp_path):
+    import shutil
+    _, double = make_firmware("double")
+    _, single = make_firmware("float")
+    check, fws = vbuild._host_check(double.folder, single.folder)
+    assert check.status == "passed" and len(fws) == 2
+    assert check.measured["state_bytes"] == {"double": fws[0].size(), "float": fws[1].size()}
+    assert "-Werror" in check.requirement
+    broken = tmp_path / "broken"
+    shutil.copytree(single.folder, broken)
+    (broken / "virco.c").write_text((broken / "virco.c").read_text() + "\nint x = ;\n")
+    check, fws = vbuild._host_check(double.folder, broken)
+    assert check.status == "failed" and fws is None and check.reason
+
+
+def test_first_line_of_a_tool(tmp_path):
+    say = [sys.executable, "-c"]
+    assert vbuild._first_line(say + ["print('one  '); print('two')"]) == "one"
+    assert vbuild._first_line(say + ["import sys; sys.stderr.write('err\\nmore')"]) == "err"
+    assert vbuild._first_line(say + ["pass"]) is None
+    assert vbuild._first_line(["no-such-tool-here", "--version"]) is None
+
+
+def test_the_source_files_are_the_checkouts_sources_as_installed():
+    """Every tracked or new file of the toolchain's sources, by the name the wheel installs it
+    under: the checkout's golden folders, caches and other suffixes left out."""
+    listed = _git(ROOT, "ls-files", "--cached", "--others", "--exclude-standard", "--",
+                  *vbuild._SOURCES).splitlines()
+    installed = {"virco": "virco", "design": "virco/design", "codegen": "virco/codegen",
+                 "harness": "virco/harness", "firmware_c": "virco/firmware_c"}
+    want = set()
+    for rel in listed:
+        top, rest = rel.split("/", 1) if "/" in rel else (rel, "")
+        if top not in installed or Path(rel).suffix not in vbuild._SOURCE_SUFFIXES \
+                or not (ROOT / rel).is_file():
+            continue
+        want.add(f"{installed[top]}/{rest}")
+    assert want and set(vbuild._source_files()) == want
+    assert not [n for n in want if n.startswith("virco/firmware_c/eggsense_table1")]
