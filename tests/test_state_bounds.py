@@ -4,7 +4,9 @@ velocity, acceleration and its rate within ``W/Ts``, ``W/Ts^2``, ``W/Ts^3`` (``W
 width), the integrator within its anti-windup, the currents within ``i_max``, the offsets within
 ``W``, each counter at its saturation. Two devices: the default, and one whose ``x_u`` and
 field of view are off-centre and whose timing keys differ, so that a bound that takes one key
-for another shows.
+for another shows; and one at the corner of the plausible ranges (10 µs samples, a minute's
+shortest frozen run, a 10 s mean), where the caps that keep every run count exact in a float
+comparison bind.
 """
 
 from __future__ import annotations
@@ -20,12 +22,18 @@ from virco.design.synthesis import make_design
 OFF_CENTRE = {"x_u": 1.2e-4, "x_min": -0.4e-3, "x_max": 1.5e-3, "max_dropout": 0.15,
               "reseed_frames": 4, "max_rejected": 7, "acquire_time": 0.02, "retract_ramp": 0.15,
               "freeze_min_run": 0.04, "freeze_factor": 12.0, "freeze_mean_max": 0.02}
+#: The corner of the device file's plausible ranges where every cap of the run counts binds.
+CORNER = {"Ts": 1e-5, "freeze_min_run": 60.0, "freeze_mean_max": 10.0, "freeze_factor": 100.0,
+          "freeze_probe_speed": 1e-9, "freeze_probe_move": 1e-4, "max_dropout": 10.0}
+#: The runs' caps (docs/firmware.md, "State bounds"): 2^22 samples for the shortest frozen run
+#: and for the probe's time, 2^24 for the mean interval, 2^22 for factor times the mean.
+CAP = 2.0**22
 
 
-@pytest.fixture(scope="module", params=["default", "off-centre"])
+@pytest.fixture(scope="module", params=["default", "off-centre", "corner"])
 def case(request, default_device):
-    device = default_device if request.param == "default" else \
-        default_device.with_overrides(**OFF_CENTRE)
+    overrides = {"default": {}, "off-centre": OFF_CENTRE, "corner": CORNER}[request.param]
+    device = default_device.with_overrides(**overrides)
     law = make_control_law(make_design(device))
     return device, {b.state: b for b in law.state_bounds}
 
@@ -35,9 +43,10 @@ def expected(dev) -> dict[str, tuple[float, float]]:
     W, Ts, xs = dev.x_max - dev.x_min, dev.Ts, 1e-6  # x_scale: 1 µm
     w0 = dev.w0
     view = ((dev.x_min - dev.x_u) / xs, (dev.x_max - dev.x_u) / xs)
-    run_min, mean_max = dev.freeze_min_run / Ts, dev.freeze_mean_max / Ts
-    probe = run_min + dev.freeze_probe_move / (dev.freeze_probe_speed * Ts)
-    run_max = math.ceil(max(run_min + dev.freeze_factor * mean_max, probe)) + 1
+    run_min, mean_max = min(dev.freeze_min_run / Ts, CAP), min(dev.freeze_mean_max / Ts, 4 * CAP)
+    probe = run_min + min(dev.freeze_probe_move / (dev.freeze_probe_speed * Ts), CAP)
+    run_max = math.ceil(max(run_min + min(dev.freeze_factor, CAP / mean_max) * mean_max,
+                            probe)) + 1
     sym = lambda b: (-b, b)  # noqa: E731
     return {
         "zs1": view, "zs2": sym(W / Ts / (w0 * xs)), "zs3": sym(W / Ts**2 / (w0**2 * xs)),
@@ -54,6 +63,8 @@ def expected(dev) -> dict[str, tuple[float, float]]:
 
 def test_every_bound_follows_its_rule(case):
     device, bounds = case
+    if device.Ts == CORNER["Ts"]:
+        assert bounds["n_same"].hi == 2**23 + 1  # every cap binds: run_min + 2^22 samples
     want = expected(device)
     for name, (lo, hi) in want.items():
         got = bounds[name]
