@@ -339,6 +339,7 @@ def test_each_check_is_shown_as_it_finishes_with_its_time(cli_build, manifest):
     loop = {"double_vs_reference", "tracking", "float_vs_reference"}  # one set of runs
     total = sum(c["seconds"] for n, c in doc["checks"].items() if n not in loop - {"tracking"})
     assert doc["seconds"] < total
+    assert all(0 < c["seconds"] <= doc["seconds"] for c in doc["checks"].values())
     text = (out / "report" / "report.md").read_text()
     assert not any(f"({seconds} s)" in text for _, _, seconds in shown)  # times: not here
     assert "checks that apply ran and passed" in text or manifest["result"] != "passed"

@@ -456,6 +456,14 @@ def test_the_envelope_check_fails_on_each_safety_line(make_firmware, monkeypatch
     check, _ = vbuild._envelope_check(device, fw.folder)
     assert (check.status, check.reason) == ("passed", None)
     assert check.measured["cells"] == 1 and check.measured["past_reference_max"] < 1e-6
+    assert check.measured["latched_below_max_dropout"] == check.measured["late_alarm_cells"] == 0
+    # Counted, not failed on: a late alarm of a cell that did not latch; a latch below
+    # max_dropout.
+    for key, value, counted in (("false_alarms", envelope.ALARM_BITS, "late_alarm_cells"),
+                                ("latched", True, "latched_below_max_dropout")):
+        state["spoil"] = (key, value)
+        check, _ = vbuild._envelope_check(device, fw.folder)
+        assert check.measured[counted] == 1, key
     for key, value, line in (("past_reference", 3e-6, "past the reference"),
                              ("force_ratio", 1.2, "peak force")):
         state["spoil"] = (key, value)
@@ -503,3 +511,51 @@ def test_the_source_files_are_the_checkouts_sources_as_installed():
         want.add(f"{installed[top]}/{rest}")
     assert want and set(vbuild._source_files()) == want
     assert not [n for n in want if n.startswith("virco/firmware_c/eggsense_table1")]
+
+
+def test_the_command_that_regenerates_each_folder():
+    assert vbuild._generate_command("SN 7.toml", "double") == \
+        "virco generate --device 'SN 7.toml' --out DIR"
+    assert vbuild._generate_command("SN7.toml", "float") == \
+        "virco generate --device SN7.toml --real float --out DIR"
+
+
+def test_the_certificate_check_states_the_box_it_proved(default_device):
+    device = default_device.with_overrides(uncertainty=0.07)
+    cert = SimpleNamespace(worst_case=lambda: {"spectral_radius": 0.9991, "K_Oo": 0.05,
+                                               "latency": 2},
+                           bound=0.99929, rho=np.zeros((3, 4, 5)))
+    check = vbuild._certificate_check(device, cert)
+    assert check.status == "passed"
+    assert (f"over K_Oo in [{device.K_Oo_min:g}, {device.K_Oo_max:g}] N/m ({device.n_K_Oo} "
+            f"points), latency 0..{device.latency_max}, ±7 % on m, K_v, K_m, K_e") \
+        in check.requirement
+    assert check.measured == {"worst_spectral_radius": 0.9991, "bound": 0.99929,
+                              "worst_K_Oo": 0.05, "worst_latency": 2, "cases": 60}
+
+
+def test_the_sanitizer_check_compares_every_run_with_the_ordinary_build(monkeypatch):
+    """The sanitized child's outputs handed back: bit-identical to the ordinary build's passes
+    and counts every run's samples per folder; one differing sample fails it, by key."""
+    from virco import sanitizers as san
+
+    runs = {f"{real}/{run}/i": np.arange(n, dtype=float) for real in ("double", "float")
+            for run, n in (("closed", 7), ("fuzz", 5), ("fuzzstep", 3))}
+    state = {"out": runs}
+    monkeypatch.setattr(san, "sanitized_run", lambda folders, device_file, fuzz: state["out"])
+    monkeypatch.setattr(san, "reference_run", lambda folders, device, fuzz: runs)
+    folders = {"double": Path("double"), "float": Path("float")}
+    check = vbuild._sanitizer_check(None, Path("d.toml"), folders)
+    assert (check.status, check.reason) == ("passed", None)
+    assert check.requirement.startswith(
+        "both folders built with -fsanitize=address,undefined -fsanitize=float-cast-overflow "
+        "(every report fatal)")
+    assert check.measured == {real: {"closed_loop_steps": 7, "fuzz_samples": 5, "single_steps": 3,
+                                     "differing_samples": 0} for real in folders}
+    spoiled = dict(runs, **{"float/fuzz/i": np.r_[runs["float/fuzz/i"][:4], np.nan]})
+    state["out"] = spoiled
+    check = vbuild._sanitizer_check(None, Path("d.toml"), folders)
+    assert check.status == "failed"
+    assert check.reason == "outputs differ from the ordinary build: {'float/fuzz/i': 1}"
+    assert check.measured["float"]["differing_samples"] == 1
+    assert check.measured["double"]["differing_samples"] == 0

@@ -773,6 +773,26 @@ def build(device: Device, device_text: str, device_file: str, out: str | Path,
                       records, log, sign_key, concurrent)
 
 
+def _generate_command(device_file: str, real: str) -> str:
+    """The command that regenerates a build's folder of type ``real`` from its copy of the
+    device file (written into the banners)."""
+    return shlex.join(["virco", "generate", "--device", device_file]
+                      + ([] if real == "double" else ["--real", real]) + ["--out", "DIR"])
+
+
+def _certificate_check(device: Device, cert) -> Check:
+    """The certificate that ``virco generate`` proved before rendering, as the build's check."""
+    w = cert.worst_case()
+    return Check("certificate", "passed",
+                 f"worst spectral radius <= exp(-Ts/tau_max) over K_Oo in "
+                 f"[{device.K_Oo_min:g}, {device.K_Oo_max:g}] N/m ({device.n_K_Oo} points), "
+                 f"latency 0..{device.latency_max}, ±{device.uncertainty * 100:g} % on m, "
+                 f"K_v, K_m, K_e (checked by virco generate before rendering)",
+                 {"worst_spectral_radius": w["spectral_radius"], "bound": cert.bound,
+                  "worst_K_Oo": w["K_Oo"], "worst_latency": w["latency"],
+                  "cases": int(cert.rho.size)})
+
+
 def _build(claim: FolderClaim, device: Device, device_text: str, device_file: str,
            allow_skip: bool, identification, records, log, sign_key=None,
            concurrent: bool = True) -> BuildResult:
@@ -780,22 +800,12 @@ def _build(claim: FolderClaim, device: Device, device_text: str, device_file: st
 
     copy = f"{device.name}.toml"  # the device's name is its file's stem: keep it
     start = time.perf_counter()
-    folders = {real: render(device, FirmwareConfig(CoreConfig(real)), command=shlex.join(
-        ["virco", "generate", "--device", copy] + ([] if real == "double" else
-                                                   ["--real", "float"]) + ["--out", "DIR"]))
+    folders = {real: render(device, FirmwareConfig(CoreConfig(real)),
+                            command=_generate_command(copy, real))
                for real in ("double", "float")}  # the certificate runs in render()
     assurance = folders["float"].assurance
     assert assurance is not None  # VIRCO's law is certified (a baseline has no assurance)
-    cert = assurance.certificate
-    w = cert.worst_case()
-    checks = [Check("certificate", "passed",
-                    f"worst spectral radius <= exp(-Ts/tau_max) over K_Oo in "
-                    f"[{device.K_Oo_min:g}, {device.K_Oo_max:g}] N/m ({device.n_K_Oo} points), "
-                    f"latency 0..{device.latency_max}, ±{device.uncertainty * 100:g} % on m, "
-                    f"K_v, K_m, K_e (checked by virco generate before rendering)",
-                    {"worst_spectral_radius": w["spectral_radius"], "bound": cert.bound,
-                     "worst_K_Oo": w["K_Oo"], "worst_latency": w["latency"],
-                     "cases": int(cert.rho.size)})]
+    checks = [_certificate_check(device, assurance.certificate)]
     checks[0].seconds = time.perf_counter() - start  # both folders rendered, each certified
     log(checks[0].line())
     if identification is not None:
