@@ -25,14 +25,17 @@ OFF_CENTRE = {"x_u": 1.2e-4, "x_min": -0.4e-3, "x_max": 1.5e-3, "max_dropout": 0
 #: The corner of the device file's plausible ranges where every cap of the run counts binds.
 CORNER = {"Ts": 1e-5, "freeze_min_run": 60.0, "freeze_mean_max": 10.0, "freeze_factor": 100.0,
           "freeze_probe_speed": 1e-9, "freeze_probe_move": 1e-4, "max_dropout": 10.0}
+#: The probe turned off (freeze_probe_speed 0): no probe's time in the longest run.
+PROBE_OFF = {"freeze_probe_speed": 0.0}
 #: The runs' caps (docs/firmware.md, "State bounds"): 2^22 samples for the shortest frozen run
 #: and for the probe's time, 2^24 for the mean interval, 2^22 for factor times the mean.
 CAP = 2.0**22
 
 
-@pytest.fixture(scope="module", params=["default", "off-centre", "corner"])
+@pytest.fixture(scope="module", params=["default", "off-centre", "corner", "probe off"])
 def case(request, default_device):
-    overrides = {"default": {}, "off-centre": OFF_CENTRE, "corner": CORNER}[request.param]
+    overrides = {"default": {}, "off-centre": OFF_CENTRE, "corner": CORNER,
+                 "probe off": PROBE_OFF}[request.param]
     device = default_device.with_overrides(**overrides)
     law = make_control_law(make_design(device))
     return device, {b.state: b for b in law.state_bounds}
@@ -44,7 +47,8 @@ def expected(dev) -> dict[str, tuple[float, float]]:
     w0 = dev.w0
     view = ((dev.x_min - dev.x_u) / xs, (dev.x_max - dev.x_u) / xs)
     run_min, mean_max = min(dev.freeze_min_run / Ts, CAP), min(dev.freeze_mean_max / Ts, 4 * CAP)
-    probe = run_min + min(dev.freeze_probe_move / (dev.freeze_probe_speed * Ts), CAP)
+    probe = run_min + min(dev.freeze_probe_move / (dev.freeze_probe_speed * Ts), CAP) \
+        if dev.freeze_probe_speed > 0 else 0.0
     run_max = math.ceil(max(run_min + min(dev.freeze_factor, CAP / mean_max) * mean_max,
                             probe)) + 1
     sym = lambda b: (-b, b)  # noqa: E731

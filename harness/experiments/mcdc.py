@@ -201,6 +201,8 @@ def _open_loop_sets(device) -> dict:
     sets["frozen, the current grows"] = one(*_frozen(8, 320, 600, x_ref))
     for dx, at in ((1e-6, 60), (-1e-6, 60), (0.5e-6, 100), (0.45e-6, 95), (-0.5e-6, 100)):
         sets[f"frozen, the reference moves {dx * 1e6:+.2f} µm"] = one(*_ref_moved(dx, at))
+    # Moved before the run is freeze_min_run long: judged frozen as the run reaches it.
+    sets["frozen, the reference moves before the run is long"] = one(*_ref_moved(1e-6, 10))
     return sets
 
 
