@@ -144,6 +144,13 @@ def test_closed_loop_checks_of_the_shipped_design(make_firmware):
     assert [(c.name, c.status) for c in checks] == [
         ("double_vs_reference", "passed"), ("tracking", "passed"), ("float_vs_reference", "passed")]
     cmp_rows, track_rows, float_rows = (c.measured for c in checks)
+    assert "every output within relative 1e-09 and identical status words" in \
+        checks[0].requirement
+    assert "tracks the reference with RMS error <= 0.5 µm" in checks[1].requirement
+    assert ("current within 0.001 i_max = 0.002 A, position estimate within 0.01 µm, RMS "
+            "tracking <= 0.5 µm") in checks[2].requirement
+    assert "0.006, 0.02, 0.05 N/m, camera 0.05 µm RMS noise, latency 1 frame, seed 3" in \
+        checks[1].requirement
     assert tuple(cmp_rows) == tuple(track_rows) == tuple(float_rows) == PAPER_STIFFNESSES
     assert sorted(runs) == [float(k) for k in PAPER_STIFFNESSES]
     for key in PAPER_STIFFNESSES:
