@@ -7,6 +7,7 @@ whole builds; these tests are what catches a threshold moved or a record miswrit
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import re
 import subprocess
@@ -566,3 +567,82 @@ def test_the_sanitizer_check_compares_every_run_with_the_ordinary_build(monkeypa
     assert check.reason == "outputs differ from the ordinary build: {'float/fuzz/i': 1}"
     assert check.measured["float"]["differing_samples"] == 1
     assert check.measured["double"]["differing_samples"] == 0
+
+
+@pytest.mark.slow
+def test_the_build_writes_its_folder_from_its_checks(tmp_path, monkeypatch, default_device):
+    """The build's own steps, with the analyses' checks handed in as passed (each has a test of
+    its own above, and tests/test_build.py makes whole builds): both folders, the device file's
+    copy, the report and the manifest written, every file hashed; each check's line logged as
+    it finishes, within the build's time; the manifest signed and the identification's records
+    named. One stiffness and a one-cell envelope: this is about the folder, not the numbers."""
+    from cryptography.hazmat.primitives.serialization import load_pem_private_key
+
+    from virco import signing
+    from virco.harness.experiments import envelope
+    from virco.harness.experiments.simulated_records import (free_response_record,
+                                                             pixel_camera, steps_record)
+    from virco.design.identification import identify_files
+    from virco.design.records import write_record
+
+    from virco import firmware_c, proof
+    from virco.harness.experiments import mcdc
+    from virco.harness.runners.mcdc import Coverage
+
+    monkeypatch.setattr(vbuild, "STIFFNESSES", (0.02,))
+    passed = {name: Check(name, "passed", f"{name} stands in") for name in vbuild.CHECKS}
+    for name in ("sanitizer", "misra", "pil"):
+        check = passed["sanitizers" if name == "sanitizer" else name]
+        monkeypatch.setattr(vbuild, f"_{name}_check", lambda *a, c=check: c)
+    # The proof's and MC/DC's results as the tools would report them, judged by their checks.
+    monkeypatch.setattr(proof, "prove", lambda folder: _proof(Path(folder).name))
+    justified = mcdc.justifications(firmware_c.path("coverage", "justifications.md"))
+    whole = {"decisions": 1, "decisions_covered": 1, "conditions": 1 + len(justified),
+             "conditions_covered": 1, "outcomes": 2, "outcomes_covered": 2}
+    monkeypatch.setattr(mcdc, "measure", lambda folder: (Coverage(
+        {"virco_step": whole}, tuple(SimpleNamespace(key=k) for k in justified), "clang 19"),
+        {"a set": {"steps": 10, "worst": 1e-12, "status_differs": 0}}))
+    monkeypatch.setattr(vbuild, "_cross_check",
+                        lambda d: (passed["cross_build"], {"flash": {"bytes": 3956}}))
+    monkeypatch.setattr(vbuild, "_envelope_check", lambda device, d: (
+        passed["camera_envelope"], envelope.envelope_matrix(d, device, envelope.Grid(
+            kinds=("freeze",), durations=(0.05,), phases=("loading",), models=("elastic",),
+            stiffnesses=(0.02,), noises=(20e-9,)), false_alarms=False)))
+    truth = default_device.with_overrides(x_u=120e-6)
+    free = write_record(tmp_path / "free.csv", *free_response_record(truth, pixel_camera(0))[:2])
+    steps = write_record(tmp_path / "steps.csv", *steps_record(truth, pixel_camera(1000)))
+    base = tmp_path / "base.toml"
+    base.write_text(default_device.with_overrides(serial="SN0003").to_toml())
+    ident, device, text, records = identify_files(free, truth.m, steps, base=base,
+                                                  name="SN0003")
+    private, _, _ = signing.generate_key_pair()
+    key = load_pem_private_key(private, password=None)
+    lines = []
+    start = time.perf_counter()
+    res = vbuild.build(device, text, "SN0003.toml", tmp_path / "out" / "SN0003",
+                       identification=ident, records=records, log=lines.append, sign_key=key)
+    took = time.perf_counter() - start
+    out = res.out
+    assert {p.name for p in out.iterdir()} >= {"double", "float", "report", "SN0003.toml",
+                                               vbuild.MANIFEST, signing.SIGNATURE}
+    assert (out / "SN0003.toml").read_text() == text
+    text_m = (out / vbuild.MANIFEST).read_text()
+    assert text_m.endswith("}\n") and json.loads(text_m) == res.manifest
+    files = res.manifest["files"]
+    assert files and all(hashlib.sha256((out / rel).read_bytes()).hexdigest() == digest
+                         for rel, digest in files.items())
+    assert "double/virco.c" in files and "float/virco.c" in files and "report/report.md" in files
+    assert res.manifest["inputs"] == {
+        role: {"file": name, "sha256": hashlib.sha256((tmp_path / name).read_bytes()).hexdigest(),
+               "frames": records[role].n}
+        for role, name in (("free response", "free.csv"), ("steps", "steps.csv"))}
+    assert res.manifest["result"] == "passed"
+    assert "--real float" in (out / "float" / "virco.c").read_text()
+    assert "--real" not in (out / "double" / "virco.c").read_text().split("*/")[0]
+    logged = {m[1]: m[2] for m in (re.match(r"PASSED  (\w+)(?: \((\d+\.\d) s\))?$", line)
+                                    for line in lines) if m}
+    assert len(lines) == len(logged) and sorted(logged) == sorted(vbuild.CHECKS)
+    assert logged.pop("identification_within_box") is None  # judged at once, from the records
+    assert all(0 <= float(t) <= took for t in logged.values())
+    verified = signing.read_signature(out / signing.SIGNATURE)
+    assert verified is not None
