@@ -254,8 +254,9 @@ SCHEMA: tuple[Field, ...] = (
          "a run of identical readings at least freeze_min_run long is judged frozen once the "
          "host's reference has moved this far since the reading last changed (a live camera "
          "would have seen the indenter follow); a quiet camera's run only so or by the push, "
-         "since a still indenter read by a quiet camera is not a frozen camera", NONNEGATIVE,
-         _nonnegative, 0.3e-6, span=(0.0, 1e-4)),
+         "since a still indenter read by a quiet camera is not a frozen camera (more than 0: "
+         "a move compared with 0 would count the rounding of the reference's arithmetic)",
+         POSITIVE, _positive, 0.3e-6, span=(1e-9, 1e-4)),
     _num("faults", "freeze_probe_speed", "m/s",
          "with no oocyte held back, a run of identical readings at least freeze_min_run long "
          "moves the law's reference away from the oocyte this fast, so that a live camera sees "

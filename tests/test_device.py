@@ -51,6 +51,8 @@ def test_each_required_key_missing_is_named(field):
     ("K_v_c", 0.0, "> 0"), ("w0", -140.0, "> 0"), ("Ts", 0.0, "> 0"), ("i_max", 0.0, "> 0"),
     ("K_i", -1.0, ">= 0"), ("K_v", math.inf, "finite"), ("K_m", math.nan, "finite"),
     ("x_u", -math.inf, "finite"), ("w0", math.inf, "finite"),
+    # 0 would count the rounding of the reference's arithmetic as a move.
+    ("freeze_ref_move", 0.0, "> 0"),
 ])
 def test_rule_violations_name_file_key_value_rule(key, value, rule):
     data = minimal()

@@ -117,8 +117,14 @@ def test_anti_windup_holds_the_integrator_only_when_it_would_wind_up(make_firmwa
         assert rel_dev(got[key], want[key]) <= REL_TOL, key
 
 
+#: Devices whose detector keys sit at an end of their plausible ranges: no probe, the
+#: smallest move of the reference counted (1 nm).
+DETECTOR_ENDS = {"probe off": {"freeze_probe_speed": 0.0},
+                 "smallest reference move": {"freeze_ref_move": 1e-9}}
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", ["default", "x_u!=0"])
+@pytest.mark.parametrize("variant", ["default", "x_u!=0", *DETECTOR_ENDS])
 def test_every_vector_set_matches_reference(make_firmware, variant):
     """The vectors of the MC/DC run (every path: rejected, frozen by each rule, re-seeded,
     latched, safe state, force limit, saturation, the field of view's edges, impossible inits,
@@ -127,7 +133,7 @@ def test_every_vector_set_matches_reference(make_firmware, variant):
     value floored at 1 mA, 1 µm and 1 nN, and the same status word at every sample."""
     from virco.harness.experiments.mcdc import back_to_back
 
-    device, fw = make_firmware(**VARIANTS[variant])
+    device, fw = make_firmware(**{**VARIANTS, **DETECTOR_ENDS}[variant])
     rows = back_to_back(fw, device)
     assert len(rows) >= 20 and sum(r["steps"] for r in rows.values()) > 50_000
     bad = {name: r for name, r in rows.items() if not r["worst"] <= REL_TOL or r["status_differs"]}
