@@ -57,7 +57,7 @@ def test_each_required_key_missing_is_named(field):
 def test_rule_violations_name_file_key_value_rule(key, value, rule):
     data = minimal()
     section = next(f.section for f in SCHEMA if f.key == key)
-    data[section][key] = value
+    data.setdefault(section, {})[key] = value
     with pytest.raises(DeviceError) as err:
         device_from_mapping(data, source="dev.toml")
     text = str(err.value)
