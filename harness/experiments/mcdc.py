@@ -28,6 +28,7 @@ import numpy as np
 
 from ..reference import ReferenceController
 from ..runners.firmware import Firmware
+from ..world.camera import Camera
 from ..runners.mcdc import Coverage, find_tools, instrumented_library, read_coverage
 
 __all__ = ["VECTORS", "STATE_SETS", "Twin", "judge", "justifications", "measure",
@@ -215,6 +216,10 @@ def _closed_loop_sets() -> dict:
         "contact loss at 0.2 N/m, 30 µm asked": ("contact_loss", {"K_Oo": 0.2, "depth": 30e-6}),
         "a dropout while limited": ("camera_faults", {"K_Oo": 0.2,
                                                       "faults": (("dropout", 3.0, 0.1),)}),
+        # A quiet camera on an indenter held still at depth: runs of identical readings far
+        # longer than the longest counted, never judged frozen (an oocyte held back).
+        "a still hold at depth, a quiet camera": ("load_unload_test", {
+            "hold": 1.5, "camera": Camera(noise_rms=0.0, quantum=0.2e-6, latency=1)}),
     }
 
 
