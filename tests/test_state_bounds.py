@@ -25,6 +25,9 @@ OFF_CENTRE = {"x_u": 1.2e-4, "x_min": -0.4e-3, "x_max": 1.5e-3, "max_dropout": 0
 #: The corner of the device file's plausible ranges where every cap of the run counts binds.
 CORNER = {"Ts": 1e-5, "freeze_min_run": 60.0, "freeze_mean_max": 10.0, "freeze_factor": 100.0,
           "freeze_probe_speed": 1e-9, "freeze_probe_move": 1e-4, "max_dropout": 10.0}
+#: The same corner without the run-length rule (freeze_factor 0): the probe's count is the
+#: longest threshold.
+CORNER_PROBE = {**CORNER, "freeze_factor": 0.0}
 #: The probe turned off (freeze_probe_speed 0): no probe's time in the longest run.
 PROBE_OFF = {"freeze_probe_speed": 0.0}
 #: The runs' caps (docs/firmware.md, "State bounds"): 2^22 samples for the shortest frozen run
@@ -32,10 +35,11 @@ PROBE_OFF = {"freeze_probe_speed": 0.0}
 CAP = 2.0**22
 
 
-@pytest.fixture(scope="module", params=["default", "off-centre", "corner", "probe off"])
+@pytest.fixture(scope="module",
+                params=["default", "off-centre", "corner", "corner, probe longest", "probe off"])
 def case(request, default_device):
     overrides = {"default": {}, "off-centre": OFF_CENTRE, "corner": CORNER,
-                 "probe off": PROBE_OFF}[request.param]
+                 "corner, probe longest": CORNER_PROBE, "probe off": PROBE_OFF}[request.param]
     device = default_device.with_overrides(**overrides)
     law = make_control_law(make_design(device))
     return device, {b.state: b for b in law.state_bounds}

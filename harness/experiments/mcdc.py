@@ -58,6 +58,7 @@ class Twin:
     def init(self, x_meas: float) -> None:
         self.fw.init(x_meas)
         self.ref.init(x_meas)
+        self.status_differs += self.fw.status() != self.ref.status()  # an impossible init's
 
     def _compare(self, key: str, c: float, r: float) -> None:
         d = self.deviation[key]
