@@ -181,6 +181,9 @@ def _open_loop_sets(device) -> dict:
 
     sets = {
         "the back-to-back inputs": one(*open_loop_inputs(x_u)),
+        # Started 0.05 µm from the reference: the re-acquisition's offset is still there, and
+        # within one step of its end, when the acquisition window closes.
+        "init near the reference": one(_camera(200, 3, x=0.05e-6), np.zeros(200)),
         "frozen, quiet camera": one(*_frozen(1, 100, 400)),
         "frozen, mean interval 2": one(*_frozen(2, 200, 500)),
         "frozen, judged by the probe": one(*_frozen(8, 320, 700)),
