@@ -118,9 +118,10 @@ def test_anti_windup_holds_the_integrator_only_when_it_would_wind_up(make_firmwa
 
 
 #: Devices whose detector keys sit at an end of their plausible ranges: no probe, the
-#: smallest move of the reference counted (1 nm).
+#: smallest move of the reference counted (1 nm), a re-seed from one returning reading.
 DETECTOR_ENDS = {"probe off": {"freeze_probe_speed": 0.0},
-                 "smallest reference move": {"freeze_ref_move": 1e-9}}
+                 "smallest reference move": {"freeze_ref_move": 1e-9},
+                 "one re-seed frame": {"reseed_frames": 1}}
 
 
 @pytest.mark.slow
