@@ -16,6 +16,7 @@ import math
 import pytest
 
 from virco.design.control_law import make_control_law
+from virco.design.eslkf import make_eslkf
 from virco.design.synthesis import make_design
 
 #: (x_u, x_min, x_max) and other keys of the second device [SI].
@@ -48,6 +49,7 @@ def case(request, default_device):
 def expected(dev) -> dict[str, tuple[float, float]]:
     """Every bound of docs/firmware.md's rules, in the state's own unit."""
     W, Ts, xs = dev.x_max - dev.x_min, dev.Ts, 1e-6  # x_scale: 1 µm
+    S = make_eslkf(dev).S
     w0 = dev.w0
     view = ((dev.x_min - dev.x_u) / xs, (dev.x_max - dev.x_u) / xs)
     run_min, mean_max = min(dev.freeze_min_run / Ts, CAP), min(dev.freeze_mean_max / Ts, 4 * CAP)
@@ -62,6 +64,10 @@ def expected(dev) -> dict[str, tuple[float, float]]:
         "dref": view, "ys": (view[0] - W / xs, view[1] + W / xs), "run_mean": sym(run_max),
         "i_hold": sym(dev.i_max), "i_change": sym(dev.i_max), "gref": sym(W / xs),
         "ref_change": sym(W / xs), "es1": view,
+        # The ES-LKF's velocity, force and force rate in its own scaling S (design/eslkf.py):
+        # the speed bound, and the mass times the acceleration's and its rate's.
+        "es2": sym(W / Ts / S[1]), "es3": sym(dev.m * W / Ts**2 / S[2]),
+        "es4": sym(dev.m * W / Ts**3 / S[3]),
         "n_same": (-2.0**24, run_max),
         "n_coast": (0, round(dev.max_dropout / Ts) + dev.reseed_frames + 1),
         "n_agree": (0, dev.reseed_frames), "n_bad": (0, dev.max_rejected - 1),
