@@ -29,6 +29,8 @@ CORNER = {"Ts": 1e-5, "freeze_min_run": 60.0, "freeze_mean_max": 10.0, "freeze_f
 #: The same corner without the run-length rule (freeze_factor 0): the probe's count is the
 #: longest threshold.
 CORNER_PROBE = {**CORNER, "freeze_factor": 0.0}
+#: No integral action: the integrator is pinned at 0.
+NO_INTEGRAL = {"K_i": 0.0}
 #: The probe turned off (freeze_probe_speed 0): no probe's time in the longest run.
 PROBE_OFF = {"freeze_probe_speed": 0.0}
 #: The runs' caps (docs/firmware.md, "State bounds"): 2^22 samples for the shortest frozen run
@@ -37,10 +39,12 @@ CAP = 2.0**22
 
 
 @pytest.fixture(scope="module",
-                params=["default", "off-centre", "corner", "corner, probe longest", "probe off"])
+                params=["default", "off-centre", "corner", "corner, probe longest", "probe off",
+                        "no integral action"])
 def case(request, default_device):
     overrides = {"default": {}, "off-centre": OFF_CENTRE, "corner": CORNER,
-                 "corner, probe longest": CORNER_PROBE, "probe off": PROBE_OFF}[request.param]
+                 "corner, probe longest": CORNER_PROBE, "probe off": PROBE_OFF,
+                 "no integral action": NO_INTEGRAL}[request.param]
     device = default_device.with_overrides(**overrides)
     law = make_control_law(make_design(device))
     return device, {b.state: b for b in law.state_bounds}
@@ -60,7 +64,8 @@ def expected(dev) -> dict[str, tuple[float, float]]:
     sym = lambda b: (-b, b)  # noqa: E731
     return {
         "zs1": view, "zs2": sym(W / Ts / (w0 * xs)), "zs3": sym(W / Ts**2 / (w0**2 * xs)),
-        "zs4": sym(W / Ts**3 / (w0**3 * xs)), "qs": sym(dev.i_max / (dev.K_i * xs)),
+        "zs4": sym(W / Ts**3 / (w0**3 * xs)),
+        "qs": sym(dev.i_max / (dev.K_i * xs) if dev.K_i > 0 else 0.0),
         "dref": view, "ys": (view[0] - W / xs, view[1] + W / xs), "run_mean": sym(run_max),
         "i_hold": sym(dev.i_max), "i_change": sym(dev.i_max), "gref": sym(W / xs),
         "ref_change": sym(W / xs), "es1": view,
@@ -91,5 +96,5 @@ def test_the_eslkf_positions_share_the_view_and_every_bound_has_its_reason(case)
     view = bounds["zs1"]
     delayed = [b for name, b in bounds.items() if name.startswith("es") and name > "es4"]
     assert delayed and all((b.lo, b.hi) == (view.lo, view.hi) for b in delayed)
-    assert all(b.reason and b.lo < b.hi for b in bounds.values())
+    assert all(b.reason and b.lo <= b.hi for b in bounds.values())
     assert sum(not b.integer for b in bounds.values()) == 12 + 4 + len(delayed)

@@ -200,6 +200,9 @@ def _open_loop_sets(device) -> dict:
         "virco_init outside the view": [(x0, _camera(20, 1), np.zeros(20))
                                         for x0 in (math.nan, 2 * device.x_max,
                                                    2 * device.x_min)],
+        # Exactly at either edge: still in the view.
+        "virco_init at the view's edges": [(x0, _camera(20, 1, x=x0), np.full(20, x0))
+                                           for x0 in (device.x_min, device.x_max)],
     }
     x_ref = np.zeros(600)
     x_ref[320:] = 5e-6
