@@ -23,12 +23,14 @@ from virco.design.synthesis import make_design
 OFF_CENTRE = {"x_u": 1.2e-4, "x_min": -0.4e-3, "x_max": 1.5e-3, "max_dropout": 0.15,
               "reseed_frames": 4, "max_rejected": 7, "acquire_time": 0.02, "retract_ramp": 0.15,
               "freeze_min_run": 0.04, "freeze_factor": 12.0, "freeze_mean_max": 0.02}
-#: The corner of the device file's plausible ranges where every cap of the run counts binds.
+#: The corner of the device file's plausible ranges where every cap of the run counts binds,
+#: the run-length rule's the longest threshold (the probe's short).
 CORNER = {"Ts": 1e-5, "freeze_min_run": 60.0, "freeze_mean_max": 10.0, "freeze_factor": 100.0,
-          "freeze_probe_speed": 1e-9, "freeze_probe_move": 1e-4, "max_dropout": 10.0}
-#: The same corner without the run-length rule (freeze_factor 0): the probe's count is the
-#: longest threshold.
-CORNER_PROBE = {**CORNER, "freeze_factor": 0.0}
+          "freeze_probe_speed": 1e-3, "freeze_probe_move": 1e-8, "max_dropout": 10.0}
+#: The same corner without the run-length rule (freeze_factor 0) and the longest probe: the
+#: probe's count is the longest threshold.
+CORNER_PROBE = {**CORNER, "freeze_factor": 0.0, "freeze_probe_speed": 1e-9,
+                "freeze_probe_move": 1e-4}
 #: No integral action: the integrator is pinned at 0.
 NO_INTEGRAL = {"K_i": 0.0}
 #: The probe turned off (freeze_probe_speed 0): no probe's time in the longest run.
@@ -83,7 +85,7 @@ def expected(dev) -> dict[str, tuple[float, float]]:
 def test_every_bound_follows_its_rule(case):
     device, bounds = case
     if device.Ts == CORNER["Ts"]:
-        assert bounds["n_same"].hi == 2**23 + 1  # every cap binds: run_min + 2^22 samples
+        assert bounds["n_same"].hi == 2**23 + 1  # the caps bind: run_min + 2^22 samples
     want = expected(device)
     for name, (lo, hi) in want.items():
         got = bounds[name]
