@@ -22,6 +22,7 @@ import pytest
 from virco import build as vbuild
 from virco.check import Check
 from virco.design.loop import PLANT_PARAMETERS
+from virco.harness.experiments.envelope import Grid
 from virco.harness.experiments.scenarios import load_unload
 from virco.harness.reference import ReferenceController
 from virco.harness.world.camera import Camera
@@ -41,6 +42,10 @@ REL_TOL = _stated(r"every output within relative (\S+) of the reference")
 RMS_BOUND = _stated(r"RMS of `x - x_ref` at most (\S+) µm")
 CURRENT_FRACTION = _stated(r"the coil current within (\S+) `i_max`")
 POSITION_BOUND = _stated(r"the position estimate within (\S+) µm")
+#: The envelope's matrix cut to one cell: a 50 ms freeze on the loading ramp, elastic
+#: 0.02 N/m, 20 nm of noise (the checks' judging, not the envelope, is under test here).
+ONE_CELL = Grid(kinds=("freeze",), durations=(0.05,), phases=("loading",), models=("elastic",),
+                stiffnesses=(0.02,), noises=(20e-9,))
 #: The paper's range of oocytes (Section II).
 PAPER_STIFFNESSES = ("0.006", "0.02", "0.05")
 
@@ -453,9 +458,7 @@ def test_the_envelope_check_fails_on_each_safety_line(make_firmware, monkeypatch
     state = {"spoil": None}
 
     def small(folder, dev):
-        res = real_matrix(folder, dev, envelope.Grid(
-            kinds=("freeze",), durations=(0.05,), phases=("loading",), models=("elastic",),
-            stiffnesses=(0.02,), noises=(20e-9,)), false_alarms=False)
+        res = real_matrix(folder, dev, ONE_CELL, false_alarms=False)
         if state["spoil"]:
             res.rows[0][state["spoil"][0]] = state["spoil"][1]
         return res
@@ -605,9 +608,8 @@ def test_the_build_writes_its_folder_from_its_checks(tmp_path, monkeypatch, defa
     monkeypatch.setattr(vbuild, "_cross_check",
                         lambda d: (passed["cross_build"], {"flash": {"bytes": 3956}}))
     monkeypatch.setattr(vbuild, "_envelope_check", lambda device, d: (
-        passed["camera_envelope"], envelope.envelope_matrix(d, device, envelope.Grid(
-            kinds=("freeze",), durations=(0.05,), phases=("loading",), models=("elastic",),
-            stiffnesses=(0.02,), noises=(20e-9,)), false_alarms=False)))
+        passed["camera_envelope"], envelope.envelope_matrix(d, device, ONE_CELL,
+                                                            false_alarms=False)))
     truth = default_device.with_overrides(x_u=120e-6)
     free = write_record(tmp_path / "free.csv", *free_response_record(truth, pixel_camera(0))[:2])
     steps = write_record(tmp_path / "steps.csv", *steps_record(truth, pixel_camera(1000)))
